@@ -1,0 +1,180 @@
+"""Controller configuration: one immutable, validated record.
+
+Defaults are the paper's section 5 (see ``shared/design/CONTROL.md`` section 5);
+values the paper leaves open are decided in CONTROL.md and say so below.
+Units: metres, seconds, radians.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+MODES = ("reference", "cuf", "infinite")
+BACKENDS = ("fast", "filterpy")
+
+
+class ConfigError(ValueError):
+    """A configuration value is wrong; the message names the field."""
+
+
+def _default_taus() -> tuple[float, ...]:
+    return tuple(float(t) for t in range(1, 11))
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Parameters of the reference law, the stochastic model and the smoother.
+
+    lam             λ of (23)-(24): noise/control-penalty ratio (paper: 100).
+    sigma_theta     σ_θ, own heading noise intensity, rad/√s (paper: 0.1).
+    sigma_v         σ_v, own speed noise intensity, m/s/√s (paper: 0.1).
+    sigma_theta_nb  σ_θ,m for every neighbour (≥ sigma_theta; paper: 0.1).
+    sigma_v_nb      σ_v,m for every neighbour (≥ sigma_v; paper: 0.1).
+    q_r, q_theta, q_v  diagonal of Q in (14) for distance, heading and speed
+                    errors (paper: Q = 100 I).
+    dt              Δt, control period and smoother step, s (paper: 0.1).
+    horizon_T       T of the infinite-horizon smoother, s (paper: 10).
+    beta            β, discount rate of (17), 1/s (paper: 0.5).
+    taus            CUF horizons τ_i, s, multiples of dt (paper: 1..10).
+    eps_r, eps_theta, eps_v  tolerances of the formation set F (63)
+                    (paper: 0.1 m, 10° = 0.1745 rad, 0.1 m/s).
+    ut_alpha, ut_beta, ut_kappa  unscented-transform parameters; kappa None
+                    means 3 − n (decided in CONTROL.md: the EKF/UKF toolbox
+                    defaults α = 1, β = 0, κ = 3 − n).
+    k_v, k_p, v_min reference-law gains and speed floor (CONTROL.md section 2).
+    rho_min         distance floor of the reference law inside the smoother's
+                    sigma points, m (a documented guard: ∇V grows as 1/ρ³).
+    use_reference   False drops the reference law (Fig. 9).
+    backend         "fast" (compiled kernel) or "filterpy" (slow reference).
+    """
+
+    lam: float = 100.0
+    sigma_theta: float = 0.1
+    sigma_v: float = 0.1
+    sigma_theta_nb: float = 0.1
+    sigma_v_nb: float = 0.1
+    q_r: float = 100.0
+    q_theta: float = 100.0
+    q_v: float = 100.0
+    dt: float = 0.1
+    horizon_T: float = 10.0
+    beta: float = 0.5
+    taus: tuple[float, ...] = field(default_factory=_default_taus)
+    eps_r: float = 0.1
+    eps_theta: float = math.radians(10.0)
+    eps_v: float = 0.1
+    ut_alpha: float = 1.0
+    ut_beta: float = 0.0
+    ut_kappa: float | None = None
+    k_v: float = 1.0
+    k_p: float = 1.0
+    v_min: float = 0.1
+    rho_min: float = 1e-3
+    use_reference: bool = True
+    backend: str = "fast"
+
+    def __post_init__(self) -> None:
+        positive = ("lam", "sigma_theta", "sigma_v", "sigma_theta_nb", "sigma_v_nb",
+                    "q_r", "q_theta", "q_v", "dt", "horizon_T", "eps_r", "eps_theta",
+                    "eps_v", "ut_alpha", "v_min", "rho_min")
+        non_negative = ("beta", "ut_beta", "k_v", "k_p")
+        for name in positive + non_negative:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ConfigError(f"{name}: expected a number, got {type(value).__name__}")
+            if not math.isfinite(value):
+                raise ConfigError(f"{name}: must be finite, got {value}")
+            if name in positive and value <= 0:
+                raise ConfigError(f"{name}: must be > 0, got {value}")
+            if name in non_negative and value < 0:
+                raise ConfigError(f"{name}: must be >= 0, got {value}")
+            object.__setattr__(self, name, float(value))
+        if self.ut_kappa is not None:
+            k = self.ut_kappa
+            if isinstance(k, bool) or not isinstance(k, (int, float)) or not math.isfinite(k):
+                raise ConfigError(f"ut_kappa: expected a finite number or null, got {k!r}")
+            object.__setattr__(self, "ut_kappa", float(k))
+        if self.sigma_theta_nb < self.sigma_theta:
+            raise ConfigError("sigma_theta_nb: must be >= sigma_theta (a neighbour's unknown "
+                              "control is extra noise, CONTROL.md section 3)")
+        if self.sigma_v_nb < self.sigma_v:
+            raise ConfigError("sigma_v_nb: must be >= sigma_v (CONTROL.md section 3)")
+        self._check_taus()
+        self._steps_of("horizon_T", self.horizon_T)
+        for name in ("use_reference",):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{name}: expected true or false")
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"backend: expected one of {BACKENDS}, got {self.backend!r}")
+
+    def _check_taus(self) -> None:
+        taus = self.taus
+        if isinstance(taus, (str, bytes)) or not hasattr(taus, "__iter__"):
+            raise ConfigError("taus: expected a list of horizons in seconds")
+        taus = tuple(taus)
+        if not taus:
+            raise ConfigError("taus: needs at least one horizon")
+        for t in taus:
+            if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t) or t <= 0:
+                raise ConfigError(f"taus: every horizon must be a finite number > 0, got {t!r}")
+        taus = tuple(float(t) for t in taus)
+        if any(b <= a for a, b in zip(taus, taus[1:])):
+            raise ConfigError("taus: horizons must be strictly increasing")
+        for t in taus:
+            self._steps_of("taus", t)
+        object.__setattr__(self, "taus", taus)
+
+    def _steps_of(self, name: str, horizon: float) -> int:
+        steps = round(horizon / self.dt)
+        if steps < 1 or abs(steps * self.dt - horizon) > 1e-9 * max(1.0, horizon):
+            raise ConfigError(f"{name}: {horizon} s is not a positive multiple of dt = {self.dt} s")
+        return steps
+
+    # Derived quantities -------------------------------------------------
+    @property
+    def horizon_steps(self) -> int:
+        """N = T/Δt of the infinite-horizon smoother."""
+        return round(self.horizon_T / self.dt)
+
+    @property
+    def tau_steps(self) -> tuple[int, ...]:
+        """N_i = τ_i/Δt of each CUF horizon."""
+        return tuple(round(t / self.dt) for t in self.taus)
+
+    def kappa_for(self, n: int) -> float:
+        """κ of the unscented transform for a state of dimension n."""
+        return 3.0 - n if self.ut_kappa is None else self.ut_kappa
+
+    def replace(self, **changes: Any) -> "ControllerConfig":
+        """A copy with some fields changed (validated again)."""
+        return from_mapping(changes, base=self)
+
+
+FIELD_NAMES = tuple(f.name for f in dataclasses.fields(ControllerConfig))
+
+
+def from_mapping(values: Mapping[str, Any], base: ControllerConfig | None = None) -> ControllerConfig:
+    """Build a config from a mapping of field names (e.g. a scenario's table).
+
+    Unknown names raise ``ConfigError`` naming them; values are validated.
+    """
+    if not isinstance(values, Mapping):
+        raise ConfigError(f"params: expected a table of config fields, got {type(values).__name__}")
+    unknown = sorted(set(values) - set(FIELD_NAMES))
+    if unknown:
+        raise ConfigError(f"unknown config field(s) {', '.join(map(str, unknown))}; "
+                          f"known: {', '.join(FIELD_NAMES)}")
+    try:
+        return dataclasses.replace(base or ControllerConfig(), **values)
+    except TypeError as exc:  # pragma: no cover - dataclasses rejects nothing else here
+        raise ConfigError(str(exc)) from exc
+
+
+def to_mapping(config: ControllerConfig) -> dict[str, Any]:
+    """Plain dict of a config (for records and scenario files)."""
+    out = dataclasses.asdict(config)
+    out["taus"] = list(config.taus)
+    return out

@@ -1,0 +1,117 @@
+"""Corrections: `reference`, `cuf` (Algorithm 1) and `infinite` (Algorithm 2).
+
+``compute_command(view, mode, config)`` is the controller's one entry point,
+used by the agent process, the probe, the benchmark and every experiment.
+
+From the smoothed mean x̂_1 the correction is (41)/(42)/(52)
+
+    u_L = (x̂_1 − x) / Δt − f(x),   keep the controlled components (θ, v, θ_m, v_m)
+
+(the matrix factor R⁻¹Bᵀ(BR⁻¹Bᵀ)⁻¹ of (42)/(52) is the selection of those
+components, footnote 4). CUF averages x̂_1 uniformly over its horizons, which
+averages u_L since u_L is affine in x̂_1.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import smoother
+from .config import MODES, ControllerConfig
+from .model import Problem, build_problem, controlled_slice, drift_of, in_formation, noise_schedules
+from .view import Command, LocalView, NeighborCorrection, ViewError
+
+
+@dataclass(frozen=True)
+class Correction:
+    """The full correction vector u = (ω, a, ω_1, a_1, …) of (12) and x̂_1.
+
+    u   (2M + 2,) in the model's controlled layout (θ, v, θ_1..θ_M, v_1..v_M).
+    x1  (n,) the smoothed (CUF: horizon-averaged) mean x̂_1.
+    """
+
+    u: np.ndarray
+    x1: np.ndarray
+
+
+def horizon_spec(mode: str, config: ControllerConfig) -> tuple[int, float, np.ndarray]:
+    """(N steps, β, horizon ends) of the smoothing problem of a mode.
+
+    infinite: N = T/Δt with β (58)-(59), no terminal step;
+    cuf: N = max τ_i/Δt with β = 0 (56)-(57) and the ends N_i.
+    """
+    if mode == "infinite":
+        return config.horizon_steps, config.beta, np.zeros(0, dtype=np.int64)
+    if mode == "cuf":
+        ends = np.array(config.tau_steps, dtype=np.int64)
+        return int(ends[-1]), 0.0, ends
+    raise ValueError(f"mode: no smoother for {mode!r}")
+
+
+def ut_params(n: int, config: ControllerConfig) -> tuple[float, float, float]:
+    """(α, β_ut, κ) for state dimension n; c = α²(n + κ) must be positive."""
+    kappa = config.kappa_for(n)
+    if config.ut_alpha ** 2 * (n + kappa) <= 0:
+        raise ViewError(f"ut_kappa: α²(n + κ) must be > 0 for n = {n}, got κ = {kappa}")
+    return config.ut_alpha, config.ut_beta, kappa
+
+
+def forward(problem: Problem, mode: str, config: ControllerConfig):
+    """The forward unscented filter of a mode (fast backend); see ``smoother.forward_pass``."""
+    steps, beta, ends = horizon_spec(mode, config)
+    qk, rk = noise_schedules(problem, config, steps, beta)
+    is_end = np.zeros(steps + 1, dtype=np.int64)
+    is_end[ends] = 1
+    alpha, ut_beta, kappa = ut_params(problem.n, config)
+    return smoother.forward_pass(problem.x0, problem.m, problem.delta, problem.params, qk, rk,
+                                 is_end, alpha, ut_beta, kappa), ends
+
+
+def smoothed_first_mean(problem: Problem, mode: str, config: ControllerConfig) -> np.ndarray:
+    """x̂_1 = E[x̃_1 | y_1..y_N] (infinite) or its uniform average over horizons (CUF)."""
+    if config.backend == "filterpy":
+        from .filterpy_backend import smoothed_first_mean as slow
+        return slow(problem, mode, config)
+    passes, ends = forward(problem, mode, config)
+    return smoother.backward_first_mean(*passes, ends)
+
+
+def correction(problem: Problem, mode: str, config: ControllerConfig) -> Correction:
+    """u_L of (41)/(52) for a problem (no formation-set test here)."""
+    x1 = smoothed_first_mean(problem, mode, config)
+    u_full = (x1 - problem.x0) / config.dt - drift_of(problem)
+    return Correction(u=u_full[controlled_slice(problem.m)].copy(), x1=x1)
+
+
+def compute_command(view: LocalView, mode: str, config: ControllerConfig) -> Command:
+    """The command of one agent for one control period.
+
+    mode: "reference" (no correction), "cuf" (Algorithm 1; zero correction
+    while x ∈ F (63)) or "infinite" (Algorithm 2). Raises ``ViewError`` for a
+    view the mode cannot use (e.g. no neighbour).
+    """
+    start = time.perf_counter()
+    if mode not in MODES:
+        raise ViewError(f"mode: expected one of {MODES}, got {mode!r}")
+    if not view.neighbors:
+        if mode != "reference":
+            raise ViewError(f"neighbors: mode {mode!r} needs at least one observed neighbour")
+        return Command(0.0, 0.0, 0.0, 0.0, (), False, (time.perf_counter() - start) * 1e3)
+    problem = build_problem(view, config)
+    m = problem.m
+    f0 = drift_of(problem)
+    omega_ref, accel_ref = float(f0[2 * m]), float(f0[2 * m + 1])
+    inside = in_formation(problem, config)
+    if mode == "reference" or (mode == "cuf" and inside):
+        u = np.zeros(2 * m + 2)
+    else:
+        u = correction(problem, mode, config).u
+        if not np.all(np.isfinite(u)):
+            raise FloatingPointError(f"smoother returned a non-finite correction for mode {mode!r}")
+    neighbors = tuple(NeighborCorrection(problem.ids[j], float(u[2 + j]), float(u[2 + m + j]))
+                      for j in range(m))
+    return Command(omega_ref, accel_ref, float(u[0]), float(u[1]), neighbors, inside,
+                   (time.perf_counter() - start) * 1e3)

@@ -1,0 +1,89 @@
+"""The reference law (CONTROL.md section 2): the one implementation.
+
+Tanner–Jadbabaie–Pappas flocking in double-integrator form, projected on the
+unicycle. For agent i with neighbours j and nominal distances δ_ij:
+
+    q_i   = v_i e(θ_i)
+    ∇V_ij = 2 (ρ² − δ_ij²) / ρ⁴ · (p_i − p_j),   ρ = |p_i − p_j|
+    w_i   = −k_v Σ_j (q_i − q_j) − k_p Σ_j ∇V_ij
+    a_R   = e(θ_i) · w_i,   ω_R = e⊥(θ_i) · w_i / max(v_i, v_min)
+
+with V(ρ) = δ²/ρ² + 2 log ρ of the paper's section 2. Guard: ρ² is floored at
+rho_min² so that sigma points of the smoother that fall onto a neighbour give
+a large but finite push (a real observation that close is rejected earlier,
+at the view). Compiled with numba so that the smoother kernel calls it
+directly; it is also callable from Python.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True, fastmath=False)
+def reference_law(theta, v, dx, dy, theta_nb, v_nb, delta, k_v, k_p, v_min, rho_min):
+    """(ω_R, a_R) of one agent from its neighbours.
+
+    theta, v        the agent's heading (rad) and speed (m/s).
+    dx, dy          (M,) p_i − p_j per neighbour, m.
+    theta_nb, v_nb  (M,) the neighbours' headings and speeds.
+    delta           (M,) nominal distances δ_ij, m.
+    Returns (omega_R rad/s, a_R m/s²).
+    """
+    c = math.cos(theta)
+    s = math.sin(theta)
+    qx = v * c
+    qy = v * s
+    wx = 0.0
+    wy = 0.0
+    rho2_min = rho_min * rho_min
+    for j in range(dx.shape[0]):
+        rho2 = dx[j] * dx[j] + dy[j] * dy[j]
+        if rho2 < rho2_min:
+            rho2 = rho2_min
+        g = 2.0 * (rho2 - delta[j] * delta[j]) / (rho2 * rho2)
+        wx -= k_v * (qx - v_nb[j] * math.cos(theta_nb[j])) + k_p * g * dx[j]
+        wy -= k_v * (qy - v_nb[j] * math.sin(theta_nb[j])) + k_p * g * dy[j]
+    accel = c * wx + s * wy
+    omega = (-s * wx + c * wy) / max(v, v_min)
+    return omega, accel
+
+
+@numba.njit(cache=True, fastmath=False)
+def pair_reference_law(theta, v, dx, dy, theta_nb, v_nb, delta, k_v, k_p, v_min, rho_min):
+    """(ω_R, a_R) of an agent whose only neighbour is one other (Fig. 1).
+
+    Scalar form of :func:`reference_law` for M = 1; dx, dy are p_self − p_other.
+    """
+    c = math.cos(theta)
+    s = math.sin(theta)
+    rho2 = dx * dx + dy * dy
+    rho2_min = rho_min * rho_min
+    if rho2 < rho2_min:
+        rho2 = rho2_min
+    g = 2.0 * (rho2 - delta * delta) / (rho2 * rho2)
+    wx = -(k_v * (v * c - v_nb * math.cos(theta_nb)) + k_p * g * dx)
+    wy = -(k_v * (v * s - v_nb * math.sin(theta_nb)) + k_p * g * dy)
+    accel = c * wx + s * wy
+    omega = (-s * wx + c * wy) / max(v, v_min)
+    return omega, accel
+
+
+def reference_from_arrays(theta: float, v: float, p_minus_nb: np.ndarray, theta_nb: np.ndarray,
+                          v_nb: np.ndarray, delta: np.ndarray, k_v: float, k_p: float,
+                          v_min: float, rho_min: float) -> tuple[float, float]:
+    """Python entry to :func:`reference_law` with array coercion (any frame).
+
+    p_minus_nb (M, 2) holds p_i − p_j. Used by baselines and tools that hold a
+    global state; the agent itself goes through ``agents.controller``.
+    """
+    p = np.ascontiguousarray(p_minus_nb, dtype=np.float64).reshape(-1, 2)
+    return reference_law(float(theta), float(v), np.ascontiguousarray(p[:, 0]),
+                         np.ascontiguousarray(p[:, 1]),
+                         np.ascontiguousarray(theta_nb, dtype=np.float64),
+                         np.ascontiguousarray(v_nb, dtype=np.float64),
+                         np.ascontiguousarray(delta, dtype=np.float64),
+                         float(k_v), float(k_p), float(v_min), float(rho_min))

@@ -1,0 +1,305 @@
+"""Unscented Kalman filter and mean-only unscented RTS smoother (fast backend).
+
+The smoothing problem is CONTROL.md section 4 (the paper's (54)-(59)):
+
+    x̃_{k+1} = x̃_k + Δt f(x̃_k) + ε_k,    y_k = h(x̃_k) + η_k = μ,    x̃_0 = x, P_0 = 0
+
+solved with the additive-noise unscented filter and the unscented RTS smoother
+of Särkkä (2008), "Unscented Rauch–Tung–Striebel smoother", IEEE TAC 53(3)
+(equation numbers "S(n)" below are that paper's; the toolbox's urts_smooth1).
+
+What is special here, and why it is correct:
+
+* Only the smoothed mean x̂_1 is needed for the control (42)/(52), and the RTS
+  mean recursion m^s_k = m_k + G_k (m^s_{k+1} − m⁻_{k+1}) does not involve the
+  smoothed covariances, so they are never formed.
+* The backward pass of Särkkä's smoother re-forms the sigma points of the
+  filtered (m_k, P_k) and propagates them: exactly what the forward prediction
+  did. The forward pass therefore stores the cross-covariance D_{k+1} and the
+  factor of P⁻_{k+1}, and G_k = D_{k+1} (P⁻_{k+1})⁻¹ is applied as two
+  triangular solves and a product: no second unscented transform, no n×n inverse.
+* CUF horizons τ_1 < … < τ_Nτ share β = 0 and the same noise, so their forward
+  passes coincide up to each horizon's end N_i, where only the terminal update
+  differs (zero measurement noise, (57)). One forward pass serves all horizons;
+  at each N_i the exact terminal update gives m^T_{N_i}. Writing
+  g_k = m^s_k − m⁻_k, the recursion is linear, g_k = Δ_k + G_k g_{k+1} with
+  Δ_k = m_k − m⁻_k, so the sum over horizons obeys one backward recursion
+      S_k = [k = N_i] (m^T_k − m⁻_k) + #{i: N_i > k} Δ_k + G_k S_{k+1},
+  and the uniform average of Algorithm 1 is x̂_1 = m⁻_1 + S_1 / Nτ.
+
+Square root: a Cholesky factorisation that treats a pivot ≤ 1e-12 of the
+largest diagonal entry as zero and zeroes its column (``psd_cholesky``). It is
+exact for positive semi-definite matrices of any rank (P_0 = 0, Σ singular on
+Δx, Δy) and, where the negative centre weight of κ = 3 − n leaves a predicted
+covariance slightly indefinite, it drops the non-positive directions (it clips
+them, as an eigen-decomposition with clipping would, at lower cost). The same
+factor gives a generalised inverse for the gains (``psd_solve``), so the CUF
+terminal update with zero measurement noise needs no jitter.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from .model import drift, measure
+
+PIVOT_RTOL = 1e-12
+
+
+@numba.njit(cache=True)
+def psd_cholesky(a, out):
+    """Lower factor L with L Lᵀ = a for PSD a (n, n); zero pivots give zero columns."""
+    n = a.shape[0]
+    dmax = 0.0
+    for i in range(n):
+        if a[i, i] > dmax:
+            dmax = a[i, i]
+    tol = PIVOT_RTOL * dmax
+    for j in range(n):
+        for i in range(n):
+            out[i, j] = 0.0
+    if dmax <= 0.0:
+        return
+    for j in range(n):
+        d = a[j, j]
+        for k in range(j):
+            d -= out[j, k] * out[j, k]
+        if d <= tol:
+            continue
+        ljj = np.sqrt(d)
+        out[j, j] = ljj
+        for i in range(j + 1, n):
+            s = a[i, j]
+            for k in range(j):
+                s -= out[i, k] * out[j, k]
+            out[i, j] = s / ljj
+
+
+@numba.njit(cache=True)
+def psd_solve(lower, b):
+    """x = (L Lᵀ)⁺ b in place of b (n, k), skipping zero pivots (generalised inverse)."""
+    n = lower.shape[0]
+    k = b.shape[1]
+    for c in range(k):
+        for i in range(n):                       # L y = b
+            lii = lower[i, i]
+            if lii == 0.0:
+                b[i, c] = 0.0
+                continue
+            s = b[i, c]
+            for j in range(i):
+                s -= lower[i, j] * b[j, c]
+            b[i, c] = s / lii
+        for i in range(n - 1, -1, -1):           # Lᵀ x = y
+            lii = lower[i, i]
+            if lii == 0.0:
+                b[i, c] = 0.0
+                continue
+            s = b[i, c]
+            for j in range(i + 1, n):
+                s -= lower[j, i] * b[j, c]
+            b[i, c] = s / lii
+
+
+@numba.njit(cache=True)
+def ut_weights(n, alpha, beta, kappa):
+    """Scaled-UT weights (Wm (2n+1,), Wc (2n+1,), c = α²(n+κ)) (Särkkä S(9)-(10))."""
+    c = alpha * alpha * (n + kappa)
+    lam = c - n
+    wm = np.full(2 * n + 1, 0.5 / c)
+    wc = wm.copy()
+    wm[0] = lam / c
+    wc[0] = lam / c + (1.0 - alpha * alpha + beta)
+    return wm, wc, c
+
+
+@numba.njit(cache=True)
+def _sigma_points(mean, lower, sqrt_c, out):
+    n = mean.shape[0]
+    for i in range(n):
+        out[0, i] = mean[i]
+    for j in range(n):
+        for i in range(n):
+            d = sqrt_c * lower[i, j]
+            out[1 + j, i] = mean[i] + d
+            out[1 + n + j, i] = mean[i] - d
+
+
+@numba.njit(cache=True)
+def _weighted_mean(points, wm, out):
+    for i in range(points.shape[1]):
+        s = 0.0
+        for p in range(points.shape[0]):
+            s += wm[p] * points[p, i]
+        out[i] = s
+
+
+@numba.njit(cache=True)
+def _centred(points, mean, wc):
+    """Rows (points − mean) and the same rows scaled by Wc, for covariances as AᵀB."""
+    a = points - mean
+    b = a * wc.reshape(-1, 1)
+    return a, b
+
+
+@numba.njit(cache=True)
+def forward_pass(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa):
+    """Unscented filter over k = 1..N storing what the mean-only smoother needs.
+
+    x0 (n,), delta (M,), params (6,) as in ``model.build_problem``;
+    qk (N, n) diagonals of Cov ε_k, k = 0..N−1; rk (N+1, 3M) diagonals of
+    Cov η_k, k = 1..N; is_end (N+1,) 1 where a CUF horizon ends (terminal
+    update with Cov η = 0, (57)), all 0 for the infinite horizon.
+
+    Returns m_pred (N+1, n), m_filt (N+1, n), cross (N+1, n, n) with
+    cross[k] = D_k = C[x_{k−1}, x_k | y_{1:k−1}], lpred (N+1, n, n) factors of
+    P⁻_k, and m_end (N+1, n) terminal-updated means where is_end.
+    """
+    n = x0.shape[0]
+    p = 3 * m
+    steps = qk.shape[0]
+    dt = params[5]
+    mu = np.zeros(p)
+    for j in range(m):
+        mu[j] = delta[j]
+    wm, wc, c = ut_weights(n, alpha, beta, kappa)
+    sqrt_c = np.sqrt(c)
+    npts = 2 * n + 1
+
+    m_pred = np.zeros((steps + 1, n))
+    m_filt = np.zeros((steps + 1, n))
+    cross = np.zeros((steps + 1, n, n))
+    lpred = np.zeros((steps + 1, n, n))
+    m_end = np.zeros((steps + 1, n))
+
+    mean = x0.copy()
+    cov = np.zeros((n, n))
+    m_filt[0] = mean
+    lower = np.zeros((n, n))
+    sig = np.zeros((npts, n))
+    prop = np.zeros((npts, n))
+    fx = np.zeros(n)
+    zs = np.zeros((npts, p))
+    mp = np.zeros(n)
+    zbar = np.zeros(p)
+    innov = np.zeros((p, 1))
+
+    for k in range(1, steps + 1):
+        # Predict (Särkkä S(16)-(18)): sigma points of (m_{k−1}, P_{k−1}) through F(x) = x + Δt f(x).
+        psd_cholesky(cov, lower)
+        _sigma_points(mean, lower, sqrt_c, sig)
+        for q in range(npts):
+            drift(sig[q], m, delta, params, fx)
+            for i in range(n):
+                prop[q, i] = sig[q, i] + dt * fx[i]
+        _weighted_mean(prop, wm, mp)
+        ay, by = _centred(prop, mp, wc)
+        pp = ay.T @ by
+        for i in range(n):
+            pp[i, i] += qk[k - 1, i]
+        ax, _bx = _centred(sig, mean, wc)
+        cross[k] = ax.T @ by                     # D_k, reused by the backward pass
+        m_pred[k] = mp
+
+        # Update (S(19)-(24)): sigma points of (m⁻_k, P⁻_k) through h.
+        psd_cholesky(pp, lower)
+        lpred[k] = lower
+        _sigma_points(mp, lower, sqrt_c, sig)
+        for q in range(npts):
+            measure(sig[q], m, zs[q])
+        _weighted_mean(zs, wm, zbar)
+        az, bz = _centred(zs, zbar, wc)
+        s0 = az.T @ bz
+        axp, _b = _centred(sig, mp, wc)
+        cxz = axp.T @ bz                          # (n, p)
+        for j in range(p):
+            innov[j, 0] = mu[j] - zbar[j]
+
+        if is_end[k] != 0:
+            # Exact terminal update, Cov η = 0 (57): h(x̂_N) = μ on the smoothed end.
+            ls = np.zeros((p, p))
+            psd_cholesky(s0, ls)
+            v = innov.copy()
+            psd_solve(ls, v)
+            m_end[k] = mp + (cxz @ v)[:, 0]
+
+        s = s0.copy()
+        for j in range(p):
+            s[j, j] += rk[k, j]
+        ls = np.zeros((p, p))
+        psd_cholesky(s, ls)
+        kt = cxz.T.copy()                         # Kᵀ = S⁻¹ C_xzᵀ
+        psd_solve(ls, kt)
+        v = innov.copy()
+        psd_solve(ls, v)
+        mean = mp + (cxz @ v)[:, 0]
+        cov = pp - cxz @ kt
+        cov = 0.5 * (cov + cov.T)
+        m_filt[k] = mean
+    return m_pred, m_filt, cross, lpred, m_end
+
+
+@numba.njit(cache=True)
+def _gain_times(cross_k1, lpred_k1, vec):
+    """G_k vec = D_{k+1} (P⁻_{k+1})⁻¹ vec (Särkkä S(27)), via the stored factor."""
+    b = np.empty((vec.shape[0], 1))
+    b[:, 0] = vec
+    psd_solve(lpred_k1, b)
+    return (cross_k1 @ b)[:, 0]
+
+
+@numba.njit(cache=True)
+def backward_first_mean(m_pred, m_filt, cross, lpred, m_end, ends):
+    """Uniform average over horizons of the smoothed mean x̂_1 (Algorithm 1).
+
+    ends (Nτ,) sorted horizon ends N_i, or empty for one regular horizon of
+    N = len(m_pred) − 1 steps ending with an ordinary update (Algorithm 2).
+    """
+    steps = m_pred.shape[0] - 1
+    n = m_pred.shape[1]
+    acc = np.zeros(n)
+    if ends.shape[0] == 0:
+        acc[:] = m_filt[steps] - m_pred[steps]      # g_N = m_N − m⁻_N
+        count_after = 1
+        top = steps - 1
+        nh = 1
+        pos = -1
+    else:
+        nh = ends.shape[0]
+        top = ends[nh - 1]
+        acc[:] = m_end[top] - m_pred[top]
+        count_after = 1
+        top -= 1
+        pos = nh - 2
+    for k in range(top, 0, -1):
+        acc = _gain_times(cross[k + 1], lpred[k + 1], acc)
+        for i in range(n):
+            acc[i] += count_after * (m_filt[k, i] - m_pred[k, i])
+        if pos >= 0 and ends[pos] == k:
+            for i in range(n):
+                acc[i] += m_end[k, i] - m_pred[k, i]
+            count_after += 1
+            pos -= 1
+    return m_pred[1] + acc / nh
+
+
+def backward_trajectories(m_pred, m_filt, cross, lpred, m_end, ends) -> np.ndarray:
+    """Smoothed means x̂_0..x̂_{N_i} of every horizon, (Nτ, N+1, n), NaN past each end.
+
+    The plain per-horizon RTS mean recursion (Särkkä S(26)-(27)), for tests
+    and plots; the controller uses :func:`backward_first_mean`.
+    """
+    steps = m_pred.shape[0] - 1
+    horizons = list(ends) if len(ends) else [steps]
+    out = np.full((len(horizons), steps + 1, m_pred.shape[1]), np.nan)
+    for h, end in enumerate(horizons):
+        ms = m_end[end] if len(ends) else m_filt[end]
+        out[h, end] = ms
+        for k in range(end - 1, -1, -1):
+            if k == 0:
+                ms = m_filt[0]
+            else:
+                ms = m_filt[k] + _gain_times(cross[k + 1], lpred[k + 1], ms - m_pred[k + 1])
+            out[h, k] = ms
+    return out

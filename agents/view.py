@@ -1,0 +1,129 @@
+"""What an agent knows (its local view) and what it decides (its command).
+
+These are the controller's public input and output (CONTROL.md section 6).
+Everything is in the agent's body frame: the agent sits at the origin with
+heading 0. Plain values only: no numpy arrays cross this API.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+class ViewError(ValueError):
+    """A local view is unusable; the message names the field."""
+
+
+def wrap_angle(a: float) -> float:
+    """Wrap an angle to (−π, π]."""
+    w = math.remainder(a, 2.0 * math.pi)
+    return math.pi if w == -math.pi else w
+
+
+@dataclass(frozen=True)
+class Neighbor:
+    """One observed neighbour m, in the observing agent's body frame.
+
+    id           the neighbour's robot id.
+    rel_pos      (x, y) of p_m − p_i, m, in i's body frame.
+    rel_heading  θ_m − θ_i, rad (wrapped to (−π, π] on construction).
+    speed        v_m, m/s.
+    delta        δ_im, the nominal distance to keep, m.
+    """
+
+    id: int
+    rel_pos: tuple[float, float]
+    rel_heading: float
+    speed: float
+    delta: float
+
+    def __post_init__(self) -> None:
+        where = f"neighbors[id={self.id}]"
+        if isinstance(self.id, bool) or not isinstance(self.id, int) or self.id < 0:
+            raise ViewError(f"neighbors: id must be a non-negative integer, got {self.id!r}")
+        try:
+            x, y = self.rel_pos
+        except (TypeError, ValueError):
+            raise ViewError(f"{where}.rel_pos: expected two numbers [x, y]") from None
+        pos = (_number(f"{where}.rel_pos[0]", x), _number(f"{where}.rel_pos[1]", y))
+        if math.hypot(*pos) < 1e-9:
+            raise ViewError(f"{where}.rel_pos: neighbour coincides with the agent (distance 0): a collision")
+        object.__setattr__(self, "rel_pos", pos)
+        object.__setattr__(self, "rel_heading", wrap_angle(_number(f"{where}.rel_heading", self.rel_heading)))
+        object.__setattr__(self, "speed", _number(f"{where}.speed", self.speed))
+        delta = _number(f"{where}.delta", self.delta)
+        if delta <= 0:
+            raise ViewError(f"{where}.delta: nominal distance must be > 0, got {delta}")
+        object.__setattr__(self, "delta", delta)
+
+
+@dataclass(frozen=True)
+class LocalView:
+    """Agent i's observation of itself and its neighbours at one instant.
+
+    own_speed  v_i, m/s (odometry).
+    neighbors  the observed neighbours, in any order; ids are unique.
+    """
+
+    own_speed: float
+    neighbors: tuple[Neighbor, ...]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "own_speed", _number("own_speed", self.own_speed))
+        nbs = tuple(self.neighbors)
+        for nb in nbs:
+            if not isinstance(nb, Neighbor):
+                raise ViewError("neighbors: every entry must be a Neighbor")
+        ids = [nb.id for nb in nbs]
+        if len(set(ids)) != len(ids):
+            raise ViewError(f"neighbors: ids must be unique, got {ids}")
+        object.__setattr__(self, "neighbors", nbs)
+
+
+@dataclass(frozen=True)
+class NeighborCorrection:
+    """The correction (ω_m, a_m) agent i expects neighbour m to apply."""
+
+    id: int
+    omega_corr: float
+    accel_corr: float
+
+
+@dataclass(frozen=True)
+class Command:
+    """An agent's decision for one control period.
+
+    omega_ref, accel_ref    reference law (ω_R, a_R), rad/s and m/s².
+    omega_corr, accel_corr  the optimal correction (ω, a) (42)/(52).
+    neighbors               corrections expected of each neighbour (for the record).
+    in_formation            the agent's own view is inside F (63).
+    compute_ms              wall time of the computation, ms.
+    """
+
+    omega_ref: float
+    accel_ref: float
+    omega_corr: float
+    accel_corr: float
+    neighbors: tuple[NeighborCorrection, ...] = ()
+    in_formation: bool = False
+    compute_ms: float = 0.0
+
+    @property
+    def omega(self) -> float:
+        """Total turning rate ω_R + ω to apply."""
+        return self.omega_ref + self.omega_corr
+
+    @property
+    def accel(self) -> float:
+        """Total acceleration a_R + a to apply."""
+        return self.accel_ref + self.accel_corr
+
+
+def _number(where: str, value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ViewError(f"{where}: expected a number, got {type(value).__name__}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ViewError(f"{where}: must be finite, got {value}")
+    return value
