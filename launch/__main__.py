@@ -1,0 +1,262 @@
+"""``python -m launch``: run a scenario as separate world and agent processes.
+
+    python -m launch SCENARIO [options]     run (SCENARIO: a path or a shipped name)
+    python -m launch plot RUN_DIR           PNG figures of a recorded run
+    python -m launch router [--listen EP]   a router-mode Zenoh session (multi-machine)
+
+Exit status of a run: 0 when the world completed its run, 1 when it ran but
+did not complete, 2 on a usage or scenario error (nothing was started), 3 when
+a process did not come up, 128 + signal number when interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import socket
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+from . import catalog, processes
+from .catalog import ScenarioError
+
+ALIVE_TIMEOUT = 60.0     # s a process may take to declare its liveliness token
+WORLD_GRACE = 15.0       # s the world gets to finish its step and write metrics after SIGINT
+AGENT_GRACE = 5.0        # s an agent gets after SIGTERM before SIGKILL
+
+EXIT_OK, EXIT_INCOMPLETE, EXIT_USAGE, EXIT_NOT_UP = 0, 1, 2, 3
+
+
+# ----------------------------------------------------------------- arguments
+def _run_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m launch",
+        description="Run a formation scenario: the world and one agent process per robot over "
+                    "Zenoh on loopback (or across machines with --only/--connect).",
+        epilog="Subcommands: 'python -m launch plot RUN_DIR' writes PNG figures of a record; "
+               "'python -m launch router [--listen EP]' runs a Zenoh router for multi-machine runs. "
+               f"Shipped scenarios: {', '.join(catalog.shipped())}.",
+    )
+    p.add_argument("scenario", metavar="SCENARIO",
+                   help="scenario TOML file, or the name of a shipped scenario")
+    p.add_argument("--seed", type=int, help="override the scenario's seed")
+    p.add_argument("--out", type=Path, metavar="DIR",
+                   help="run directory (default runs/<scenario>-<controller>-seed<N>-<timestamp>)")
+    p.add_argument("--duration", type=float, metavar="S", help="override the simulated duration, s")
+    p.add_argument("--mode", choices=catalog.STEPPINGS, help="stepping (default: the scenario's)")
+    p.add_argument("--controller", choices=catalog.MODES, help="controller mode of every agent")
+    p.add_argument("--port", type=int, metavar="P",
+                   help="the world's TCP port on 127.0.0.1 (default: a free port; with --only "
+                        "agents/world and no --port: the scenario's [network].endpoint)")
+    p.add_argument("--listen", metavar="EP", help="the world's listen endpoint (overrides --port), "
+                   "e.g. tcp/0.0.0.0:7447 to accept agents from other machines")
+    p.add_argument("--only", choices=("world", "agents"),
+                   help="start only the world, or only agents (the rest runs elsewhere)")
+    p.add_argument("--agents", metavar="IDS", help="comma-separated robot ids to start (default all)")
+    p.add_argument("--connect", action="append", default=[], metavar="EP",
+                   help="endpoint to connect to (a router or a remote world); repeatable")
+    p.add_argument("--alive-timeout", type=float, default=ALIVE_TIMEOUT, metavar="S",
+                   help=f"how long processes may take to come up, s (default {ALIVE_TIMEOUT:g})")
+    p.add_argument("--no-warmup", action="store_true",
+                   help="do not compile the controller kernels in the launcher first")
+    p.add_argument("--quiet", action="store_true", help="do not echo the processes' output")
+    return p
+
+
+def _router_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m launch router",
+        description="Run a router-mode Zenoh session until SIGINT/SIGTERM, so that a world and "
+                    "agents on several machines can reach each other through it.")
+    p.add_argument("--listen", action="append", default=[], metavar="EP",
+                   help="endpoint to listen on (default tcp/0.0.0.0:7447); repeatable")
+    p.add_argument("--connect", action="append", default=[], metavar="EP",
+                   help="another router to connect to; repeatable")
+    return p
+
+
+def _plot_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m launch plot",
+        description="Write PNG figures (trajectories, distances, headings, speeds, formation "
+                    "error: the paper's Figs. 4-7) from a run directory.")
+    p.add_argument("run_dir", type=Path, metavar="RUN_DIR")
+    p.add_argument("--out", type=Path, metavar="DIR", help="where to write (default RUN_DIR/plots)")
+    p.add_argument("--times", metavar="T1,T2,...",
+                   help="times (s) at which to draw the robots (default: 5 evenly spaced)")
+    return p
+
+
+def _parse_ids(text: str | None, count: int) -> list[int]:
+    if text is None:
+        return list(range(count))
+    try:
+        ids = [int(part) for part in text.split(",") if part.strip() != ""]
+    except ValueError:
+        raise ScenarioError(f"--agents: expected comma-separated integers, got {text!r}") from None
+    bad = [i for i in ids if not 0 <= i < count]
+    if bad:
+        raise ScenarioError(f"--agents: ids {bad} outside 0..{count - 1} (robots.count = {count})")
+    if len(set(ids)) != len(ids):
+        raise ScenarioError(f"--agents: duplicate ids in {text!r}")
+    return ids
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def default_run_dir(plan: catalog.Plan) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / f"{plan.name}-{plan.controller}-seed{plan.seed}-{stamp}"
+
+
+# ----------------------------------------------------------------- signals
+class Interrupt:
+    """Remembers the first SIGINT/SIGTERM; the main loop polls it."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self.count = 0
+
+    def __call__(self, signum, _frame) -> None:
+        self.count += 1
+        if self.signum is None:
+            self.signum = signum
+
+    def install(self) -> None:
+        signal.signal(signal.SIGINT, self)
+        signal.signal(signal.SIGTERM, self)
+
+
+# ----------------------------------------------------------------- summary
+def _fmt(value, unit: str = "", digits: int = 3) -> str:
+    if value is None:
+        return "n/a"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return f"{value:.{digits}g} {unit}".strip()
+    return f"{value} {unit}".strip()
+
+
+def summary_table(metrics: dict, plan: catalog.Plan | None = None) -> str:
+    """The run's metrics as a small aligned table."""
+    ttf = metrics.get("time_to_formation")
+    fallbacks = metrics.get("fallbacks", metrics.get("fallback_steps"))
+    missed = metrics.get("missed_steps", metrics.get("deadline_misses"))
+    rows = [
+        ("completed", _fmt(metrics.get("completed"))),
+        ("steps", _fmt(metrics.get("completed_steps"))),
+        ("time to formation", "not reached" if ttf is None else f"{ttf:.1f} s"),
+        ("min pairwise distance", _fmt(metrics.get("min_distance"), "m")),
+        ("collisions", _fmt(metrics.get("collisions"))),
+        ("final formation error", _fmt(metrics.get("formation_error_final"), "m")),
+        ("compute median", _fmt(metrics.get("compute_ms_median"), "ms")),
+        ("compute p99", _fmt(metrics.get("compute_ms_p99"), "ms")),
+        ("missed steps / fallbacks", f"{_fmt(missed)} / {_fmt(fallbacks)}"),
+    ]
+    rejected = metrics.get("rejected")
+    if isinstance(rejected, dict):
+        rows.append(("rejected messages", str(sum(v for v in rejected.values() if isinstance(v, int)))))
+    elif rejected is not None:
+        rows.append(("rejected messages", _fmt(rejected)))
+    width = max(len(k) for k, _ in rows)
+    head = ""
+    if plan is not None:
+        head = (f"{plan.name}  controller={plan.controller}  seed={plan.seed}  "
+                f"stepping={plan.stepping}  robots={plan.robots}\n")
+    return head + "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)
+
+
+def read_metrics(run_dir: Path) -> dict | None:
+    try:
+        return json.loads((run_dir / "metrics.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+# ----------------------------------------------------------------- run
+def _say(msg: str) -> None:
+    print(f"launch: {msg}", file=sys.stderr, flush=True)
+
+
+def run(argv: Sequence[str]) -> int:
+    args = _run_parser().parse_args(argv)
+    interrupt = Interrupt()
+    interrupt.install()
+    try:
+        plan = catalog.plan(args.scenario, seed=args.seed, duration=args.duration,
+                            controller=args.controller, stepping=args.mode)
+        ids = _parse_ids(args.agents, plan.robots) if args.only != "world" else []
+        if args.port is not None and not 0 < args.port < 65536:
+            raise ScenarioError(f"--port: expected 1..65535, got {args.port}")
+        if args.alive_timeout <= 0:
+            raise ScenarioError(f"--alive-timeout: expected > 0, got {args.alive_timeout}")
+    except ScenarioError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+    run_dir = args.out or default_run_dir(plan)
+    if args.listen:
+        listen = args.listen
+    elif args.port is not None:
+        listen = f"tcp/127.0.0.1:{args.port}"
+    elif args.only is not None:
+        listen = plan.endpoint
+    else:
+        listen = f"tcp/127.0.0.1:{free_port()}"
+    # Where the agents (and the launcher's watcher) connect.
+    connect = list(args.connect) if args.connect else [listen.replace("0.0.0.0", "127.0.0.1")]
+
+    if not args.no_warmup and ids and plan.controller != "reference":
+        from .warmup import warm
+        _say(f"warming the {plan.controller} controller kernels ...")
+        try:
+            took = warm(plan.controller, plan.controller_table)
+        except Exception as exc:  # the agents would fail the same way: start nothing
+            print(f"error: controller: warm-up failed: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+        _say(f"controller ready in {took:.1f} s")
+    if interrupt.signum is not None:
+        return 128 + interrupt.signum
+
+    from . import runner
+    return runner.execute(plan=plan, ids=ids, run_dir=run_dir, listen=listen, connect=connect,
+                          start_world=args.only != "agents", world_connect=list(args.connect),
+                          alive_timeout=args.alive_timeout, quiet=args.quiet, interrupt=interrupt)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "plot":
+        args = _plot_parser().parse_args(argv[1:])
+        from . import plots
+        try:
+            times = None if args.times is None else [float(t) for t in args.times.split(",") if t]
+        except ValueError:
+            print(f"error: --times: expected comma-separated seconds, got {args.times!r}", file=sys.stderr)
+            return EXIT_USAGE
+        try:
+            written = plots.plot_run(args.run_dir, out_dir=args.out, times=times)
+        except plots.RecordError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+        for path in written:
+            print(path)
+        return EXIT_OK
+    if argv and argv[0] == "router":
+        args = _router_parser().parse_args(argv[1:])
+        from . import router
+        return router.serve(args.listen or ["tcp/0.0.0.0:7447"], args.connect)
+    return run(argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

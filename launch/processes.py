@@ -1,0 +1,150 @@
+"""Spawn, watch and stop the run's OS processes.
+
+Every child is started with ``subprocess`` (fork + exec in C, no Python runs in
+the child before ``exec``), in its own session and process group, so a Ctrl-C
+at the terminal reaches only the launcher, which then stops the children in
+order. Never start a child from a process that holds an open Zenoh session
+with a Python ``preexec_fn``: see ``shared/design/ZENOH_NOTES.md``.
+
+Children's stdout and stderr are drained by one thread each (a full pipe would
+block the child) into a bounded tail kept for error messages, optionally echoed
+with a ``[name]`` prefix, and optionally copied to a log file.
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Sequence
+
+TAIL_LINES = 40
+
+
+@dataclass
+class Child:
+    """One started process and the tail of what it printed.
+
+    name   how the launcher names it in messages ("world", "agent 3").
+    argv   the command line it was started with.
+    """
+
+    name: str
+    argv: list[str]
+    popen: subprocess.Popen
+    tail: collections.deque = field(default_factory=lambda: collections.deque(maxlen=TAIL_LINES))
+    lines: list[str] = field(default_factory=list)
+    _threads: list[threading.Thread] = field(default_factory=list)
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def poll(self) -> int | None:
+        return self.popen.poll()
+
+    def running(self) -> bool:
+        return self.popen.poll() is None
+
+    def signal(self, signum: int) -> None:
+        """Send a signal to the child's whole process group (ignored once it is gone)."""
+        if self.popen.poll() is not None:
+            return
+        try:
+            os.killpg(self.popen.pid, signum)
+        except ProcessLookupError:
+            pass
+
+    def wait(self, timeout: float | None = None) -> int | None:
+        """Exit status, or None when still running after ``timeout`` seconds."""
+        try:
+            return self.popen.wait(timeout)
+        except subprocess.TimeoutExpired:
+            return None
+
+    def join_output(self, timeout: float = 2.0) -> None:
+        """Wait for the output threads to reach end of file."""
+        for t in self._threads:
+            t.join(timeout)
+
+    def tail_text(self, n: int = 15) -> str:
+        return "\n".join(list(self.tail)[-n:])
+
+
+def _drain(stream: IO[bytes], child: Child, echo: IO[str] | None, keep_all: bool) -> None:
+    prefix = f"[{child.name}] "
+    for raw in iter(stream.readline, b""):
+        line = raw.decode("utf-8", "replace").rstrip("\n")
+        child.tail.append(line)
+        if keep_all:
+            child.lines.append(line)
+        if echo is not None:
+            try:
+                echo.write(prefix + line + "\n")
+                echo.flush()
+            except (ValueError, OSError):  # the launcher's own stream closed
+                pass
+    stream.close()
+
+
+def spawn(name: str, argv: Sequence[str], *, echo: bool = True, keep_all: bool = False,
+          env: dict[str, str] | None = None, cwd: str | os.PathLike | None = None) -> Child:
+    """Start ``argv`` in its own process group, draining its output.
+
+    echo      copy each output line to the launcher's stderr as ``[name] line``.
+    keep_all  keep every line (not only the tail), e.g. to write a log file.
+    """
+    popen = subprocess.Popen(
+        list(argv), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        start_new_session=True, env=env, cwd=cwd, close_fds=True,
+    )
+    child = Child(name=name, argv=list(argv), popen=popen)
+    out = sys.stderr if echo else None
+    for stream in (popen.stdout, popen.stderr):
+        t = threading.Thread(target=_drain, args=(stream, child, out, keep_all),
+                             name=f"drain-{name}", daemon=True)
+        t.start()
+        child._threads.append(t)
+    return child
+
+
+def stop(children: Sequence[Child], *, signum: int = signal.SIGTERM, grace: float = 5.0) -> dict[str, int]:
+    """Stop children: ``signum`` to each, then SIGKILL whoever is left after ``grace`` s.
+
+    Returns each child's exit status (negative: killed by that signal).
+    """
+    for c in children:
+        c.signal(signum)
+    deadline = time.monotonic() + grace
+    for c in children:
+        c.wait(max(0.0, deadline - time.monotonic()))
+    for c in children:
+        if c.running():
+            c.signal(signal.SIGKILL)
+    statuses = {}
+    for c in children:
+        statuses[c.name] = c.popen.wait()
+        # A grandchild may still be alive in the group after the leader died.
+        try:
+            os.killpg(c.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+        c.join_output(1.0)
+    return statuses
+
+
+def write_log(child: Child, path: Path) -> None:
+    """Write everything the child printed (requires ``keep_all``) to ``path``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(child.lines) + ("\n" if child.lines else ""), encoding="utf-8")
+
+
+def python_module(module: str, *args: str) -> list[str]:
+    """argv of ``python -m module args`` with this interpreter, unbuffered output."""
+    return [sys.executable, "-u", "-m", module, *args]

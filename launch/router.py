@@ -1,0 +1,47 @@
+"""``python -m launch router``: a router-mode Zenoh session for multi-machine runs.
+
+A Python session opened in ``mode: "router"`` routes between the sessions
+connected to it (no ``zenohd`` binary needed). Multicast scouting stays off;
+every machine names the router's endpoint explicitly.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import threading
+from typing import Sequence
+
+import zenoh
+
+
+def router_config(listen: Sequence[str], connect: Sequence[str] = ()) -> zenoh.Config:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps("router"))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    return conf
+
+
+def serve(listen: Sequence[str], connect: Sequence[str] = ()) -> int:
+    """Route until SIGINT/SIGTERM; returns the exit status (0 on a signal)."""
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    try:
+        session = zenoh.open(router_config(listen, connect))
+    except zenoh.ZError as exc:
+        print(f"error: router: cannot open on {', '.join(listen)}: {exc}", file=sys.stderr)
+        return 1
+    try:
+        print(f"router {session.zid()} listening on {', '.join(listen)}"
+              + (f", connected to {', '.join(connect)}" if connect else "")
+              + "; Ctrl-C to stop", flush=True)
+        while not stop.wait(0.2):
+            pass
+    finally:
+        session.close()
+    print("router stopped", flush=True)
+    return 0

@@ -1,0 +1,205 @@
+"""One run: start the world and the agents, wait until alive, run, stop, report.
+
+Order matters for Zenoh (``ZENOH_NOTES.md``): every child is started before
+the launcher opens its own (client) session, and the launcher never forks
+after that. Children live in their own process groups; the launcher forwards
+SIGINT/SIGTERM to them in order (world first, so it finishes the step in
+flight and writes its metrics, then the agents) and SIGKILLs whoever outlives
+the grace period, so no process is left behind.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+from . import catalog, processes
+from .processes import Child
+
+POLL = 0.05  # s between checks of children and signals
+
+
+def _say(msg: str) -> None:
+    print(f"launch: {msg}", file=sys.stderr, flush=True)
+
+
+def world_argv(plan: catalog.Plan, run_dir: Path, listen: str, connect: Sequence[str],
+               wait_agents: float) -> list[str]:
+    argv = processes.python_module(
+        "world", "--scenario", str(plan.path), "--seed", str(plan.seed), "--out", str(run_dir),
+        "--duration", repr(plan.duration), "--mode", plan.stepping, "--listen", listen,
+        "--namespace", plan.namespace, "--wait-agents", repr(wait_agents),
+        "--controller", plan.controller)
+    for ep in connect:
+        argv += ["--connect", ep]
+    return argv
+
+
+def agent_argv(plan: catalog.Plan, agent_id: int, connect: Sequence[str]) -> list[str]:
+    argv = processes.python_module(
+        "agents", "--id", str(agent_id), "--scenario", str(plan.path), "--mode", plan.controller,
+        "--namespace", plan.namespace)
+    for ep in connect:
+        argv += ["--connect", ep]
+    return argv
+
+
+def _describe_exit(child: Child) -> str:
+    code = child.poll()
+    if code is None:
+        return "still running"
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exited with status {code}"
+
+
+def _tail_block(child: Child) -> str:
+    text = child.tail_text(12)
+    return ("\n    " + text.replace("\n", "\n    ")) if text else " (no output)"
+
+
+def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: str,
+            connect: Sequence[str], start_world: bool, world_connect: Sequence[str],
+            alive_timeout: float, quiet: bool, interrupt) -> int:
+    """Run and return the launcher's exit status (see ``launch.__main__``)."""
+    from .__main__ import EXIT_INCOMPLETE, EXIT_NOT_UP, EXIT_OK, read_metrics, summary_table
+    from .watch import AliveWatch, open_session
+
+    world: Child | None = None
+    agents: list[Child] = []
+    session = watch = None
+    status = EXIT_INCOMPLETE
+    failure: str | None = None
+    started = time.monotonic()
+    try:
+        if start_world:
+            world = processes.spawn("world", world_argv(plan, run_dir, listen, world_connect,
+                                                        alive_timeout),
+                                    echo=not quiet, keep_all=True)
+        for i in ids:
+            agents.append(processes.spawn(f"agent {i}", agent_argv(plan, i, connect),
+                                          echo=not quiet, keep_all=True))
+        children = ([world] if world else []) + agents
+        by_token = {("world" if c is world else f"agent/{c.name.split()[-1]}"): c for c in children}
+        _say(f"started {', '.join(f'{c.name} (pid {c.pid})' for c in children)}; "
+             f"world endpoint {listen if start_world else ', '.join(connect)}")
+
+        # ------------------------------------------------ wait until alive
+        deadline = time.monotonic() + alive_timeout
+        world_gone = lambda: world is not None and world.poll() is not None  # noqa: E731
+        session = open_session(connect, deadline,
+                               lambda: interrupt.signum is not None or world_gone())
+        if session is not None:
+            watch = AliveWatch(session, plan.namespace)
+        expected = set(by_token)
+        up = False
+        while interrupt.signum is None and session is not None:
+            alive, seen = watch.snapshot()
+            if expected <= seen:
+                up = True
+                break
+            if world_gone():
+                break  # finished (or failed) before the watcher saw everyone: judged below
+            dead = [c for t, c in by_token.items() if t not in seen and c.poll() is not None]
+            if dead:
+                failure = "; ".join(f"{c.name} {_describe_exit(c)} before coming up:{_tail_block(c)}"
+                                    for c in dead)
+                break
+            if time.monotonic() >= deadline:
+                missing = sorted(expected - seen)
+                failure = (f"not alive after {alive_timeout:g} s: "
+                           + ", ".join(by_token[t].name for t in missing)
+                           + "".join(f"\n  {by_token[t].name} ({_describe_exit(by_token[t])}):"
+                                     f"{_tail_block(by_token[t])}" for t in missing))
+                break
+            watch.wait_change(0.1)
+        if session is None and interrupt.signum is None and not world_gone():
+            failure = f"could not connect to {', '.join(connect)} within {alive_timeout:g} s"
+        if up:
+            _say(f"all {len(expected)} processes alive after {time.monotonic() - started:.1f} s; running")
+
+        # ------------------------------------------------ run
+        reported_dead: set[str] = set()
+        world_seen = up and "world" in expected
+        while failure is None and interrupt.signum is None:
+            if world is not None:
+                if world.poll() is not None:
+                    break
+            else:
+                alive, seen = watch.snapshot()
+                world_seen = world_seen or "world" in seen
+                if world_seen and "world" not in alive:
+                    break  # the remote world finished: our agents are done
+            for c in agents:
+                if c.poll() is not None and c.name not in reported_dead:
+                    reported_dead.add(c.name)
+                    _say(f"warning: {c.name} {_describe_exit(c)} during the run; "
+                         "the world applies the fallback command for it")
+            time.sleep(POLL)
+
+        if failure is not None:
+            _say(f"error: {failure}")
+            status = EXIT_NOT_UP
+    finally:
+        # ------------------------------------------------ stop, world first
+        if world is not None and world.running():
+            world.signal(signal.SIGINT)
+            deadline = time.monotonic() + 15.0
+            while world.running() and time.monotonic() < deadline and interrupt.count < 2:
+                time.sleep(POLL)
+        if watch is not None:
+            watch.close()
+        if session is not None:
+            try:
+                session.close()
+            except Exception:
+                pass
+        statuses = processes.stop(([world] if world else []) + agents, signum=signal.SIGTERM, grace=5.0)
+
+    if run_dir.is_dir():
+        for c in ([world] if world else []) + agents:
+            processes.write_log(c, run_dir / "logs" / (c.name.replace(" ", "-") + ".log"))
+
+    if interrupt.signum is not None:
+        status = 128 + interrupt.signum
+        _say(f"interrupted by {signal.Signals(interrupt.signum).name}; every process stopped")
+    elif failure is None and world is not None:
+        code = statuses.get("world")
+        metrics = read_metrics(run_dir) or {}
+        if code == 0 and metrics.get("completed", True):
+            status = EXIT_OK
+        else:
+            status = EXIT_INCOMPLETE
+            _say(f"world {_describe_exit(world)}"
+                 + ("" if metrics else f"; no metrics.json:{_tail_block(world)}"))
+    elif failure is None:
+        status = EXIT_OK
+
+    metrics = read_metrics(run_dir) if run_dir.is_dir() else None
+    if metrics is None and world is not None:
+        metrics = _summary_line(world)
+    if metrics:
+        print(summary_table(metrics, plan))
+    if run_dir.is_dir():
+        print(f"run directory: {run_dir}")
+        print(f"next: python -m launch plot {run_dir}")
+    return status
+
+
+def _summary_line(world: Child) -> dict | None:
+    """The world's one-line JSON summary, if it printed one."""
+    for line in reversed(world.lines):
+        line = line.strip()
+        if line.startswith("{"):
+            try:
+                return json.loads(line)
+            except ValueError:
+                continue
+    return None
