@@ -27,14 +27,21 @@ What is special here, and why it is correct:
       S_k = [k = N_i] (m^T_k − m⁻_k) + #{i: N_i > k} Δ_k + G_k S_{k+1},
   and the uniform average of Algorithm 1 is x̂_1 = m⁻_1 + S_1 / Nτ.
 
-Square root: a Cholesky factorisation that treats a pivot ≤ 1e-12 of the
-largest diagonal entry as zero and zeroes its column (``psd_cholesky``). It is
-exact for positive semi-definite matrices of any rank (P_0 = 0, Σ singular on
-Δx, Δy) and, where the negative centre weight of κ = 3 − n leaves a predicted
-covariance slightly indefinite, it drops the non-positive directions (it clips
-them, as an eigen-decomposition with clipping would, at lower cost). The same
-factor gives a generalised inverse for the gains (``psd_solve``), so the CUF
-terminal update with zero measurement noise needs no jitter.
+Square root (``psd_cholesky``): the Cholesky factorisation of the EKF/UKF
+toolbox's ``schol`` (a pivot within ±1e-12 of the largest diagonal entry counts
+as zero and leaves a zero column), exact for positive semi-definite matrices
+of any rank (P_0 = 0; Σ singular on Δx, Δy). With the toolbox's κ = 3 − n the
+centre weight is negative (−5 for M = 4) and, near a neighbour, the steep
+potential makes unscented covariances indefinite, by a lot (eigenvalues of
+−0.34 beside +10.8 measured on a random M = 4 state). ``schol`` then divides
+by tiny pivots and flings sigma points far out. Here a negative pivot triggers
+the projection onto the PSD cone (eigenvalues clipped at 0) and a second
+factorisation, and the gains use the projection's pseudo-inverse, so the
+clipped directions are dropped rather than amplified; only such steps pay for
+an eigen-decomposition. Projection happens only inside the square root and
+the inverses: the covariances themselves are propagated as the formulas give
+them (as filterpy does). The same routine gives the generalised inverse of the
+CUF terminal update with zero measurement noise, which needs no jitter.
 """
 
 from __future__ import annotations
@@ -48,23 +55,18 @@ PIVOT_RTOL = 1e-12
 
 
 @numba.njit(cache=True)
-def psd_cholesky(a, out):
-    """Lower factor L with L Lᵀ = a for PSD a (n, n); zero pivots give zero columns."""
+def _cholesky_semidefinite(a, out, tol):
+    """Cholesky with zero pivots (the EKF/UKF toolbox's ``schol``); False if indefinite."""
     n = a.shape[0]
-    dmax = 0.0
-    for i in range(n):
-        if a[i, i] > dmax:
-            dmax = a[i, i]
-    tol = PIVOT_RTOL * dmax
     for j in range(n):
         for i in range(n):
             out[i, j] = 0.0
-    if dmax <= 0.0:
-        return
     for j in range(n):
         d = a[j, j]
         for k in range(j):
             d -= out[j, k] * out[j, k]
+        if d < -tol:
+            return False
         if d <= tol:
             continue
         ljj = np.sqrt(d)
@@ -74,11 +76,55 @@ def psd_cholesky(a, out):
             for k in range(j):
                 s -= out[i, k] * out[j, k]
             out[i, j] = s / ljj
+    return True
 
 
 @numba.njit(cache=True)
-def psd_solve(lower, b):
-    """x = (L Lᵀ)⁺ b in place of b (n, k), skipping zero pivots (generalised inverse)."""
+def psd_cholesky(a, out, pinv_w):
+    """Square root of a PSD-or-nearly-PSD a (n, n): L (out) with L Lᵀ = a⁺.
+
+    a⁺ is a itself when a is positive semi-definite: a pivot within ±tol
+    (tol = 1e-12 · the largest diagonal entry) counts as zero and leaves a zero
+    column, exact for any rank. A pivot below −tol means a is indefinite (the
+    negative centre weight can do that); a⁺ is then the nearest PSD matrix
+    V max(Λ, 0) Vᵀ (Frobenius), L its factor, and pinv_w (n, n) receives
+    W = V_+ Λ_+^{-1/2} so that the pseudo-inverse a⁺⁺ = W Wᵀ is applied by
+    ``psd_solve``; eigenvalues clipped to 0 have zero columns in W (dropped
+    directions, not amplified ones). Returns True iff a was projected.
+    """
+    n = a.shape[0]
+    dmax = 0.0
+    for i in range(n):
+        if abs(a[i, i]) > dmax:
+            dmax = abs(a[i, i])
+    tol = PIVOT_RTOL * dmax
+    if _cholesky_semidefinite(a, out, tol):
+        return False
+    sym = 0.5 * (a + a.T)
+    w, v = np.linalg.eigh(sym)
+    cut = PIVOT_RTOL * max(w[n - 1], 0.0)
+    for j in range(n):
+        lam = w[j] if w[j] > cut else 0.0
+        w[j] = lam
+        scale = 1.0 / np.sqrt(lam) if lam > 0.0 else 0.0
+        for i in range(n):
+            pinv_w[i, j] = v[i, j] * scale
+    proj = (v * w) @ v.T
+    _cholesky_semidefinite(proj, out, tol)
+    return True
+
+
+@numba.njit(cache=True)
+def psd_solve(lower, pinv_w, projected, b):
+    """x = a⁺ b in place of b (n, k) for a factored by ``psd_cholesky``.
+
+    Not projected: forward and back substitution with L, skipping zero pivots
+    (a generalised inverse, the pseudo-inverse when the zero pivots are
+    coordinate-aligned as Σ's are). Projected: the pseudo-inverse W Wᵀ b.
+    """
+    if projected:
+        b[:, :] = pinv_w @ (pinv_w.T @ b)
+        return
     n = lower.shape[0]
     k = b.shape[1]
     for c in range(k):
@@ -153,8 +199,9 @@ def forward_pass(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa):
     update with Cov η = 0, (57)), all 0 for the infinite horizon.
 
     Returns m_pred (N+1, n), m_filt (N+1, n), cross (N+1, n, n) with
-    cross[k] = D_k = C[x_{k−1}, x_k | y_{1:k−1}], lpred (N+1, n, n) factors of
-    P⁻_k, and m_end (N+1, n) terminal-updated means where is_end.
+    cross[k] = D_k = C[x_{k−1}, x_k | y_{1:k−1}], lpred, wpred (N+1, n, n)
+    and proj (N+1,) the ``psd_cholesky`` outputs for P⁻_k, and m_end (N+1, n)
+    terminal-updated means where is_end.
     """
     n = x0.shape[0]
     p = 3 * m
@@ -171,12 +218,17 @@ def forward_pass(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa):
     m_filt = np.zeros((steps + 1, n))
     cross = np.zeros((steps + 1, n, n))
     lpred = np.zeros((steps + 1, n, n))
+    wpred = np.zeros((steps + 1, n, n))
+    proj = np.zeros(steps + 1, dtype=np.bool_)
     m_end = np.zeros((steps + 1, n))
 
     mean = x0.copy()
     cov = np.zeros((n, n))
     m_filt[0] = mean
     lower = np.zeros((n, n))
+    wtmp = np.zeros((n, n))
+    ls = np.zeros((p, p))
+    ws = np.zeros((p, p))
     sig = np.zeros((npts, n))
     prop = np.zeros((npts, n))
     fx = np.zeros(n)
@@ -187,7 +239,7 @@ def forward_pass(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa):
 
     for k in range(1, steps + 1):
         # Predict (Särkkä S(16)-(18)): sigma points of (m_{k−1}, P_{k−1}) through F(x) = x + Δt f(x).
-        psd_cholesky(cov, lower)
+        psd_cholesky(cov, lower, wtmp)
         _sigma_points(mean, lower, sqrt_c, sig)
         for q in range(npts):
             drift(sig[q], m, delta, params, fx)
@@ -203,8 +255,10 @@ def forward_pass(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa):
         m_pred[k] = mp
 
         # Update (S(19)-(24)): sigma points of (m⁻_k, P⁻_k) through h.
-        psd_cholesky(pp, lower)
+        proj[k] = psd_cholesky(pp, lower, wtmp)
         lpred[k] = lower
+        if proj[k]:
+            wpred[k] = wtmp
         _sigma_points(mp, lower, sqrt_c, sig)
         for q in range(npts):
             measure(sig[q], m, zs[q])
@@ -218,39 +272,37 @@ def forward_pass(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa):
 
         if is_end[k] != 0:
             # Exact terminal update, Cov η = 0 (57): h(x̂_N) = μ on the smoothed end.
-            ls = np.zeros((p, p))
-            psd_cholesky(s0, ls)
+            pr = psd_cholesky(s0, ls, ws)
             v = innov.copy()
-            psd_solve(ls, v)
+            psd_solve(ls, ws, pr, v)
             m_end[k] = mp + (cxz @ v)[:, 0]
 
         s = s0.copy()
         for j in range(p):
             s[j, j] += rk[k, j]
-        ls = np.zeros((p, p))
-        psd_cholesky(s, ls)
+        pr = psd_cholesky(s, ls, ws)
         kt = cxz.T.copy()                         # Kᵀ = S⁻¹ C_xzᵀ
-        psd_solve(ls, kt)
+        psd_solve(ls, ws, pr, kt)
         v = innov.copy()
-        psd_solve(ls, v)
+        psd_solve(ls, ws, pr, v)
         mean = mp + (cxz @ v)[:, 0]
         cov = pp - cxz @ kt
         cov = 0.5 * (cov + cov.T)
         m_filt[k] = mean
-    return m_pred, m_filt, cross, lpred, m_end
+    return m_pred, m_filt, cross, lpred, wpred, proj, m_end
 
 
 @numba.njit(cache=True)
-def _gain_times(cross_k1, lpred_k1, vec):
+def _gain_times(cross_k1, lpred_k1, wpred_k1, proj_k1, vec):
     """G_k vec = D_{k+1} (P⁻_{k+1})⁻¹ vec (Särkkä S(27)), via the stored factor."""
     b = np.empty((vec.shape[0], 1))
     b[:, 0] = vec
-    psd_solve(lpred_k1, b)
+    psd_solve(lpred_k1, wpred_k1, proj_k1, b)
     return (cross_k1 @ b)[:, 0]
 
 
 @numba.njit(cache=True)
-def backward_first_mean(m_pred, m_filt, cross, lpred, m_end, ends):
+def backward_first_mean(m_pred, m_filt, cross, lpred, wpred, proj, m_end, ends):
     """Uniform average over horizons of the smoothed mean x̂_1 (Algorithm 1).
 
     ends (Nτ,) sorted horizon ends N_i, or empty for one regular horizon of
@@ -273,7 +325,7 @@ def backward_first_mean(m_pred, m_filt, cross, lpred, m_end, ends):
         top -= 1
         pos = nh - 2
     for k in range(top, 0, -1):
-        acc = _gain_times(cross[k + 1], lpred[k + 1], acc)
+        acc = _gain_times(cross[k + 1], lpred[k + 1], wpred[k + 1], proj[k + 1], acc)
         for i in range(n):
             acc[i] += count_after * (m_filt[k, i] - m_pred[k, i])
         if pos >= 0 and ends[pos] == k:
@@ -284,7 +336,7 @@ def backward_first_mean(m_pred, m_filt, cross, lpred, m_end, ends):
     return m_pred[1] + acc / nh
 
 
-def backward_trajectories(m_pred, m_filt, cross, lpred, m_end, ends) -> np.ndarray:
+def backward_trajectories(m_pred, m_filt, cross, lpred, wpred, proj, m_end, ends) -> np.ndarray:
     """Smoothed means x̂_0..x̂_{N_i} of every horizon, (Nτ, N+1, n), NaN past each end.
 
     The plain per-horizon RTS mean recursion (Särkkä S(26)-(27)), for tests
@@ -300,6 +352,7 @@ def backward_trajectories(m_pred, m_filt, cross, lpred, m_end, ends) -> np.ndarr
             if k == 0:
                 ms = m_filt[0]
             else:
-                ms = m_filt[k] + _gain_times(cross[k + 1], lpred[k + 1], ms - m_pred[k + 1])
+                ms = m_filt[k] + _gain_times(cross[k + 1], lpred[k + 1], wpred[k + 1], proj[k + 1],
+                                             ms - m_pred[k + 1])
             out[h, k] = ms
     return out

@@ -1,0 +1,107 @@
+"""filterpy backend: the same smoothing problem solved with filterpy's UKF.
+
+Slow (per-sigma-point Python loops) but independent of the compiled kernel:
+the test oracle and a user's cross-check (``backend = "filterpy"``).
+
+filterpy is driven correctly for this problem (see shared/design/ZENOH_NOTES.md):
+
+* the process noise changes every step (e^{β t_k}, (58)), so ``ukf.Q`` is set
+  before every predict, and the backward pass is written here with filterpy's
+  own pieces (``sigma_points``, ``unscented_transform``) because
+  ``UnscentedKalmanFilter.rts_smoother`` ignores its ``Qs`` (filterpy #287);
+* the CUF terminal update has R = 0 (57), which filterpy's default
+  ``np.linalg.inv`` rejects (#214): ``ukf.inv`` is the same generalised
+  inverse the fast backend uses, and the sigma-point square root is the same
+  ``psd_cholesky`` (filterpy takes rows of an upper factor, so it gets Lᵀ);
+* every CUF horizon runs its own forward and backward pass (no sharing), so the
+  fast backend's shared-horizon recursion is checked, not copied.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter, unscented_transform
+
+from .config import ControllerConfig
+from .model import Problem, drift_of, measure_of, noise_schedules
+from .smoother import psd_cholesky, psd_solve
+
+
+def psd_sqrt_upper(a: np.ndarray) -> np.ndarray:
+    """Upper factor U = Lᵀ of ``psd_cholesky`` (filterpy's ``sqrt_method`` convention)."""
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    lower, w = np.zeros_like(a), np.zeros_like(a)
+    psd_cholesky(a, lower, w)
+    return lower.T.copy()
+
+
+def psd_inverse(a: np.ndarray) -> np.ndarray:
+    """The generalised inverse of ``psd_solve`` as a matrix."""
+    a = np.ascontiguousarray(np.atleast_2d(a), dtype=np.float64)
+    lower, w = np.zeros_like(a), np.zeros_like(a)
+    projected = psd_cholesky(a, lower, w)
+    out = np.eye(a.shape[0])
+    psd_solve(lower, w, projected, out)
+    return out
+
+
+def _make_ukf(problem: Problem, config: ControllerConfig) -> UnscentedKalmanFilter:
+    n, p = problem.n, 3 * problem.m
+    kappa = config.kappa_for(n)
+    points = MerweScaledSigmaPoints(n, alpha=config.ut_alpha, beta=config.ut_beta, kappa=kappa,
+                                    sqrt_method=psd_sqrt_upper)
+    dt = config.dt
+
+    def fx(x, _dt):
+        return x + dt * drift_of(problem, x)
+
+    def hx(x):
+        return measure_of(problem, x)
+
+    ukf = UnscentedKalmanFilter(dim_x=n, dim_z=p, dt=dt, hx=hx, fx=fx, points=points)
+    ukf.inv = psd_inverse
+    return ukf
+
+
+def smooth_horizon(problem: Problem, config: ControllerConfig, steps: int, beta: float,
+                   terminal: bool) -> np.ndarray:
+    """Smoothed means x̂_0..x̂_N (N+1, n) of one horizon (unscented RTS, per-step Q).
+
+    terminal: the last update has zero measurement noise (CUF (57)).
+    """
+    ukf = _make_ukf(problem, config)
+    qk, rk = noise_schedules(problem, config, steps, beta)
+    mu = np.asarray(problem.mu, dtype=np.float64)
+    ukf.x = problem.x0.copy()
+    ukf.P = np.zeros((problem.n, problem.n))
+    xs, ps = [ukf.x.copy()], [ukf.P.copy()]
+    for k in range(1, steps + 1):
+        ukf.Q = np.diag(qk[k - 1])
+        ukf.predict()
+        r = np.zeros((mu.size, mu.size)) if (terminal and k == steps) else np.diag(rk[k])
+        ukf.update(mu, R=r)
+        xs.append(ukf.x.copy())
+        ps.append(ukf.P.copy())
+
+    # Backward pass (Särkkä 2008, URTS), as filterpy's rts_smoother but with Q_k.
+    points = ukf.points_fn
+    wm, wc = ukf.Wm, ukf.Wc
+    xs_s = [x.copy() for x in xs]
+    for k in range(steps - 1, 0, -1):
+        sigmas = points.sigma_points(xs[k], ps[k])
+        sigmas_f = np.array([ukf.fx(s, config.dt) for s in sigmas])
+        xb, pb = unscented_transform(sigmas_f, wm, wc, np.diag(qk[k]))
+        pxb = sum(wc[i] * np.outer(sigmas[i] - xs[k], sigmas_f[i] - xb) for i in range(len(sigmas)))
+        gain = pxb @ psd_inverse(pb)
+        xs_s[k] = xs[k] + gain @ (xs_s[k + 1] - xb)
+    return np.array(xs_s)
+
+
+def smoothed_first_mean(problem: Problem, mode: str, config: ControllerConfig) -> np.ndarray:
+    """x̂_1 of a mode (CUF: uniform average over the horizons), as the fast backend."""
+    if mode == "infinite":
+        return smooth_horizon(problem, config, config.horizon_steps, config.beta, terminal=False)[1]
+    if mode == "cuf":
+        firsts = [smooth_horizon(problem, config, n_i, 0.0, terminal=True)[1] for n_i in config.tau_steps]
+        return np.mean(firsts, axis=0)
+    raise ValueError(f"mode: no smoother for {mode!r}")
