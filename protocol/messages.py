@@ -1,0 +1,273 @@
+"""Typed messages that cross the wire, validated on construction.
+
+Every message is a frozen dataclass; ``__post_init__`` checks types, sizes and
+finiteness and raises ``ProtocolError`` whose message names the field (e.g.
+``command.omega: must be finite, got nan``). Plain Python values only (no
+numpy): these records are built by ``protocol.codec.decode`` from untrusted
+bytes and by the world and agent processes before ``encode``.
+
+Units: metres, seconds, radians; angles in observations are relative and
+wrapped to (−π, π] by the sender (the world); they are only checked finite here.
+
+Limits (documented, enforced): at most ``MAX_ROBOTS`` robots in a message,
+ids in ``[0, MAX_ROBOT_ID]``, names at most ``MAX_NAME_LEN`` characters.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+MAX_ROBOTS = 64
+MAX_ROBOT_ID = 1_000_000
+MAX_NAME_LEN = 128
+MAX_STEP = 2 ** 53  # steps and versions stay exact in a float64 and in JSON
+
+
+class ProtocolError(ValueError):
+    """A message is unusable. ``reason`` classifies it for counters.
+
+    reason: one of "oversized", "malformed", "schema", "kind", "field",
+    "non_finite" (see ``protocol.codec``); the message names the field.
+    """
+
+    def __init__(self, message: str, reason: str = "field") -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+# Validation helpers ------------------------------------------------------
+
+def _int(where: str, value: Any, lo: int = 0, hi: int = MAX_STEP) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ProtocolError(f"{where}: expected an integer, got {type(value).__name__}")
+    if not lo <= value <= hi:
+        raise ProtocolError(f"{where}: must be in [{lo}, {hi}], got {value}")
+    return int(value)
+
+
+def _float(where: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ProtocolError(f"{where}: expected a number, got {type(value).__name__}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ProtocolError(f"{where}: must be finite, got {value}", "non_finite")
+    return value
+
+
+def _bool(where: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise ProtocolError(f"{where}: expected true or false, got {type(value).__name__}")
+    return value
+
+
+def _seq(where: str, value: Any, max_len: int = MAX_ROBOTS, exact: int | None = None) -> tuple:
+    if not isinstance(value, (list, tuple)):
+        raise ProtocolError(f"{where}: expected a list, got {type(value).__name__}")
+    if exact is not None and len(value) != exact:
+        raise ProtocolError(f"{where}: expected {exact} entries, got {len(value)}")
+    if len(value) > max_len:
+        raise ProtocolError(f"{where}: at most {max_len} entries, got {len(value)}")
+    return tuple(value)
+
+
+def _unique_ids(where: str, ids: list[int]) -> None:
+    if len(set(ids)) != len(ids):
+        raise ProtocolError(f"{where}: ids must be unique, got {ids}")
+
+
+def _set(obj: Any, name: str, value: Any) -> None:
+    object.__setattr__(obj, name, value)
+
+
+# Messages ----------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ObservedNeighbor:
+    """Neighbour m as seen by agent i (CONTROL.md section 6).
+
+    id           m's robot id.
+    rel_pos      (x, y) of p_m − p_i in i's body frame, m.
+    rel_heading  θ_m − θ_i, rad, wrapped by the sender.
+    speed        v_m, m/s.
+    """
+
+    id: int
+    rel_pos: tuple[float, float]
+    rel_heading: float
+    speed: float
+
+    def __post_init__(self) -> None:
+        _set(self, "id", _int("neighbors.id", self.id, 0, MAX_ROBOT_ID))
+        where = f"neighbors[id={self.id}]"
+        pos = _seq(f"{where}.rel_pos", self.rel_pos, exact=2)
+        _set(self, "rel_pos", (_float(f"{where}.rel_pos[0]", pos[0]), _float(f"{where}.rel_pos[1]", pos[1])))
+        _set(self, "rel_heading", _float(f"{where}.rel_heading", self.rel_heading))
+        _set(self, "speed", _float(f"{where}.speed", self.speed))
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What the world sends agent ``agent_id`` at control step ``step``.
+
+    t                  simulated time t_k = k Δt, s.
+    own_speed          v_i, m/s (odometry).
+    neighbors          the observed neighbours (sensing graph), unique ids,
+                       never the agent itself.
+    formation_version  version of the Formation these observations go with.
+    """
+
+    agent_id: int
+    step: int
+    t: float
+    own_speed: float
+    neighbors: tuple[ObservedNeighbor, ...] = ()
+    formation_version: int = 0
+
+    def __post_init__(self) -> None:
+        _set(self, "agent_id", _int("observation.agent_id", self.agent_id, 0, MAX_ROBOT_ID))
+        _set(self, "step", _int("observation.step", self.step))
+        _set(self, "t", _float("observation.t", self.t))
+        _set(self, "own_speed", _float("observation.own_speed", self.own_speed))
+        nbs = _seq("observation.neighbors", self.neighbors, MAX_ROBOTS - 1)
+        for nb in nbs:
+            if not isinstance(nb, ObservedNeighbor):
+                raise ProtocolError("observation.neighbors: every entry must be an ObservedNeighbor")
+        ids = [nb.id for nb in nbs]
+        _unique_ids("observation.neighbors", ids)
+        if self.agent_id in ids:
+            raise ProtocolError(f"observation.neighbors: contains the agent itself (id {self.agent_id})")
+        _set(self, "neighbors", nbs)
+        _set(self, "formation_version", _int("observation.formation_version", self.formation_version))
+
+
+@dataclass(frozen=True)
+class NeighborCorrection:
+    """The correction (ω_m, a_m) an agent expects neighbour ``id`` to apply."""
+
+    id: int
+    omega_corr: float
+    accel_corr: float
+
+    def __post_init__(self) -> None:
+        _set(self, "id", _int("neighbor_corrections.id", self.id, 0, MAX_ROBOT_ID))
+        where = f"neighbor_corrections[id={self.id}]"
+        _set(self, "omega_corr", _float(f"{where}.omega_corr", self.omega_corr))
+        _set(self, "accel_corr", _float(f"{where}.accel_corr", self.accel_corr))
+
+
+@dataclass(frozen=True)
+class Command:
+    """Agent ``agent_id``'s answer to its observation of step ``step``.
+
+    omega, accel            total command to apply, rad/s and m/s².
+    omega_ref, accel_ref    the reference-law part (ω_R, a_R).
+    omega_corr, accel_corr  the optimal correction (ω, a).
+    neighbor_corrections    what it expects of each neighbour (for the record).
+    compute_ms              the controller's wall time, ms (≥ 0).
+    in_formation            the agent's own view is inside F (63).
+    """
+
+    agent_id: int
+    step: int
+    omega: float
+    accel: float
+    omega_ref: float = 0.0
+    accel_ref: float = 0.0
+    omega_corr: float = 0.0
+    accel_corr: float = 0.0
+    neighbor_corrections: tuple[NeighborCorrection, ...] = ()
+    compute_ms: float = 0.0
+    in_formation: bool = False
+
+    def __post_init__(self) -> None:
+        _set(self, "agent_id", _int("command.agent_id", self.agent_id, 0, MAX_ROBOT_ID))
+        _set(self, "step", _int("command.step", self.step))
+        for name in ("omega", "accel", "omega_ref", "accel_ref", "omega_corr", "accel_corr", "compute_ms"):
+            _set(self, name, _float(f"command.{name}", getattr(self, name)))
+        if self.compute_ms < 0:
+            raise ProtocolError(f"command.compute_ms: must be >= 0, got {self.compute_ms}")
+        ncs = _seq("command.neighbor_corrections", self.neighbor_corrections, MAX_ROBOTS - 1)
+        for nc in ncs:
+            if not isinstance(nc, NeighborCorrection):
+                raise ProtocolError("command.neighbor_corrections: every entry must be a NeighborCorrection")
+        _unique_ids("command.neighbor_corrections", [nc.id for nc in ncs])
+        _set(self, "neighbor_corrections", ncs)
+        _set(self, "in_formation", _bool("command.in_formation", self.in_formation))
+
+
+@dataclass(frozen=True)
+class WorldState:
+    """The truth at step ``step`` (for viewers): states[r] = (x, y, θ, v) of robot ids[r]."""
+
+    step: int
+    t: float
+    ids: tuple[int, ...]
+    states: tuple[tuple[float, float, float, float], ...]
+
+    def __post_init__(self) -> None:
+        _set(self, "step", _int("world_state.step", self.step))
+        _set(self, "t", _float("world_state.t", self.t))
+        ids = tuple(_int("world_state.ids", i, 0, MAX_ROBOT_ID) for i in _seq("world_state.ids", self.ids))
+        _unique_ids("world_state.ids", list(ids))
+        rows = _seq("world_state.states", self.states, exact=len(ids))
+        states = tuple(
+            tuple(_float(f"world_state.states[{r}][{c}]", v)
+                  for c, v in enumerate(_seq(f"world_state.states[{r}]", row, exact=4)))
+            for r, row in enumerate(rows))
+        _set(self, "ids", ids)
+        _set(self, "states", states)
+
+
+@dataclass(frozen=True)
+class Formation:
+    """The formation in force, over robot ids 0..M−1 after slot assignment.
+
+    version        increases by one at every change (starts at 0).
+    name           a label, e.g. "polygon" or "line".
+    deltas         M×M symmetric matrix, deltas[i][j] = δ_ij (m) for robots i
+                   and j, zero diagonal, positive off the diagonal.
+    use_reference  False drops the reference law (Fig. 9).
+    """
+
+    version: int
+    name: str
+    deltas: tuple[tuple[float, ...], ...]
+    use_reference: bool = True
+
+    def __post_init__(self) -> None:
+        _set(self, "version", _int("formation.version", self.version))
+        if not isinstance(self.name, str):
+            raise ProtocolError(f"formation.name: expected a string, got {type(self.name).__name__}")
+        if len(self.name) > MAX_NAME_LEN:
+            raise ProtocolError(f"formation.name: at most {MAX_NAME_LEN} characters")
+        rows = _seq("formation.deltas", self.deltas)
+        m = len(rows)
+        deltas = tuple(
+            tuple(_float(f"formation.deltas[{i}][{j}]", v)
+                  for j, v in enumerate(_seq(f"formation.deltas[{i}]", row, exact=m)))
+            for i, row in enumerate(rows))
+        for i in range(m):
+            if deltas[i][i] != 0.0:
+                raise ProtocolError(f"formation.deltas[{i}][{i}]: diagonal must be 0, got {deltas[i][i]}")
+            for j in range(i + 1, m):
+                a, b = deltas[i][j], deltas[j][i]
+                if a <= 0:
+                    raise ProtocolError(f"formation.deltas[{i}][{j}]: must be > 0, got {a}")
+                if abs(a - b) > 1e-9 * max(1.0, abs(a)):
+                    raise ProtocolError(f"formation.deltas[{i}][{j}]: matrix must be symmetric ({a} != {b})")
+        _set(self, "deltas", deltas)
+        _set(self, "use_reference", _bool("formation.use_reference", self.use_reference))
+
+    @property
+    def size(self) -> int:
+        """M, the number of robots the formation covers."""
+        return len(self.deltas)
+
+    def delta(self, i: int, j: int) -> float:
+        """δ_ij, m."""
+        return self.deltas[i][j]
+
+
+MESSAGE_TYPES = (Observation, Command, WorldState, Formation)

@@ -1,0 +1,483 @@
+"""Scenario files (TOML): load, validate, write back.
+
+``load_scenario(path)`` / ``parse_scenario(text)`` return a frozen ``Scenario``;
+every error is a ``ScenarioError`` naming the field (``robots.speed: must be >
+0, got -1``); unknown keys are rejected. ``dump_scenario(s)`` writes a TOML
+text that loads back to the same scenario (the record's ``scenario.toml``).
+
+Format and defaults (every key optional except where marked)::
+
+    name = "scenario"          # label of the run
+    seed = 0                   # integer >= 0, all randomness derives from it
+    duration = 60.0            # s of simulated time, > 0
+    controller = "reference"   # reference | cuf | infinite (the agents' mode); TOML
+                               # forbids this key next to a [controller] table, so
+                               # the mode may instead be [controller] mode = "cuf"
+    stop_when_formed = false   # stop at the first step where every robot's view is in F (63)
+    stepping = "lockstep"      # lockstep | realtime
+
+    [robots]
+    count = 5                  # >= 2 (at most protocol.messages.MAX_ROBOTS)
+    speed = 1.0                # common initial speed, m/s, > 0
+    box = 10.0                 # positions uniform in [-box, box]^2, m
+    min_separation = 2.0       # redrawn until every pair is >= this, m
+    heading_spread = pi/3      # headings uniform in [-spread, spread], rad
+    initial = [[x, y, theta, v], ...]   # explicit start (count rows); overrides the draw
+
+    [formation]                # also the value of each event's `formation`
+    shape = "polygon"          # polygon | line | explicit
+    side = 5.0                 # polygon: side length, m
+    spacing = 5.0              # line: δ_ab = spacing·|a − b|, m
+    deltas = [[...], ...]      # explicit: count×count symmetric matrix over vertices
+    slots = "assigned"         # assigned | by_id (CONTROL.md section 5)
+    use_reference = true       # false drops the reference law (Fig. 9)
+
+    [sensing]
+    graph = "complete"         # complete | knearest | range
+    k = 2                      # knearest: neighbours per robot, 1..count-1
+    radius = 10.0              # range: sensing radius, m
+
+    [world]
+    dt = 0.1                   # control period Δt, s
+    substeps = 10              # Euler–Maruyama sub-steps per Δt
+    sigma_theta = 0.1          # heading noise intensity, rad/√s
+    sigma_v = 0.1              # speed noise intensity, m/s/√s
+    command_timeout = 5.0      # lockstep: wall s to wait for a step's commands
+    max_command_age = 0.5      # realtime: oldest usable command, s of simulated time
+    collision_radius = 0.2     # a pair closer than this is a collision, m
+
+    [[events]]                 # scheduled formation changes (Fig. 9)
+    t = 60.0                   # s, applied at the first step with t_k >= t
+    formation = { shape = "line", spacing = 5.0, use_reference = false, slots = "by_id" }
+
+    [faults]                   # world side, seeded, all off by default
+    obs_noise_pos = 0.0        # std of added position noise in observations, m
+    obs_noise_heading = 0.0    # std of added relative-heading noise, rad
+    drop_prob = 0.0            # probability an observation is not sent
+    delay_steps = 0            # observations show the state of delay_steps steps ago
+    accel_limit = 0.0          # |a| clipped to this (0 = no limit), m/s²
+    omega_limit = 0.0          # |ω| clipped to this (0 = no limit), rad/s
+
+    [network]
+    namespace = "formation"
+    endpoint = "tcp/127.0.0.1:7447"   # the world listens here, agents connect here
+    lease_ms = 3000            # zenoh link lease (a frozen process is seen gone after it)
+
+    [controller]               # agents.config fields by name; kept raw here,
+    lam = 100                  # validated by agents.config.from_mapping
+
+Randomness (numpy ``default_rng``): initial conditions from
+``default_rng(seed)`` (positions, then headings, redrawing positions until
+separated), the world's noise from ``default_rng([seed, 1])`` (dynamics) and
+``default_rng([seed, 2])`` (faults). See ``world.dynamics.initial_states``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Mapping
+
+from .keys import KeyExprError, check_namespace
+from .messages import MAX_ROBOTS
+from .zconfig import DEFAULT_ENDPOINT, DEFAULT_LEASE_MS, ZConfigError, check_endpoint
+
+CONTROLLERS = ("reference", "cuf", "infinite")
+STEPPINGS = ("lockstep", "realtime")
+SHAPES = ("polygon", "line", "explicit")
+SLOTS = ("assigned", "by_id")
+GRAPHS = ("complete", "knearest", "range")
+DEFAULT_EPS = {"eps_r": 0.1, "eps_theta": math.radians(10.0), "eps_v": 0.1}
+
+
+class ScenarioError(ValueError):
+    """A scenario is invalid; the message names the field."""
+
+
+@dataclass(frozen=True)
+class RobotsSpec:
+    count: int = 5
+    speed: float = 1.0
+    box: float = 10.0
+    min_separation: float = 2.0
+    heading_spread: float = math.pi / 3
+    initial: tuple[tuple[float, float, float, float], ...] | None = None
+
+
+@dataclass(frozen=True)
+class FormationSpec:
+    shape: str = "polygon"
+    side: float = 5.0
+    spacing: float = 5.0
+    deltas: tuple[tuple[float, ...], ...] | None = None
+    slots: str = "assigned"
+    use_reference: bool = True
+
+
+@dataclass(frozen=True)
+class SensingSpec:
+    graph: str = "complete"
+    k: int = 2
+    radius: float = 10.0
+
+
+@dataclass(frozen=True)
+class WorldSpec:
+    dt: float = 0.1
+    substeps: int = 10
+    sigma_theta: float = 0.1
+    sigma_v: float = 0.1
+    command_timeout: float = 5.0
+    max_command_age: float = 0.5
+    collision_radius: float = 0.2
+
+
+@dataclass(frozen=True)
+class FormationEvent:
+    t: float
+    formation: FormationSpec
+
+
+@dataclass(frozen=True)
+class FaultsSpec:
+    obs_noise_pos: float = 0.0
+    obs_noise_heading: float = 0.0
+    drop_prob: float = 0.0
+    delay_steps: int = 0
+    accel_limit: float = 0.0
+    omega_limit: float = 0.0
+
+    @property
+    def any(self) -> bool:
+        return any(getattr(self, f) for f in ("obs_noise_pos", "obs_noise_heading", "drop_prob",
+                                               "delay_steps", "accel_limit", "omega_limit"))
+
+
+@dataclass(frozen=True)
+class NetworkSpec:
+    namespace: str = "formation"
+    endpoint: str = DEFAULT_ENDPOINT
+    lease_ms: int = DEFAULT_LEASE_MS
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario; ``controller_params`` is the raw ``[controller]`` table."""
+
+    name: str = "scenario"
+    seed: int = 0
+    duration: float = 60.0
+    controller: str = "reference"
+    stop_when_formed: bool = False
+    stepping: str = "lockstep"
+    robots: RobotsSpec = field(default_factory=RobotsSpec)
+    formation: FormationSpec = field(default_factory=FormationSpec)
+    sensing: SensingSpec = field(default_factory=SensingSpec)
+    world: WorldSpec = field(default_factory=WorldSpec)
+    events: tuple[FormationEvent, ...] = ()
+    faults: FaultsSpec = field(default_factory=FaultsSpec)
+    network: NetworkSpec = field(default_factory=NetworkSpec)
+    controller_params: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def steps(self) -> int:
+        """Number of control steps in ``duration``."""
+        return int(round(self.duration / self.world.dt))
+
+    def eps(self) -> tuple[float, float, float]:
+        """(ε_r, ε_θ, ε_v) of F (63): the [controller] values or the paper's defaults."""
+        return tuple(float(self.controller_params.get(k, v)) for k, v in DEFAULT_EPS.items())
+
+    def with_overrides(self, **changes: Any) -> "Scenario":
+        """A copy with top-level fields changed (e.g. seed, duration), validated again."""
+        text = dump_scenario(replace(self, **changes))
+        return parse_scenario(text)
+
+
+# Loading -----------------------------------------------------------------
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario file."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"scenario: cannot read {path}: {exc.strerror}") from None
+    return parse_scenario(text)
+
+
+def parse_scenario(text: str) -> Scenario:
+    """Validate a scenario from its TOML text."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"scenario: not valid TOML: {exc}") from None
+    return from_dict(raw)
+
+
+def from_dict(raw: Mapping[str, Any]) -> Scenario:
+    """Validate a scenario from its parsed table."""
+    r = _Table("", raw)
+    r.only("name", "seed", "duration", "controller", "stop_when_formed", "stepping", "robots",
+           "formation", "sensing", "world", "events", "faults", "network", "controller")
+    name = r.string("name", "scenario")
+    seed = r.integer("seed", 0, lo=0)
+    duration = r.number("duration", 60.0, positive=True)
+    # TOML cannot hold both `controller = "cuf"` and a `[controller]` table:
+    # either form is accepted, the table's `mode` key naming the mode.
+    controller_raw = raw.get("controller", "reference")
+    if isinstance(controller_raw, Mapping):
+        controller_params = dict(controller_raw)
+        controller = _Table("controller", {"mode": controller_params.pop("mode", "reference")}).choice(
+            "mode", "reference", CONTROLLERS)
+    else:
+        controller_params = {}
+        controller = r.choice("controller", "reference", CONTROLLERS)
+    stop = r.boolean("stop_when_formed", False)
+    stepping = r.choice("stepping", "lockstep", STEPPINGS)
+
+    robots = _robots(r.table("robots"))
+    formation = _formation(r.table("formation"), robots.count)
+    sensing = _sensing(r.table("sensing"), robots.count)
+    world = _world(r.table("world"))
+    events = tuple(_event(t, robots.count) for t in r.tables("events"))
+    faults = _faults(r.table("faults"))
+    network = _network(r.table("network"))
+    for key in DEFAULT_EPS:
+        if key in controller_params:
+            _Table("controller", controller_params).number(key, 0.0, positive=True)
+    if round(duration / world.dt) < 1:
+        raise ScenarioError(f"duration: {duration} s is shorter than one step of world.dt = {world.dt} s")
+    return Scenario(name, seed, duration, controller, stop, stepping, robots, formation, sensing,
+                    world, events, faults, network, controller_params)
+
+
+def _robots(t: "_Table") -> RobotsSpec:
+    t.only("count", "speed", "box", "min_separation", "heading_spread", "initial")
+    count = t.integer("count", 5, lo=2, hi=MAX_ROBOTS)
+    speed = t.number("speed", 1.0, positive=True)
+    box = t.number("box", 10.0, positive=True)
+    sep = t.number("min_separation", 2.0, non_negative=True)
+    spread = t.number("heading_spread", math.pi / 3, non_negative=True)
+    initial = None
+    if "initial" in t.raw:
+        initial = t.matrix("initial", rows=count, cols=4)
+    elif sep > 0 and count * math.pi * (sep / 2) ** 2 > 0.5 * (2 * box + sep) ** 2:
+        raise ScenarioError(f"robots.min_separation: {count} robots {sep} m apart do not fit "
+                            f"in a box of half-width {box} m")
+    return RobotsSpec(count, speed, box, sep, spread, initial)
+
+
+def _formation(t: "_Table", count: int) -> FormationSpec:
+    t.only("shape", "side", "spacing", "deltas", "slots", "use_reference")
+    shape = t.choice("shape", "polygon", SHAPES)
+    side = t.number("side", 5.0, positive=True)
+    spacing = t.number("spacing", 5.0, positive=True)
+    deltas = None
+    if shape == "explicit":
+        if "deltas" not in t.raw:
+            raise ScenarioError(f"{t.where('deltas')}: required when shape = \"explicit\"")
+        deltas = t.matrix("deltas", rows=count, cols=count)
+        for i in range(count):
+            if deltas[i][i] != 0:
+                raise ScenarioError(f"{t.where('deltas')}[{i}][{i}]: diagonal must be 0")
+            for j in range(i + 1, count):
+                if deltas[i][j] <= 0 or deltas[i][j] != deltas[j][i]:
+                    raise ScenarioError(f"{t.where('deltas')}[{i}][{j}]: must be > 0 and symmetric")
+    elif "deltas" in t.raw:
+        raise ScenarioError(f"{t.where('deltas')}: only with shape = \"explicit\"")
+    slots = t.choice("slots", "assigned", SLOTS)
+    use_reference = t.boolean("use_reference", True)
+    return FormationSpec(shape, side, spacing, deltas, slots, use_reference)
+
+
+def _sensing(t: "_Table", count: int) -> SensingSpec:
+    t.only("graph", "k", "radius")
+    graph = t.choice("graph", "complete", GRAPHS)
+    k = t.integer("k", min(2, count - 1), lo=1, hi=count - 1)
+    radius = t.number("radius", 10.0, positive=True)
+    return SensingSpec(graph, k, radius)
+
+
+def _world(t: "_Table") -> WorldSpec:
+    t.only("dt", "substeps", "sigma_theta", "sigma_v", "command_timeout", "max_command_age",
+           "collision_radius")
+    return WorldSpec(
+        dt=t.number("dt", 0.1, positive=True),
+        substeps=t.integer("substeps", 10, lo=1, hi=10_000),
+        sigma_theta=t.number("sigma_theta", 0.1, non_negative=True),
+        sigma_v=t.number("sigma_v", 0.1, non_negative=True),
+        command_timeout=t.number("command_timeout", 5.0, positive=True),
+        max_command_age=t.number("max_command_age", 0.5, positive=True),
+        collision_radius=t.number("collision_radius", 0.2, non_negative=True),
+    )
+
+
+def _event(t: "_Table", count: int) -> FormationEvent:
+    t.only("t", "formation")
+    when = t.number("t", 0.0, non_negative=True, required=True)
+    if "formation" not in t.raw:
+        raise ScenarioError(f"{t.where('formation')}: required")
+    return FormationEvent(when, _formation(t.table("formation"), count))
+
+
+def _faults(t: "_Table") -> FaultsSpec:
+    t.only("obs_noise_pos", "obs_noise_heading", "drop_prob", "delay_steps", "accel_limit", "omega_limit")
+    drop = t.number("drop_prob", 0.0, non_negative=True)
+    if drop > 1:
+        raise ScenarioError(f"faults.drop_prob: must be <= 1, got {drop}")
+    return FaultsSpec(
+        obs_noise_pos=t.number("obs_noise_pos", 0.0, non_negative=True),
+        obs_noise_heading=t.number("obs_noise_heading", 0.0, non_negative=True),
+        drop_prob=drop,
+        delay_steps=t.integer("delay_steps", 0, lo=0, hi=10_000),
+        accel_limit=t.number("accel_limit", 0.0, non_negative=True),
+        omega_limit=t.number("omega_limit", 0.0, non_negative=True),
+    )
+
+
+def _network(t: "_Table") -> NetworkSpec:
+    t.only("namespace", "endpoint", "lease_ms")
+    ns = t.string("namespace", "formation")
+    try:
+        check_namespace(ns)
+        endpoint = check_endpoint("network.endpoint", t.string("endpoint", DEFAULT_ENDPOINT))
+    except (KeyExprError, ZConfigError) as exc:
+        raise ScenarioError(str(exc) if "network." in str(exc) else f"network.{exc}") from None
+    lease = t.integer("lease_ms", DEFAULT_LEASE_MS, lo=100, hi=3_600_000)
+    return NetworkSpec(ns, endpoint, lease)
+
+
+class _Table:
+    """A TOML table with a dotted location, for error messages."""
+
+    def __init__(self, path: str, raw: Any) -> None:
+        if not isinstance(raw, Mapping):
+            raise ScenarioError(f"{path or 'scenario'}: expected a table, got {type(raw).__name__}")
+        self.path, self.raw = path, raw
+
+    def where(self, key: str) -> str:
+        return f"{self.path}.{key}" if self.path else key
+
+    def only(self, *keys: str) -> None:
+        unknown = sorted(set(self.raw) - set(keys))
+        if unknown:
+            raise ScenarioError(f"{self.where(unknown[0])}: unknown key; known: {', '.join(keys)}")
+
+    def table(self, key: str) -> "_Table":
+        return _Table(self.where(key), self.raw.get(key, {}))
+
+    def raw_table(self, key: str) -> Mapping[str, Any]:
+        return self.table(key).raw
+
+    def tables(self, key: str) -> list["_Table"]:
+        value = self.raw.get(key, [])
+        if not isinstance(value, list):
+            raise ScenarioError(f"{self.where(key)}: expected an array of tables ([[{key}]])")
+        return [_Table(f"{self.where(key)}[{i}]", v) for i, v in enumerate(value)]
+
+    def string(self, key: str, default: str) -> str:
+        value = self.raw.get(key, default)
+        if not isinstance(value, str) or not value:
+            raise ScenarioError(f"{self.where(key)}: expected a non-empty string, got {value!r}")
+        return value
+
+    def choice(self, key: str, default: str, options: tuple[str, ...]) -> str:
+        value = self.raw.get(key, default)
+        if value not in options:
+            raise ScenarioError(f"{self.where(key)}: expected one of {', '.join(options)}, got {value!r}")
+        return value
+
+    def boolean(self, key: str, default: bool) -> bool:
+        value = self.raw.get(key, default)
+        if not isinstance(value, bool):
+            raise ScenarioError(f"{self.where(key)}: expected true or false, got {value!r}")
+        return value
+
+    def integer(self, key: str, default: int, lo: int | None = None, hi: int | None = None) -> int:
+        value = self.raw.get(key, default)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ScenarioError(f"{self.where(key)}: expected an integer, got {value!r}")
+        if lo is not None and value < lo:
+            raise ScenarioError(f"{self.where(key)}: must be >= {lo}, got {value}")
+        if hi is not None and value > hi:
+            raise ScenarioError(f"{self.where(key)}: must be <= {hi}, got {value}")
+        return value
+
+    def number(self, key: str, default: float, positive: bool = False, non_negative: bool = False,
+               required: bool = False) -> float:
+        if required and key not in self.raw:
+            raise ScenarioError(f"{self.where(key)}: required")
+        value = self.raw.get(key, default)
+        value = _num(self.where(key), value)
+        if positive and value <= 0:
+            raise ScenarioError(f"{self.where(key)}: must be > 0, got {value}")
+        if non_negative and value < 0:
+            raise ScenarioError(f"{self.where(key)}: must be >= 0, got {value}")
+        return value
+
+    def matrix(self, key: str, rows: int, cols: int) -> tuple[tuple[float, ...], ...]:
+        value = self.raw.get(key)
+        where = self.where(key)
+        if not isinstance(value, list) or len(value) != rows:
+            raise ScenarioError(f"{where}: expected {rows} rows, got {value!r:.60}")
+        out = []
+        for i, row in enumerate(value):
+            if not isinstance(row, list) or len(row) != cols:
+                raise ScenarioError(f"{where}[{i}]: expected {cols} numbers")
+            out.append(tuple(_num(f"{where}[{i}][{j}]", v) for j, v in enumerate(row)))
+        return tuple(out)
+
+
+def _num(where: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ScenarioError(f"{where}: expected a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ScenarioError(f"{where}: must be finite, got {value}")
+    return value
+
+
+# Writing -----------------------------------------------------------------
+
+def dump_scenario(s: Scenario) -> str:
+    """TOML text of a scenario, every value explicit (loads back equal)."""
+    lines = [f"name = {_toml(s.name)}", f"seed = {s.seed}", f"duration = {_toml(s.duration)}",
+             f"stop_when_formed = {_toml(s.stop_when_formed)}",
+             f"stepping = {_toml(s.stepping)}", ""]
+    robots = {k: v for k, v in vars(s.robots).items() if v is not None}
+    for title, values in (("robots", robots), ("formation", _formation_dict(s.formation)),
+                          ("sensing", vars(s.sensing)), ("world", vars(s.world)),
+                          ("faults", vars(s.faults)), ("network", vars(s.network)),
+                          ("controller", {"mode": s.controller, **s.controller_params})):
+        lines.append(f"[{title}]")
+        lines += [f"{k} = {_toml(v)}" for k, v in values.items()]
+        lines.append("")
+    for ev in s.events:
+        lines += ["[[events]]", f"t = {_toml(ev.t)}", f"formation = {_toml(_formation_dict(ev.formation))}", ""]
+    return "\n".join(lines)
+
+
+def _formation_dict(f: FormationSpec) -> dict[str, Any]:
+    return {k: v for k, v in vars(f).items() if v is not None}
+
+
+def _toml(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ("nan" if v != v else ("inf" if v > 0 else "-inf"))
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml(x) for x in v) + "]"
+    if isinstance(v, Mapping):
+        return "{ " + ", ".join(f"{_key(k)} = {_toml(x)}" for k, x in v.items()) + " }"
+    raise ScenarioError(f"scenario: cannot write a value of type {type(v).__name__}")
+
+
+def _key(k: str) -> str:
+    return k if k.replace("_", "").replace("-", "").isalnum() else _toml(k)

@@ -1,0 +1,60 @@
+"""A ``zenoh.Config`` from (mode, listen endpoints, connect endpoints, lease).
+
+Defaults are loopback-safe (ZENOH_NOTES.md): multicast scouting off, and the
+session listens only on the endpoints given (none by default, instead of all
+interfaces). The world listens on ``DEFAULT_ENDPOINT``; agents connect to it.
+Endpoints are plain configuration (``tcp/HOST:PORT``, ``tls/HOST:PORT``...), so
+the same processes run across machines.
+
+Connect retries are shortened (first retry after 200 ms, at most every 1 s) so
+an agent started before the world, or left behind by a world that restarts,
+connects within about a second.
+
+``lease_ms`` sets ``transport/link/tx/lease``: a frozen peer is seen gone
+after about this long (zenoh's default is 10 000 ms).
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Iterable
+
+MODES = ("peer", "client", "router")
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_LEASE_MS = 3000
+
+
+class ZConfigError(ValueError):
+    """A transport setting is unusable; the message names it."""
+
+
+def check_endpoint(where: str, endpoint: str) -> str:
+    """``endpoint`` if it looks like ``proto/address`` (e.g. ``tcp/127.0.0.1:7447``)."""
+    if not isinstance(endpoint, str) or "/" not in endpoint:
+        raise ZConfigError(f"{where}: expected an endpoint like tcp/127.0.0.1:7447, got {endpoint!r}")
+    proto, _, address = endpoint.partition("/")
+    if not proto or not address or any(c.isspace() for c in endpoint):
+        raise ZConfigError(f"{where}: expected an endpoint like tcp/127.0.0.1:7447, got {endpoint!r}")
+    return endpoint
+
+
+def build_config(mode: str = "peer", listen: Iterable[str] = (), connect: Iterable[str] = (),
+                 lease_ms: int | None = DEFAULT_LEASE_MS):
+    """The zenoh.Config of a session (imports zenoh lazily)."""
+    import zenoh
+
+    if mode not in MODES:
+        raise ZConfigError(f"mode: expected one of {MODES}, got {mode!r}")
+    listen = [check_endpoint("listen", e) for e in listen]
+    connect = [check_endpoint("connect", e) for e in connect]
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps(listen))
+    conf.insert_json5("connect/endpoints", json.dumps(connect))
+    conf.insert_json5("connect/retry", "{period_init_ms: 200, period_max_ms: 1000, period_increase_factor: 2}")
+    if lease_ms is not None:
+        if isinstance(lease_ms, bool) or not isinstance(lease_ms, int) or lease_ms < 100:
+            raise ZConfigError(f"lease_ms: expected an integer >= 100, got {lease_ms!r}")
+        conf.insert_json5("transport/link/tx/lease", str(lease_ms))
+    return conf
