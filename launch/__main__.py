@@ -48,6 +48,9 @@ def _run_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, metavar="S", help="override the simulated duration, s")
     p.add_argument("--mode", choices=catalog.STEPPINGS, help="stepping (default: the scenario's)")
     p.add_argument("--controller", choices=catalog.MODES, help="controller mode of every agent")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="controller parameter for every agent (an agents.config field, TOML value: "
+                        "--param lam=50 --param taus=[1,2,3]); repeatable")
     p.add_argument("--port", type=int, metavar="P",
                    help="the world's TCP port on 127.0.0.1 (default: a free port; with --only "
                         "agents/world and no --port: the scenario's [network].endpoint)")
@@ -195,6 +198,7 @@ def run(argv: Sequence[str]) -> int:
         plan = catalog.plan(args.scenario, seed=args.seed, duration=args.duration,
                             controller=args.controller, stepping=args.mode)
         ids = _parse_ids(args.agents, plan.robots) if args.only != "world" else []
+        plan = catalog.with_params(plan, args.param)
         if args.port is not None and not 0 < args.port < 65536:
             raise ScenarioError(f"--port: expected 1..65535, got {args.port}")
         if args.alive_timeout <= 0:
@@ -230,6 +234,7 @@ def run(argv: Sequence[str]) -> int:
     from . import runner
     return runner.execute(plan=plan, ids=ids, run_dir=run_dir, listen=listen, connect=connect,
                           start_world=args.only != "agents", world_connect=list(args.connect),
+                          params=list(args.param),
                           alive_timeout=args.alive_timeout, quiet=args.quiet, interrupt=interrupt)
 
 

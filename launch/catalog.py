@@ -65,107 +65,85 @@ class Plan:
     scenario: Any
 
 
-def _get(obj: Any, dotted: str, default: Any = None) -> Any:
-    """Attribute or key lookup along a dotted path (tolerates dicts and records)."""
-    cur = obj
-    for part in dotted.split("."):
-        if cur is None:
-            return default
-        if isinstance(cur, dict):
-            cur = cur.get(part)
-        else:
-            cur = getattr(cur, part, None)
-    return default if cur is None else cur
-
-
-def _load_with_protocol(path: Path) -> Any:
-    from protocol import scenario as proto_scenario  # Engineer A's loader and validator
-
-    for fn in ("load_scenario", "load", "read_scenario", "from_file"):
-        loader = getattr(proto_scenario, fn, None)
-        if callable(loader):
-            return loader(path)
-    raise ScenarioError("protocol.scenario: no loader function found (expected load_scenario)")
-
-
-def _validation_errors() -> tuple[type[BaseException], ...]:
-    errors: list[type[BaseException]] = [ValueError, KeyError, TypeError]
-    try:
-        import tomllib
-        errors.append(tomllib.TOMLDecodeError)
-    except ImportError:  # pragma: no cover
-        pass
-    return tuple(errors)
-
-
 def plan(spec: str, *, seed: int | None = None, duration: float | None = None,
          controller: str | None = None, stepping: str | None = None) -> Plan:
     """Resolve, load and validate a scenario and the command-line overrides.
 
     Raises ``ScenarioError`` whose message names the offending field.
     """
-    import tomllib
+    from protocol import scenario as proto
 
     path = resolve(spec)
     try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path.name}: not valid TOML: {exc}") from None
-    try:
-        scenario = _load_with_protocol(path)
-    except ScenarioError:
-        raise
-    except ImportError:
-        scenario = raw  # protocol.scenario not importable: the world will validate it
-    except _validation_errors() as exc:
+        scenario = proto.load_scenario(path)
+    except proto.ScenarioError as exc:
         raise ScenarioError(f"{path.name}: {exc}") from None
 
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
         raise ScenarioError(f"--seed: expected a non-negative integer, got {seed!r}")
-    if duration is not None and not (duration > 0 and duration < float("inf")):
+    if duration is not None and not (0 < duration < float("inf")):
         raise ScenarioError(f"--duration: expected a positive number of seconds, got {duration!r}")
     if controller is not None and controller not in MODES:
         raise ScenarioError(f"--controller: expected one of {MODES}, got {controller!r}")
     if stepping is not None and stepping not in STEPPINGS:
         raise ScenarioError(f"--mode: expected one of {STEPPINGS}, got {stepping!r}")
+    try:
+        scenario = scenario.with_overrides(**{k: v for k, v in (
+            ("seed", seed), ("duration", duration), ("controller", controller),
+            ("stepping", stepping)) if v is not None})
+    except proto.ScenarioError as exc:
+        raise ScenarioError(f"override: {exc}") from None
 
-    # The contract's example writes both ``controller = "cuf"`` and a
-    # ``[controller]`` table, which TOML forbids (one key, two values). Accept
-    # either a table ``[controller]`` with ``mode = "..."`` plus parameters, or a
-    # string ``controller = "..."`` with the parameters in ``[controller_params]``.
-    section = raw.get("controller", "reference")
-    if isinstance(section, dict):
-        table = {k: v for k, v in section.items() if k != "mode"}
-        scenario_mode = section.get("mode", "reference")
-        where = "controller"
-    else:
-        table = dict(raw.get("controller_params", {}))
-        scenario_mode = section
-        where = "controller_params"
-    if scenario_mode not in MODES:
-        field_name = "controller.mode" if isinstance(section, dict) else "controller"
-        raise ScenarioError(f"{field_name}: expected one of {MODES}, got {scenario_mode!r}")
-    mode = controller or scenario_mode
+    table = dict(scenario.controller_params)
     from agents.config import ConfigError, from_mapping
     try:
         from_mapping(table)
     except ConfigError as exc:
-        raise ScenarioError(f"{where}: {exc}") from None
+        raise ScenarioError(f"{path.name}: controller.{exc}") from None
 
-    robots = raw.get("robots", {})
-    network = raw.get("network", {})
-    seed_value = seed if seed is not None else raw.get("seed", 0)
-    duration_value = duration if duration is not None else raw.get("duration", 60.0)
     return Plan(
         path=path,
-        name=str(raw.get("name", path.stem)),
-        seed=int(seed_value),
-        duration=float(duration_value),
-        controller=mode,
-        stepping=stepping or raw.get("stepping", "lockstep"),
-        robots=int(robots.get("count", 5)),
-        namespace=str(network.get("namespace", "formation")),
-        endpoint=str(network.get("endpoint", "tcp/127.0.0.1:7447")),
+        name=scenario.name,
+        seed=scenario.seed,
+        duration=scenario.duration,
+        controller=scenario.controller,
+        stepping=scenario.stepping,
+        robots=scenario.robots.count,
+        namespace=scenario.network.namespace,
+        endpoint=scenario.network.endpoint,
         controller_table=table,
         scenario=scenario,
     )
+
+
+def parse_param(text: str) -> tuple[str, Any]:
+    """``name=value`` with a TOML value (a bare word is taken as a string)."""
+    import tomllib
+
+    name, sep, value = text.partition("=")
+    name = name.strip()
+    if not sep or not name:
+        raise ScenarioError(f"--param: expected NAME=VALUE, got {text!r}")
+    try:
+        return name, tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        return name, value.strip()
+
+
+def with_params(p: Plan, params: list[str]) -> Plan:
+    """The plan with ``--param`` overrides merged into the controller table (validated)."""
+    if not params:
+        return p
+    import dataclasses
+
+    from agents.config import ConfigError, from_mapping
+
+    table = dict(p.controller_table)
+    for text in params:
+        name, value = parse_param(text)
+        table[name] = value
+    try:
+        from_mapping(table)
+    except ConfigError as exc:
+        raise ScenarioError(f"--param: {exc}") from None
+    return dataclasses.replace(p, controller_table=table)

@@ -39,10 +39,13 @@ def world_argv(plan: catalog.Plan, run_dir: Path, listen: str, connect: Sequence
     return argv
 
 
-def agent_argv(plan: catalog.Plan, agent_id: int, connect: Sequence[str]) -> list[str]:
+def agent_argv(plan: catalog.Plan, agent_id: int, connect: Sequence[str],
+               params: Sequence[str] = ()) -> list[str]:
     argv = processes.python_module(
         "agents", "--id", str(agent_id), "--scenario", str(plan.path), "--mode", plan.controller,
         "--namespace", plan.namespace)
+    for text in params:
+        argv += ["--param", text]
     for ep in connect:
         argv += ["--connect", ep]
     return argv
@@ -67,7 +70,7 @@ def _tail_block(child: Child) -> str:
 
 def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: str,
             connect: Sequence[str], start_world: bool, world_connect: Sequence[str],
-            alive_timeout: float, quiet: bool, interrupt) -> int:
+            alive_timeout: float, quiet: bool, interrupt, params: Sequence[str] = ()) -> int:
     """Run and return the launcher's exit status (see ``launch.__main__``)."""
     from .__main__ import EXIT_INCOMPLETE, EXIT_NOT_UP, EXIT_OK, read_metrics, summary_table
     from .watch import AliveWatch, open_session
@@ -84,7 +87,7 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
                                                         alive_timeout),
                                     echo=not quiet, keep_all=True)
         for i in ids:
-            agents.append(processes.spawn(f"agent {i}", agent_argv(plan, i, connect),
+            agents.append(processes.spawn(f"agent {i}", agent_argv(plan, i, connect, params),
                                           echo=not quiet, keep_all=True))
         children = ([world] if world else []) + agents
         by_token = {("world" if c is world else f"agent/{c.name.split()[-1]}"): c for c in children}
