@@ -7,7 +7,6 @@ every machine names the router's endpoint explicitly.
 
 from __future__ import annotations
 
-import json
 import signal
 import sys
 import threading
@@ -17,12 +16,10 @@ import zenoh
 
 
 def router_config(listen: Sequence[str], connect: Sequence[str] = ()) -> zenoh.Config:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps("router"))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    return conf
+    """Router-mode config (``protocol.zconfig``): multicast scouting off, explicit endpoints."""
+    from protocol.zconfig import build_config
+
+    return build_config("router", listen=list(listen), connect=list(connect))
 
 
 def serve(listen: Sequence[str], connect: Sequence[str] = ()) -> int:
@@ -32,7 +29,7 @@ def serve(listen: Sequence[str], connect: Sequence[str] = ()) -> int:
         signal.signal(signum, lambda *_: stop.set())
     try:
         session = zenoh.open(router_config(listen, connect))
-    except zenoh.ZError as exc:
+    except (zenoh.ZError, ValueError) as exc:
         print(f"error: router: cannot open on {', '.join(listen)}: {exc}", file=sys.stderr)
         return 1
     try:

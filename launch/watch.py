@@ -9,7 +9,6 @@ Open it only after every child has been started (never fork with a session open)
 
 from __future__ import annotations
 
-import json
 import threading
 from typing import Iterable
 
@@ -17,12 +16,10 @@ import zenoh
 
 
 def client_config(connect: Iterable[str]) -> zenoh.Config:
-    """Loopback-safe client config: multicast scouting off, explicit endpoints."""
-    conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps("client"))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    return conf
+    """Loopback-safe client config (``protocol.zconfig``): no scouting, explicit endpoints."""
+    from protocol.zconfig import build_config
+
+    return build_config("client", listen=(), connect=list(connect))
 
 
 class AliveWatch:
