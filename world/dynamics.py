@@ -1,0 +1,88 @@
+"""Euler–Maruyama integration of the stochastic unicycles (CONTROL.md section 1).
+
+State of robot r: (x, y, θ, v); arrays are (R, 4), one row per robot id.
+
+    dx = v cos θ dt,  dy = v sin θ dt,
+    dθ = ω dt + σ_θ dW_θ,  dv = a dt + σ_v dW_v        (1)-(3)
+
+ω, a are the totals (reference + correction) an agent commanded, held constant
+over the control period Δt (zero-order hold) and integrated with ``substeps``
+equal sub-steps h = Δt / substeps. θ is not wrapped (continuous heading).
+
+Reproducibility: each period draws exactly one block of standard normals of
+shape (substeps, 2, R) from the given ``numpy.random.Generator``, whatever the
+commands are, so the same seed and the same commands give the same trajectory
+bit for bit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def noise_rng(seed: int) -> np.random.Generator:
+    """The world's dynamics noise stream: ``default_rng([seed, 1])``."""
+    return np.random.default_rng([seed, 1])
+
+
+def fault_rng(seed: int) -> np.random.Generator:
+    """The world's fault-injection stream: ``default_rng([seed, 2])``."""
+    return np.random.default_rng([seed, 2])
+
+
+def step(states: np.ndarray, omega: np.ndarray, accel: np.ndarray, dt: float, substeps: int,
+         sigma_theta: float, sigma_v: float, rng: np.random.Generator) -> np.ndarray:
+    """States after one control period Δt.
+
+    states (R, 4) [x, y, θ, v]; omega, accel (R,) rad/s, m/s² (held);
+    returns a new (R, 4) array.
+    """
+    s = np.array(states, dtype=float, copy=True)
+    omega = np.asarray(omega, dtype=float)
+    accel = np.asarray(accel, dtype=float)
+    n = s.shape[0]
+    h = dt / substeps
+    xi = rng.standard_normal((substeps, 2, n))
+    sq = np.sqrt(h)
+    x, y, th, v = s[:, 0], s[:, 1], s[:, 2], s[:, 3]
+    for k in range(substeps):
+        c, sn = np.cos(th), np.sin(th)
+        x = x + v * c * h
+        y = y + v * sn * h
+        th = th + omega * h + sigma_theta * sq * xi[k, 0]
+        v = v + accel * h + sigma_v * sq * xi[k, 1]
+    return np.column_stack([x, y, th, v])
+
+
+def initial_states(scenario) -> np.ndarray:
+    """(count, 4) array of [x, y, θ, v] at t = 0 for a ``protocol.scenario.Scenario``.
+
+    Explicit ``robots.initial`` if given; else from ``default_rng(seed)``:
+    draw all positions uniform in [−box, box]² (one (count, 2) block) until
+    every pair is at least ``min_separation`` apart, then headings uniform in
+    [−heading_spread, heading_spread]; every speed is ``robots.speed``.
+    """
+    r = scenario.robots
+    if r.initial is not None:
+        return np.array(r.initial, dtype=float)
+    rng = np.random.default_rng(scenario.seed)
+    iu = np.triu_indices(r.count, 1)
+    for _ in range(1_000_000):
+        p = rng.uniform(-r.box, r.box, size=(r.count, 2))
+        d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=-1)
+        if np.all(d[iu] >= r.min_separation):
+            break
+    else:  # pragma: no cover - ruled out by the packing check of the scenario
+        raise RuntimeError("robots.min_separation: could not place the robots")
+    theta = rng.uniform(-r.heading_spread, r.heading_spread, size=r.count)
+    return np.column_stack([p, theta, np.full(r.count, r.speed)])
+
+
+def clip_commands(omega: np.ndarray, accel: np.ndarray, omega_limit: float, accel_limit: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Actuator limits (a fault option): |ω| ≤ omega_limit, |a| ≤ accel_limit; 0 = no limit."""
+    if omega_limit > 0:
+        omega = np.clip(omega, -omega_limit, omega_limit)
+    if accel_limit > 0:
+        accel = np.clip(accel, -accel_limit, accel_limit)
+    return omega, accel
