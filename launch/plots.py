@@ -5,7 +5,7 @@
     distances.png        inter-agent distances r_mn(t) with the nominal δ (Figs. 5, 7)
     headings.png         headings θ_i(t)
     speeds.png           speeds v_i(t)
-    formation_error.png  RMS over pairs of r_mn − δ_mn over time
+    formation_error.png  E(t) = Σ_{m<n} |r_mn − δ_mn| over time (the world's metric)
 
 The record is read with ``world.record.read_record`` (the world's reader);
 a minimal reader of the same run-directory layout stands in when the world
@@ -37,20 +37,21 @@ class Run:
 
     t        (K,) time of each recorded step, s.
     states   (K, R, 4) x, y (m), θ (rad), v (m/s) of each robot.
-    delta    (R, R) nominal distances in force at the end of the run, m (None if unknown).
-    order    robot ids in the order of the formation's vertices (None if unknown).
-    closed   whether the formation's outline is a closed polygon.
+    deltas   (K, R, R) nominal distances δ_mn in force at each step, m (None if unknown).
     time_to_formation  s, or None.
     title    scenario name and controller.
     """
 
     t: np.ndarray
     states: np.ndarray
-    delta: np.ndarray | None
-    order: list[int] | None
-    closed: bool
+    deltas: np.ndarray | None
     time_to_formation: float | None
     title: str
+
+    @property
+    def delta(self) -> np.ndarray | None:
+        """(R, R) nominal distances at the end of the run."""
+        return None if self.deltas is None else self.deltas[-1]
 
 
 # ----------------------------------------------------------------- reading
@@ -121,10 +122,10 @@ def assign_slots(p0: np.ndarray, delta: np.ndarray) -> list[int]:
 
 
 def _formation_from_scenario(run_dir: Path, p0: np.ndarray):
-    """δ between robots, vertex order and closedness from ``scenario.toml`` (final formation)."""
+    """(δ between robots (R, R) of the final formation or None, title) from ``scenario.toml``."""
     path = run_dir / "scenario.toml"
     if not path.is_file():
-        return None, None, False, ""
+        return None, ""
     raw = tomllib.loads(path.read_text(encoding="utf-8"))
     count = p0.shape[0]
     spec = dict(raw.get("formation", {}))
@@ -134,15 +135,13 @@ def _formation_from_scenario(run_dir: Path, p0: np.ndarray):
     controller = raw.get("controller")
     mode = controller.get("mode", "") if isinstance(controller, dict) else (controller or "")
     title = f"{raw.get('name', run_dir.name)} ({mode})" if mode else str(raw.get("name", run_dir.name))
-    _, dv, closed = formation_vertices(spec, count)
+    _, dv, _ = formation_vertices(spec, count)
     if dv is None:
-        return None, None, False, title
+        return None, title
     slots = spec.get("slots", "assigned")
     vertex_of = list(range(count)) if slots == "by_id" or count > 8 else assign_slots(p0[:, :2], dv)
     v = np.asarray(vertex_of)
-    delta = dv[v[:, None], v[None, :]]
-    order = [int(i) for i in np.argsort(v)]
-    return delta, order, closed, title
+    return dv[v[:, None], v[None, :]], title
 
 
 def load_run(run_dir: str | Path) -> Run:
@@ -168,22 +167,25 @@ def load_run(run_dir: str | Path) -> Run:
     if states.ndim != 3 or states.shape[-1] < 4 or len(t) != len(states):
         raise RecordError(f"{run_dir}: states have shape {states.shape}, expected (K, R, 4)")
 
-    delta, order, closed, title = _formation_from_scenario(run_dir, states[0])
-    rec_delta = _field(record, "delta_final", "delta") if record is not None else None
-    if rec_delta is not None:
-        rec_delta = np.asarray(rec_delta, float)
-        if rec_delta.ndim == 3:
-            rec_delta = rec_delta[-1]
-        if rec_delta.shape == states.shape[1:2] * 2:
-            delta = rec_delta
+    delta, title = _formation_from_scenario(run_dir, states[0])
+    deltas = None if delta is None else np.broadcast_to(delta, (len(t),) + delta.shape)
+    rec_deltas = _field(record, "deltas") if record is not None else None
+    if rec_deltas is not None:
+        rec_deltas = np.array(rec_deltas, dtype=float)
+        if rec_deltas.shape == (len(t),) + states.shape[1:2] * 2 and np.isfinite(rec_deltas[-1]).all():
+            # rows before the first formation message (if any) take the first known one
+            known = np.isfinite(rec_deltas.reshape(len(t), -1)).all(axis=1)
+            first = int(np.argmax(known))
+            rec_deltas[:first] = rec_deltas[first]
+            deltas = rec_deltas
     ttf = None
     try:
         metrics = json.loads((run_dir / "metrics.json").read_text(encoding="utf-8"))
         ttf = metrics.get("time_to_formation")
     except (OSError, ValueError):
         pass
-    return Run(t=t, states=states, delta=delta, order=order, closed=closed,
-               time_to_formation=ttf, title=title or run_dir.name)
+    return Run(t=t, states=states, deltas=deltas, time_to_formation=ttf,
+               title=title or run_dir.name)
 
 
 # ----------------------------------------------------------------- figures
@@ -195,11 +197,19 @@ def pair_distances(states: np.ndarray) -> tuple[np.ndarray, list[tuple[int, int]
     return r, pairs
 
 
-def formation_error(states: np.ndarray, delta: np.ndarray) -> np.ndarray:
-    """(K,) RMS over pairs of r_mn − δ_mn, m."""
+def formation_error(states: np.ndarray, deltas: np.ndarray) -> np.ndarray:
+    """(K,) E(t_k) = Σ_{m<n} |r_mn − δ_mn| (the world's metric), m; deltas (R, R) or (K, R, R)."""
     r, pairs = pair_distances(states)
-    d = np.array([delta[m, n] for m, n in pairs])
-    return np.sqrt(np.mean((r - d) ** 2, axis=1))
+    deltas = np.broadcast_to(deltas, (len(states),) + deltas.shape[-2:])
+    d = np.stack([deltas[:, m, n] for m, n in pairs], axis=1)
+    return np.sum(np.abs(r - d), axis=1)
+
+
+def outline_pairs(delta: np.ndarray) -> list[tuple[int, int]]:
+    """Pairs at the smallest nominal distance: a polygon's sides, a line's neighbours."""
+    pairs = list(itertools.combinations(range(len(delta)), 2))
+    smallest = min(delta[m, n] for m, n in pairs)
+    return [(m, n) for m, n in pairs if abs(delta[m, n] - smallest) <= 1e-9 * max(1.0, smallest)]
 
 
 def _triangle(x: float, y: float, theta: float, size: float) -> np.ndarray:
@@ -254,9 +264,10 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None,
             ax.add_patch(Polygon(_triangle(x, y, th, size), closed=True, fc=colors[i], ec="k", lw=0.5))
         ax.annotate(f"{t[k]:.1f}s", s[k, 0, :2], xytext=(4, 4), textcoords="offset points",
                     fontsize=7, alpha=0.8)
-    if run.order is not None:
-        loop = run.order + ([run.order[0]] if run.closed else [])
-        ax.plot(s[-1, loop, 0], s[-1, loop, 1], "k--", lw=1, label="formation at end")
+    if run.delta is not None:
+        for j, (m, n) in enumerate(outline_pairs(run.delta)):
+            ax.plot(s[-1, [m, n], 0], s[-1, [m, n], 1], "k--", lw=1,
+                    label="formation at end" if j == 0 else None)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
@@ -269,8 +280,8 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None,
     fig, ax = plt.subplots(figsize=(8, 4))
     for j, (m, n) in enumerate(pairs):
         ax.plot(t, r[:, j], lw=1, label=f"r{m}{n}")
-    if run.delta is not None:
-        for d in sorted({round(float(run.delta[m, n]), 6) for m, n in pairs}):
+    if run.deltas is not None:
+        for d in sorted({round(float(run.deltas[k, m, n]), 6) for k in (0, -1) for m, n in pairs}):
             ax.axhline(d, color="k", ls="--", lw=0.8)
     mark_formation(ax)
     ax.set_xlabel("t [s]")
@@ -292,9 +303,9 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None,
         save(fig, name)
 
     fig, ax = plt.subplots(figsize=(8, 3.5))
-    if run.delta is not None:
-        ax.semilogy(t, np.maximum(formation_error(s, run.delta), 1e-6), "k", lw=1)
-        ax.set_ylabel("RMS(r_mn − δ_mn) [m]")
+    if run.deltas is not None:
+        ax.semilogy(t, np.maximum(formation_error(s, run.deltas), 1e-6), "k", lw=1)
+        ax.set_ylabel("Σ |r_mn − δ_mn| [m]")
     else:
         ax.text(0.5, 0.5, "formation unknown: no nominal distances in the record",
                 ha="center", transform=ax.transAxes)
