@@ -18,7 +18,7 @@ import numba
 import numpy as np
 
 from .config import ControllerConfig
-from .reference import pair_reference_law, reference_law
+from .reference import pair_reference_law_cs, reference_law_cs
 from .view import LocalView
 
 
@@ -89,27 +89,31 @@ def model_params(config: ControllerConfig) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def drift(x, m, delta, params, out):
-    """f(x) of (12) for one state x (n,), written into out (n,)."""
+def drift(x, m, delta, params, out, trig):
+    """f(x) of (12) for one state x (n,), written into out (n,).
+
+    trig (2, M + 1) is scratch for cos/sin of θ, θ_1..θ_M (computed once here).
+    """
     k_v, k_p, v_min, rho_min, use_ref = params[0], params[1], params[2], params[3], params[4]
-    th = x[2 * m]
     v = x[2 * m + 1]
-    c = np.cos(th)
-    s = np.sin(th)
+    trig[0, m] = np.cos(x[2 * m])
+    trig[1, m] = np.sin(x[2 * m])
+    c, s = trig[0, m], trig[1, m]
     for j in range(m):
-        thj = x[2 * m + 2 + j]
+        trig[0, j] = np.cos(x[2 * m + 2 + j])
+        trig[1, j] = np.sin(x[2 * m + 2 + j])
         vj = x[3 * m + 2 + j]
-        out[j] = v * c - vj * np.cos(thj)             # (6)
-        out[m + j] = v * s - vj * np.sin(thj)         # (7)
+        out[j] = v * c - vj * trig[0, j]             # (6)
+        out[m + j] = v * s - vj * trig[1, j]         # (7)
     if use_ref > 0.5:
-        w, a = reference_law(th, v, x[:m], x[m:2 * m], x[2 * m + 2:3 * m + 2], x[3 * m + 2:],
-                             delta, k_v, k_p, v_min, rho_min)
+        w, a = reference_law_cs(c, s, v, x[:m], x[m:2 * m], trig[0, :m], trig[1, :m],
+                                x[3 * m + 2:], delta, k_v, k_p, v_min, rho_min)
         out[2 * m] = w                                # (8)
         out[2 * m + 1] = a                            # (9)
         for j in range(m):
             # The neighbour's reference with the agent as its only neighbour (Fig. 1).
-            wj, aj = pair_reference_law(x[2 * m + 2 + j], x[3 * m + 2 + j], -x[j], -x[m + j],
-                                        th, v, delta[j], k_v, k_p, v_min, rho_min)
+            wj, aj = pair_reference_law_cs(trig[0, j], trig[1, j], x[3 * m + 2 + j], -x[j], -x[m + j],
+                                           c, s, v, delta[j], k_v, k_p, v_min, rho_min)
             out[2 * m + 2 + j] = wj                   # (10)
             out[3 * m + 2 + j] = aj                   # (11)
     else:
@@ -132,7 +136,7 @@ def drift_of(problem: Problem, x: np.ndarray | None = None) -> np.ndarray:
     """f(x) as a new array (x defaults to the problem's x0)."""
     x = problem.x0 if x is None else np.ascontiguousarray(x, dtype=np.float64)
     out = np.empty(problem.n)
-    drift(x, problem.m, problem.delta, problem.params, out)
+    drift(x, problem.m, problem.delta, problem.params, out, np.empty((2, problem.m + 1)))
     return out
 
 

@@ -23,18 +23,17 @@ import numba
 import numpy as np
 
 
-@numba.njit(cache=True, fastmath=False)
-def reference_law(theta, v, dx, dy, theta_nb, v_nb, delta, k_v, k_p, v_min, rho_min):
-    """(ω_R, a_R) of one agent from its neighbours.
+@numba.njit(cache=True)
+def reference_law_cs(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min):
+    """(ω_R, a_R) of one agent from its neighbours, headings given as cos/sin.
 
-    theta, v        the agent's heading (rad) and speed (m/s).
+    c, s            cos θ, sin θ of the agent's heading; v its speed (m/s).
     dx, dy          (M,) p_i − p_j per neighbour, m.
-    theta_nb, v_nb  (M,) the neighbours' headings and speeds.
+    c_nb, s_nb      (M,) cos θ_j, sin θ_j of the neighbours; v_nb (M,) speeds.
     delta           (M,) nominal distances δ_ij, m.
-    Returns (omega_R rad/s, a_R m/s²).
+    Returns (omega_R rad/s, a_R m/s²). (The smoother calls this for every
+    sigma point: trigonometry is done once per angle by the caller.)
     """
-    c = math.cos(theta)
-    s = math.sin(theta)
     qx = v * c
     qy = v * s
     wx = 0.0
@@ -45,31 +44,36 @@ def reference_law(theta, v, dx, dy, theta_nb, v_nb, delta, k_v, k_p, v_min, rho_
         if rho2 < rho2_min:
             rho2 = rho2_min
         g = 2.0 * (rho2 - delta[j] * delta[j]) / (rho2 * rho2)
-        wx -= k_v * (qx - v_nb[j] * math.cos(theta_nb[j])) + k_p * g * dx[j]
-        wy -= k_v * (qy - v_nb[j] * math.sin(theta_nb[j])) + k_p * g * dy[j]
+        wx -= k_v * (qx - v_nb[j] * c_nb[j]) + k_p * g * dx[j]
+        wy -= k_v * (qy - v_nb[j] * s_nb[j]) + k_p * g * dy[j]
     accel = c * wx + s * wy
     omega = (-s * wx + c * wy) / max(v, v_min)
     return omega, accel
 
 
-@numba.njit(cache=True, fastmath=False)
-def pair_reference_law(theta, v, dx, dy, theta_nb, v_nb, delta, k_v, k_p, v_min, rho_min):
-    """(ω_R, a_R) of an agent whose only neighbour is one other (Fig. 1).
+@numba.njit(cache=True)
+def pair_reference_law_cs(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min):
+    """:func:`reference_law_cs` for an agent whose only neighbour is one other (Fig. 1).
 
-    Scalar form of :func:`reference_law` for M = 1; dx, dy are p_self − p_other.
+    Scalars throughout; dx, dy are p_self − p_other.
     """
-    c = math.cos(theta)
-    s = math.sin(theta)
     rho2 = dx * dx + dy * dy
     rho2_min = rho_min * rho_min
     if rho2 < rho2_min:
         rho2 = rho2_min
     g = 2.0 * (rho2 - delta * delta) / (rho2 * rho2)
-    wx = -(k_v * (v * c - v_nb * math.cos(theta_nb)) + k_p * g * dx)
-    wy = -(k_v * (v * s - v_nb * math.sin(theta_nb)) + k_p * g * dy)
+    wx = -(k_v * (v * c - v_nb * c_nb) + k_p * g * dx)
+    wy = -(k_v * (v * s - v_nb * s_nb) + k_p * g * dy)
     accel = c * wx + s * wy
     omega = (-s * wx + c * wy) / max(v, v_min)
     return omega, accel
+
+
+@numba.njit(cache=True)
+def reference_law(theta, v, dx, dy, theta_nb, v_nb, delta, k_v, k_p, v_min, rho_min):
+    """(ω_R, a_R) of one agent from its neighbours, headings as angles (rad)."""
+    return reference_law_cs(math.cos(theta), math.sin(theta), v, dx, dy, np.cos(theta_nb),
+                            np.sin(theta_nb), v_nb, delta, k_v, k_p, v_min, rho_min)
 
 
 def reference_from_arrays(theta: float, v: float, p_minus_nb: np.ndarray, theta_nb: np.ndarray,

@@ -80,6 +80,20 @@ def _cholesky_semidefinite(a, out, tol):
 
 
 @numba.njit(cache=True)
+def _cholesky_lapack(a, out, tol):
+    """LAPACK's Cholesky when a is clearly positive definite (every pivot > tol)."""
+    try:
+        lower = np.linalg.cholesky(a)
+    except Exception:  # not positive definite: the semi-definite path decides
+        return False
+    for j in range(a.shape[0]):
+        if lower[j, j] * lower[j, j] <= tol:
+            return False
+    out[:, :] = lower
+    return True
+
+
+@numba.njit(cache=True)
 def psd_cholesky(a, out, pinv_w):
     """Square root of a PSD-or-nearly-PSD a (n, n): L (out) with L Lᵀ = a⁺.
 
@@ -98,7 +112,7 @@ def psd_cholesky(a, out, pinv_w):
         if abs(a[i, i]) > dmax:
             dmax = abs(a[i, i])
     tol = PIVOT_RTOL * dmax
-    if _cholesky_semidefinite(a, out, tol):
+    if _cholesky_lapack(a, out, tol) or _cholesky_semidefinite(a, out, tol):
         return False
     sym = 0.5 * (a + a.T)
     w, v = np.linalg.eigh(sym)
@@ -115,37 +129,61 @@ def psd_cholesky(a, out, pinv_w):
 
 
 @numba.njit(cache=True)
-def psd_solve(lower, pinv_w, projected, b):
-    """x = a⁺ b in place of b (n, k) for a factored by ``psd_cholesky``.
+def psd_whiten(lower, pinv_w, projected, b):
+    """F b in place of b (d, k), where a⁺ = Fᵀ F for a factored by ``psd_cholesky``.
 
-    Not projected: forward and back substitution with L, skipping zero pivots
-    (a generalised inverse, the pseudo-inverse when the zero pivots are
-    coordinate-aligned as Σ's are). Projected: the pseudo-inverse W Wᵀ b.
+    Not projected: F = L⁻¹ by forward substitution, a zero pivot giving a zero
+    row (the zero column's index is skipped). Projected: F = Wᵀ.
     """
     if projected:
-        b[:, :] = pinv_w @ (pinv_w.T @ b)
+        b[:, :] = pinv_w.T @ b
         return
-    n = lower.shape[0]
+    d = lower.shape[0]
     k = b.shape[1]
-    for c in range(k):
-        for i in range(n):                       # L y = b
-            lii = lower[i, i]
-            if lii == 0.0:
+    for i in range(d):
+        lii = lower[i, i]
+        if lii == 0.0:
+            for c in range(k):
                 b[i, c] = 0.0
-                continue
-            s = b[i, c]
-            for j in range(i):
-                s -= lower[i, j] * b[j, c]
-            b[i, c] = s / lii
-        for i in range(n - 1, -1, -1):           # Lᵀ x = y
-            lii = lower[i, i]
-            if lii == 0.0:
+            continue
+        for j in range(i):
+            lij = lower[i, j]
+            if lij != 0.0:
+                for c in range(k):
+                    b[i, c] -= lij * b[j, c]
+        inv = 1.0 / lii
+        for c in range(k):
+            b[i, c] *= inv
+
+
+@numba.njit(cache=True)
+def psd_solve(lower, pinv_w, projected, b):
+    """x = a⁺ b = Fᵀ F b in place of b (d, k) for a factored by ``psd_cholesky``.
+
+    Not projected, this is a generalised inverse (the pseudo-inverse when the
+    zero pivots are coordinate-aligned, as Σ's are); projected, the
+    pseudo-inverse of the PSD projection.
+    """
+    psd_whiten(lower, pinv_w, projected, b)
+    if projected:
+        b[:, :] = pinv_w @ b
+        return
+    d = lower.shape[0]
+    k = b.shape[1]
+    for i in range(d - 1, -1, -1):               # Lᵀ x = y, zero pivots give 0
+        lii = lower[i, i]
+        if lii == 0.0:
+            for c in range(k):
                 b[i, c] = 0.0
-                continue
-            s = b[i, c]
-            for j in range(i + 1, n):
-                s -= lower[j, i] * b[j, c]
-            b[i, c] = s / lii
+            continue
+        for j in range(i + 1, d):
+            lji = lower[j, i]
+            if lji != 0.0:
+                for c in range(k):
+                    b[i, c] -= lji * b[j, c]
+        inv = 1.0 / lii
+        for c in range(k):
+            b[i, c] *= inv
 
 
 @numba.njit(cache=True)
@@ -175,18 +213,29 @@ def _sigma_points(mean, lower, sqrt_c, out):
 @numba.njit(cache=True)
 def _weighted_mean(points, wm, out):
     for i in range(points.shape[1]):
-        s = 0.0
-        for p in range(points.shape[0]):
-            s += wm[p] * points[p, i]
-        out[i] = s
+        acc = 0.0
+        for q in range(points.shape[0]):
+            acc += wm[q] * points[q, i]
+        out[i] = acc
 
 
 @numba.njit(cache=True)
-def _centred(points, mean, wc):
-    """Rows (points − mean) and the same rows scaled by Wc, for covariances as AᵀB."""
-    a = points - mean
-    b = a * wc.reshape(-1, 1)
-    return a, b
+def _weighted_cov(points, mean, wc, dev, wdev):
+    """Σ_q Wc_q (points_q − mean)(points_q − mean)ᵀ using scratch dev, wdev (npts, d)."""
+    for q in range(points.shape[0]):
+        for i in range(points.shape[1]):
+            d = points[q, i] - mean[i]
+            dev[q, i] = d
+            wdev[q, i] = wc[q] * d
+    return dev.T @ wdev
+
+
+@numba.njit(cache=True)
+def _plus_minus(points, n, out):
+    """out[j] = points[1 + j] − points[1 + n + j]: the symmetric sigma-point differences."""
+    for j in range(n):
+        for i in range(points.shape[1]):
+            out[j, i] = points[1 + j, i] - points[1 + n + j, i]
 
 
 @numba.njit(cache=True)
@@ -198,10 +247,17 @@ def forward_pass(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa):
     Cov η_k, k = 1..N; is_end (N+1,) 1 where a CUF horizon ends (terminal
     update with Cov η = 0, (57)), all 0 for the infinite horizon.
 
-    Returns m_pred (N+1, n), m_filt (N+1, n), cross (N+1, n, n) with
-    cross[k] = D_k = C[x_{k−1}, x_k | y_{1:k−1}], lpred, wpred (N+1, n, n)
-    and proj (N+1,) the ``psd_cholesky`` outputs for P⁻_k, and m_end (N+1, n)
-    terminal-updated means where is_end.
+    Cross-covariances come from the sigma points' symmetry: with
+    X_{±j} = m ± √c L_j, every Wc of a non-centre point is 1/(2c) and the
+    centre deviation is 0, so C[X, Y] = (√c / 2c) L ΔY with ΔY_j = Y_{+j} − Y_{−j}:
+    one triangular n×n product instead of a (2n+1)-point sum, and the RTS
+    cross-covariance D_k = C[x_{k−1}, x_k] is never formed, only applied.
+
+    Returns a tuple ``passes`` for the backward functions: m_pred (N+1, n),
+    m_filt (N+1, n), lfilt (N+1, n, n) (lfilt[k] = factor of P_{k−1}),
+    dprop (N+1, n, n) (ΔY of the prediction to k), lpred, wpred (N+1, n, n)
+    and proj (N+1,) the ``psd_cholesky`` outputs for P⁻_k, m_end (N+1, n)
+    terminal-updated means where is_end, and the scale √c/(2c).
     """
     n = x0.shape[0]
     p = 3 * m
@@ -212,11 +268,13 @@ def forward_pass(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa):
         mu[j] = delta[j]
     wm, wc, c = ut_weights(n, alpha, beta, kappa)
     sqrt_c = np.sqrt(c)
+    half = sqrt_c * wm[1]                       # √c/(2c): cross-covariance scale
     npts = 2 * n + 1
 
     m_pred = np.zeros((steps + 1, n))
     m_filt = np.zeros((steps + 1, n))
-    cross = np.zeros((steps + 1, n, n))
+    lfilt = np.zeros((steps + 1, n, n))
+    dprop = np.zeros((steps + 1, n, n))
     lpred = np.zeros((steps + 1, n, n))
     wpred = np.zeros((steps + 1, n, n))
     proj = np.zeros(steps + 1, dtype=np.bool_)
@@ -231,7 +289,13 @@ def forward_pass(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa):
     ws = np.zeros((p, p))
     sig = np.zeros((npts, n))
     prop = np.zeros((npts, n))
+    dev = np.zeros((npts, n))
+    wdev = np.zeros((npts, n))
+    zdev = np.zeros((npts, p))
+    wzdev = np.zeros((npts, p))
+    dz = np.zeros((n, p))
     fx = np.zeros(n)
+    trig = np.zeros((2, m + 1))
     zs = np.zeros((npts, p))
     mp = np.zeros(n)
     zbar = np.zeros(p)
@@ -240,18 +304,17 @@ def forward_pass(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa):
     for k in range(1, steps + 1):
         # Predict (Särkkä S(16)-(18)): sigma points of (m_{k−1}, P_{k−1}) through F(x) = x + Δt f(x).
         psd_cholesky(cov, lower, wtmp)
+        lfilt[k] = lower
         _sigma_points(mean, lower, sqrt_c, sig)
         for q in range(npts):
-            drift(sig[q], m, delta, params, fx)
+            drift(sig[q], m, delta, params, fx, trig)
             for i in range(n):
                 prop[q, i] = sig[q, i] + dt * fx[i]
         _weighted_mean(prop, wm, mp)
-        ay, by = _centred(prop, mp, wc)
-        pp = ay.T @ by
+        pp = _weighted_cov(prop, mp, wc, dev, wdev)
         for i in range(n):
             pp[i, i] += qk[k - 1, i]
-        ax, _bx = _centred(sig, mean, wc)
-        cross[k] = ax.T @ by                     # D_k, reused by the backward pass
+        _plus_minus(prop, n, dprop[k])          # D_k = half · L_{k−1} ΔY, applied backward
         m_pred[k] = mp
 
         # Update (S(19)-(24)): sigma points of (m⁻_k, P⁻_k) through h.
@@ -263,10 +326,9 @@ def forward_pass(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa):
         for q in range(npts):
             measure(sig[q], m, zs[q])
         _weighted_mean(zs, wm, zbar)
-        az, bz = _centred(zs, zbar, wc)
-        s0 = az.T @ bz
-        axp, _b = _centred(sig, mp, wc)
-        cxz = axp.T @ bz                          # (n, p)
+        s0 = _weighted_cov(zs, zbar, wc, zdev, wzdev)
+        _plus_minus(zs, n, dz)
+        cxz = half * (lower @ dz)               # C[x_k, z_k], (n, p)
         for j in range(p):
             innov[j, 0] = mu[j] - zbar[j]
 
@@ -277,55 +339,53 @@ def forward_pass(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa):
             psd_solve(ls, ws, pr, v)
             m_end[k] = mp + (cxz @ v)[:, 0]
 
-        s = s0.copy()
         for j in range(p):
-            s[j, j] += rk[k, j]
-        pr = psd_cholesky(s, ls, ws)
-        kt = cxz.T.copy()                         # Kᵀ = S⁻¹ C_xzᵀ
-        psd_solve(ls, ws, pr, kt)
+            s0[j, j] += rk[k, j]
+        pr = psd_cholesky(s0, ls, ws)
+        # With S⁺ = Fᵀ F and T = F C_xzᵀ: m = m⁻ + Tᵀ F (μ − z̄), P = P⁻ − Tᵀ T (S(22)-(24)).
+        tw = cxz.T.copy()
+        psd_whiten(ls, ws, pr, tw)
         v = innov.copy()
-        psd_solve(ls, ws, pr, v)
-        mean = mp + (cxz @ v)[:, 0]
-        cov = pp - cxz @ kt
-        cov = 0.5 * (cov + cov.T)
+        psd_whiten(ls, ws, pr, v)
+        mean = mp + (tw.T @ v)[:, 0]
+        cov = pp - tw.T @ tw
         m_filt[k] = mean
-    return m_pred, m_filt, cross, lpred, wpred, proj, m_end
+    return m_pred, m_filt, lfilt, dprop, lpred, wpred, proj, m_end, half
 
 
 @numba.njit(cache=True)
-def _gain_times(cross_k1, lpred_k1, wpred_k1, proj_k1, vec):
-    """G_k vec = D_{k+1} (P⁻_{k+1})⁻¹ vec (Särkkä S(27)), via the stored factor."""
+def _gain_times(k, lfilt, dprop, lpred, wpred, proj, half, vec):
+    """G_k vec = D_{k+1} (P⁻_{k+1})⁻¹ vec (Särkkä S(27)) from the stored factors."""
     b = np.empty((vec.shape[0], 1))
     b[:, 0] = vec
-    psd_solve(lpred_k1, wpred_k1, proj_k1, b)
-    return (cross_k1 @ b)[:, 0]
+    psd_solve(lpred[k + 1], wpred[k + 1], proj[k + 1], b)
+    return half * (lfilt[k + 1] @ (dprop[k + 1] @ b))[:, 0]
 
 
 @numba.njit(cache=True)
-def backward_first_mean(m_pred, m_filt, cross, lpred, wpred, proj, m_end, ends):
+def backward_first_mean(m_pred, m_filt, lfilt, dprop, lpred, wpred, proj, m_end, half, ends):
     """Uniform average over horizons of the smoothed mean x̂_1 (Algorithm 1).
 
-    ends (Nτ,) sorted horizon ends N_i, or empty for one regular horizon of
-    N = len(m_pred) − 1 steps ending with an ordinary update (Algorithm 2).
+    The first nine arguments are ``forward_pass``'s result; ends (Nτ,) sorted
+    horizon ends N_i, or empty for one regular horizon of N = len(m_pred) − 1
+    steps ending with an ordinary update (Algorithm 2).
     """
     steps = m_pred.shape[0] - 1
     n = m_pred.shape[1]
     acc = np.zeros(n)
     if ends.shape[0] == 0:
-        acc[:] = m_filt[steps] - m_pred[steps]      # g_N = m_N − m⁻_N
-        count_after = 1
-        top = steps - 1
         nh = 1
+        top = steps
+        acc[:] = m_filt[top] - m_pred[top]      # g_N = m_N − m⁻_N
         pos = -1
     else:
         nh = ends.shape[0]
         top = ends[nh - 1]
         acc[:] = m_end[top] - m_pred[top]
-        count_after = 1
-        top -= 1
         pos = nh - 2
-    for k in range(top, 0, -1):
-        acc = _gain_times(cross[k + 1], lpred[k + 1], wpred[k + 1], proj[k + 1], acc)
+    count_after = 1
+    for k in range(top - 1, 0, -1):
+        acc = _gain_times(k, lfilt, dprop, lpred, wpred, proj, half, acc)
         for i in range(n):
             acc[i] += count_after * (m_filt[k, i] - m_pred[k, i])
         if pos >= 0 and ends[pos] == k:
@@ -336,12 +396,14 @@ def backward_first_mean(m_pred, m_filt, cross, lpred, wpred, proj, m_end, ends):
     return m_pred[1] + acc / nh
 
 
-def backward_trajectories(m_pred, m_filt, cross, lpred, wpred, proj, m_end, ends) -> np.ndarray:
+def backward_trajectories(passes, ends) -> np.ndarray:
     """Smoothed means x̂_0..x̂_{N_i} of every horizon, (Nτ, N+1, n), NaN past each end.
 
-    The plain per-horizon RTS mean recursion (Särkkä S(26)-(27)), for tests
-    and plots; the controller uses :func:`backward_first_mean`.
+    The plain per-horizon RTS mean recursion (Särkkä S(26)-(27)) over the
+    output of ``forward_pass``, for tests and plots; the controller uses
+    :func:`backward_first_mean`.
     """
+    m_pred, m_filt, lfilt, dprop, lpred, wpred, proj, m_end, half = passes
     steps = m_pred.shape[0] - 1
     horizons = list(ends) if len(ends) else [steps]
     out = np.full((len(horizons), steps + 1, m_pred.shape[1]), np.nan)
@@ -352,7 +414,6 @@ def backward_trajectories(m_pred, m_filt, cross, lpred, wpred, proj, m_end, ends
             if k == 0:
                 ms = m_filt[0]
             else:
-                ms = m_filt[k] + _gain_times(cross[k + 1], lpred[k + 1], wpred[k + 1], proj[k + 1],
-                                             ms - m_pred[k + 1])
+                ms = m_filt[k] + _gain_times(k, lfilt, dprop, lpred, wpred, proj, half, ms - m_pred[k + 1])
             out[h, k] = ms
     return out
