@@ -145,7 +145,7 @@ def _fmt(value, unit: str = "", digits: int = 3) -> str:
     if isinstance(value, bool):
         return "yes" if value else "no"
     if isinstance(value, float):
-        return f"{value:.{digits}g} {unit}".strip()
+        return f"{value:.{digits}f} {unit}".strip()
     return f"{value} {unit}".strip()
 
 
@@ -161,8 +161,8 @@ def summary_table(metrics: dict, plan: catalog.Plan | None = None) -> str:
         ("min pairwise distance", _fmt(metrics.get("min_distance"), "m")),
         ("collisions", _fmt(metrics.get("collisions"))),
         ("final formation error", _fmt(metrics.get("formation_error_final"), "m")),
-        ("compute median", _fmt(metrics.get("compute_ms_median"), "ms")),
-        ("compute p99", _fmt(metrics.get("compute_ms_p99"), "ms")),
+        ("compute median", _fmt(metrics.get("compute_ms_median"), "ms", 2)),
+        ("compute p99", _fmt(metrics.get("compute_ms_p99"), "ms", 2)),
         ("missed steps / fallbacks", f"{_fmt(missed)} / {_fmt(fallbacks)}"),
     ]
     rejected = metrics.get("rejected")

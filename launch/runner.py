@@ -108,13 +108,14 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
             if expected <= seen:
                 up = True
                 break
-            if world_gone():
-                break  # finished (or failed) before the watcher saw everyone: judged below
-            dead = [c for t, c in by_token.items() if t not in seen and c.poll() is not None]
+            dead = [c for t, c in by_token.items() if t not in seen and c.poll() is not None
+                    and not (c is world and c.poll() == 0)]
             if dead:
                 failure = "; ".join(f"{c.name} {_describe_exit(c)} before coming up:{_tail_block(c)}"
                                     for c in dead)
                 break
+            if world_gone():
+                break  # the world finished before the watcher saw everyone: judged below
             if time.monotonic() >= deadline:
                 missing = sorted(expected - seen)
                 failure = (f"not alive after {alive_timeout:g} s: "
