@@ -1,0 +1,326 @@
+"""``python -m agents --id I``: one robot's agent, a thin zenoh loop around the controller.
+
+    python -m agents --id I [--scenario FILE] [--mode reference|cuf|infinite]
+                     [--param name=value ...] [--connect EP ...] [--namespace NS]
+                     [--stepping lockstep|realtime] [--lease-ms MS]
+
+Configuration, in order: ``agents.config`` defaults; Δt from the scenario's
+``world.dt``; the scenario's ``[controller]`` table; ``--param`` overrides
+(values in TOML syntax: ``lam=50``, ``use_reference=false``, ``taus=[1,2]``).
+Errors name the field (exit 1). Mode: ``--mode``, else the scenario's, else
+reference. Endpoints: ``--connect`` (repeatable), else the scenario's
+network.endpoint, else tcp/127.0.0.1:7447.
+
+Loop: warm the controller up (numba compilation) on a dummy view; open the
+session; subscribe to {ns}/agent/I/obs (FIFO in lockstep, newest-only ring in
+real-time; in both, a backlog is skipped to the newest observation), to
+{ns}/formation and to the world's liveliness; query the formation; declare the
+liveliness token {ns}/alive/agent/I; then for each observation build the
+LocalView (δ_im from the formation in force; if the observation names another
+formation version, or the world (re)appeared, query again first), compute, and
+put a Command for that step on {ns}/agent/I/cmd.
+
+Bad input (undecodable payloads, an observation for another agent, a
+formation that does not cover the observed robots) is rejected with one log
+line on stderr and counted; the process never crashes on it. **If the
+controller raises** on a view (ViewError, a non-finite smoother result), the
+agent publishes the reference part only (correction zero) and logs it; if even
+the reference law cannot use the view (e.g. a neighbour at distance 0), the
+step is skipped and logged: the world then applies its fallback command after
+its timeout. When the world disappears the agent keeps waiting (blocking, no
+spin) and resumes when it returns.
+
+Exit status: 0 on SIGINT/SIGTERM (session closed), 1 configuration error,
+2 bad command line. On exit one line of JSON stats goes to stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import signal
+import sys
+import threading
+import time
+import tomllib
+from typing import Any
+
+EXIT_OK, EXIT_CONFIG, EXIT_USAGE = 0, 1, 2
+LOG_FIRST = 20
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m agents", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog="Exit status: 0 stopped by SIGINT/SIGTERM, 1 config error, 2 usage.")
+    p.add_argument("--id", type=int, required=True, help="robot id (0-based)")
+    p.add_argument("--scenario", help="scenario TOML file ([controller], world.dt, network)")
+    p.add_argument("--mode", choices=("reference", "cuf", "infinite"), help="controller mode")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="controller config field override (TOML value); repeatable")
+    p.add_argument("--connect", action="append", default=[], metavar="EP",
+                   help="endpoint to connect to (default: scenario network.endpoint); repeatable")
+    p.add_argument("--namespace", help="key-expression namespace")
+    p.add_argument("--stepping", choices=("lockstep", "realtime"),
+                   help="observation handling (default: the scenario's stepping)")
+    p.add_argument("--lease-ms", type=int, help="zenoh link lease, ms")
+    args = p.parse_args(argv)
+    if args.id < 0:
+        p.error("--id: must be >= 0")
+    return args
+
+
+def parse_param(text: str) -> tuple[str, Any]:
+    """``name=value`` with a TOML value (bare words are strings)."""
+    name, sep, value = text.partition("=")
+    name = name.strip()
+    if not sep or not name:
+        raise ValueError(f"--param {text!r}: expected name=value")
+    try:
+        return name, tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        return name, value.strip()
+
+
+def log(agent_id: int, msg: str) -> None:
+    print(f"agent {agent_id}: {msg}", file=sys.stderr, flush=True)
+
+
+class Settings:
+    """Everything the loop needs, validated at the edge."""
+
+    def __init__(self, args: argparse.Namespace):
+        from agents.config import ConfigError, ControllerConfig, from_mapping
+        from protocol.keys import DEFAULT_NAMESPACE, Keys, check_namespace
+        from protocol.scenario import load_scenario
+        from protocol.zconfig import DEFAULT_ENDPOINT, DEFAULT_LEASE_MS, check_endpoint
+
+        self.id = args.id
+        sc = load_scenario(args.scenario) if args.scenario else None
+        base = ControllerConfig()
+        params: dict[str, Any] = {}
+        if sc is not None:
+            params["dt"] = sc.world.dt
+            params.update(sc.controller_params)
+        for text in args.param:
+            name, value = parse_param(text)
+            params[name] = value
+        try:
+            self.config = from_mapping(params, base=base)
+        except ConfigError as exc:
+            raise ValueError(f"controller.{exc}") from None
+        self.mode = args.mode or (sc.controller if sc else "reference")
+        self.stepping = args.stepping or (sc.stepping if sc else "lockstep")
+        self.namespace = check_namespace(args.namespace or (sc.network.namespace if sc else DEFAULT_NAMESPACE))
+        self.keys = Keys(self.namespace)
+        self.connect = [check_endpoint("--connect", e) for e in args.connect] or \
+            [sc.network.endpoint if sc else DEFAULT_ENDPOINT]
+        self.lease_ms = args.lease_ms or (sc.network.lease_ms if sc else DEFAULT_LEASE_MS)
+        if sc is not None and args.id >= sc.robots.count:
+            raise ValueError(f"--id: {args.id} is not a robot of the scenario (0..{sc.robots.count - 1})")
+
+
+def warm_up(mode: str, config) -> float:
+    """Run the controller once on a dummy view outside F (compiles numba kernels); ms."""
+    from agents.controller import compute_command
+    from agents.view import LocalView, Neighbor
+
+    start = time.perf_counter()
+    view = LocalView(1.0, (Neighbor(1, (3.0, 1.0), 0.3, 1.2, 5.0),))
+    compute_command(view, mode, config)
+    return (time.perf_counter() - start) * 1e3
+
+
+def _pump(tag: str, receiver: Any, out: "queue.Queue") -> None:
+    try:
+        while True:
+            out.put((tag, receiver.recv()))
+    except Exception:  # the channel closes with the session
+        return
+
+
+class Agent:
+    """The loop state of one agent (formation held, counters)."""
+
+    def __init__(self, s: Settings, session: Any):
+        import zenoh
+
+        self.s, self.session = s, session
+        self.formation = None
+        self.rejected: dict[str, int] = {}
+        self.commands = 0
+        self.skipped = 0
+        self.inbox: "queue.Queue" = queue.Queue()
+        handler = zenoh.handlers.RingChannel(1) if s.stepping == "realtime" else zenoh.handlers.FifoChannel(256)
+        self._subs = [
+            ("obs", session.declare_subscriber(s.keys.obs(s.id), handler)),
+            ("formation", session.declare_subscriber(s.keys.formation, zenoh.handlers.FifoChannel(16))),
+            ("world", session.liveliness().declare_subscriber(s.keys.alive_world,
+                                                              zenoh.handlers.FifoChannel(16), history=True)),
+        ]
+        for tag, rx in self._subs:
+            threading.Thread(target=_pump, args=(tag, rx, self.inbox), daemon=True, name=f"agent-{tag}").start()
+        self.pub = session.declare_publisher(s.keys.cmd(s.id), express=True)
+        self.token = None
+
+    def reject(self, reason: str, detail: str) -> None:
+        n = self.rejected.get(reason, 0) + 1
+        self.rejected[reason] = n
+        if n <= LOG_FIRST or n % 100 == 0:
+            log(self.s.id, f"rejected ({reason}): {detail}" + (f" [{n} so far]" if n > LOG_FIRST else ""))
+
+    def take_formation(self, payload: bytes, where: str) -> None:
+        from protocol.codec import decode
+        from protocol.messages import Formation, ProtocolError
+
+        try:
+            f = decode(payload, expect=Formation)
+        except ProtocolError as exc:
+            self.reject(exc.reason, f"{where}: {exc}")
+            return
+        if self.s.id >= f.size:
+            self.reject("formation", f"{where}: formation v{f.version} has {f.size} robots, not robot {self.s.id}")
+            return
+        if self.formation is None or f != self.formation:
+            log(self.s.id, f"formation v{f.version} ({f.name}, use_reference={f.use_reference})")
+        self.formation = f
+
+    def query_formation(self, timeout: float = 1.0) -> None:
+        try:
+            for reply in self.session.get(self.s.keys.formation, timeout=timeout):
+                if reply.ok is not None:
+                    self.take_formation(reply.ok.payload.to_bytes(), "query")
+        except Exception as exc:  # a network hiccup must not kill the agent
+            log(self.s.id, f"formation query failed: {exc}")
+
+    def handle_observation(self, payload: bytes) -> None:
+        from agents.controller import compute_command
+        from agents.view import LocalView, Neighbor, ViewError
+        from protocol.codec import decode, encode
+        from protocol.messages import Command, NeighborCorrection, Observation, ProtocolError
+
+        try:
+            obs = decode(payload, expect=Observation)
+        except ProtocolError as exc:
+            self.reject(exc.reason, f"observation: {exc}")
+            return
+        if obs.agent_id != self.s.id:
+            self.reject("id_mismatch", f"observation for agent {obs.agent_id} on agent {self.s.id}'s key")
+            return
+        if self.formation is None or self.formation.version != obs.formation_version:
+            self.query_formation()
+        f = self.formation
+        if f is None:
+            self.skipped += 1
+            log(self.s.id, f"step {obs.step}: no formation yet, skipped")
+            return
+        if any(nb.id >= f.size for nb in obs.neighbors):
+            self.reject("formation", f"step {obs.step}: formation v{f.version} does not cover "
+                                     f"neighbours {[nb.id for nb in obs.neighbors]}")
+            return
+        config = self.s.config if f.use_reference == self.s.config.use_reference else \
+            self.s.config.replace(use_reference=f.use_reference)
+        try:
+            view = LocalView(obs.own_speed, tuple(Neighbor(nb.id, nb.rel_pos, nb.rel_heading, nb.speed,
+                                                           f.delta(self.s.id, nb.id)) for nb in obs.neighbors))
+        except ViewError as exc:
+            self.skipped += 1
+            log(self.s.id, f"step {obs.step}: unusable view, step skipped: {exc}")
+            return
+        try:
+            cmd = compute_command(view, self.s.mode, config)
+        except (ViewError, FloatingPointError, ValueError, ArithmeticError) as exc:
+            if self.s.mode == "reference":
+                self.skipped += 1
+                log(self.s.id, f"step {obs.step}: controller failed, step skipped: {exc}")
+                return
+            log(self.s.id, f"step {obs.step}: {self.s.mode} failed ({exc}); publishing the reference part")
+            try:
+                cmd = compute_command(view, "reference", config)
+            except (ViewError, FloatingPointError, ValueError, ArithmeticError) as exc2:
+                self.skipped += 1
+                log(self.s.id, f"step {obs.step}: reference failed too, step skipped: {exc2}")
+                return
+        try:
+            msg = Command(self.s.id, obs.step, cmd.omega, cmd.accel, cmd.omega_ref, cmd.accel_ref,
+                          cmd.omega_corr, cmd.accel_corr,
+                          tuple(NeighborCorrection(n.id, n.omega_corr, n.accel_corr) for n in cmd.neighbors),
+                          max(0.0, cmd.compute_ms), bool(cmd.in_formation))
+        except ProtocolError as exc:
+            self.skipped += 1
+            log(self.s.id, f"step {obs.step}: command not sendable, step skipped: {exc}")
+            return
+        self.pub.put(encode(msg))
+        self.commands += 1
+
+    def run(self, stop: threading.Event) -> None:
+        self.query_formation()
+        self.token = self.session.liveliness().declare_token(self.s.keys.alive_agent(self.s.id))
+        log(self.s.id, f"alive ({self.s.mode}, {self.s.stepping}, connect {self.s.connect})")
+        import zenoh
+
+        while not stop.is_set():
+            try:
+                tag, sample = self.inbox.get(timeout=0.25)
+            except queue.Empty:
+                continue
+            if tag == "world":
+                if sample.kind == zenoh.SampleKind.PUT:
+                    log(self.s.id, "world is up")
+                    self.query_formation()
+                else:
+                    log(self.s.id, "world left; waiting for it")
+                continue
+            if tag == "formation":
+                self.take_formation(sample.payload.to_bytes(), "put")
+                continue
+            # obs: skip a backlog to the newest observation, handling anything else on the way
+            newest = sample
+            deferred = []
+            while True:
+                try:
+                    tag2, s2 = self.inbox.get_nowait()
+                except queue.Empty:
+                    break
+                if tag2 == "obs":
+                    newest = s2
+                else:
+                    deferred.append((tag2, s2))
+            for item in deferred:
+                if item[0] == "formation":
+                    self.take_formation(item[1].payload.to_bytes(), "put")
+                elif item[0] == "world" and item[1].kind == zenoh.SampleKind.PUT:
+                    self.query_formation()
+            self.handle_observation(newest.payload.to_bytes())
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        s = Settings(args)
+    except Exception as exc:  # ScenarioError, ConfigError, ValueError...
+        print(f"agent {args.id}: error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    ms = warm_up(s.mode, s.config)
+    log(s.id, f"controller warmed up in {ms:.0f} ms")
+    if stop.is_set():
+        return EXIT_OK
+    import zenoh
+    from protocol.zconfig import build_config
+
+    conf = build_config("peer", listen=[], connect=s.connect, lease_ms=s.lease_ms)
+    with zenoh.open(conf) as session:
+        agent = Agent(s, session)
+        agent.run(stop)
+        stats = {"agent": s.id, "commands": agent.commands, "skipped": agent.skipped,
+                 "rejected": agent.rejected}
+    print(json.dumps(stats), flush=True)
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

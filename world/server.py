@@ -1,0 +1,91 @@
+"""The world's zenoh side: one thin object between the session and the stepper.
+
+``WorldLink`` declares (key expressions from ``protocol.keys``):
+    publishers     {ns}/agent/{i}/obs (express), {ns}/world/state, {ns}/formation
+    subscribers    {ns}/agent/*/cmd (FIFO), liveliness {ns}/alive/agent/* (FIFO, history)
+    queryable      {ns}/formation, answered with the formation in force
+    token          {ns}/alive/world (declared by ``announce``)
+Channel receivers are drained by daemon pump threads (blocking ``recv`` releases
+the GIL; no zenoh call and no blocking inside a zenoh callback) into one queue
+that ``poll`` reads. Queries are answered inside ``poll`` so the stepper never
+sees them. Nothing here knows the physics.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from typing import Any
+
+import zenoh
+
+from protocol.keys import Keys
+
+
+def _pump(tag: str, receiver: Any, out: "queue.Queue[tuple[str, Any]]") -> None:
+    try:
+        while True:
+            out.put((tag, receiver.recv()))
+    except Exception:  # the channel closes with the session
+        return
+
+
+class WorldLink:
+    """Publish observations/state/formation, and poll commands and liveliness events."""
+
+    def __init__(self, session: "zenoh.Session", keys: Keys, n_robots: int):
+        self.session, self.keys = session, keys
+        self._inbox: "queue.Queue[tuple[str, Any]]" = queue.Queue()
+        self._formation: bytes | None = None
+        self._obs = [session.declare_publisher(keys.obs(i), express=True) for i in range(n_robots)]
+        self._state = session.declare_publisher(keys.world_state, express=True)
+        self._form = session.declare_publisher(keys.formation)
+        self._cmds = session.declare_subscriber(keys.all_cmds, zenoh.handlers.FifoChannel(4096))
+        self._live = session.liveliness().declare_subscriber(
+            keys.all_alive_agents, zenoh.handlers.FifoChannel(1024), history=True)
+        self._queries = session.declare_queryable(keys.formation, zenoh.handlers.FifoChannel(256))
+        self._token = None
+        for tag, rx in (("cmd", self._cmds), ("live", self._live), ("query", self._queries)):
+            threading.Thread(target=_pump, args=(tag, rx, self._inbox), daemon=True,
+                             name=f"world-{tag}").start()
+
+    def announce(self) -> None:
+        """Declare the world's liveliness token."""
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(self.keys.alive_world)
+
+    def publish_formation(self, payload: bytes) -> None:
+        """Put a new formation and answer later queries with it."""
+        self._formation = payload
+        self._form.put(payload)
+
+    def publish_observation(self, agent_id: int, payload: bytes) -> None:
+        self._obs[agent_id].put(payload)
+
+    def publish_state(self, payload: bytes) -> None:
+        self._state.put(payload)
+
+    def poll(self, timeout: float) -> tuple[str, Any, Any] | None:
+        """Next event, or None after ``timeout`` s.
+
+        ("cmd", key, payload bytes) | ("join", key, None) | ("leave", key, None).
+        """
+        try:
+            tag, item = self._inbox.get(timeout=max(0.0, timeout)) if timeout > 0 else self._inbox.get_nowait()
+        except queue.Empty:
+            return None
+        if tag == "query":
+            key = str(item.key_expr)
+            self._answer(item)
+            return ("query", key, None)
+        if tag == "live":
+            kind = "join" if item.kind == zenoh.SampleKind.PUT else "leave"
+            return (kind, str(item.key_expr), None)
+        return ("cmd", str(item.key_expr), item.payload.to_bytes())
+
+    def _answer(self, query: Any) -> None:
+        try:
+            if self._formation is not None:
+                query.reply(self.keys.formation, self._formation)
+        finally:
+            query.drop()

@@ -1,0 +1,388 @@
+"""The world's step loop: lockstep and real-time, agent tracking, fallbacks, record.
+
+The loop talks to the network only through a *link* (``world.server.WorldLink``
+or a test double) with ``publish_observation(i, bytes)``, ``publish_state``,
+``publish_formation``, ``announce()`` and ``poll(timeout) -> (kind, key,
+payload) | None`` (kinds "cmd", "join", "leave", "query").
+
+Lockstep (default, reproducible): at step k publish every robot's Observation
+of step k, then wait until every agent that is alive has answered step k, or
+``world.command_timeout`` wall seconds have passed; then integrate with the
+commands in robot-id order. Real-time: step on the wall clock every Δt with each
+agent's newest command whose age is at most ``world.max_command_age``; an alive
+agent whose newest command is not for the current step is a deadline miss.
+
+**Fallback command** (a robot with no usable command: agent not alive, timed
+out, observation dropped by a fault, or command too old): ω = 0, a = 0, i.e. the
+robot coasts straight at constant speed (plus the world's noise). It is logged
+as a ``fallback`` event with the reason and counted; an agent that (re)joins is
+waited for again from the next step.
+
+Rejected input (never fatal, one log line each, rate-limited after
+``LOG_FIRST`` per reason; every one counted in metrics.rejected by reason):
+the codec's reasons (oversized, malformed, schema, kind, field, non_finite)
+and bad_key (not {ns}/agent/{i}/cmd), unknown_agent (id not in 0..R−1),
+id_mismatch (payload agent_id ≠ key id), stale_step (lockstep: not the
+current step; real-time: not newer than the one held), future_step,
+duplicate (a second command for the same step).
+
+Determinism: the noise streams draw fixed-size blocks every step whatever
+arrives (``world.dynamics``), commands are applied by robot id, and the
+formation/observations depend only on the state; so in lockstep, with every
+agent answering, the trajectory is a function of scenario + seed only.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from protocol.codec import decode, encode
+from protocol.keys import Keys
+from protocol.messages import Command, Formation, ObservedNeighbor, Observation, ProtocolError, WorldState
+from protocol.scenario import FormationSpec, Scenario
+
+from . import dynamics, formation as formation_mod, metrics as metrics_mod, sensing
+from .record import RunWriter, read_record
+
+FALLBACK = (0.0, 0.0)  # (ω, a) of a robot without a usable command: coast
+LOG_FIRST = 20         # log lines per rejection reason before rate-limiting
+EVENTS_FIRST = 200     # rejected events written per reason (all are counted)
+
+
+def log(msg: str) -> None:
+    print(f"world: {msg}", file=sys.stderr, flush=True)
+
+
+@dataclass
+class StepStats:
+    rejected: dict[str, int] = field(default_factory=dict)
+    fallbacks: int = 0
+    missed_steps: int = 0
+    timeouts: int = 0
+    deadline_misses: int = 0
+    overruns: int = 0
+    wall_per_step_ms: list[float] = field(default_factory=list)
+
+
+class Stepper:
+    """One run of the world (construct, then ``run()``; ``stop()`` from a signal handler)."""
+
+    def __init__(self, scenario: Scenario, link: Any, writer: RunWriter, *, wait_agents: float = 60.0,
+                 clock: Callable[[], float] = time.monotonic):
+        self.sc = scenario
+        self.link = link
+        self.writer = writer
+        self.wait_agents = wait_agents
+        self.clock = clock
+        self.keys = Keys(scenario.network.namespace)
+        self.n = scenario.robots.count
+        self.dt = scenario.world.dt
+        self.stats = StepStats()
+        self.alive: set[int] = set()
+        self._stop_at: float | None = None
+        self._step: int | None = None
+        self._t: float | None = None
+        self.noise = dynamics.noise_rng(scenario.seed)
+        self.faults = dynamics.fault_rng(scenario.seed)
+        self.states = dynamics.initial_states(scenario)
+        self.formation: Formation | None = None
+        self.deltas = np.zeros((self.n, self.n))
+        self.time_to_formation: float | None = None
+        # realtime: newest usable command per robot
+        self._newest: dict[int, Command] = {}
+        self._got: dict[int, Command] = {}
+
+    # control -----------------------------------------------------------
+    def stop(self) -> None:
+        """Ask the loop to finish the step in flight and end (signal-safe)."""
+        if self._stop_at is None:
+            self._stop_at = self.clock()
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop_at is not None
+
+    # events ------------------------------------------------------------
+    def _event(self, kind: str, **data: Any) -> None:
+        self.writer.event(kind, step=self._step, t=self._t, **data)
+
+    def _reject(self, reason: str, key: str, detail: str) -> None:
+        n = self.stats.rejected.get(reason, 0) + 1
+        self.stats.rejected[reason] = n
+        if n <= LOG_FIRST or n % 100 == 0:
+            log(f"rejected ({reason}) on {key}: {detail}" + (f" [{n} so far]" if n > LOG_FIRST else ""))
+        if n <= EVENTS_FIRST:
+            self._event("rejected", reason=reason, key=key, detail=detail[:300])
+
+    def _set_formation(self, spec: FormationSpec, version: int) -> None:
+        d, perm = formation_mod.formation_matrix(spec, self.states[:, :2])
+        self.deltas = d
+        self.formation = Formation(version, spec.shape, tuple(tuple(float(x) for x in row) for row in d),
+                                   spec.use_reference)
+        self.link.publish_formation(encode(self.formation))
+        self._event("formation", version=version, name=spec.shape, use_reference=spec.use_reference,
+                    slots=spec.slots, assignment=perm.tolist(), deltas=d.tolist())
+        log(f"formation v{version}: {spec.shape}, slots {spec.slots} -> vertices {perm.tolist()}")
+
+    def _handle(self, ev: tuple[str, str, Any], step: int | None, realtime: bool = False) -> int | None:
+        """Process one link event; returns the agent id whose command was accepted."""
+        kind, key, payload = ev
+        if kind in ("join", "leave"):
+            i = self.keys.agent_of_token(key)
+            if i is None or i >= self.n:
+                if kind == "join":
+                    log(f"ignoring liveliness token {key} (not an agent of this run)")
+                    self._event("unknown_token", key=key)
+                return None
+            if kind == "join" and i not in self.alive:
+                self.alive.add(i)
+                self._event("join", agent=i)
+                log(f"agent {i} joined")
+            elif kind == "leave" and i in self.alive:
+                self.alive.discard(i)
+                self._event("leave", agent=i)
+                log(f"agent {i} left")
+            return None
+        if kind != "cmd":
+            return None
+        i = self.keys.agent_of_cmd(key)
+        if i is None:
+            self._reject("bad_key", key, "not a {ns}/agent/{i}/cmd key")
+            return None
+        try:
+            cmd = decode(payload, expect=Command)
+        except ProtocolError as exc:
+            self._reject(exc.reason, key, str(exc))
+            return None
+        if i >= self.n:
+            self._reject("unknown_agent", key, f"agent id {i} is not in 0..{self.n - 1}")
+            return None
+        if cmd.agent_id != i:
+            self._reject("id_mismatch", key, f"payload agent_id {cmd.agent_id} on the key of agent {i}")
+            return None
+        if step is None:
+            self._reject("stale_step", key, f"command for step {cmd.step} before the run started")
+            return None
+        if cmd.step > step:
+            self._reject("future_step", key, f"command for step {cmd.step}, current step is {step}")
+            return None
+        if realtime:
+            held = self._newest.get(i)
+            if held is not None and cmd.step <= held.step:
+                reason = "duplicate" if cmd.step == held.step else "stale_step"
+                self._reject(reason, key, f"command for step {cmd.step}, holding step {held.step}")
+                return None
+            self._newest[i] = cmd
+            return i
+        if cmd.step != step:
+            self._reject("stale_step", key, f"command for step {cmd.step}, current step is {step}")
+            return None
+        if i in self._got:
+            self._reject("duplicate", key, f"second command for step {step}")
+            return None
+        self._got[i] = cmd
+        return i
+
+    # phases ------------------------------------------------------------
+    def wait_for_agents(self) -> None:
+        """Bounded wait (``wait_agents`` s) until every robot's agent is alive."""
+        deadline = self.clock() + self.wait_agents
+        log(f"waiting up to {self.wait_agents:g} s for {self.n} agents")
+        while len(self.alive) < self.n and not self.stopping:
+            left = deadline - self.clock()
+            if left <= 0:
+                missing = sorted(set(range(self.n)) - self.alive)
+                log(f"starting without agents {missing} (fallback command for them)")
+                self._event("start_incomplete", missing=missing)
+                return
+            ev = self.link.poll(min(left, 0.2))
+            if ev is not None:
+                self._handle(ev, None)
+
+    def _observations(self, k: int, t: float, history: deque) -> list[int]:
+        """Publish step k's observations; returns the robots whose observation was dropped."""
+        f = self.sc.faults
+        seen = history[0]  # the state delay_steps ago (or the oldest available)
+        noise = sensing.observation_noise(self.faults, self.n, f.obs_noise_pos, f.obs_noise_heading)
+        drop = (self.faults.random(self.n) < f.drop_prob) if f.drop_prob > 0 else np.zeros(self.n, bool)
+        graph = sensing.neighbor_sets(seen, self.sc.sensing.graph, self.sc.sensing.k, self.sc.sensing.radius)
+        version = self.formation.version
+        dropped = []
+        for i in range(self.n):
+            if drop[i]:
+                dropped.append(i)
+                continue
+            own, rows = sensing.observe(seen, i, graph[i], noise)
+            obs = Observation(i, k, t, own, tuple(ObservedNeighbor(m, (x, y), h, v) for m, x, y, h, v in rows),
+                              version)
+            self.link.publish_observation(i, encode(obs))
+        ws = WorldState(k, t, tuple(range(self.n)), tuple(tuple(float(x) for x in s) for s in self.states))
+        self.link.publish_state(encode(ws))
+        return dropped
+
+    def _collect_lockstep(self, k: int, dropped: list[int]) -> dict[int, str]:
+        """Wait for step k's commands; returns {robot: fallback reason} for the rest."""
+        self._got = {}
+        pending = self.alive - set(dropped)
+        deadline = self.clock() + self.sc.world.command_timeout
+        while pending:
+            now = self.clock()
+            if self._stop_at is not None:
+                deadline = min(deadline, self._stop_at + 1.0)
+            if now >= deadline:
+                break
+            ev = self.link.poll(deadline - now)
+            if ev is None:
+                continue
+            self._handle(ev, k)
+            pending = (pending & self.alive) - set(self._got)
+        reasons = {}
+        for i in range(self.n):
+            if i in self._got:
+                continue
+            if i in dropped:
+                reasons[i] = "dropped"
+            elif i not in self.alive:
+                reasons[i] = "not_alive"
+            else:
+                reasons[i] = "timeout"
+        timed_out = sorted(i for i, r in reasons.items() if r == "timeout")
+        if timed_out:
+            self.stats.timeouts += len(timed_out)
+            self._event("timeout", agents=timed_out, after_s=self.sc.world.command_timeout)
+            log(f"step {k}: no command from agents {timed_out} within {self.sc.world.command_timeout:g} s")
+        return reasons
+
+    def _collect_realtime(self, k: int, deadline: float, dropped: list[int]) -> dict[int, str]:
+        """Gather commands until the wall deadline; newest usable command per robot."""
+        while True:
+            now = self.clock()
+            if now >= deadline:
+                break
+            ev = self.link.poll(deadline - now)
+            if ev is not None:
+                self._handle(ev, k, realtime=True)
+        max_age = int(math.floor(self.sc.world.max_command_age / self.dt + 1e-9))
+        self._got, reasons, missed = {}, {}, []
+        for i in range(self.n):
+            cmd = self._newest.get(i)
+            if i in self.alive and (cmd is None or cmd.step != k):
+                missed.append(i)
+            if cmd is not None and k - cmd.step <= max_age:
+                self._got[i] = cmd
+            else:
+                reasons[i] = ("dropped" if i in dropped else "not_alive" if i not in self.alive
+                              else "too_old" if cmd is not None else "no_command")
+        if missed:
+            self.stats.deadline_misses += len(missed)
+            self._event("deadline_miss", agents=missed)
+        return reasons
+
+    # the run -----------------------------------------------------------
+    def run(self) -> bool:
+        """Run to the end (duration, formation, or stop()); returns completed."""
+        sc = self.sc
+        realtime = sc.stepping == "realtime"
+        self._step, self._t = 0, 0.0
+        self._event("start", robots=self.n, stepping=sc.stepping, controller=sc.controller,
+                    seed=sc.seed, initial=self.states.tolist())
+        self._set_formation(sc.formation, 0)
+        self.link.announce()
+        self._step = None
+        self.wait_for_agents()
+        events = sorted(sc.events, key=lambda e: e.t)
+        history: deque = deque(maxlen=sc.faults.delay_steps + 1)
+        eps = sc.eps()
+        steps = sc.steps
+        k = 0
+        reason = "duration"
+        t0_wall = self.clock()
+        while k < steps:
+            if self.stopping:
+                reason = "signal"
+                break
+            t = k * self.dt
+            self._step, self._t = k, t
+            while events and events[0].t <= t + 1e-9:
+                ev = events.pop(0)
+                self._set_formation(ev.formation, self.formation.version + 1)
+            graph = sensing.neighbor_sets(self.states, sc.sensing.graph, sc.sensing.k, sc.sensing.radius)
+            if metrics_mod.team_in_formation(self.states, self.deltas, graph, eps):
+                if self.time_to_formation is None:
+                    self.time_to_formation = t
+                    self._event("formed")
+                    log(f"formation reached at t = {t:.2f} s")
+                if sc.stop_when_formed:
+                    reason = "formed"
+                    break
+            step_start = self.clock()
+            history.append(self.states.copy())
+            dropped = self._observations(k, t, history)
+            if realtime:
+                deadline = t0_wall + (k + 1) * self.dt
+                if step_start > deadline:
+                    self.stats.overruns += 1
+                    t0_wall = step_start - k * self.dt  # re-anchor instead of bursting
+                    deadline = t0_wall + (k + 1) * self.dt
+                reasons = self._collect_realtime(k, deadline, dropped)
+            else:
+                reasons = self._collect_lockstep(k, dropped)
+            self._integrate(k, t, reasons)
+            self.stats.wall_per_step_ms.append((self.clock() - step_start) * 1e3)
+            k += 1
+        self._step, self._t = k, k * self.dt
+        self.writer.final(k, k * self.dt, self.states, self.formation.version)
+        completed = reason != "signal"
+        self._event("stop", reason=reason, completed=completed)
+        log(f"stopped at step {k} (t = {k * self.dt:.2f} s): {reason}")
+        return completed
+
+    def _integrate(self, k: int, t: float, reasons: dict[int, str]) -> None:
+        cmds = np.zeros((self.n, 4))
+        total = np.zeros((self.n, 2))
+        compute: list[float | None] = [None] * self.n
+        for i in range(self.n):  # robot-id order
+            c = self._got.get(i) if i not in reasons else None
+            if c is None:
+                total[i] = FALLBACK
+                continue
+            cmds[i] = (c.omega_ref, c.accel_ref, c.omega_corr, c.accel_corr)
+            total[i] = (c.omega, c.accel)
+            compute[i] = c.compute_ms
+        fallback = sorted(reasons)
+        if fallback:
+            self.stats.fallbacks += len(fallback)
+            self.stats.missed_steps += len(fallback)
+            self._event("fallback", agents=fallback, reasons={str(i): reasons[i] for i in fallback},
+                        command=list(FALLBACK))
+        f = self.sc.faults
+        omega, accel = dynamics.clip_commands(total[:, 0], total[:, 1], f.omega_limit, f.accel_limit)
+        applied = np.column_stack([omega, accel])
+        self.writer.step(k, t, self.states, cmds, applied, compute, fallback, self.formation.version)
+        w = self.sc.world
+        self.states = dynamics.step(self.states, omega, accel, self.dt, w.substeps, w.sigma_theta,
+                                    w.sigma_v, self.noise)
+
+    def metrics(self, completed: bool) -> dict[str, Any]:
+        """metrics.json content, computed from the record as written."""
+        rec = read_record(self.writer.dir)
+        s = self.stats
+        wall = np.array(s.wall_per_step_ms) if s.wall_per_step_ms else np.zeros(0)
+        extra = {
+            "timeouts": s.timeouts, "deadline_misses": s.deadline_misses, "overruns": s.overruns,
+            "stepping": self.sc.stepping, "controller": self.sc.controller, "seed": self.sc.seed,
+            "wall_per_step_ms_median": float(np.median(wall)) if wall.size else None,
+            "wall_per_step_ms_p99": float(np.percentile(wall, 99)) if wall.size else None,
+            "time_to_formation_live": self.time_to_formation,
+        }
+        return metrics_mod.run_metrics(rec, self.sc, completed=completed, rejected=s.rejected,
+                                       missed_steps=s.missed_steps if self.sc.stepping == "lockstep"
+                                       else s.deadline_misses,
+                                       fallbacks=s.fallbacks, extra=extra)
