@@ -65,7 +65,9 @@ def _run_parser() -> argparse.ArgumentParser:
                    help=f"how long processes may take to come up, s (default {ALIVE_TIMEOUT:g})")
     p.add_argument("--no-warmup", action="store_true",
                    help="do not compile the controller kernels in the launcher first")
-    p.add_argument("--quiet", action="store_true", help="do not echo the processes' output")
+    p.add_argument("--quiet", action="store_true", help="do not echo the world's output")
+    p.add_argument("--verbose", action="store_true",
+                   help="echo the agents' output too (it is always copied to RUN_DIR/logs/)")
     return p
 
 
@@ -165,6 +167,8 @@ def summary_table(metrics: dict, plan: catalog.Plan | None = None) -> str:
         ("compute p99", _fmt(metrics.get("compute_ms_p99"), "ms", 2)),
         ("missed steps / fallbacks", f"{_fmt(missed)} / {_fmt(fallbacks)}"),
     ]
+    if metrics.get("wall_per_step_ms_median") is not None:
+        rows.append(("wall per step (median)", _fmt(metrics["wall_per_step_ms_median"], "ms", 2)))
     rejected = metrics.get("rejected")
     if isinstance(rejected, dict):
         rows.append(("rejected messages", str(sum(v for v in rejected.values() if isinstance(v, int)))))
@@ -235,7 +239,8 @@ def run(argv: Sequence[str]) -> int:
     return runner.execute(plan=plan, ids=ids, run_dir=run_dir, listen=listen, connect=connect,
                           start_world=args.only != "agents", world_connect=list(args.connect),
                           params=list(args.param),
-                          alive_timeout=args.alive_timeout, quiet=args.quiet, interrupt=interrupt)
+                          alive_timeout=args.alive_timeout, quiet=args.quiet, interrupt=interrupt,
+                          verbose=args.verbose and not args.quiet)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

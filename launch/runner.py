@@ -43,7 +43,7 @@ def agent_argv(plan: catalog.Plan, agent_id: int, connect: Sequence[str],
                params: Sequence[str] = ()) -> list[str]:
     argv = processes.python_module(
         "agents", "--id", str(agent_id), "--scenario", str(plan.path), "--mode", plan.controller,
-        "--namespace", plan.namespace)
+        "--namespace", plan.namespace, "--stepping", plan.stepping)
     for text in params:
         argv += ["--param", text]
     for ep in connect:
@@ -70,7 +70,8 @@ def _tail_block(child: Child) -> str:
 
 def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: str,
             connect: Sequence[str], start_world: bool, world_connect: Sequence[str],
-            alive_timeout: float, quiet: bool, interrupt, params: Sequence[str] = ()) -> int:
+            alive_timeout: float, quiet: bool, interrupt, params: Sequence[str] = (),
+            verbose: bool = False) -> int:
     """Run and return the launcher's exit status (see ``launch.__main__``)."""
     from .__main__ import EXIT_INCOMPLETE, EXIT_NOT_UP, EXIT_OK, read_metrics, summary_table
     from .watch import AliveWatch, open_session
@@ -88,7 +89,7 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
                                     echo=not quiet, keep_all=True)
         for i in ids:
             agents.append(processes.spawn(f"agent {i}", agent_argv(plan, i, connect, params),
-                                          echo=not quiet, keep_all=True))
+                                          echo=verbose, keep_all=True))
         children = ([world] if world else []) + agents
         by_token = {("world" if c is world else f"agent/{c.name.split()[-1]}"): c for c in children}
         _say(f"started {', '.join(f'{c.name} (pid {c.pid})' for c in children)}; "
