@@ -2,14 +2,16 @@
 
     python -m agents --id I [--scenario FILE] [--mode reference|cuf|infinite]
                      [--param name=value ...] [--connect EP ...] [--namespace NS]
-                     [--stepping lockstep|realtime] [--lease-ms MS]
+                     [--stepping lockstep|realtime] [--listen EP ...] [--lease-ms MS]
 
 Configuration, in order: ``agents.config`` defaults; Δt from the scenario's
 ``world.dt``; the scenario's ``[controller]`` table; ``--param`` overrides
 (values in TOML syntax: ``lam=50``, ``use_reference=false``, ``taus=[1,2]``).
 Errors name the field (exit 1). Mode: ``--mode``, else the scenario's, else
 reference. Endpoints: ``--connect`` (repeatable), else the scenario's
-network.endpoint, else tcp/127.0.0.1:7447.
+network.endpoint, else tcp/127.0.0.1:7447. The agent listens nowhere unless
+``--listen`` is given (a peer that only connects is reached only through the
+peers it connects to; the world, a peer, does not route between others).
 
 Loop: warm the controller up (numba compilation) on a dummy view; open the
 session; subscribe to {ns}/agent/I/obs (FIFO in lockstep, newest-only ring in
@@ -61,6 +63,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="controller config field override (TOML value); repeatable")
     p.add_argument("--connect", action="append", default=[], metavar="EP",
                    help="endpoint to connect to (default: scenario network.endpoint); repeatable")
+    p.add_argument("--listen", action="append", default=[], metavar="EP",
+                   help="endpoint to also listen on (none by default; lets other peers, e.g. a test "
+                        "or a viewer, reach this agent directly); repeatable")
     p.add_argument("--namespace", help="key-expression namespace")
     p.add_argument("--stepping", choices=("lockstep", "realtime"),
                    help="observation handling (default: the scenario's stepping)")
@@ -116,6 +121,7 @@ class Settings:
         self.keys = Keys(self.namespace)
         self.connect = [check_endpoint("--connect", e) for e in args.connect] or \
             [sc.network.endpoint if sc else DEFAULT_ENDPOINT]
+        self.listen = [check_endpoint("--listen", e) for e in args.listen]
         self.lease_ms = args.lease_ms or (sc.network.lease_ms if sc else DEFAULT_LEASE_MS)
         if sc is not None and args.id >= sc.robots.count:
             raise ValueError(f"--id: {args.id} is not a robot of the scenario (0..{sc.robots.count - 1})")
@@ -151,6 +157,7 @@ class Agent:
         self.rejected: dict[str, int] = {}
         self.commands = 0
         self.skipped = 0
+        self.stale = 0
         self.inbox: "queue.Queue" = queue.Queue()
         handler = zenoh.handlers.RingChannel(1) if s.stepping == "realtime" else zenoh.handlers.FifoChannel(256)
         self._subs = [
@@ -194,20 +201,27 @@ class Agent:
         except Exception as exc:  # a network hiccup must not kill the agent
             log(self.s.id, f"formation query failed: {exc}")
 
-    def handle_observation(self, payload: bytes) -> None:
-        from agents.controller import compute_command
-        from agents.view import LocalView, Neighbor, ViewError
-        from protocol.codec import decode, encode
-        from protocol.messages import Command, NeighborCorrection, Observation, ProtocolError
+    def parse_observation(self, payload: bytes):
+        """The Observation in ``payload``, or None (rejected, counted, logged)."""
+        from protocol.codec import decode
+        from protocol.messages import Observation, ProtocolError
 
         try:
             obs = decode(payload, expect=Observation)
         except ProtocolError as exc:
             self.reject(exc.reason, f"observation: {exc}")
-            return
+            return None
         if obs.agent_id != self.s.id:
             self.reject("id_mismatch", f"observation for agent {obs.agent_id} on agent {self.s.id}'s key")
-            return
+            return None
+        return obs
+
+    def handle_observation(self, obs) -> None:
+        from agents.controller import compute_command
+        from agents.view import LocalView, Neighbor, ViewError
+        from protocol.codec import encode
+        from protocol.messages import Command, NeighborCorrection, ProtocolError
+
         if self.formation is None or self.formation.version != obs.formation_version:
             self.query_formation()
         f = self.formation
@@ -275,8 +289,9 @@ class Agent:
             if tag == "formation":
                 self.take_formation(sample.payload.to_bytes(), "put")
                 continue
-            # obs: skip a backlog to the newest observation, handling anything else on the way
-            newest = sample
+            # obs: skip a backlog to the newest valid observation (every payload is
+            # still decoded, so bad ones are counted), handling anything else on the way
+            newest = self.parse_observation(sample.payload.to_bytes())
             deferred = []
             while True:
                 try:
@@ -284,7 +299,11 @@ class Agent:
                 except queue.Empty:
                     break
                 if tag2 == "obs":
-                    newest = s2
+                    obs = self.parse_observation(s2.payload.to_bytes())
+                    if obs is not None:
+                        if newest is not None:
+                            self.stale += 1
+                        newest = obs
                 else:
                     deferred.append((tag2, s2))
             for item in deferred:
@@ -292,7 +311,8 @@ class Agent:
                     self.take_formation(item[1].payload.to_bytes(), "put")
                 elif item[0] == "world" and item[1].kind == zenoh.SampleKind.PUT:
                     self.query_formation()
-            self.handle_observation(newest.payload.to_bytes())
+            if newest is not None:
+                self.handle_observation(newest)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -312,11 +332,11 @@ def main(argv: list[str] | None = None) -> int:
     import zenoh
     from protocol.zconfig import build_config
 
-    conf = build_config("peer", listen=[], connect=s.connect, lease_ms=s.lease_ms)
+    conf = build_config("peer", listen=s.listen, connect=s.connect, lease_ms=s.lease_ms)
     with zenoh.open(conf) as session:
         agent = Agent(s, session)
         agent.run(stop)
-        stats = {"agent": s.id, "commands": agent.commands, "skipped": agent.skipped,
+        stats = {"agent": s.id, "commands": agent.commands, "skipped": agent.skipped, "stale": agent.stale,
                  "rejected": agent.rejected}
     print(json.dumps(stats), flush=True)
     return EXIT_OK
