@@ -92,8 +92,9 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
                                           echo=verbose, keep_all=True))
         children = ([world] if world else []) + agents
         by_token = {("world" if c is world else f"agent/{c.name.split()[-1]}"): c for c in children}
-        _say(f"started {', '.join(f'{c.name} (pid {c.pid})' for c in children)}; "
-             f"world endpoint {listen if start_world else ', '.join(connect)}")
+        _say(f"started {', '.join(f'{c.name} (pid {c.pid})' for c in children)}"
+             + (f"; world listening on {listen}" if start_world else "")
+             + (f"; connecting to {', '.join(connect)}" if ids or not start_world else ""))
 
         # ------------------------------------------------ wait until alive
         deadline = time.monotonic() + alive_timeout
@@ -186,6 +187,7 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
                  + ("" if metrics else f"; no metrics.json:{_tail_block(world)}"))
     elif failure is None:
         status = EXIT_OK
+        _say("the world finished; agents stopped")
 
     metrics = read_metrics(run_dir) if run_dir.is_dir() else None
     if metrics is None and world is not None:
