@@ -32,7 +32,7 @@ class Problem:
     sigma2   (n,)  diagonal of Σ (23).
     qdiag    (3M,) diagonal of Q (14).
     params   (6,)  reference-law parameters (k_v, k_p, v_min, rho_min, use_reference, dt).
-    ids      neighbour ids in layout order.
+    ids      neighbour ids in layout order (ascending).
     """
 
     x0: np.ndarray
@@ -52,21 +52,30 @@ class Problem:
         return self.x0.shape[0]
 
 
-def build_problem(view: LocalView, config: ControllerConfig) -> Problem:
+def build_problem(view: LocalView, config: ControllerConfig, frame_rotation: float = 0.0) -> Problem:
     """The state x and the model's constants from a body-frame view.
 
     In the body frame θ = 0 and p_i = 0, so Δx_m = −rel_pos_x, Δy_m = −rel_pos_y
-    and θ_m = rel_heading (wrapped to (−π, π]).
+    and θ_m = rel_heading (wrapped to (−π, π]). frame_rotation φ ≠ 0 states the
+    same scene in a frame rotated by −φ (own heading φ): f and the cost are
+    invariant under it (section 3), so the correction is too, up to the
+    unscented transform's choice of square root.
     """
-    nbs = view.neighbors
+    # Canonical order (by id): the unscented transform's sigma points depend on
+    # the order of the state's components, so without it the correction would
+    # depend on the order in which observations happen to be listed.
+    nbs = sorted(view.neighbors, key=lambda nb: nb.id)
     m = len(nbs)
     rel = np.array([nb.rel_pos for nb in nbs], dtype=np.float64).reshape(m, 2)
+    if frame_rotation:
+        c, s = np.cos(frame_rotation), np.sin(frame_rotation)
+        rel = rel @ np.array([[c, s], [-s, c]])
     x0 = np.empty(4 * m + 2)
     x0[:m] = -rel[:, 0]
     x0[m:2 * m] = -rel[:, 1]
-    x0[2 * m] = 0.0
+    x0[2 * m] = frame_rotation
     x0[2 * m + 1] = view.own_speed
-    x0[2 * m + 2:3 * m + 2] = [nb.rel_heading for nb in nbs]
+    x0[2 * m + 2:3 * m + 2] = [frame_rotation + nb.rel_heading for nb in nbs]
     x0[3 * m + 2:] = [nb.speed for nb in nbs]
     delta = np.array([nb.delta for nb in nbs], dtype=np.float64)
     mu = np.concatenate([delta, np.zeros(2 * m)])

@@ -100,11 +100,13 @@ def psd_cholesky(a, out, pinv_w):
     a⁺ is a itself when a is positive semi-definite: a pivot within ±tol
     (tol = 1e-12 · the largest diagonal entry) counts as zero and leaves a zero
     column, exact for any rank. A pivot below −tol means a is indefinite (the
-    negative centre weight can do that); a⁺ is then the nearest PSD matrix
-    V max(Λ, 0) Vᵀ (Frobenius), L its factor, and pinv_w (n, n) receives
-    W = V_+ Λ_+^{-1/2} so that the pseudo-inverse a⁺⁺ = W Wᵀ is applied by
-    ``psd_solve``; eigenvalues clipped to 0 have zero columns in W (dropped
-    directions, not amplified ones). Returns True iff a was projected.
+    negative centre weight can do that); a⁺ is then V Λ_+ Vᵀ with Λ_+ the
+    eigenvalues above max(1e-12 λ_max, |λ_min|) (the nearest PSD matrix, also
+    rid of the eigenvalues that are smaller than the estimate's own error),
+    L its factor, and pinv_w (n, n) receives W = V_+ Λ_+^{-1/2} so that the
+    pseudo-inverse a⁺⁺ = W Wᵀ is applied by ``psd_solve``; dropped eigenvalues
+    have zero columns in W (dropped directions, not amplified ones).
+    Returns True iff a was projected.
     """
     n = a.shape[0]
     dmax = 0.0
@@ -116,7 +118,10 @@ def psd_cholesky(a, out, pinv_w):
         return False
     sym = 0.5 * (a + a.T)
     w, v = np.linalg.eigh(sym)
-    cut = PIVOT_RTOL * max(w[n - 1], 0.0)
+    # The most negative eigenvalue measures how wrong the unscented estimate is:
+    # positive eigenvalues below its magnitude are within that error, carry no
+    # information, and would only amplify rounding in the gains; drop them too.
+    cut = max(PIVOT_RTOL * max(w[n - 1], 0.0), -w[0])
     for j in range(n):
         lam = w[j] if w[j] > cut else 0.0
         w[j] = lam

@@ -1,0 +1,48 @@
+"""Random local views for controller tests, drawn as the scenarios draw starts."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agents.view import LocalView, Neighbor
+from world import sensing
+
+
+def random_scene(rng: np.random.Generator, robots: int, box: float = 10.0, min_sep: float = 2.0
+                 ) -> np.ndarray:
+    """(robots, 4) global states [x, y, θ, v]: CONTROL.md section 5's default draw,
+    with headings over the whole circle and speeds in [0.5, 3] m/s (the general case)."""
+    while True:
+        p = rng.uniform(-box, box, size=(robots, 2))
+        d = np.linalg.norm(p[:, None] - p[None], axis=-1)
+        if d[np.triu_indices(robots, 1)].min() >= min_sep:
+            break
+    return np.column_stack([p, rng.uniform(-np.pi, np.pi, robots), rng.uniform(0.5, 3.0, robots)])
+
+
+def view_from_scene(states: np.ndarray, i: int, deltas: np.ndarray, order=None) -> LocalView:
+    """Robot i's body-frame view of all others, neighbours listed in ``order``."""
+    others = [m for m in range(states.shape[0]) if m != i] if order is None else list(order)
+    own_speed, rows = sensing.observe(states, i, others)
+    return LocalView(own_speed, tuple(Neighbor(m, (rx, ry), rh, vm, float(deltas[i, m]))
+                                      for m, rx, ry, rh, vm in rows))
+
+
+def random_view(rng: np.random.Generator, m: int) -> LocalView:
+    """A view of robot 0 over m neighbours with nominal distances in [3, 9] m."""
+    states = random_scene(rng, m + 1)
+    deltas = rng.uniform(3.0, 9.0, size=(m + 1, m + 1))
+    deltas = 0.5 * (deltas + deltas.T)
+    return view_from_scene(states, 0, deltas)
+
+
+def polygon(robots: int, side: float = 5.0) -> np.ndarray:
+    """(robots, 2) vertices of a regular polygon with the given side."""
+    radius = side / (2 * np.sin(np.pi / robots))
+    a = 2 * np.pi * np.arange(robots) / robots
+    return radius * np.column_stack([np.cos(a), np.sin(a)])
+
+
+def polygon_deltas(robots: int, side: float = 5.0) -> np.ndarray:
+    v = polygon(robots, side)
+    return np.linalg.norm(v[:, None] - v[None], axis=-1)

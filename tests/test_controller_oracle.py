@@ -1,0 +1,49 @@
+"""The fast smoother against filterpy used correctly (the oracle).
+
+Both backends solve the same smoothing problem (CONTROL.md section 4) with the
+same sigma points (α = 1, β = 0, κ = 3 − n) and the same square root, so they
+must agree to rounding. Tolerance: the kernels sum in different orders, so they
+differ by ~1e-16 relative per operation; the backward gains multiply that by
+the conditioning of the predicted covariances (condition numbers up to ~1e8
+are seen a few steps in, where Δx, Δy have just started to spread), so we
+allow 1e-7 absolute (rad/s, m/s²) plus 1e-6 relative. Observed: ≤ 2e-11.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agents import controller, filterpy_backend
+from agents.config import ControllerConfig
+from agents.model import build_problem
+from tests.controller_cases import random_view
+
+ATOL = 1e-7
+RTOL = 1e-6
+STATES = 20
+
+
+@pytest.mark.parametrize("mode", ["infinite", "cuf"])
+@pytest.mark.parametrize("m", [1, 2, 4])
+def test_fast_smoother_matches_filterpy_oracle(m, mode):
+    config = ControllerConfig()
+    slow = config.replace(backend="filterpy")
+    rng = np.random.default_rng(1000 * m + len(mode))
+    for _ in range(STATES):
+        problem = build_problem(random_view(rng, m), config)
+        fast_x1 = controller.smoothed_first_mean(problem, mode, config)
+        oracle_x1 = filterpy_backend.smoothed_first_mean(problem, mode, config)
+        np.testing.assert_allclose(fast_x1, oracle_x1, rtol=RTOL, atol=ATOL * config.dt)
+        fast_u = controller.correction(problem, mode, config).u
+        oracle_u = controller.correction(problem, mode, slow).u
+        np.testing.assert_allclose(fast_u, oracle_u, rtol=RTOL, atol=ATOL)
+
+
+def test_filterpy_backend_is_selectable_through_the_config():
+    rng = np.random.default_rng(7)
+    view = random_view(rng, 2)
+    fast = controller.compute_command(view, "infinite", ControllerConfig())
+    slow = controller.compute_command(view, "infinite", ControllerConfig(backend="filterpy"))
+    assert slow.omega_corr == pytest.approx(fast.omega_corr, abs=ATOL)
+    assert slow.accel_corr == pytest.approx(fast.accel_corr, abs=ATOL)
