@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import queue
 import signal
 import sys
@@ -166,8 +167,10 @@ class Agent:
             ("world", session.liveliness().declare_subscriber(s.keys.alive_world,
                                                               zenoh.handlers.FifoChannel(16), history=True)),
         ]
-        for tag, rx in self._subs:
-            threading.Thread(target=_pump, args=(tag, rx, self.inbox), daemon=True, name=f"agent-{tag}").start()
+        self.threads = [threading.Thread(target=_pump, args=(tag, rx, self.inbox), daemon=True,
+                                         name=f"agent-{tag}") for tag, rx in self._subs]
+        for t in self.threads:
+            t.start()
         self.pub = session.declare_publisher(s.keys.cmd(s.id), express=True)
         self.token = None
 
@@ -339,7 +342,20 @@ def main(argv: list[str] | None = None) -> int:
         stats = {"agent": s.id, "commands": agent.commands, "skipped": agent.skipped, "stale": agent.stale,
                  "rejected": agent.rejected}
     print(json.dumps(stats), flush=True)
+    # The closed session ends the pump threads' recv(); a thread still inside it at
+    # interpreter shutdown would abort the process ("exception not rethrown").
+    if not join_all(agent.threads, 3.0):
+        sys.stderr.flush()
+        os._exit(EXIT_OK)
     return EXIT_OK
+
+
+def join_all(threads: list[threading.Thread], timeout: float) -> bool:
+    """Join threads within ``timeout`` s in total; True if all ended."""
+    deadline = time.monotonic() + timeout
+    for t in threads:
+        t.join(max(0.0, deadline - time.monotonic()))
+    return not any(t.is_alive() for t in threads)
 
 
 if __name__ == "__main__":

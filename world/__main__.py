@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import time
@@ -139,7 +140,12 @@ def main(argv: list[str] | None = None) -> int:
     summary["run_dir"] = str(run_dir)
     print(json.dumps(summary), flush=True)
     print(str(run_dir), flush=True)
-    return EXIT_OK if completed else EXIT_INTERRUPTED
+    code = EXIT_OK if completed else EXIT_INTERRUPTED
+    # A pump thread still inside recv() at interpreter shutdown would abort the process.
+    if not link.join(3.0):
+        sys.stderr.flush()
+        os._exit(code)
+    return code
 
 
 if __name__ == "__main__":

@@ -45,9 +45,20 @@ class WorldLink:
             keys.all_alive_agents, zenoh.handlers.FifoChannel(1024), history=True)
         self._queries = session.declare_queryable(keys.formation, zenoh.handlers.FifoChannel(256))
         self._token = None
-        for tag, rx in (("cmd", self._cmds), ("live", self._live), ("query", self._queries)):
-            threading.Thread(target=_pump, args=(tag, rx, self._inbox), daemon=True,
-                             name=f"world-{tag}").start()
+        self.threads = [threading.Thread(target=_pump, args=(tag, rx, self._inbox), daemon=True,
+                                         name=f"world-{tag}")
+                        for tag, rx in (("cmd", self._cmds), ("live", self._live), ("query", self._queries))]
+        for t in self.threads:
+            t.start()
+
+    def join(self, timeout: float = 3.0) -> bool:
+        """After the session is closed: wait for the pump threads; True if all ended."""
+        import time
+
+        deadline = time.monotonic() + timeout
+        for t in self.threads:
+            t.join(max(0.0, deadline - time.monotonic()))
+        return not any(t.is_alive() for t in self.threads)
 
     def announce(self) -> None:
         """Declare the world's liveliness token."""
