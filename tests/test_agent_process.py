@@ -121,3 +121,21 @@ def test_bad_input_from_another_process_is_rejected_counted_and_survived(procs, 
     assert stats["commands"] == 10
     err = procs.text("agent0")
     assert "rejected (non_finite): observation: observation.own_speed: must be finite" in err
+
+
+def test_realtime_run_steps_on_the_wall_clock_with_the_newest_commands(procs, tmp_path):
+    port = free_port()
+    sc = write_scenario(tmp_path, port, duration=1.5, body='')
+    sc.write_text(sc.read_text().replace('name = "t"', 'name = "t"\nstepping = "realtime"'))
+    agent(procs, 0, sc), agent(procs, 1, sc)
+    w = world(procs, sc, tmp_path / "run", "--wait-agents", "60")
+    assert w.wait(90) == 0, procs.text("world")
+    rec = read_record(tmp_path / "run")
+    assert rec.completed_steps == 15 and rec.metrics["stepping"] == "realtime"
+    started = next(e["wall"] for e in rec.events if e["kind"] == "stop") - \
+        next(e["wall"] for e in rec.events if e["kind"] == "join" and e["agent"] == max(
+            ev["agent"] for ev in rec.events if ev["kind"] == "join"))
+    assert started >= 1.4  # 15 periods of 0.1 s on the wall clock
+    # after the first period every robot runs on an agent's command, not the fallback
+    assert rec.fallback[2:-1].sum() <= 2
+    assert rec.metrics["deadline_misses"] <= 8
