@@ -328,6 +328,7 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # ScenarioError, ConfigError, ValueError...
         print(f"agent {args.id}: error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
+    log(s.id, f"warming up the {s.mode} controller (numba kernels compile on first use)")
     ms = warm_up(s.mode, s.config)
     log(s.id, f"controller warmed up in {ms:.0f} ms")
     if stop.is_set():
