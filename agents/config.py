@@ -47,6 +47,9 @@ class ControllerConfig:
     k_v, k_p, v_min reference-law gains and speed floor (CONTROL.md section 2).
     rho_min         distance floor of the reference law inside the smoother's
                     sigma points, m (a documented guard: ∇V grows as 1/ρ³).
+    terminal_iters  at most this many Newton steps take each CUF horizon's
+                    terminal unscented update onto h(x) = μ (``smoother.terminal_projection``);
+                    0 keeps the unscented update alone (the toolbox's urts).
     use_reference   False drops the reference law (Fig. 9).
     backend         "fast" (compiled kernel) or "filterpy" (slow reference).
     """
@@ -73,6 +76,7 @@ class ControllerConfig:
     k_p: float = 1.0
     v_min: float = 0.1
     rho_min: float = 1e-3
+    terminal_iters: int = 50
     use_reference: bool = True
     backend: str = "fast"
 
@@ -104,6 +108,9 @@ class ControllerConfig:
             raise ConfigError("sigma_v_nb: must be >= sigma_v (CONTROL.md section 3)")
         self._check_taus()
         self._steps_of("horizon_T", self.horizon_T)
+        ti = self.terminal_iters
+        if isinstance(ti, bool) or not isinstance(ti, int) or not 0 <= ti <= 1000:
+            raise ConfigError(f"terminal_iters: expected an integer in [0, 1000], got {ti!r}")
         for name in ("use_reference",):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name}: expected true or false")

@@ -67,7 +67,7 @@ def forward(problem: Problem, mode: str, config: ControllerConfig):
     is_end[ends] = 1
     alpha, ut_beta, kappa = ut_params(problem.n, config)
     return smoother.forward_pass(problem.x0, problem.m, problem.delta, problem.params, qk, rk,
-                                 is_end, alpha, ut_beta, kappa), ends
+                                 is_end, alpha, ut_beta, kappa, config.terminal_iters), ends
 
 
 def smoothed_first_mean(problem: Problem, mode: str, config: ControllerConfig) -> np.ndarray:
@@ -90,8 +90,9 @@ def compute_command(view: LocalView, mode: str, config: ControllerConfig) -> Com
     """The command of one agent for one control period.
 
     mode: "reference" (no correction), "cuf" (Algorithm 1; zero correction
-    while x ∈ F (63)) or "infinite" (Algorithm 2). Raises ``ViewError`` for a
-    view the mode cannot use (e.g. no neighbour).
+    while x ∈ F (63)) or "infinite" (Algorithm 2). The expected neighbour
+    corrections come in the view's order. Raises ``ViewError`` for a view the
+    mode cannot use (e.g. no neighbour).
     """
     start = time.perf_counter()
     if mode not in MODES:
@@ -111,7 +112,8 @@ def compute_command(view: LocalView, mode: str, config: ControllerConfig) -> Com
         u = correction(problem, mode, config).u
         if not np.all(np.isfinite(u)):
             raise FloatingPointError(f"smoother returned a non-finite correction for mode {mode!r}")
-    neighbors = tuple(NeighborCorrection(problem.ids[j], float(u[2 + j]), float(u[2 + m + j]))
-                      for j in range(m))
+    slot = {nid: j for j, nid in enumerate(problem.ids)}   # the model's (sorted) order
+    neighbors = tuple(NeighborCorrection(nb.id, float(u[2 + slot[nb.id]]), float(u[2 + m + slot[nb.id]]))
+                      for nb in view.neighbors)
     return Command(omega_ref, accel_ref, float(u[0]), float(u[1]), neighbors, inside,
                    (time.perf_counter() - start) * 1e3)

@@ -63,11 +63,54 @@ def _make_ukf(problem: Problem, config: ControllerConfig) -> UnscentedKalmanFilt
     return ukf
 
 
+def _jacobian(problem: Problem, x: np.ndarray) -> np.ndarray:
+    """∂h/∂x (3M, n) of (15), written out in numpy for this backend."""
+    m = problem.m
+    jac = np.zeros((3 * m, problem.n))
+    r = np.hypot(x[:m], x[m:2 * m])
+    idx = np.arange(m)
+    jac[idx, idx] = x[:m] / r
+    jac[idx, m + idx] = x[m:2 * m] / r
+    jac[m + idx, 2 * m] = 1.0
+    jac[m + idx, 2 * m + 2 + idx] = -1.0
+    jac[2 * m + idx, 2 * m + 1] = 1.0
+    jac[2 * m + idx, 3 * m + 2 + idx] = -1.0
+    return jac
+
+
+def _onto_formation(problem: Problem, x: np.ndarray, p_prior: np.ndarray, iters: int) -> np.ndarray:
+    """Backtracking Newton steps onto h(x) = μ in the metric of P⁻ (as the fast backend)."""
+    upper = psd_sqrt_upper(p_prior)
+    cov = upper.T @ upper                      # P⁻ as its square root sees it (projected if indefinite)
+    mu = np.asarray(problem.mu)
+
+    def residual(z):
+        return float(np.sum((measure_of(problem, z) - mu) ** 2))
+
+    best = residual(x)
+    for _ in range(iters):
+        if best < 1e-20:
+            break
+        jac = _jacobian(problem, x)
+        gain = cov @ jac.T @ psd_inverse(jac @ cov @ jac.T)
+        full = x + gain @ (mu - measure_of(problem, x))
+        for halving in range(30):
+            trial = x + 0.5 ** halving * (full - x)
+            res = residual(trial)
+            if res < best:
+                break
+        else:
+            break
+        x, best = trial, res
+    return x
+
+
 def smooth_horizon(problem: Problem, config: ControllerConfig, steps: int, beta: float,
                    terminal: bool) -> np.ndarray:
     """Smoothed means x̂_0..x̂_N (N+1, n) of one horizon (unscented RTS, per-step Q).
 
-    terminal: the last update has zero measurement noise (CUF (57)).
+    terminal: the last update has zero measurement noise (CUF (57)), followed
+    by config.terminal_iters Newton steps onto h(x) = μ.
     """
     ukf = _make_ukf(problem, config)
     qk, rk = noise_schedules(problem, config, steps, beta)
@@ -80,6 +123,8 @@ def smooth_horizon(problem: Problem, config: ControllerConfig, steps: int, beta:
         ukf.predict()
         r = np.zeros((mu.size, mu.size)) if (terminal and k == steps) else np.diag(rk[k])
         ukf.update(mu, R=r)
+        if terminal and k == steps and config.terminal_iters > 0:
+            ukf.x = _onto_formation(problem, ukf.x, ukf.P_prior, config.terminal_iters)
         xs.append(ukf.x.copy())
         ps.append(ukf.P.copy())
 

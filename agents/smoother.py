@@ -244,13 +244,87 @@ def _plus_minus(points, n, out):
 
 
 @numba.njit(cache=True)
-def forward_pass(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa):
+def _measure_jacobian(x, m, out):
+    """∂h/∂x (3M, n) of (15) at x."""
+    out[:, :] = 0.0
+    for j in range(m):
+        r = np.sqrt(x[j] * x[j] + x[m + j] * x[m + j])
+        if r > 0.0:
+            out[j, j] = x[j] / r
+            out[j, m + j] = x[m + j] / r
+        out[m + j, 2 * m] = 1.0
+        out[m + j, 2 * m + 2 + j] = -1.0
+        out[2 * m + j, 2 * m + 1] = 1.0
+        out[2 * m + j, 3 * m + 2 + j] = -1.0
+
+
+@numba.njit(cache=True)
+def terminal_projection(start, lower, m, mu, iters):
+    """The unscented terminal mean moved onto {x : h(x) = μ}, the formation (CUF's end).
+
+    The terminal density of (35) is the indicator of h(x̃_N) = μ. The unscented
+    update with zero noise conditions on a statistical linearisation of h over
+    the wide predicted spread, so h of its mean misses μ in the distances
+    (0.5-2 m measured at 1-10 s horizons from random starts; headings and speeds
+    are linear in x and hit μ exactly). Newton steps for h(x) = μ with the
+    least change in the metric of the predicted covariance P⁻ = L Lᵀ,
+        x ← x + P⁻Hᵀ (H P⁻ Hᵀ)⁻¹ (μ − h(x)),   H = ∂h/∂x at x,
+    move it onto F (the smallest move the prior finds likely; quadratic
+    convergence). Each step backtracks (halving) until |h(x) − μ|² decreases;
+    stops when |h(x) − μ| < 1e-10 or it cannot decrease.
+    """
+    n = start.shape[0]
+    p = 3 * m
+    x = start.copy()
+    best = x.copy()
+    hx = np.zeros(p)
+    jac = np.zeros((p, n))
+    ls = np.zeros((p, p))
+    ws = np.zeros((p, p))
+    measure(x, m, hx)
+    best_res = np.sum((hx - mu) ** 2)
+    for _ in range(iters):
+        if best_res < 1e-20:
+            break
+        _measure_jacobian(x, m, jac)
+        lt_ht = lower.T @ jac.T                   # Lᵀ Hᵀ (n, p)
+        s = lt_ht.T @ lt_ht                       # H P⁻ Hᵀ
+        rhs = np.zeros((p, 1))
+        for j in range(p):
+            rhs[j, 0] = mu[j] - hx[j]
+        pr = psd_cholesky(s, ls, ws)
+        psd_solve(ls, ws, pr, rhs)
+        full = x + (lower @ (lt_ht @ rhs))[:, 0]
+        # Backtracking on the residual: far from F the linearisation overshoots.
+        step = 1.0
+        improved = False
+        for _ls in range(30):
+            trial = x + step * (full - x)
+            measure(trial, m, hx)
+            res = np.sum((hx - mu) ** 2)
+            if res < best_res:
+                improved = True
+                break
+            step *= 0.5
+        if not improved:
+            break
+        x = trial
+        best_res = res
+        best[:] = x
+    measure(best, m, hx)
+    return best
+
+
+@numba.njit(cache=True)
+def forward_pass(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, terminal_iters):
     """Unscented filter over k = 1..N storing what the mean-only smoother needs.
 
     x0 (n,), delta (M,), params (6,) as in ``model.build_problem``;
     qk (N, n) diagonals of Cov ε_k, k = 0..N−1; rk (N+1, 3M) diagonals of
     Cov η_k, k = 1..N; is_end (N+1,) 1 where a CUF horizon ends (terminal
-    update with Cov η = 0, (57)), all 0 for the infinite horizon.
+    update with Cov η = 0, (57)), all 0 for the infinite horizon;
+    terminal_iters: at most this many Newton steps of ``terminal_projection`` after each
+    terminal unscented update (0: the unscented update alone).
 
     Cross-covariances come from the sigma points' symmetry: with
     X_{±j} = m ± √c L_j, every Wc of a non-centre point is 1/(2c) and the
@@ -338,11 +412,14 @@ def forward_pass(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa):
             innov[j, 0] = mu[j] - zbar[j]
 
         if is_end[k] != 0:
-            # Exact terminal update, Cov η = 0 (57): h(x̂_N) = μ on the smoothed end.
+            # Terminal update with Cov η = 0 (57): the unscented update, then
+            # (terminal_iters > 0) its refinement onto h(x) = μ.
             pr = psd_cholesky(s0, ls, ws)
             v = innov.copy()
             psd_solve(ls, ws, pr, v)
             m_end[k] = mp + (cxz @ v)[:, 0]
+            if terminal_iters > 0:
+                m_end[k] = terminal_projection(m_end[k], lower, m, mu, terminal_iters)
 
         for j in range(p):
             s0[j, j] += rk[k, j]
