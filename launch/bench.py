@@ -4,8 +4,8 @@
    smoother): the per-step wall time of the real runtime (world + 5 agent
    processes over Zenoh on loopback, started by ``python -m launch``) against a
    baseline measured in the same run: the same steps in one process with no
-   transport (sensing, the five reference-law commands, Euler–Maruyama), built
-   from the world's and the controller's own functions.
+   transport (sensing, the five reference-law commands, Euler–Maruyama, the
+   record line), built from the world's and the controller's own functions.
 2. **Wall time of a 60 s pentagon episode** with the ``infinite`` controller
    (target ≤ 6 s on 2 cores, ≥ 10× faster than real time), stepping only and
    including process start-up.
@@ -41,8 +41,12 @@ def in_process_steps(plan: catalog.Plan, mode: str, steps: int) -> np.ndarray:
     from world.formation import formation_matrix
     from world.sensing import neighbor_sets, observe
 
+    from world.record import RunWriter
+
     sc = plan.scenario
     config = from_mapping(dict(plan.controller_table))
+    tmp = tempfile.TemporaryDirectory(prefix="bench-baseline-")
+    writer = RunWriter(Path(tmp.name) / "run", "", {})
     states = initial_states(sc)
     deltas, _ = formation_matrix(sc.formation, states[:, :2])
     rng = noise_rng(sc.seed)
@@ -52,15 +56,22 @@ def in_process_steps(plan: catalog.Plan, mode: str, steps: int) -> np.ndarray:
         start = time.perf_counter()
         graph = neighbor_sets(states, sc.sensing.graph, sc.sensing.k, sc.sensing.radius)
         omega, accel = np.zeros(count), np.zeros(count)
+        commands, compute = np.zeros((count, 4)), np.zeros(count)
         for i in range(count):
             own, rows = observe(states, i, graph[i])
             view = LocalView(own, tuple(Neighbor(m, (rx, ry), rh, vm, float(deltas[i, m]))
                                         for m, rx, ry, rh, vm in rows))
             cmd = compute_command(view, mode, config)
             omega[i], accel[i] = cmd.omega, cmd.accel
+            commands[i] = (cmd.omega_ref, cmd.accel_ref, cmd.omega_corr, cmd.accel_corr)
+            compute[i] = cmd.compute_ms
+        writer.step(k, k * sc.world.dt, states, commands, np.column_stack([omega, accel]),
+                    list(compute), [], 0)
         states = step(states, omega, accel, sc.world.dt, sc.world.substeps,
                       sc.world.sigma_theta, sc.world.sigma_v, rng)
         out[k] = time.perf_counter() - start
+    writer.close()
+    tmp.cleanup()
     return out
 
 

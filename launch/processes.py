@@ -93,6 +93,20 @@ def _drain(stream: IO[bytes], child: Child, echo: IO[str] | None, keep_all: bool
     stream.close()
 
 
+# Six single-threaded processes share two cores: BLAS thread pools per process
+# would only oversubscribe them (set the variables yourself to override).
+SINGLE_THREADED = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+                   "NUMBA_NUM_THREADS": "1"}
+
+
+def child_env(env: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment of a child: ``env`` (default: ours) with single-threaded math libraries."""
+    out = dict(os.environ if env is None else env)
+    for key, value in SINGLE_THREADED.items():
+        out.setdefault(key, value)
+    return out
+
+
 def spawn(name: str, argv: Sequence[str], *, echo: bool = True, keep_all: bool = False,
           env: dict[str, str] | None = None, cwd: str | os.PathLike | None = None) -> Child:
     """Start ``argv`` in its own process group, draining its output.
@@ -102,7 +116,7 @@ def spawn(name: str, argv: Sequence[str], *, echo: bool = True, keep_all: bool =
     """
     popen = subprocess.Popen(
         list(argv), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        start_new_session=True, env=env, cwd=cwd, close_fds=True,
+        start_new_session=True, env=child_env(env), cwd=cwd, close_fds=True,
     )
     child = Child(name=name, argv=list(argv), popen=popen)
     out = sys.stderr if echo else None
