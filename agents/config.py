@@ -51,6 +51,9 @@ class ControllerConfig:
                     terminal unscented update onto h(x) = μ (``smoother.terminal_projection``);
                     0 keeps the unscented update alone (the toolbox's urts).
     use_reference   False drops the reference law (Fig. 9).
+    fixed_speed     True holds every speed constant (Fig. 3's two-agent study at
+                    v = 1): no reference acceleration, no speed noise, and
+                    the speed corrections are 0.
     backend         "fast" (compiled kernel) or "filterpy" (slow reference).
     """
 
@@ -78,6 +81,7 @@ class ControllerConfig:
     rho_min: float = 1e-3
     terminal_iters: int = 50
     use_reference: bool = True
+    fixed_speed: bool = False
     backend: str = "fast"
 
     def __post_init__(self) -> None:
@@ -111,7 +115,7 @@ class ControllerConfig:
         ti = self.terminal_iters
         if isinstance(ti, bool) or not isinstance(ti, int) or not 0 <= ti <= 1000:
             raise ConfigError(f"terminal_iters: expected an integer in [0, 1000], got {ti!r}")
-        for name in ("use_reference",):
+        for name in ("use_reference", "fixed_speed"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name}: expected true or false")
         if self.backend not in BACKENDS:

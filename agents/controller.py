@@ -112,6 +112,9 @@ def compute_command(view: LocalView, mode: str, config: ControllerConfig) -> Com
         u = correction(problem, mode, config).u
         if not np.all(np.isfinite(u)):
             raise FloatingPointError(f"smoother returned a non-finite correction for mode {mode!r}")
+        if config.fixed_speed:      # speeds carry no noise and no control (rounding aside)
+            u[1] = 0.0
+            u[2 + m:] = 0.0
     slot = {nid: j for j, nid in enumerate(problem.ids)}   # the model's (sorted) order
     neighbors = tuple(NeighborCorrection(nb.id, float(u[2 + slot[nb.id]]), float(u[2 + m + slot[nb.id]]))
                       for nb in view.neighbors)

@@ -31,7 +31,7 @@ class Problem:
     mu       (3M,) the measurement μ of (16).
     sigma2   (n,)  diagonal of Σ (23).
     qdiag    (3M,) diagonal of Q (14).
-    params   (6,)  reference-law parameters (k_v, k_p, v_min, rho_min, use_reference, dt).
+    params   (7,)  (k_v, k_p, v_min, rho_min, use_reference, dt, fixed_speed).
     ids      neighbour ids in layout order (ascending).
     """
 
@@ -79,10 +79,11 @@ def build_problem(view: LocalView, config: ControllerConfig, frame_rotation: flo
     x0[3 * m + 2:] = [nb.speed for nb in nbs]
     delta = np.array([nb.delta for nb in nbs], dtype=np.float64)
     mu = np.concatenate([delta, np.zeros(2 * m)])
+    speed_noise = 0.0 if config.fixed_speed else 1.0
     sigma2 = np.concatenate([np.zeros(2 * m),
-                             [config.sigma_theta ** 2, config.sigma_v ** 2],
+                             [config.sigma_theta ** 2, speed_noise * config.sigma_v ** 2],
                              np.full(m, config.sigma_theta_nb ** 2),
-                             np.full(m, config.sigma_v_nb ** 2)])
+                             np.full(m, speed_noise * config.sigma_v_nb ** 2)])
     qdiag = np.concatenate([np.full(m, config.q_r), np.full(m, config.q_theta), np.full(m, config.q_v)])
     params = model_params(config)
     arrays = (x0, delta, mu, sigma2, qdiag, params)
@@ -92,9 +93,10 @@ def build_problem(view: LocalView, config: ControllerConfig, frame_rotation: flo
 
 
 def model_params(config: ControllerConfig) -> np.ndarray:
-    """(k_v, k_p, v_min, rho_min, use_reference, dt) packed for the kernels."""
+    """(k_v, k_p, v_min, rho_min, use_reference, dt, fixed_speed) packed for the kernels."""
     return np.array([config.k_v, config.k_p, config.v_min, config.rho_min,
-                     1.0 if config.use_reference else 0.0, config.dt])
+                     1.0 if config.use_reference else 0.0, config.dt,
+                     1.0 if config.fixed_speed else 0.0])
 
 
 @numba.njit(cache=True)
@@ -128,6 +130,10 @@ def drift(x, m, delta, params, out, trig):
     else:
         for i in range(2 * m, 4 * m + 2):
             out[i] = 0.0
+    if params[6] > 0.5:                               # fixed speeds: dv = dv_m = 0
+        out[2 * m + 1] = 0.0
+        for j in range(m):
+            out[3 * m + 2 + j] = 0.0
 
 
 @numba.njit(cache=True)

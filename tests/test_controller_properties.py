@@ -206,3 +206,14 @@ def test_config_defaults_are_the_papers():
     assert c.taus == tuple(float(t) for t in range(1, 11))
     assert (c.eps_r, c.eps_v) == (0.1, 0.1) and c.eps_theta == pytest.approx(math.radians(10))
     assert (c.ut_alpha, c.ut_beta, c.ut_kappa) == (1.0, 0.0, None) and c.kappa_for(18) == -15
+
+
+def test_fixed_speed_variant_keeps_speeds_and_matches_the_oracle():
+    config = CONFIG.replace(fixed_speed=True)
+    view = LocalView(1.0, (Neighbor(1, (8.0, 2.0), 0.2, 1.0, 5.0),))
+    fast = compute_command(view, "infinite", config)
+    slow = compute_command(view, "infinite", config.replace(backend="filterpy"))
+    assert fast.accel_ref == 0.0 and fast.accel_corr == 0.0 and fast.neighbors[0].accel_corr == 0.0
+    assert fast.omega_corr != 0.0
+    assert slow.omega_corr == pytest.approx(fast.omega_corr, abs=1e-9)
+    assert slow.neighbors[0].omega_corr == pytest.approx(fast.neighbors[0].omega_corr, abs=1e-9)
