@@ -83,3 +83,16 @@ def test_help_everywhere(argv):
     done = subprocess.run([sys.executable, "-m", "launch", *argv, "--help"], capture_output=True,
                           text=True, cwd=REPO, env=env(), timeout=60)
     assert done.returncode == 0 and "usage: python -m launch" in done.stdout
+
+
+@pytest.mark.parametrize("name", catalog.shipped())
+def test_every_shipped_scenario_validates(name):
+    assert catalog.plan(name).name == name
+
+
+def test_pentagon_to_line_switches_to_the_line_of_fig_9():
+    s = catalog.plan("pentagon-to-line").scenario
+    (event,) = s.events
+    assert event.t == 60.0 and s.duration == 120.0
+    assert (event.formation.shape, event.formation.spacing, event.formation.use_reference,
+            event.formation.slots) == ("line", 5.0, False, "by_id")
