@@ -197,7 +197,6 @@ def _say(msg: str) -> None:
 def run(argv: Sequence[str]) -> int:
     args = _run_parser().parse_args(argv)
     interrupt = Interrupt()
-    interrupt.install()
     try:
         plan = catalog.plan(args.scenario, seed=args.seed, duration=args.duration,
                             controller=args.controller, stepping=args.mode)
@@ -228,13 +227,16 @@ def run(argv: Sequence[str]) -> int:
         _say(f"warming the {plan.controller} controller kernels ...")
         try:
             took = warm(plan.controller, plan.controller_table)
+        except KeyboardInterrupt:  # nothing is started yet: just leave
+            _say("interrupted during the warm-up; nothing was started")
+            return 128 + signal.SIGINT
         except Exception as exc:  # the agents would fail the same way: start nothing
             print(f"error: controller: warm-up failed: {exc}", file=sys.stderr)
             return EXIT_USAGE
         _say(f"controller ready in {took:.1f} s")
-    if interrupt.signum is not None:
-        return 128 + interrupt.signum
-
+    # From here on children exist (or are about to): a signal is remembered and
+    # the runner stops them in order.
+    interrupt.install()
     from . import runner
     return runner.execute(plan=plan, ids=ids, run_dir=run_dir, listen=listen, connect=connect,
                           start_world=args.only != "agents", world_connect=list(args.connect),
