@@ -191,7 +191,8 @@ def test_killed_agent_gets_the_fallback_and_is_picked_up_when_restarted(tmp_path
     assert "join" in agent2[agent2.index("leave"):], "the rejoin is recorded"
 
 
-def test_sigint_to_launch_stops_everything_and_leaves_a_readable_record(tmp_path):
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_to_launch_stops_everything_and_leaves_a_readable_record(tmp_path, signum):
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     run_dir = tmp_path / "run"
@@ -203,17 +204,34 @@ def test_sigint_to_launch_stops_everything_and_leaves_a_readable_record(tmp_path
                         and len(_trajectory_rows(run_dir)) >= 10, 60), \
             (tmp_path / "launch.log").read_text()
         assert len(pids_with(endpoint)) >= 6  # the world and five agents
-        launcher.send_signal(signal.SIGINT)
+        launcher.send_signal(signum)
         code = launcher.wait(40)
     finally:
         kill_group(launcher)
-    assert code == 128 + signal.SIGINT, (tmp_path / "launch.log").read_text()
+    assert code == 128 + signum, (tmp_path / "launch.log").read_text()
     assert wait_for(lambda: not pids_with(endpoint), 5), pids_with(endpoint)
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert metrics["completed"] is False
     record = _read_record(run_dir)
     assert len(_field(record, "t")) >= 10
     assert "interrupted" in (tmp_path / "launch.log").read_text()
+
+
+def test_sigint_while_the_processes_come_up_stops_them_all(tmp_path):
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    log = tmp_path / "launch.log"
+    launcher = start(launch_argv("pentagon-infinite", "--controller", "reference", "--port", str(port),
+                                 "--out", str(tmp_path / "run"), "--quiet"), log)
+    try:
+        assert wait_for(lambda: "launch: started" in log.read_text(), 60), log.read_text()
+        assert "all 6 processes alive" not in log.read_text()
+        launcher.send_signal(signal.SIGINT)
+        code = launcher.wait(40)
+    finally:
+        kill_group(launcher)
+    assert code == 128 + signal.SIGINT, log.read_text()
+    assert wait_for(lambda: not pids_with(endpoint), 5), pids_with(endpoint)
 
 
 def test_an_agent_that_does_not_come_up_is_named_and_everything_stops(tmp_path, monkeypatch, capsys):
