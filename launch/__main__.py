@@ -24,8 +24,6 @@ from . import catalog, processes
 from .catalog import ScenarioError
 
 ALIVE_TIMEOUT = 60.0     # s a process may take to declare its liveliness token
-WORLD_GRACE = 15.0       # s the world gets to finish its step and write metrics after SIGINT
-AGENT_GRACE = 5.0        # s an agent gets after SIGTERM before SIGKILL
 
 EXIT_OK, EXIT_INCOMPLETE, EXIT_USAGE, EXIT_NOT_UP = 0, 1, 2, 3
 

@@ -20,7 +20,9 @@ from typing import Sequence
 from . import catalog, processes
 from .processes import Child
 
-POLL = 0.05  # s between checks of children and signals
+POLL = 0.05          # s between checks of children and signals
+WORLD_GRACE = 15.0   # s the world gets after SIGINT to finish its step and write its metrics
+AGENT_GRACE = 5.0    # s an agent gets after SIGTERM before SIGKILL
 
 
 def _say(msg: str) -> None:
@@ -157,7 +159,7 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
         # ------------------------------------------------ stop, world first
         if world is not None and world.running():
             world.signal(signal.SIGINT)
-            deadline = time.monotonic() + 15.0
+            deadline = time.monotonic() + WORLD_GRACE
             while world.running() and time.monotonic() < deadline and interrupt.count < 2:
                 time.sleep(POLL)
         if watch is not None:
@@ -167,7 +169,7 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
                 session.close()
             except Exception:
                 pass
-        statuses = processes.stop(([world] if world else []) + agents, signum=signal.SIGTERM, grace=5.0)
+        statuses = processes.stop(([world] if world else []) + agents, signum=signal.SIGTERM, grace=AGENT_GRACE)
 
     if run_dir.is_dir():
         for c in ([world] if world else []) + agents:
