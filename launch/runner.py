@@ -128,7 +128,10 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
                                      f"{_tail_block(by_token[t])}" for t in missing))
                 break
             watch.wait_change(0.1)
-        if session is None and interrupt.signum is None and not world_gone():
+        if (not up and failure is None and interrupt.signum is None and world is not None
+                and world.poll() not in (None, 0)):
+            failure = f"world {_describe_exit(world)} before the run started:{_tail_block(world)}"
+        if session is None and failure is None and interrupt.signum is None and not world_gone():
             failure = f"could not connect to {', '.join(connect)} within {alive_timeout:g} s"
         if up:
             _say(f"all {len(expected)} processes alive after {time.monotonic() - started:.1f} s; running")

@@ -19,7 +19,11 @@ def client_config(connect: Iterable[str]) -> zenoh.Config:
     """Loopback-safe client config (``protocol.zconfig``): no scouting, explicit endpoints."""
     from protocol.zconfig import build_config
 
-    return build_config("client", listen=(), connect=list(connect))
+    conf = build_config("client", listen=(), connect=list(connect))
+    # A handshake that does not complete within 2 s is retried (the port may
+    # belong to something that is not a Zenoh peer while the world failed).
+    conf.insert_json5("transport/unicast/open_timeout", "2000")
+    return conf
 
 
 class AliveWatch:

@@ -96,3 +96,20 @@ def test_pentagon_to_line_switches_to_the_line_of_fig_9():
     assert event.t == 60.0 and s.duration == 120.0
     assert (event.formation.shape, event.formation.spacing, event.formation.use_reference,
             event.formation.slots) == ("line", 5.0, False, "by_id")
+
+
+def test_a_world_that_cannot_listen_is_reported_and_nothing_is_left(tmp_path):
+    import socket
+
+    from tests.launch_support import pids_with, wait_for
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        done, _ = _launch(tmp_path, "pentagon-cuf", "--controller", "reference", "--port", str(port),
+                          "--quiet")
+    assert done.returncode == 3, done.stderr
+    assert "world exited with status 1 before the run started" in done.stderr
+    assert "Address already in use" in done.stderr
+    assert wait_for(lambda: not pids_with(f"tcp/127.0.0.1:{port}"), 10)
