@@ -12,7 +12,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
-MODES = ("reference", "cuf", "infinite")
+# "mpc": the baseline of Fig. 8 (agents/mpc.py), not a smoother; dispatched in controller.py.
+MODES = ("reference", "cuf", "infinite", "mpc")
 BACKENDS = ("fast", "filterpy")
 
 

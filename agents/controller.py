@@ -108,6 +108,9 @@ def compute_command(view: LocalView, mode: str, config: ControllerConfig) -> Com
     inside = in_formation(problem, config)
     if mode == "reference" or (mode == "cuf" and inside):
         u = np.zeros(2 * m + 2)
+    elif mode == "mpc":
+        from . import mpc   # imports casadi: only agents that run the baseline pay for it
+        u = mpc.first_control(problem, config)
     else:
         u = correction(problem, mode, config).u
         if not np.all(np.isfinite(u)):
