@@ -283,6 +283,40 @@ def plot_fig3(path: Path, grid: Fig3Grid, mca_slice: np.ndarray, rounded_slice: 
     plt.close(fig)
 
 
+def plot_continuous(path: Path, grid: Fig3Grid, grad_slice: np.ndarray, smooth_slice: np.ndarray) -> None:
+    """2 × 2 heatmaps at θ = θ_1 = 0 without any control grid: the MCA value
+    function's −R⁻¹∂V (20) against the raw smoother (rows ω, ω_1), one colour
+    scale per row. *_slice (n_pos, n_pos, 2) indexed [Δx, Δy, component].
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    p = grid.positions
+    h = grid.pos_step / 2
+    extent = (p[0] - h, p[-1] + h, p[0] - h, p[-1] + h)
+    titles = ("MCA value function, −R⁻¹∂V", "Kalman smoother")
+    fig, axes = plt.subplots(2, 2, figsize=(9.5, 8), constrained_layout=True)
+    t = np.linspace(0, 2 * np.pi, 200)
+    for row, label in enumerate(("ω", "ω₁")):
+        maps = (grad_slice[..., row], smooth_slice[..., row])
+        # Scale on r > δ/2 so that the few cells next to the collision do not wash out the map.
+        far = np.hypot(*np.meshgrid(p, p, indexing="ij")) > grid.delta / 2
+        lim = max(float(np.max(np.abs(m[far]))) for m in maps) or 1.0
+        for col, m in enumerate(maps):
+            ax = axes[row, col]
+            im = ax.imshow(m.T, origin="lower", extent=extent, cmap="RdBu_r", vmin=-lim, vmax=lim,
+                           interpolation="nearest")
+            ax.plot(grid.delta * np.cos(t), grid.delta * np.sin(t), "k--", lw=0.8)
+            ax.set_title(f"{label}: {titles[col]}", fontsize=10)
+            ax.set_xlabel("Δx = x − x₁ (m)")
+            ax.set_ylabel("Δy = y − y₁ (m)")
+        fig.colorbar(im, ax=axes[row, :].tolist(), shrink=0.9, label=f"{label} (rad/s; clipped at r ≤ δ/2)")
+    fig.suptitle("Fig. 3 without control discretisation, θ = θ₁ = 0")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def run_fig3(out_dir: str | os.PathLike, quick: bool = False, grid: Fig3Grid | None = None,
              tol: float = 1e-3, method: str = "policy", lam: float | None = None,
              progress: bool = True) -> dict:
@@ -294,7 +328,8 @@ def run_fig3(out_dir: str | os.PathLike, quick: bool = False, grid: Fig3Grid | N
     lam     None: the paper's λ = 100 (the default config). A number overrides
             λ in both the HJB (R = λ/σ²) and the smoother — a sensitivity
             run, labelled as such in the JSON, not the paper's setting.
-    Writes ``fig3.png``, ``fig3.json`` and ``fig3_maps.npz`` into out_dir and
+    Writes ``fig3.png`` (the paper's 2 × 3 layout), ``fig3_continuous.png``
+    (no control grid), ``fig3.json`` and ``fig3_maps.npz`` into out_dir and
     returns the JSON's dict (numbers, compute times, agreement).
     """
     grid = grid or (QUICK_GRID if quick else PAPER_GRID)
@@ -316,6 +351,7 @@ def run_fig3(out_dir: str | os.PathLike, quick: bool = False, grid: Fig3Grid | N
     slice_mask = slice_mask.ravel()
     png = out / "fig3.png"
     plot_fig3(png, grid, mca_g[:, :, z, z], rd_g[:, :, z, z], sm_g[:, :, z, z])
+    plot_continuous(out / "fig3_continuous.png", grid, grad.reshape(shape)[:, :, z, z], sm_g[:, :, z, z])
     result = {
         "grid": asdict(grid) | {"cells": grid.cells, "controls": grid.n_ctrl ** 2,
                                 "positions": [float(grid.positions[0]), float(grid.positions[-1])],
@@ -333,6 +369,7 @@ def run_fig3(out_dir: str | os.PathLike, quick: bool = False, grid: Fig3Grid | N
         "agreement_slice": agreement(sol.policy[slice_mask], smooth[slice_mask], rounded[slice_mask],
                                      r[slice_mask], grid.delta, grad[slice_mask]),
         "figure": str(png),
+        "figure_continuous": str(out / "fig3_continuous.png"),
     }
     (out / "fig3.json").write_text(json.dumps(result, indent=2) + "\n")
     np.savez_compressed(out / "fig3_maps.npz", states=states, mca=sol.policy, smoother=smooth,
