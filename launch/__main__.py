@@ -36,7 +36,9 @@ def _run_parser() -> argparse.ArgumentParser:
                     "Zenoh on loopback (or across machines with --only/--connect).",
         epilog="Subcommands: 'python -m launch plot RUN_DIR' writes PNG figures of a record; "
                "'python -m launch router [--listen EP]' runs a Zenoh router for multi-machine runs. "
-               f"Shipped scenarios: {', '.join(catalog.shipped())}.",
+               f"Shipped scenarios: {', '.join(catalog.shipped())}. "
+               "Exit status: 0 the run completed, 1 it did not, 2 usage or scenario error "
+               "(nothing started), 3 a process did not come up, 128+N interrupted by signal N.",
     )
     p.add_argument("scenario", metavar="SCENARIO",
                    help="scenario TOML file, or the name of a shipped scenario")
