@@ -117,3 +117,14 @@ def test_controller_object_warm_starts_across_calls():
     u2 = ctl.correction(build_problem(view, CONFIG))     # same state: the optimum again
     np.testing.assert_allclose(u1, u2, atol=1e-7)
     assert ctl.last is not None and ctl.last.status == "Solve_Succeeded"
+
+
+def test_quick_comparison_writes_its_figure_and_table(tmp_path):
+    from analysis.mpc_compare import run_mpc_compare
+    res = run_mpc_compare(tmp_path, quick=True)
+    assert (tmp_path / "mpc_compare.png").stat().st_size > 10_000
+    assert (tmp_path / "mpc_compare.json").is_file()
+    assert res["timing"]["count"] == 3 and res["timing"]["median_mpc_ms"] > 0
+    loops = res["closed_loop"]
+    assert loops["in_process"] and len(loops["mpc"]["formation_error"]) == len(loops["infinite"]["formation_error"])
+    assert loops["mpc"]["mpc_solves"] == 5 * 3
