@@ -328,8 +328,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="results/pi_check", help="output folder (default results/pi_check)")
     p.add_argument("--paths", type=int, help="paths per state (overrides the default)")
     p.add_argument("--seed", type=int, default=0, help="seed of the states and the noise (default 0)")
+    p.add_argument("--lam", type=float, help="λ of (23)-(24) (default: the paper's 100); a "
+                                             "sensitivity check, labelled in the JSON")
     args = p.parse_args(argv)
-    res = run_pi_check(args.out, args.quick, paths=args.paths, seed=args.seed)
+    config = ControllerConfig() if args.lam is None else ControllerConfig().replace(lam=args.lam)
+    res = run_pi_check(args.out, args.quick, paths=args.paths, seed=args.seed, config=config)
     print(json.dumps(res["summary"], indent=1))
     return 0
 
