@@ -256,9 +256,17 @@ def _formation_error(problem: Problem) -> float:
     return float(np.sum(np.abs(measure_of(problem)[:problem.m] - problem.delta)))
 
 
+# Below this Kish ESS the weights are degenerate (a handful of paths carry them) and
+# neither the estimate nor its SE can be trusted; fixed before looking at results.
+MIN_ESS = 100.0
+
+
 def summarise(records: list[dict]) -> dict:
-    """Median |z|, share within 2 SE, correlation and relative error, overall and per tier,
-    for the own components ω, a and for all 2M + 2 components."""
+    """Median |z|, share within 2 SE, mean z², correlation and relative error, for the own
+    components ω, a and for all 2M + 2 components: over all states ("overall"), over
+    the states with ESS ≥ MIN_ESS ("trusted", indices of the others in
+    "excluded_low_ess") and per tier (trusted states). If the smoother were the PI
+    control exactly, z ~ N(0, 1): median |z| ≈ 0.67, 95 % within 2 SE, mean z² ≈ 1."""
     def block(recs):
         us = np.array([r["u_smoother"] for r in recs])
         um = np.array([r["u_mc"] for r in recs])
@@ -271,6 +279,7 @@ def summarise(records: list[dict]) -> dict:
             res[name] = {
                 "median_abs_z": float(np.median(zs)),
                 "within_2se": float(np.mean(zs <= 2.0)),
+                "mean_z2": float(np.mean(zs ** 2)),
                 "correlation": float(np.corrcoef(a, b)[0, 1]) if len(a) > 2 and np.std(a) > 0 and np.std(b) > 0 else None,
                 "median_abs_diff": float(np.median(np.abs(a - b))),
                 "median_abs_mc": float(np.median(np.abs(b))),
@@ -279,8 +288,12 @@ def summarise(records: list[dict]) -> dict:
             }
         return res
     out = {"overall": block(records)}
+    trusted = [r for r in records if r["ess"] >= MIN_ESS]
+    out["excluded_low_ess"] = [r["index"] for r in records if r["ess"] < MIN_ESS]
+    if len(trusted) > 2:
+        out["trusted"] = block(trusted)
     for tier in TIERS:
-        recs = [r for r in records if r["tier"] == tier]
+        recs = [r for r in trusted if r["tier"] == tier]
         if recs:
             out[tier] = block(recs)
     return out
