@@ -7,8 +7,8 @@
    (one Euler step per 0.5 s, ``MPCConfig(substeps=1)``) on a few of the states:
    how often IPOPT converges with it.
 2. **Formation error over time** (Fig. 8b): five robots from the
-   ``pentagon-infinite`` scenario's start (seed 1, v = 1 m/s), once under the
-   smoother (mode "infinite") and once under MPC (each robot its own
+   ``pentagon-infinite`` scenario's start (seed 1, v = 1 m/s), under the
+   reference law alone, the smoother (mode "infinite") and MPC (each robot its own
    ``MPCController``, warm-started), with the same world noise (common random
    numbers). This closed loop runs **in process** (``world.dynamics.step`` and
    ``world.sensing.observe``, as ``tests/simulate.py``), not through the
@@ -141,7 +141,7 @@ def run_mpc_compare(out_dir, quick: bool, seed: int = 0) -> dict:
     start, deltas = start_of_scenario(1)
     duration = 0.3 if quick else 30.0
     loops = {}
-    for mode in ("infinite", "mpc"):
+    for mode in ("reference", "infinite", "mpc"):   # reference alone: what both improve on
         loops[mode] = closed_loop(start, deltas, mode, config, duration, seed=1, mpc_config=mpc_config)
     result["closed_loop"] = {"scenario": "pentagon-infinite", "seed": 1, "duration": duration,
                              "in_process": True, **loops}
@@ -158,7 +158,8 @@ def plot(result: dict, path: Path) -> None:
 
     loops = result["closed_loop"]
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.2), gridspec_kw={"width_ratios": [2, 1]})
-    for mode, colour, label in (("mpc", "tab:red", "MPC (IPOPT)"), ("infinite", "tab:blue", "Kalman smoother")):
+    for mode, colour, label in (("reference", "0.5", "reference law alone"), ("mpc", "tab:red", "MPC (IPOPT)"),
+                                ("infinite", "tab:blue", "Kalman smoother")):
         ax.plot(loops[mode]["t"], loops[mode]["formation_error"], color=colour, label=label)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("Σ_{i<j} |r_ij − δ_ij| (m)")
@@ -189,8 +190,8 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps({"mpc_build_s": res["mpc_build_s"],
                       "timing": {k: v for k, v in res["timing"].items() if k != "states"},
                       "literal_euler": {k: v for k, v in res.get("literal_euler", {}).items() if k != "states"},
-                      "final_error": {m: cl[m]["formation_error"][-1] for m in ("infinite", "mpc")},
-                      "step_ms": {m: cl[m]["median_step_ms_all_robots"] for m in ("infinite", "mpc")}},
+                      "final_error": {m: cl[m]["formation_error"][-1] for m in ("reference", "infinite", "mpc")},
+                      "step_ms": {m: cl[m]["median_step_ms_all_robots"] for m in ("reference", "infinite", "mpc")}},
                      indent=1))
     return 0
 
