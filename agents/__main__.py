@@ -1,6 +1,6 @@
 """``python -m agents --id I``: one robot's agent, a thin zenoh loop around the controller.
 
-    python -m agents --id I [--scenario FILE] [--mode reference|cuf|infinite]
+    python -m agents --id I [--scenario FILE] [--mode reference|cuf|infinite|mpc]
                      [--param name=value ...] [--connect EP ...] [--namespace NS]
                      [--stepping lockstep|realtime] [--listen EP ...] [--lease-ms MS]
 
@@ -59,7 +59,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                                 epilog="Exit status: 0 stopped by SIGINT/SIGTERM, 1 config error, 2 usage.")
     p.add_argument("--id", type=int, required=True, help="robot id (0-based)")
     p.add_argument("--scenario", help="scenario TOML file ([controller], world.dt, network)")
-    p.add_argument("--mode", choices=("reference", "cuf", "infinite"), help="controller mode")
+    p.add_argument("--mode", choices=("reference", "cuf", "infinite", "mpc"), help="controller mode")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="controller config field override (TOML value); repeatable")
     p.add_argument("--connect", action="append", default=[], metavar="EP",
@@ -124,17 +124,23 @@ class Settings:
             [sc.network.endpoint if sc else DEFAULT_ENDPOINT]
         self.listen = [check_endpoint("--listen", e) for e in args.listen]
         self.lease_ms = args.lease_ms or (sc.network.lease_ms if sc else DEFAULT_LEASE_MS)
+        self.robots = sc.robots.count if sc else None   # warm-up size of the MPC NLP
         if sc is not None and args.id >= sc.robots.count:
             raise ValueError(f"--id: {args.id} is not a robot of the scenario (0..{sc.robots.count - 1})")
 
 
-def warm_up(mode: str, config) -> float:
-    """Run the controller once on a dummy view outside F (compiles numba kernels); ms."""
+def warm_up(mode: str, config, neighbors: int = 1) -> float:
+    """Run the controller once on a dummy view outside F (compiles numba kernels); ms.
+
+    ``neighbors``: how many the dummy view has. MPC builds one NLP per
+    neighbour count (seconds each), so its warm-up uses the count it will see.
+    """
     from agents.controller import compute_command
     from agents.view import LocalView, Neighbor
 
     start = time.perf_counter()
-    view = LocalView(1.0, (Neighbor(1, (3.0, 1.0), 0.3, 1.2, 5.0),))
+    view = LocalView(1.0, tuple(Neighbor(j + 1, (3.0 + 4.0 * j, 1.0 - 3.0 * j), 0.3, 1.2, 5.0)
+                                for j in range(max(1, neighbors))))
     compute_command(view, mode, config)
     return (time.perf_counter() - start) * 1e3
 
@@ -329,7 +335,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"agent {args.id}: error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
     log(s.id, f"warming up the {s.mode} controller (numba kernels compile on first use)")
-    ms = warm_up(s.mode, s.config)
+    ms = warm_up(s.mode, s.config, s.robots - 1 if s.mode == "mpc" and s.robots else 1)
     log(s.id, f"controller warmed up in {ms:.0f} ms")
     if stop.is_set():
         return EXIT_OK

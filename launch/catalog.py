@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
-MODES = ("reference", "cuf", "infinite")
+MODES = ("reference", "cuf", "infinite", "mpc")
 STEPPINGS = ("lockstep", "realtime")
 
 

@@ -10,7 +10,7 @@ Format and defaults (every key optional except where marked)::
     name = "scenario"          # label of the run
     seed = 0                   # integer >= 0, all randomness derives from it
     duration = 60.0            # s of simulated time, > 0
-    controller = "reference"   # reference | cuf | infinite (the agents' mode); TOML
+    controller = "reference"   # reference | cuf | infinite | mpc (the agents' mode); TOML
                                # forbids this key next to a [controller] table, so
                                # the mode may instead be [controller] mode = "cuf"
     stop_when_formed = false   # stop at the first step where every robot's view is in F (63)
@@ -84,7 +84,7 @@ from .keys import KeyExprError, check_namespace
 from .messages import MAX_ROBOTS
 from .zconfig import DEFAULT_ENDPOINT, DEFAULT_LEASE_MS, ZConfigError, check_endpoint
 
-CONTROLLERS = ("reference", "cuf", "infinite")
+CONTROLLERS = ("reference", "cuf", "infinite", "mpc")
 STEPPINGS = ("lockstep", "realtime")
 SHAPES = ("polygon", "line", "explicit")
 SLOTS = ("assigned", "by_id")

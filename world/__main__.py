@@ -48,7 +48,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", help="run directory (default runs/<name>-s<seed>-<time>)")
     p.add_argument("--duration", type=float, help="override the simulated duration, s")
     p.add_argument("--mode", choices=("lockstep", "realtime"), help="stepping (override)")
-    p.add_argument("--controller", choices=("reference", "cuf", "infinite"),
+    p.add_argument("--controller", choices=("reference", "cuf", "infinite", "mpc"),
                    help="the agents' controller mode, for the record (override)")
     p.add_argument("--listen", help="endpoint to listen on (default: scenario network.endpoint)")
     p.add_argument("--connect", action="append", default=[], metavar="EP",
