@@ -28,7 +28,7 @@ def _launch(tmp_path, *args):
     (lambda s: s.replace("[sensing]", "[sensing]\nwhatever = 1"), "sensing.whatever"),
     (lambda s: s.replace("lam = 100.0", "lam = -1.0"), "lam"),
     (lambda s: s.replace("lam = 100.0", "lamda = 1.0"), "lamda"),
-    (lambda s: s.replace('mode = "cuf"', 'mode = "mpc"'), "mode"),
+    (lambda s: s.replace('mode = "cuf"', 'mode = "mpc-typo"'), "mode"),
 ])
 def test_invalid_scenario_names_the_field_and_starts_nothing(tmp_path, edit, field):
     bad = tmp_path / "bad.toml"

@@ -65,7 +65,7 @@ def test_defaults_and_top_level_controller_string():
     ("[network]\nendpoint = 'localhost'", "network.endpoint"),
     ("[[events]]\nt = 1.0", "events[0].formation: required"),
     ("[robots]\ncount = 2\ninitial = [[0.0, 0.0, 0.0]]", "robots.initial"),
-    ("[controller]\nmode = 'mpc'", "controller.mode"),
+    ("[controller]\nmode = 'mpc-typo'", "controller.mode"),
     ("[controller]\neps_r = -1", "controller.eps_r"),
     ("seed = -3", "seed: must be >= 0"),
     ("duration = 0.01", "duration"),
