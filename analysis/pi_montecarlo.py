@@ -310,7 +310,7 @@ def plot(records: list[dict], path: Path) -> None:
     for ax, col, label in ((axes[0], 0, "ω (rad/s)"), (axes[1], 1, "a (m/s²)")):
         lo, hi = np.inf, -np.inf
         for tier, c in colours.items():
-            recs = [r for r in records if r["tier"] == tier]
+            recs = [r for r in records if r["tier"] == tier and r["ess"] >= MIN_ESS]
             if not recs:
                 continue
             mc = np.array([r["u_mc"][col] for r in recs])
@@ -319,12 +319,18 @@ def plot(records: list[dict], path: Path) -> None:
             ax.errorbar(mc, sm, xerr=2 * se, fmt="o", ms=4, color=c, ecolor=c, alpha=0.8,
                         capsize=2, label=f"{tier} ({len(recs)})")
             lo, hi = min(lo, mc.min(), sm.min()), max(hi, mc.max(), sm.max())
+        low = [r for r in records if r["ess"] < MIN_ESS]
+        if low:   # degenerate weights: shown at the edge of the axes, not trusted, not scaled to
+            ax.plot([], [], "x", color="0.4", label=f"ESS < {MIN_ESS:g}: {len(low)} state(s), "
+                                                    "off the axes (MC degenerate)")
+        if not np.isfinite(lo):
+            lo, hi = -1.0, 1.0
         pad = 0.05 * (hi - lo + 1e-12)
         ax.plot([lo - pad, hi + pad], [lo - pad, hi + pad], "k--", lw=0.8, label="equal")
         ax.set_xlabel(f"Monte-Carlo path integral {label}, ±2 SE")
         ax.set_ylabel(f"unscented RTS smoother {label}")
         ax.set_title(f"own correction {label.split()[0]}")
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=8, loc="lower right")
         ax.grid(alpha=0.3)
     fig.suptitle("Smoother vs Monte-Carlo estimate of the PI control (52), pentagon, M = 4")
     fig.tight_layout()
