@@ -52,6 +52,7 @@ import numpy as np
 from .model import drift, measure
 
 PIVOT_RTOL = 1e-12
+LAPACK_MIN_N = 48   # below this size the loop Cholesky beats a LAPACK call (1.5 vs 1.9 µs at n = 18)
 
 
 @numba.njit(cache=True)
@@ -114,7 +115,7 @@ def psd_cholesky(a, out, pinv_w):
         if abs(a[i, i]) > dmax:
             dmax = abs(a[i, i])
     tol = PIVOT_RTOL * dmax
-    if _cholesky_lapack(a, out, tol) or _cholesky_semidefinite(a, out, tol):
+    if (n > LAPACK_MIN_N and _cholesky_lapack(a, out, tol)) or _cholesky_semidefinite(a, out, tol):
         return False
     sym = 0.5 * (a + a.T)
     w, v = np.linalg.eigh(sym)
