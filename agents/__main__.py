@@ -46,7 +46,6 @@ import signal
 import sys
 import threading
 import time
-import tomllib
 from typing import Any
 
 EXIT_OK, EXIT_CONFIG, EXIT_USAGE = 0, 1, 2
@@ -77,18 +76,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
-def parse_param(text: str) -> tuple[str, Any]:
-    """``name=value`` with a TOML value (bare words are strings)."""
-    name, sep, value = text.partition("=")
-    name = name.strip()
-    if not sep or not name:
-        raise ValueError(f"--param {text!r}: expected name=value")
-    try:
-        return name, tomllib.loads(f"v = {value.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
-        return name, value.strip()
-
-
 def log(agent_id: int, msg: str) -> None:
     print(f"agent {agent_id}: {msg}", file=sys.stderr, flush=True)
 
@@ -97,7 +84,7 @@ class Settings:
     """Everything the loop needs, validated at the edge."""
 
     def __init__(self, args: argparse.Namespace):
-        from agents.config import ConfigError, ControllerConfig, from_mapping
+        from agents.config import ConfigError, ControllerConfig, from_mapping, parse_override
         from protocol.keys import DEFAULT_NAMESPACE, Keys, check_namespace
         from protocol.scenario import load_scenario
         from protocol.zconfig import DEFAULT_ENDPOINT, DEFAULT_LEASE_MS, check_endpoint
@@ -109,10 +96,10 @@ class Settings:
         if sc is not None:
             params["dt"] = sc.world.dt
             params.update(sc.controller_params)
-        for text in args.param:
-            name, value = parse_param(text)
-            params[name] = value
         try:
+            for text in args.param:
+                name, value = parse_override(text)
+                params[name] = value
             self.config = from_mapping(params, base=base)
         except ConfigError as exc:
             raise ValueError(f"controller.{exc}") from None

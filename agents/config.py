@@ -185,6 +185,24 @@ def from_mapping(values: Mapping[str, Any], base: ControllerConfig | None = None
         raise ConfigError(str(exc)) from exc
 
 
+def parse_override(text: str) -> tuple[str, Any]:
+    """``NAME=VALUE`` of a command-line override, VALUE in TOML syntax (a bare word is a string).
+
+    ``lam=50`` → ("lam", 50), ``taus=[1, 2]`` → ("taus", [1, 2]),
+    ``use_reference=false`` → ("use_reference", False), ``backend=fast`` → ("backend", "fast").
+    """
+    import tomllib
+
+    name, sep, value = text.partition("=")
+    name = name.strip()
+    if not sep or not name:
+        raise ConfigError(f"--param: expected NAME=VALUE, got {text!r}")
+    try:
+        return name, tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        return name, value.strip()
+
+
 def to_mapping(config: ControllerConfig) -> dict[str, Any]:
     """Plain dict of a config (for records and scenario files)."""
     out = dataclasses.asdict(config)

@@ -117,17 +117,13 @@ def plan(spec: str, *, seed: int | None = None, duration: float | None = None,
 
 
 def parse_param(text: str) -> tuple[str, Any]:
-    """``name=value`` with a TOML value (a bare word is taken as a string)."""
-    import tomllib
+    """``NAME=VALUE`` with a TOML value (``agents.config.parse_override``), as a ScenarioError."""
+    from agents.config import ConfigError, parse_override
 
-    name, sep, value = text.partition("=")
-    name = name.strip()
-    if not sep or not name:
-        raise ScenarioError(f"--param: expected NAME=VALUE, got {text!r}")
     try:
-        return name, tomllib.loads(f"v = {value.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
-        return name, value.strip()
+        return parse_override(text)
+    except ConfigError as exc:
+        raise ScenarioError(str(exc)) from None
 
 
 def with_params(p: Plan, params: list[str]) -> Plan:
