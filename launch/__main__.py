@@ -3,6 +3,8 @@
     python -m launch SCENARIO [options]     run (SCENARIO: a path or a shipped name)
     python -m launch plot RUN_DIR           PNG figures of a recorded run
     python -m launch router [--listen EP]   a router-mode Zenoh session (multi-machine)
+    python -m launch batch SCENARIO --seeds N   seeded episodes per controller, and a table
+    python -m launch reproduce [--quick]    every figure and table of the paper into results/
 
 Exit status of a run: 0 when the world completed its run, 1 when it ran but
 did not complete, 2 on a usage or scenario error (nothing was started), 3 when
@@ -263,6 +265,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         for path in written:
             print(path)
         return EXIT_OK
+    if argv and argv[0] == "batch":
+        from . import batch
+        return batch.main(argv[1:])
+    if argv and argv[0] == "reproduce":
+        from . import reproduce
+        return reproduce.main(argv[1:])
     if argv and argv[0] == "router":
         args = _router_parser().parse_args(argv[1:])
         from . import router
