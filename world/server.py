@@ -95,8 +95,12 @@ class WorldLink:
         return ("cmd", str(item.key_expr), item.payload.to_bytes())
 
     def _answer(self, query: Any) -> None:
+        # A querier that has gone (or a reply the session refuses) must not end the run.
         try:
             if self._formation is not None:
                 query.reply(self.keys.formation, self._formation)
+        except Exception as exc:
+            import sys
+            print(f"world: formation query not answered: {exc}", file=sys.stderr, flush=True)
         finally:
             query.drop()
