@@ -30,7 +30,9 @@ agent publishes the reference part only (correction zero) and logs it; if even
 the reference law cannot use the view (e.g. a neighbour at distance 0), the
 step is skipped and logged: the world then applies its fallback command after
 its timeout. When the world disappears the agent keeps waiting (blocking, no
-spin) and resumes when it returns.
+spin) and resumes when it returns; after ``max(3 s, 3 × lease)`` without a world
+it reopens its session (zenoh does not reconnect a peer whose transport the
+other side closed on lease expiry, e.g. after this process was SIGSTOPped).
 
 Exit status: 0 on SIGINT/SIGTERM (session closed), 1 configuration error,
 2 bad command line. On exit one line of JSON stats goes to stdout.
@@ -143,15 +145,16 @@ def _pump(tag: str, receiver: Any, out: "queue.Queue") -> None:
 class Agent:
     """The loop state of one agent (formation held, counters)."""
 
-    def __init__(self, s: Settings, session: Any):
+    def __init__(self, s: Settings, session: Any, previous: "Agent | None" = None):
         import zenoh
 
         self.s, self.session = s, session
         self.formation = None
-        self.rejected: dict[str, int] = {}
-        self.commands = 0
-        self.skipped = 0
-        self.stale = 0
+        self.rejected: dict[str, int] = dict(previous.rejected) if previous else {}
+        self.commands = previous.commands if previous else 0
+        self.skipped = previous.skipped if previous else 0
+        self.stale = previous.stale if previous else 0
+        self.reopened = previous.reopened + 1 if previous else 0
         self.inbox: "queue.Queue" = queue.Queue()
         handler = zenoh.handlers.RingChannel(1) if s.stepping == "realtime" else zenoh.handlers.FifoChannel(256)
         self._subs = [
@@ -264,23 +267,31 @@ class Agent:
         self.pub.put(encode(msg))
         self.commands += 1
 
-    def run(self, stop: threading.Event) -> None:
+    def run(self, stop: threading.Event, reopen_after: float | None = None) -> str:
+        """Serve observations until ``stop`` ("stop"), or until the world has been gone for
+        ``reopen_after`` s ("reopen": the caller opens a fresh session)."""
         self.query_formation()
         self.token = self.session.liveliness().declare_token(self.s.keys.alive_agent(self.s.id))
         log(self.s.id, f"alive ({self.s.mode}, {self.s.stepping}, connect {self.s.connect})")
         import zenoh
 
+        world_left_at = None
         while not stop.is_set():
             try:
                 tag, sample = self.inbox.get(timeout=0.25)
             except queue.Empty:
+                if (reopen_after is not None and world_left_at is not None
+                        and time.monotonic() - world_left_at > reopen_after):
+                    return "reopen"
                 continue
             if tag == "world":
                 if sample.kind == zenoh.SampleKind.PUT:
                     log(self.s.id, "world is up")
+                    world_left_at = None
                     self.query_formation()
                 else:
                     log(self.s.id, "world left; waiting for it")
+                    world_left_at = time.monotonic()
                 continue
             if tag == "formation":
                 self.take_formation(sample.payload.to_bytes(), "put")
@@ -309,6 +320,7 @@ class Agent:
                     self.query_formation()
             if newest is not None:
                 self.handle_observation(newest)
+        return "stop"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -329,16 +341,26 @@ def main(argv: list[str] | None = None) -> int:
     import zenoh
     from protocol.zconfig import build_config
 
-    conf = build_config("peer", listen=s.listen, connect=s.connect, lease_ms=s.lease_ms)
-    with zenoh.open(conf) as session:
-        agent = Agent(s, session)
-        agent.run(stop)
-        stats = {"agent": s.id, "commands": agent.commands, "skipped": agent.skipped, "stale": agent.stale,
-                 "rejected": agent.rejected}
+    # A peer whose transport was closed by the other side's lease (e.g. this process was
+    # SIGSTOPped longer than the lease) is not reconnected by zenoh 1.10.2, whereas a
+    # closed socket is: a world gone for longer than this gets a fresh session.
+    reopen_after = max(3.0, 3 * s.lease_ms / 1000)
+    agent, threads = None, []
+    while True:
+        with zenoh.open(build_config("peer", listen=s.listen, connect=s.connect,
+                                     lease_ms=s.lease_ms)) as session:
+            agent = Agent(s, session, agent)
+            threads += agent.threads
+            outcome = agent.run(stop, reopen_after)
+        if outcome == "stop" or stop.is_set():
+            break
+        log(s.id, f"world gone for {reopen_after:g} s: opening a fresh session")
+    stats = {"agent": s.id, "commands": agent.commands, "skipped": agent.skipped, "stale": agent.stale,
+             "rejected": agent.rejected, "sessions": agent.reopened + 1}
     print(json.dumps(stats), flush=True)
     # The closed session ends the pump threads' recv(); a thread still inside it at
     # interpreter shutdown would abort the process ("exception not rethrown").
-    if not join_all(agent.threads, 3.0):
+    if not join_all(threads, 3.0):
         sys.stderr.flush()
         os._exit(EXIT_OK)
     return EXIT_OK

@@ -10,7 +10,9 @@ of step k, then wait until every agent that is alive has answered step k, or
 ``world.command_timeout`` wall seconds have passed; then integrate with the
 commands in robot-id order. Real-time: step on the wall clock every Δt with each
 agent's newest command whose age is at most ``world.max_command_age``; an alive
-agent whose newest command is not for the current step is a deadline miss.
+agent whose newest command is not for the current step is a deadline miss;
+a robot driven by a command older than the current step counts as a stale
+command (metrics: stale_commands, command_age_steps_mean / _max).
 
 **Fallback command** (a robot with no usable command: agent not alive, timed
 out, observation dropped by a fault, or command too old): ω = 0, a = 0, i.e. the
@@ -68,6 +70,8 @@ class StepStats:
     timeouts: int = 0
     deadline_misses: int = 0
     overruns: int = 0
+    stale_commands: int = 0  # realtime: robot-steps driven by a command older than the step
+    command_ages: list[int] = field(default_factory=list)  # realtime: age in steps of each applied command
     wall_per_step_ms: list[float] = field(default_factory=list)
 
 
@@ -277,6 +281,8 @@ class Stepper:
                 missed.append(i)
             if cmd is not None and k - cmd.step <= max_age:
                 self._got[i] = cmd
+                self.stats.command_ages.append(k - cmd.step)
+                self.stats.stale_commands += cmd.step != k
             else:
                 reasons[i] = ("dropped" if i in dropped else "not_alive" if i not in self.alive
                               else "too_old" if cmd is not None else "no_command")
@@ -381,6 +387,9 @@ class Stepper:
             "wall_per_step_ms_median": float(np.median(wall)) if wall.size else None,
             "wall_per_step_ms_p99": float(np.percentile(wall, 99)) if wall.size else None,
             "time_to_formation_live": self.time_to_formation,
+            "stale_commands": s.stale_commands,
+            "command_age_steps_mean": float(np.mean(s.command_ages)) if s.command_ages else None,
+            "command_age_steps_max": int(max(s.command_ages)) if s.command_ages else None,
         }
         return metrics_mod.run_metrics(rec, self.sc, completed=completed, rejected=s.rejected,
                                        missed_steps=s.missed_steps if self.sc.stepping == "lockstep"
