@@ -23,6 +23,7 @@ from .processes import Child
 POLL = 0.05          # s between checks of children and signals
 WORLD_GRACE = 15.0   # s the world gets after SIGINT to finish its step and write its metrics
 AGENT_GRACE = 5.0    # s an agent gets after SIGTERM before SIGKILL
+WORLD_REJOIN_GRACE = 2.0  # --only agents through a router: s the world's token may be away
 
 
 def _say(msg: str) -> None:
@@ -139,6 +140,8 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
         # ------------------------------------------------ run
         reported_dead: set[str] = set()
         world_seen = up and "world" in expected
+        via_router = False
+        gone_since: float | None = None
         while failure is None and interrupt.signum is None:
             if world is not None:
                 if world.poll() is not None:
@@ -146,8 +149,21 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
             else:
                 alive, seen = watch.snapshot()
                 world_seen = world_seen or "world" in seen
+                connected = bool(session.info.routers_zid())
+                via_router = via_router or connected
                 if world_seen and "world" not in alive:
-                    break  # the remote world finished: our agents are done
+                    # Through a router, a lost token may be the router restarting, not the
+                    # world finishing: wait while the router is away, then a short grace.
+                    if via_router and not connected:
+                        gone_since = None
+                    elif not via_router:
+                        break  # the remote world finished: our agents are done
+                    elif gone_since is None:
+                        gone_since = time.monotonic()
+                    elif time.monotonic() - gone_since >= WORLD_REJOIN_GRACE:
+                        break
+                else:
+                    gone_since = None
             for c in agents:
                 if c.poll() is not None and c.name not in reported_dead:
                     reported_dead.add(c.name)

@@ -186,3 +186,36 @@ def test_a_signal_to_launch_while_it_stops_the_agents_leaves_nothing_behind(tmp_
     assert len(read_record(run_dir).t) == 31
     figure("launch_signal_during_shutdown", signal=signal.Signals(signum).name, exit=code,
            left_behind=len(pids_with(endpoint)))
+
+
+def test_a_router_restart_in_the_several_hosts_layout_reconnects_and_the_run_goes_on(tmp_path):
+    router_port, world_port = free_port(), free_port()
+    router_ep = f"tcp/127.0.0.1:{router_port}"
+    common = ["pentagon-infinite", "--controller", "reference", "--duration", "60", "--seed", "5",
+              "--quiet", "--connect", router_ep]
+    run_dir = tmp_path / "run"
+    router = start(launch_argv("router", "--listen", router_ep), tmp_path / "router.log")
+    world_l = agents_l = router2 = None
+    try:
+        world_l = start(launch_argv(*common, "--only", "world", "--listen", f"tcp/127.0.0.1:{world_port}",
+                                    "--out", str(run_dir)), tmp_path / "world.log")
+        agents_l = start(launch_argv(*common, "--only", "agents"), tmp_path / "agents.log")
+        assert wait_for(lambda: (run_dir / "trajectory.jsonl").is_file() and len(rows(run_dir)) >= 20, 90), \
+            (tmp_path / "world.log").read_text()
+        os.killpg(router.pid, signal.SIGKILL)
+        router.wait(10)
+        killed_at = len(rows(run_dir))
+        time.sleep(1.0)
+        router2 = start(launch_argv("router", "--listen", router_ep), tmp_path / "router2.log")
+        assert world_l.wait(180) == 0, (tmp_path / "world.log").read_text()[-3000:]
+        assert agents_l.wait(60) == 0, (tmp_path / "agents.log").read_text()[-3000:]
+    finally:
+        for p in (world_l, agents_l, router, router2):
+            if p is not None:
+                kill_group(p)
+    rec = read_record(run_dir)
+    assert rec.completed_steps == 600 and rec.metrics["completed"] is True
+    fb = rec.fallback[:-1]
+    assert not fb[-20:].any(), "every agent drives its robot again after the restart"
+    figure("router_restart", steps=rec.completed_steps, killed_at_step=killed_at,
+           fallback_robot_steps=int(fb.sum()), lost_steps=600 - rec.completed_steps)
