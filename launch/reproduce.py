@@ -61,13 +61,14 @@ class Settings:
     mpc_duration: float
     lams: tuple[float, ...]      # λ sweep besides the paper's λ = 100
     jobs: int
+    quick_analyses: bool = False  # the PI check and MPC comparison at their quick settings
 
     @staticmethod
-    def make(quick: bool, seeds: int | None, jobs: int) -> "Settings":
+    def make(quick: bool, seeds: int | None, jobs: int, quick_analyses: bool = False) -> "Settings":
         if quick:
             # 1 seed and 2 episodes at once: start-up (≈ 5 s per episode) dominates short runs
             return Settings(True, seeds or 1, 5.0, 2.0, 4.0, 0.3, (1.0,), max(jobs, 2))
-        return Settings(False, seeds or 10, None, 60.0, 120.0, 20.0, (1.0, 10.0), jobs)
+        return Settings(False, seeds or 10, None, 60.0, 120.0, 10.0, (1.0, 10.0), jobs, quick_analyses)
 
 
 class Reproduction:
@@ -82,6 +83,7 @@ class Reproduction:
         self.figures: dict[str, Path] = {}
         self.data: dict[str, Any] = {}
         self.errors: list[str] = []
+        self.aq = s.quick or s.quick_analyses
 
     def step(self, name: str, fn: Callable[[], None]) -> None:
         t0 = time.perf_counter()
@@ -210,8 +212,8 @@ class Reproduction:
     def pi_check(self) -> None:
         from analysis import pi_montecarlo
         d = self.ana_dir / "pi_check"
-        res = cached_json(d / "pi_check.json", lambda: pi_montecarlo.run_pi_check(d, self.s.quick),
-                          self.s.quick)
+        res = cached_json(d / "pi_check.json", lambda: pi_montecarlo.run_pi_check(d, self.aq),
+                          self.aq)
         self.data["pi_check"] = res
         self.fig("pi_check", d / "pi_check.png")
 
@@ -221,8 +223,8 @@ class Reproduction:
         except ImportError as exc:
             raise RuntimeError(f"analysis.mpc_compare is missing ({exc})") from None
         d = self.ana_dir / "mpc_compare"
-        res = cached_json(d / "mpc_compare.json", lambda: mpc_compare.run_mpc_compare(d, self.s.quick),
-                          self.s.quick)
+        res = cached_json(d / "mpc_compare.json", lambda: mpc_compare.run_mpc_compare(d, self.aq),
+                          self.aq)
         self.data["mpc_compare"] = res
         self.fig("fig8_mpc_compare", d / "mpc_compare.png")
 
@@ -373,6 +375,10 @@ def write_results(r: Reproduction, wall_s: float) -> Path:
         "against `by_id`) unless a row says otherwise. Seeds 1..N draw the initial positions "
         "(uniform in [−10, 10]² m, ≥ 2 m apart), headings (±60°) and the world noise; the same seeds "
         "are used for every controller.\n")
+    if s.quick_analyses and not s.quick:
+        add("**Reduced run:** the path-integral check and `analysis.mpc_compare` used their *quick* "
+            "settings (`--quick-analyses`: few states, few Monte-Carlo paths, a 0.3 s in-process MPC "
+            "loop); the runtime experiments and Fig. 3 are full.\n")
     if r.errors:
         add("**Steps that failed in this run** (their figures are missing):\n")
         for e in r.errors:
@@ -583,9 +589,10 @@ labelled, beside the literal one.
 
 # ----------------------------------------------------------------- driver
 def run_reproduce(out: Path, quick: bool = False, seeds: int | None = None, jobs: int = 1,
-                  log: Callable[[str], None] | None = None) -> tuple[Path, list[str]]:
+                  log: Callable[[str], None] | None = None,
+                  quick_analyses: bool = False) -> tuple[Path, list[str]]:
     log = log or (lambda m: print(f"reproduce: {m}", file=sys.stderr, flush=True))
-    s = Settings.make(quick, seeds, jobs)
+    s = Settings.make(quick, seeds, jobs, quick_analyses)
     r = Reproduction(Path(out), s, log)
     t0 = time.perf_counter()
     r.step("batches (Figs. 4-7 statistics)", r.batches)
@@ -609,8 +616,12 @@ def main(argv) -> int:
     p.add_argument("--out", type=Path, default=Path("results"), help="results folder (default results/)")
     p.add_argument("--seeds", type=int, metavar="N", help="seeds per controller (default 10; quick 1)")
     p.add_argument("--jobs", type=int, default=1, metavar="J", help="episodes at once (default 1)")
+    p.add_argument("--quick-analyses", action="store_true",
+                   help="full runtime experiments, but the path-integral check and analysis.mpc_compare "
+                        "at their quick settings (each takes 10+ min in full); said so in RESULTS.md")
     args = p.parse_args(argv)
-    path, errors = run_reproduce(args.out, args.quick, args.seeds, args.jobs)
+    path, errors = run_reproduce(args.out, args.quick, args.seeds, args.jobs,
+                                 quick_analyses=args.quick_analyses)
     print(path)
     for e in errors:
         print(f"failed: {e}", file=sys.stderr)
