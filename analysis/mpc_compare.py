@@ -12,10 +12,12 @@
    ``MPCController``, warm-started), with the same world noise (common random
    numbers). This closed loop runs **in process** (``world.dynamics.step`` and
    ``world.sensing.observe``, as ``tests/simulate.py``), not through the
-   runtime: the runtime's command line and scenario schema (``launch``,
-   ``protocol.scenario``, ``python -m agents --mode``) do not accept mode "mpc",
-   and those files are not this module's to change. The physics and the
-   controller are the same code the runtime runs.
+   runtime: here each robot's MPC keeps its warm start (``MPCController``),
+   which the stateless ``compute_command(view, "mpc", config)`` of an agent
+   process does not (it solves cold, ~2x the iterations), and a 30 s episode
+   of five MPC agents costs minutes of wall time either way. The physics and
+   the controller are the same code the runtime runs; the runtime's own
+   ``--controller mpc`` path is the launcher's to run and test.
 
 ``run_mpc_compare(out_dir, quick)`` writes ``mpc_compare.json`` and
 ``mpc_compare.png``; ``python -m analysis.mpc_compare [--quick] [--out DIR]``.
