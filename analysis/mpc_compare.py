@@ -14,7 +14,7 @@
    ``world.sensing.observe``, as ``tests/simulate.py``), not through the
    runtime: here each robot's MPC keeps its warm start (``MPCController``),
    which the stateless ``compute_command(view, "mpc", config)`` of an agent
-   process does not (it solves cold, ~2x the iterations), and a 30 s episode
+   process does not (it solves cold from zero corrections), and a 30 s episode
    of five MPC agents costs minutes of wall time either way. The physics and
    the controller are the same code the runtime runs; the runtime's own
    ``--controller mpc`` path is the launcher's to run and test.
