@@ -72,6 +72,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--stepping", choices=("lockstep", "realtime"),
                    help="observation handling (default: the scenario's stepping)")
     p.add_argument("--lease-ms", type=int, help="zenoh link lease, ms")
+    p.add_argument("--secure", metavar="CERT_DIR",
+                   help="secure profile: a client of the router at --connect over mutual TLS with "
+                        "CERT_DIR/agent-I.pem (launch.secure)")
     args = p.parse_args(argv)
     if args.id < 0:
         p.error("--id: must be >= 0")
@@ -89,7 +92,7 @@ class Settings:
         from agents.config import ConfigError, ControllerConfig, from_mapping, parse_override
         from protocol.keys import DEFAULT_NAMESPACE, Keys, check_namespace
         from protocol.scenario import load_scenario
-        from protocol.zconfig import DEFAULT_ENDPOINT, DEFAULT_LEASE_MS, check_endpoint
+        from protocol.zconfig import DEFAULT_ENDPOINT, DEFAULT_LEASE_MS, check_endpoint, tls_identity
 
         self.id = args.id
         sc = load_scenario(args.scenario) if args.scenario else None
@@ -113,6 +116,9 @@ class Settings:
             [sc.network.endpoint if sc else DEFAULT_ENDPOINT]
         self.listen = [check_endpoint("--listen", e) for e in args.listen]
         self.lease_ms = args.lease_ms or (sc.network.lease_ms if sc else DEFAULT_LEASE_MS)
+        self.tls = tls_identity(args.secure, f"agent-{args.id}") if args.secure else None
+        if self.tls is not None and not args.connect:
+            raise ValueError("--secure: needs --connect (the router)")
         self.robots = sc.robots.count if sc else None   # warm-up size of the MPC NLP
         if sc is not None and args.id >= sc.robots.count:
             raise ValueError(f"--id: {args.id} is not a robot of the scenario (0..{sc.robots.count - 1})")
@@ -347,8 +353,9 @@ def main(argv: list[str] | None = None) -> int:
     reopen_after = max(3.0, 3 * s.lease_ms / 1000)
     agent, threads = None, []
     while True:
-        with zenoh.open(build_config("peer", listen=s.listen, connect=s.connect,
-                                     lease_ms=s.lease_ms)) as session:
+        conf = (build_config("client", connect=s.connect, lease_ms=s.lease_ms, tls=s.tls) if s.tls else
+                build_config("peer", listen=s.listen, connect=s.connect, lease_ms=s.lease_ms))
+        with zenoh.open(conf) as session:
             agent = Agent(s, session, agent)
             threads += agent.threads
             outcome = agent.run(stop, reopen_after)

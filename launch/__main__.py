@@ -65,6 +65,12 @@ def _run_parser() -> argparse.ArgumentParser:
                    help="endpoint to connect to (a router or a remote world); repeatable")
     p.add_argument("--alive-timeout", type=float, default=ALIVE_TIMEOUT, metavar="S",
                    help=f"how long processes may take to come up, s (default {ALIVE_TIMEOUT:g})")
+    p.add_argument("--secure", action="store_true",
+                   help="secure profile (launch.secure): a router on tls/127.0.0.1 with mutual TLS, "
+                        "one certificate per process, access-control rules; certificates are made "
+                        "for the run into RUN_DIR/secure/ unless --certs is given")
+    p.add_argument("--certs", type=Path, metavar="DIR",
+                   help="with --secure: take ca.pem, <name>.pem, <name>-key.pem from DIR")
     p.add_argument("--no-warmup", action="store_true",
                    help="do not compile the controller kernels in the launcher first")
     p.add_argument("--quiet", action="store_true", help="do not echo the world's output")
@@ -82,6 +88,11 @@ def _router_parser() -> argparse.ArgumentParser:
                    help="endpoint to listen on (default tcp/0.0.0.0:7447); repeatable")
     p.add_argument("--connect", action="append", default=[], metavar="EP",
                    help="another router to connect to; repeatable")
+    p.add_argument("--secure", metavar="CERT_DIR",
+                   help="mutual TLS with CERT_DIR/router.pem and the access-control rules of "
+                        "launch.secure (needs --robots and --namespace)")
+    p.add_argument("--namespace", default="formation", help="namespace of the ACL rules")
+    p.add_argument("--robots", type=int, default=0, help="number of agents of the ACL rules")
     return p
 
 
@@ -213,7 +224,28 @@ def run(argv: Sequence[str]) -> int:
         return EXIT_USAGE
 
     run_dir = args.out or default_run_dir(plan)
-    if args.listen:
+    if args.certs is not None and not args.secure:
+        print("error: --certs: only with --secure", file=sys.stderr)
+        return EXIT_USAGE
+    if args.secure:
+        if args.only or args.connect or args.listen:
+            print("error: --secure: starts its own router; not with --only, --connect or --listen",
+                  file=sys.stderr)
+            return EXIT_USAGE
+        from .secure import identities, make_pki
+        from protocol.zconfig import ZConfigError, tls_identity
+
+        certs = args.certs or make_pki(run_dir / "secure", identities(plan.robots))
+        try:
+            for name in identities(plan.robots):
+                tls_identity(certs, name)
+        except ZConfigError as exc:
+            print(f"error: --certs: {exc}".replace("--secure: ", ""), file=sys.stderr)
+            return EXIT_USAGE
+        # the router listens here; the world, the agents and the watcher connect to it
+        listen = f"tls/127.0.0.1:{args.port or free_port()}"
+        connect = [listen]
+    elif args.listen:
         listen = args.listen
     elif args.port is not None:
         listen = f"tcp/127.0.0.1:{args.port}"
@@ -221,8 +253,9 @@ def run(argv: Sequence[str]) -> int:
         listen = plan.endpoint
     else:
         listen = f"tcp/127.0.0.1:{free_port()}"
-    # Where the agents (and the launcher's watcher) connect.
-    connect = list(args.connect) if args.connect else [listen.replace("0.0.0.0", "127.0.0.1")]
+    if not args.secure:
+        # Where the agents (and the launcher's watcher) connect.
+        connect = list(args.connect) if args.connect else [listen.replace("0.0.0.0", "127.0.0.1")]
 
     if not args.no_warmup and ids and plan.controller != "reference":
         from .warmup import warm
@@ -241,7 +274,9 @@ def run(argv: Sequence[str]) -> int:
     interrupt.install()
     from . import runner
     return runner.execute(plan=plan, ids=ids, run_dir=run_dir, listen=listen, connect=connect,
-                          start_world=args.only != "agents", world_connect=list(args.connect),
+                          start_world=args.only != "agents",
+                          world_connect=connect if args.secure else list(args.connect),
+                          secure=Path(certs) if args.secure else None,
                           params=list(args.param),
                           alive_timeout=args.alive_timeout, quiet=args.quiet, interrupt=interrupt,
                           verbose=args.verbose and not args.quiet)
@@ -274,7 +309,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if argv and argv[0] == "router":
         args = _router_parser().parse_args(argv[1:])
         from . import router
-        return router.serve(args.listen or ["tcp/0.0.0.0:7447"], args.connect)
+        return router.serve(args.listen or ["tcp/0.0.0.0:7447"], args.connect, args.secure,
+                            args.namespace, args.robots)
     return run(argv)
 
 

@@ -15,21 +15,30 @@ from typing import Sequence
 import zenoh
 
 
-def router_config(listen: Sequence[str], connect: Sequence[str] = ()) -> zenoh.Config:
-    """Router-mode config (``protocol.zconfig``): multicast scouting off, explicit endpoints."""
-    from protocol.zconfig import build_config
+def router_config(listen: Sequence[str], connect: Sequence[str] = (), secure: str | None = None,
+                  namespace: str = "formation", robots: int = 0) -> zenoh.Config:
+    """Router-mode config (``protocol.zconfig``): multicast scouting off, explicit endpoints;
+    with ``secure`` (a certificate directory) mutual TLS as ``router`` and the access-control
+    rules of ``launch.secure`` for ``robots`` agents in ``namespace``."""
+    from protocol.zconfig import build_config, tls_identity
 
-    return build_config("router", listen=list(listen), connect=list(connect))
+    if secure is None:
+        return build_config("router", listen=list(listen), connect=list(connect))
+    from .secure import access_control
+
+    return build_config("router", listen=list(listen), connect=list(connect),
+                        tls=tls_identity(secure, "router"), access_control=access_control(namespace, robots))
 
 
-def serve(listen: Sequence[str], connect: Sequence[str] = ()) -> int:
+def serve(listen: Sequence[str], connect: Sequence[str] = (), secure: str | None = None,
+          namespace: str = "formation", robots: int = 0) -> int:
     """Route until SIGINT/SIGTERM; returns the exit status (0 on a signal)."""
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
     try:
-        session = zenoh.open(router_config(listen, connect))
-    except (zenoh.ZError, ValueError) as exc:
+        session = zenoh.open(router_config(listen, connect, secure, namespace, robots))
+    except (zenoh.ZError, ValueError, OSError) as exc:
         print(f"error: router: cannot open on {', '.join(listen)}: {exc}", file=sys.stderr)
         return 1
     try:

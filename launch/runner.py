@@ -30,8 +30,13 @@ def _say(msg: str) -> None:
     print(f"launch: {msg}", file=sys.stderr, flush=True)
 
 
+def router_argv(plan: catalog.Plan, listen: str, secure: Path) -> list[str]:
+    return processes.python_module("launch", "router", "--listen", listen, "--secure", str(secure),
+                                   "--namespace", plan.namespace, "--robots", str(plan.robots))
+
+
 def world_argv(plan: catalog.Plan, run_dir: Path, listen: str, connect: Sequence[str],
-               wait_agents: float) -> list[str]:
+               wait_agents: float, secure: Path | None = None) -> list[str]:
     argv = processes.python_module(
         "world", "--scenario", str(plan.path), "--seed", str(plan.seed), "--out", str(run_dir),
         "--duration", repr(plan.duration), "--mode", plan.stepping, "--listen", listen,
@@ -39,11 +44,13 @@ def world_argv(plan: catalog.Plan, run_dir: Path, listen: str, connect: Sequence
         "--controller", plan.controller)
     for ep in connect:
         argv += ["--connect", ep]
+    if secure is not None:
+        argv += ["--secure", str(secure)]
     return argv
 
 
 def agent_argv(plan: catalog.Plan, agent_id: int, connect: Sequence[str],
-               params: Sequence[str] = ()) -> list[str]:
+               params: Sequence[str] = (), secure: Path | None = None) -> list[str]:
     argv = processes.python_module(
         "agents", "--id", str(agent_id), "--scenario", str(plan.path), "--mode", plan.controller,
         "--namespace", plan.namespace, "--stepping", plan.stepping)
@@ -51,7 +58,13 @@ def agent_argv(plan: catalog.Plan, agent_id: int, connect: Sequence[str],
         argv += ["--param", text]
     for ep in connect:
         argv += ["--connect", ep]
+    if secure is not None:
+        argv += ["--secure", str(secure)]
     return argv
+
+
+class _NotUp(Exception):
+    """A child the others depend on did not come up (``failure`` says which)."""
 
 
 def _describe_exit(child: Child) -> str:
@@ -74,9 +87,14 @@ def _tail_block(child: Child) -> str:
 def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: str,
             connect: Sequence[str], start_world: bool, world_connect: Sequence[str],
             alive_timeout: float, quiet: bool, interrupt, params: Sequence[str] = (),
-            verbose: bool = False) -> int:
-    """Run and return the launcher's exit status (see ``launch.__main__``)."""
+            verbose: bool = False, secure: Path | None = None) -> int:
+    """Run and return the launcher's exit status (see ``launch.__main__``).
+
+    ``secure``: a certificate directory (``launch.secure``): a router child listens on
+    ``listen`` with mutual TLS and access control; everyone else is its client.
+    """
     from .__main__ import EXIT_INCOMPLETE, EXIT_NOT_UP, EXIT_OK, read_metrics, summary_table
+    from protocol.zconfig import tls_identity
     from .watch import AliveWatch, open_session
 
     world: Child | None = None
@@ -85,13 +103,23 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
     status = EXIT_INCOMPLETE
     failure: str | None = None
     started = time.monotonic()
+    router: Child | None = None
     try:
+        if secure is not None:
+            router = processes.spawn("router", router_argv(plan, listen, secure), echo=verbose, keep_all=True)
+            up_by = time.monotonic() + 15
+            while not any("listening" in line for line in router.lines) and router.running() \
+                    and time.monotonic() < up_by and interrupt.signum is None:
+                time.sleep(POLL)
+            if not any("listening" in line for line in router.lines):
+                failure = f"router {_describe_exit(router)} before listening:{_tail_block(router)}"
+                raise _NotUp
         if start_world:
             world = processes.spawn("world", world_argv(plan, run_dir, listen, world_connect,
-                                                        alive_timeout),
+                                                        alive_timeout, secure),
                                     echo=not quiet, keep_all=True)
         for i in ids:
-            agents.append(processes.spawn(f"agent {i}", agent_argv(plan, i, connect, params),
+            agents.append(processes.spawn(f"agent {i}", agent_argv(plan, i, connect, params, secure),
                                           echo=verbose, keep_all=True))
         children = ([world] if world else []) + agents
         by_token = {("world" if c is world else f"agent/{c.name.split()[-1]}"): c for c in children}
@@ -103,7 +131,8 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
         deadline = time.monotonic() + alive_timeout
         world_gone = lambda: world is not None and world.poll() is not None  # noqa: E731
         session = open_session(connect, deadline,
-                               lambda: interrupt.signum is not None or world_gone())
+                               lambda: interrupt.signum is not None or world_gone(),
+                               tls=None if secure is None else tls_identity(secure, "launcher"))
         if session is not None:
             watch = AliveWatch(session, plan.namespace)
         expected = set(by_token)
@@ -174,6 +203,9 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
         if failure is not None:
             _say(f"error: {failure}")
             status = EXIT_NOT_UP
+    except _NotUp:
+        _say(f"error: {failure}")
+        status = EXIT_NOT_UP
     finally:
         # ------------------------------------------------ stop, world first
         if world is not None and world.running():
@@ -189,9 +221,11 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
             except Exception:
                 pass
         statuses = processes.stop(([world] if world else []) + agents, signum=signal.SIGTERM, grace=AGENT_GRACE)
+        if router is not None:  # last: the others close their sessions through it
+            processes.stop([router], signum=signal.SIGTERM, grace=AGENT_GRACE)
 
     if run_dir.is_dir():
-        for c in ([world] if world else []) + agents:
+        for c in ([router] if router else []) + ([world] if world else []) + agents:
             processes.write_log(c, run_dir / "logs" / (c.name.replace(" ", "-") + ".log"))
 
     if interrupt.signum is not None:

@@ -15,11 +15,12 @@ from typing import Iterable
 import zenoh
 
 
-def client_config(connect: Iterable[str]) -> zenoh.Config:
-    """Loopback-safe client config (``protocol.zconfig``): no scouting, explicit endpoints."""
+def client_config(connect: Iterable[str], tls: dict | None = None) -> zenoh.Config:
+    """Loopback-safe client config (``protocol.zconfig``): no scouting, explicit endpoints;
+    ``tls``: the launcher's identity in the secure profile."""
     from protocol.zconfig import build_config
 
-    conf = build_config("client", listen=(), connect=list(connect))
+    conf = build_config("client", listen=(), connect=list(connect), tls=tls)
     # A handshake that does not complete within 2 s is retried (the port may
     # belong to something that is not a Zenoh peer while the world failed).
     conf.insert_json5("transport/unicast/open_timeout", "2000")
@@ -69,7 +70,8 @@ class AliveWatch:
             pass
 
 
-def open_session(connect: Iterable[str], deadline: float, should_stop=lambda: False) -> zenoh.Session | None:
+def open_session(connect: Iterable[str], deadline: float, should_stop=lambda: False,
+                 tls: dict | None = None) -> zenoh.Session | None:
     """Open the client session, retrying while the world is still starting.
 
     Returns None when ``deadline`` (a ``time.monotonic()`` value) passes or
@@ -80,7 +82,7 @@ def open_session(connect: Iterable[str], deadline: float, should_stop=lambda: Fa
     endpoints = list(connect)
     while True:
         try:
-            return zenoh.open(client_config(endpoints))
+            return zenoh.open(client_config(endpoints, tls))
         except zenoh.ZError:
             if time.monotonic() >= deadline or should_stop():
                 return None

@@ -17,7 +17,7 @@ after about this long (zenoh's default is 10 000 ms).
 from __future__ import annotations
 
 import json
-from typing import Iterable
+from typing import Iterable, Mapping
 
 MODES = ("peer", "client", "router")
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -38,9 +38,29 @@ def check_endpoint(where: str, endpoint: str) -> str:
     return endpoint
 
 
+def tls_identity(directory, name: str) -> dict[str, str]:
+    """The PEM files of identity ``name`` in a certificate directory (``launch.secure``):
+    ``ca.pem``, ``<name>.pem``, ``<name>-key.pem``; ``ZConfigError`` names a missing one."""
+    from pathlib import Path
+
+    d = Path(directory).resolve()
+    files = {"ca": d / "ca.pem", "cert": d / f"{name}.pem", "key": d / f"{name}-key.pem"}
+    for path in files.values():
+        if not path.is_file():
+            raise ZConfigError(f"--secure: {path} is missing")
+    return {k: str(v) for k, v in files.items()}
+
+
 def build_config(mode: str = "peer", listen: Iterable[str] = (), connect: Iterable[str] = (),
-                 lease_ms: int | None = DEFAULT_LEASE_MS):
-    """The zenoh.Config of a session (imports zenoh lazily)."""
+                 lease_ms: int | None = DEFAULT_LEASE_MS, tls: Mapping[str, str] | None = None,
+                 access_control: Mapping | None = None):
+    """The zenoh.Config of a session (imports zenoh lazily).
+
+    tls             {"ca", "cert", "key"}: PEM files of the run's CA and of this process's
+                    identity, used for both listening and connecting, mutual TLS on
+                    (``launch.secure``).
+    access_control  the ``access_control`` section of a router (``launch.secure``).
+    """
     import zenoh
 
     if mode not in MODES:
@@ -57,4 +77,12 @@ def build_config(mode: str = "peer", listen: Iterable[str] = (), connect: Iterab
         if isinstance(lease_ms, bool) or not isinstance(lease_ms, int) or lease_ms < 100:
             raise ZConfigError(f"lease_ms: expected an integer >= 100, got {lease_ms!r}")
         conf.insert_json5("transport/link/tx/lease", str(lease_ms))
+    if tls is not None:
+        conf.insert_json5("transport/link/tls", json.dumps({
+            "root_ca_certificate": tls["ca"], "enable_mtls": True,
+            "listen_certificate": tls["cert"], "listen_private_key": tls["key"],
+            "connect_certificate": tls["cert"], "connect_private_key": tls["key"],
+        }))
+    if access_control is not None:
+        conf.insert_json5("access_control", json.dumps(dict(access_control)))
     return conf

@@ -57,6 +57,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--wait-agents", type=float, default=60.0, metavar="SECONDS",
                    help="max wall time to wait for all agents before step 0 (default 60)")
     p.add_argument("--lease-ms", type=int, help="zenoh link lease, ms (default: scenario network.lease_ms)")
+    p.add_argument("--secure", metavar="CERT_DIR",
+                   help="secure profile: a client of the router at --connect over mutual TLS with "
+                        "CERT_DIR/world.pem (launch.secure); listens nowhere")
     return p.parse_args(argv)
 
 
@@ -65,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     from dataclasses import replace
 
     from protocol.scenario import ScenarioError, dump_scenario, load_scenario
-    from protocol.zconfig import ZConfigError, build_config, check_endpoint
+    from protocol.zconfig import ZConfigError, build_config, check_endpoint, tls_identity
     from protocol.keys import KeyExprError, check_namespace
 
     try:
@@ -90,8 +93,14 @@ def main(argv: list[str] | None = None) -> int:
         sc = sc.with_overrides(**changes)
         for ep in args.connect:
             check_endpoint("--connect", ep)
-        conf = build_config("peer", listen=[sc.network.endpoint], connect=args.connect,
-                            lease_ms=sc.network.lease_ms)
+        if args.secure:
+            if not args.connect:
+                raise ZConfigError("--secure: needs --connect (the router)")
+            conf = build_config("client", connect=args.connect, lease_ms=sc.network.lease_ms,
+                                tls=tls_identity(args.secure, "world"))
+        else:
+            conf = build_config("peer", listen=[sc.network.endpoint], connect=args.connect,
+                                lease_ms=sc.network.lease_ms)
     except (ScenarioError, ZConfigError, KeyExprError, ValueError) as exc:
         print(f"world: error: {exc}", file=sys.stderr)
         return EXIT_ERROR
