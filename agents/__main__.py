@@ -173,7 +173,9 @@ class Agent:
                                          name=f"agent-{tag}") for tag, rx in self._subs]
         for t in self.threads:
             t.start()
-        self.pub = session.declare_publisher(s.keys.cmd(s.id), express=True)
+        # BLOCK: a command dropped under load (zenoh's default DROP) costs a lockstep timeout
+        self.pub = session.declare_publisher(s.keys.cmd(s.id), express=True,
+                                             congestion_control=zenoh.CongestionControl.BLOCK)
         self.token = None
 
     def reject(self, reason: str, detail: str) -> None:

@@ -37,9 +37,14 @@ class WorldLink:
         self.session, self.keys = session, keys
         self._inbox: "queue.Queue[tuple[str, Any]]" = queue.Queue()
         self._formation: bytes | None = None
-        self._obs = [session.declare_publisher(keys.obs(i), express=True) for i in range(n_robots)]
+        # BLOCK, not zenoh's default DROP: a DROP put waits only ~1 ms for room in the
+        # send queue, and on a loaded machine (or through a router) observations were
+        # lost and lockstep steps timed out. Viewers' world state may be dropped.
+        block = zenoh.CongestionControl.BLOCK
+        self._obs = [session.declare_publisher(keys.obs(i), express=True, congestion_control=block)
+                     for i in range(n_robots)]
         self._state = session.declare_publisher(keys.world_state, express=True)
-        self._form = session.declare_publisher(keys.formation)
+        self._form = session.declare_publisher(keys.formation, congestion_control=block)
         self._cmds = session.declare_subscriber(keys.all_cmds, zenoh.handlers.FifoChannel(4096))
         self._live = session.liveliness().declare_subscriber(
             keys.all_alive_agents, zenoh.handlers.FifoChannel(1024), history=True)
