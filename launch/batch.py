@@ -67,6 +67,7 @@ class Episode:
     run_dir: Path
     params: tuple[str, ...] = ()
     duration: float | None = None
+    extra: tuple[str, ...] = ()     # further ``python -m launch`` options
 
     def command(self) -> list[str]:
         cmd = [sys.executable, "-m", "launch", self.scenario, "--seed", str(self.seed),
@@ -75,7 +76,7 @@ class Episode:
             cmd += ["--duration", repr(float(self.duration))]
         for p in self.params:
             cmd += ["--param", p]
-        return cmd
+        return cmd + list(self.extra)
 
 
 def finished(run_dir: Path) -> dict | None:

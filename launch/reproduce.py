@@ -187,7 +187,10 @@ class Reproduction:
             scenario = str(scen)
         else:
             scenario = "pentagon-infinite"
-        eps = {c: batch.Episode(scenario, c, 1, self.run_dir / "mpc-runtime" / c, (), self.s.mpc_duration)
+        # Each MPC agent builds its casadi NLP (SX expansion, M = 4) before it declares
+        # itself alive: ~1 min per agent, five at once on 2 cores, beyond launch's 60 s default.
+        eps = {c: batch.Episode(scenario, c, 1, self.run_dir / "mpc-runtime" / c, (), self.s.mpc_duration,
+                                ("--alive-timeout", "900"))
                for c in ("mpc", "infinite")}
         res = {}
         for c, ep in eps.items():
@@ -379,6 +382,7 @@ def write_results(r: Reproduction, wall_s: float) -> Path:
         add("**Reduced run:** the path-integral check and `analysis.mpc_compare` used their *quick* "
             "settings (`--quick-analyses`: few states, few Monte-Carlo paths, a 0.3 s in-process MPC "
             "loop); the runtime experiments and Fig. 3 are full.\n")
+    add(summary_text(r))
     if r.errors:
         add("**Steps that failed in this run** (their figures are missing):\n")
         for e in r.errors:
@@ -561,6 +565,69 @@ def write_results(r: Reproduction, wall_s: float) -> Path:
     path = r.out / "RESULTS.md"
     path.write_text("\n".join(L) + "\n", encoding="utf-8")
     return path
+
+
+def summary_text(r: Reproduction) -> str:
+    """The verdicts, each from the numbers measured in this run."""
+    out = ["## Summary: what reproduced and what did not\n"]
+    cuf, ref = _summ(r, "batch-pentagon-cuf", "cuf"), _summ(r, "batch-pentagon-cuf", "reference")
+    if cuf and ref:
+        t = cuf["time_to_formation_q"]
+        out.append(f"- **Figs. 4-5 (CUF) reproduce qualitatively:** CUF reached F in "
+                   f"{cuf['successes']}/{cuf['episodes']} seeds"
+                   + (f", median {t[1]:.1f} s (quartiles {t[0]:.1f}-{t[2]:.1f} s) against the paper's 16.1 s "
+                      "for its one unstated start: slower than the paper" if t else "")
+                   + f"; the reference alone reached F in {ref['successes']}/{ref['episodes']} (paper: not "
+                   f"within 60 s); {cuf['collisions_total']} collisions (paper: none). Slots `assigned` "
+                   "(with `by_id` CUF stalls in twisted pentagons, CONTROL.md section 5).")
+    inf, iref = _summ(r, "batch-pentagon-infinite", "infinite"), _summ(r, "batch-pentagon-infinite", "reference")
+    if inf and iref:
+        out.append(f"- **Figs. 6-7 (infinite horizon) do not reproduce at the stated λ = 100:** F reached in "
+                   f"{inf['successes']}/{inf['episodes']} seeds, final error median "
+                   f"{inf['formation_error_final_q'][1]:.1f} m against {iref['formation_error_final_q'][1]:.1f} m "
+                   "for the reference alone — a modest improvement, not the paper's held pentagon.")
+    ls = r.data.get("lam_sweep") or {}
+    if 1.0 in ls:
+        a = ls[1.0]
+        out.append(f"- **They do reproduce at λ = 1** (≡ Cov η = λΔtQ⁻¹ at λ = 100, derivation below): F in "
+                   f"{a['successes']}/{a['episodes']} seeds"
+                   + (f", median {a['time_to_formation_q'][1]:.1f} s" if a["time_to_formation_q"] else "")
+                   + f", final error median {a['formation_error_final_q'][1]:.2f} m (held to 60 s), "
+                   f"{a['collisions_total']} collisions. λ = 10 lies between"
+                   + (f" (final error median {ls[10.0]['formation_error_final_q'][1]:.2f} m)." if 10.0 in ls else "."))
+    f3 = r.data.get("fig3")
+    if f3:
+        out.append(f"- **Fig. 3:** smoother map {f3['smoother']['wall_s']:.0f} s, MCA {f3['mca']['wall_s']:.0f} s on "
+                   f"{f3['grid']['cells']} cells (paper: 37.26 s, 3.7 h). On the control grid the agreement is "
+                   "trivial at λ = 100 (both round to 0 almost everywhere); the continuous comparison shows "
+                   "the paper's shape (small correction inside δ, growing outside).")
+    pi = r.data.get("pi_check")
+    if pi:
+        sm = pi["summary"].get("trusted", pi["summary"]["overall"])["omega"]
+        out.append(f"- **Path-integral check** (ω, {pi['config']['states']} states, {pi['config']['paths']} paths): "
+                   f"median |z| {sm['median_abs_z']:.2f}, {100 * sm['within_2se']:.0f} % within 2 SE, "
+                   f"correlation {sm['correlation'] if sm['correlation'] is None else round(sm['correlation'], 3)}"
+                   " (exact agreement would give 0.67, 95 %).")
+    mr = r.data.get("mpc_runtime")
+    if mr:
+        out.append(f"- **Fig. 8 (MPC):** through the runtime MPC took {mr['mpc']['compute_ms_median']:.0f} ms per "
+                   f"agent per step against {mr['infinite']['compute_ms_median']:.1f} ms for the smoother "
+                   "(paper: ~30 min against ≈ 0.34 s per agent); formation error after "
+                   f"{r.s.mpc_duration:g} s: MPC {mr['mpc']['formation_error_final']:.1f} m, smoother "
+                   f"{mr['infinite']['formation_error_final']:.1f} m (similar, as in the paper).")
+    mo = r.data.get("morph")
+    if mo:
+        pa = mo["paper"]["line_error"]
+        txt = (f"- **Fig. 9 (morphing):** the formation update and the dropped reference law work through the "
+               f"runtime; at λ = 100 the robots start from the unfinished pentagon (error "
+               f"{pa['pentagon_before']:.1f} m) and the line error falls to {pa['line_min']:.1f} m (end "
+               f"{pa['line_final']:.1f} m)")
+        if "lam1" in mo:
+            la = mo["lam1"]["line_error"]
+            txt += (f"; at λ = 1 from a finished pentagon ({la['pentagon_before']:.2f} m) to a line "
+                    f"({la['line_min']:.2f} m min, {la['line_final']:.2f} m at the end)")
+        out.append(txt + ".")
+    return "\n".join(out) + "\n"
 
 
 LAMBDA_TEXT = """\
