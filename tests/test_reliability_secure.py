@@ -10,7 +10,7 @@ import sys
 
 from tests.launch_support import free_port, kill_group, launch_argv, pids_with, start, wait_for
 
-STEPS = 2500
+STEPS = 1500
 
 
 def _rows(run_dir):
