@@ -72,6 +72,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--stepping", choices=("lockstep", "realtime"),
                    help="observation handling (default: the scenario's stepping)")
     p.add_argument("--lease-ms", type=int, help="zenoh link lease, ms")
+    p.add_argument("--client", action="store_true",
+                   help="a Zenoh client of the router(s) at --connect (hosts that reach each other "
+                        "only through a router)")
     p.add_argument("--secure", metavar="CERT_DIR",
                    help="secure profile: a client of the router at --connect over mutual TLS with "
                         "CERT_DIR/agent-I.pem (launch.secure)")
@@ -117,6 +120,9 @@ class Settings:
         self.listen = [check_endpoint("--listen", e) for e in args.listen]
         self.lease_ms = args.lease_ms or (sc.network.lease_ms if sc else DEFAULT_LEASE_MS)
         self.tls = tls_identity(args.secure, f"agent-{args.id}") if args.secure else None
+        self.client = bool(args.client or args.secure)
+        if args.client and not args.connect:
+            raise ValueError("--client: needs --connect (the router)")
         if self.tls is not None and not args.connect:
             raise ValueError("--secure: needs --connect (the router)")
         self.robots = sc.robots.count if sc else None   # warm-up size of the MPC NLP
@@ -355,7 +361,7 @@ def main(argv: list[str] | None = None) -> int:
     reopen_after = max(3.0, 3 * s.lease_ms / 1000)
     agent, threads = None, []
     while True:
-        conf = (build_config("client", connect=s.connect, lease_ms=s.lease_ms, tls=s.tls) if s.tls else
+        conf = (build_config("client", connect=s.connect, lease_ms=s.lease_ms, tls=s.tls) if s.client else
                 build_config("peer", listen=s.listen, connect=s.connect, lease_ms=s.lease_ms))
         with zenoh.open(conf) as session:
             agent = Agent(s, session, agent)

@@ -65,6 +65,9 @@ def _run_parser() -> argparse.ArgumentParser:
                    help="endpoint to connect to (a router or a remote world); repeatable")
     p.add_argument("--alive-timeout", type=float, default=ALIVE_TIMEOUT, metavar="S",
                    help=f"how long processes may take to come up, s (default {ALIVE_TIMEOUT:g})")
+    p.add_argument("--client", action="store_true",
+                   help="with --connect ROUTER: the world and agents are Zenoh clients of the router "
+                        "(needed when hosts reach each other only through it)")
     p.add_argument("--secure", action="store_true",
                    help="secure profile (launch.secure): a router on tls/127.0.0.1 with mutual TLS, "
                         "one certificate per process, access-control rules; certificates are made "
@@ -224,6 +227,9 @@ def run(argv: Sequence[str]) -> int:
         return EXIT_USAGE
 
     run_dir = args.out or default_run_dir(plan)
+    if args.client and not args.connect:
+        print("error: --client: needs --connect (the router)", file=sys.stderr)
+        return EXIT_USAGE
     if args.certs is not None and not args.secure:
         print("error: --certs: only with --secure", file=sys.stderr)
         return EXIT_USAGE
@@ -276,7 +282,7 @@ def run(argv: Sequence[str]) -> int:
     return runner.execute(plan=plan, ids=ids, run_dir=run_dir, listen=listen, connect=connect,
                           start_world=args.only != "agents",
                           world_connect=connect if args.secure else list(args.connect),
-                          secure=Path(certs) if args.secure else None,
+                          secure=Path(certs) if args.secure else None, client=args.client,
                           params=list(args.param),
                           alive_timeout=args.alive_timeout, quiet=args.quiet, interrupt=interrupt,
                           verbose=args.verbose and not args.quiet)

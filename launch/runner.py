@@ -36,7 +36,7 @@ def router_argv(plan: catalog.Plan, listen: str, secure: Path) -> list[str]:
 
 
 def world_argv(plan: catalog.Plan, run_dir: Path, listen: str, connect: Sequence[str],
-               wait_agents: float, secure: Path | None = None) -> list[str]:
+               wait_agents: float, secure: Path | None = None, client: bool = False) -> list[str]:
     argv = processes.python_module(
         "world", "--scenario", str(plan.path), "--seed", str(plan.seed), "--out", str(run_dir),
         "--duration", repr(plan.duration), "--mode", plan.stepping, "--listen", listen,
@@ -46,11 +46,13 @@ def world_argv(plan: catalog.Plan, run_dir: Path, listen: str, connect: Sequence
         argv += ["--connect", ep]
     if secure is not None:
         argv += ["--secure", str(secure)]
+    if client:
+        argv.append("--client")
     return argv
 
 
 def agent_argv(plan: catalog.Plan, agent_id: int, connect: Sequence[str],
-               params: Sequence[str] = (), secure: Path | None = None) -> list[str]:
+               params: Sequence[str] = (), secure: Path | None = None, client: bool = False) -> list[str]:
     argv = processes.python_module(
         "agents", "--id", str(agent_id), "--scenario", str(plan.path), "--mode", plan.controller,
         "--namespace", plan.namespace, "--stepping", plan.stepping)
@@ -60,6 +62,8 @@ def agent_argv(plan: catalog.Plan, agent_id: int, connect: Sequence[str],
         argv += ["--connect", ep]
     if secure is not None:
         argv += ["--secure", str(secure)]
+    if client:
+        argv.append("--client")
     return argv
 
 
@@ -87,7 +91,7 @@ def _tail_block(child: Child) -> str:
 def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: str,
             connect: Sequence[str], start_world: bool, world_connect: Sequence[str],
             alive_timeout: float, quiet: bool, interrupt, params: Sequence[str] = (),
-            verbose: bool = False, secure: Path | None = None) -> int:
+            verbose: bool = False, secure: Path | None = None, client: bool = False) -> int:
     """Run and return the launcher's exit status (see ``launch.__main__``).
 
     ``secure``: a certificate directory (``launch.secure``): a router child listens on
@@ -116,10 +120,10 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
                 raise _NotUp
         if start_world:
             world = processes.spawn("world", world_argv(plan, run_dir, listen, world_connect,
-                                                        alive_timeout, secure),
+                                                        alive_timeout, secure, client),
                                     echo=not quiet, keep_all=True)
         for i in ids:
-            agents.append(processes.spawn(f"agent {i}", agent_argv(plan, i, connect, params, secure),
+            agents.append(processes.spawn(f"agent {i}", agent_argv(plan, i, connect, params, secure, client),
                                           echo=verbose, keep_all=True))
         children = ([world] if world else []) + agents
         by_token = {("world" if c is world else f"agent/{c.name.split()[-1]}"): c for c in children}

@@ -57,6 +57,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--wait-agents", type=float, default=60.0, metavar="SECONDS",
                    help="max wall time to wait for all agents before step 0 (default 60)")
     p.add_argument("--lease-ms", type=int, help="zenoh link lease, ms (default: scenario network.lease_ms)")
+    p.add_argument("--client", action="store_true",
+                   help="a Zenoh client of the router(s) at --connect, listening nowhere (hosts that "
+                        "reach each other only through a router: peers there exchange nothing)")
     p.add_argument("--secure", metavar="CERT_DIR",
                    help="secure profile: a client of the router at --connect over mutual TLS with "
                         "CERT_DIR/world.pem (launch.secure); listens nowhere")
@@ -98,6 +101,10 @@ def main(argv: list[str] | None = None) -> int:
                 raise ZConfigError("--secure: needs --connect (the router)")
             conf = build_config("client", connect=args.connect, lease_ms=sc.network.lease_ms,
                                 tls=tls_identity(args.secure, "world"))
+        elif args.client:
+            if not args.connect:
+                raise ZConfigError("--client: needs --connect (the router)")
+            conf = build_config("client", connect=args.connect, lease_ms=sc.network.lease_ms)
         else:
             conf = build_config("peer", listen=[sc.network.endpoint], connect=args.connect,
                                 lease_ms=sc.network.lease_ms)
