@@ -1,0 +1,103 @@
+"""Every scenario field's bad value, generated from the schema (protocol.scenario's dataclasses):
+a wrong type, an out-of-range value, an unknown key in every table, a missing required key.
+Each error names the field, and ``python -m launch`` starts nothing (exit 2).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from protocol import scenario as S
+
+TABLES = {"robots": S.RobotsSpec, "formation": S.FormationSpec, "sensing": S.SensingSpec,
+          "world": S.WorldSpec, "faults": S.FaultsSpec, "network": S.NetworkSpec}
+TOP = ("name", "seed", "duration", "stop_when_formed", "stepping")
+MATRICES = {"initial", "deltas"}  # need another field to be read; covered below
+
+
+def _wrong_type(kind: str):
+    return {"int": "1.5", "float": '"fast"', "str": "5", "bool": '"yes"'}[kind]
+
+
+def _kind(cls, name: str) -> str:
+    annotation = {f.name: f.type for f in dataclasses.fields(cls)}[name]
+    return str(annotation).split()[0]
+
+
+def _cases():
+    cases = []
+    for name in TOP:
+        kind = _kind(S.Scenario, name)
+        cases.append((f"{name} = {_wrong_type(kind)}", name, "type"))
+        if kind in ("int", "float"):
+            cases.append((f"{name} = -1", name, "range"))
+        if name == "stepping":
+            cases.append((f'{name} = "nonsense"', name, "choice"))
+    for table, cls in TABLES.items():
+        for f in dataclasses.fields(cls):
+            if f.name in MATRICES:
+                continue
+            kind = _kind(cls, f.name)
+            where = f"{table}.{f.name}"
+            cases.append((f"[{table}]\n{f.name} = {_wrong_type(kind)}", where, "type"))
+            if kind in ("int", "float"):  # every number of the format is > 0 or >= 0
+                cases.append((f"[{table}]\n{f.name} = -1", where, "range"))
+            if kind == "str" and table != "network":
+                cases.append((f'[{table}]\n{f.name} = "nonsense"', where, "choice"))
+        cases.append((f"[{table}]\nbogus_key = 1", f"{table}.bogus_key", "unknown"))
+    cases += [
+        ("bogus_key = 1", "bogus_key", "unknown"),
+        ("[[events]]\nformation = { shape = 'line' }", "events[0].t", "missing"),
+        ("[[events]]\nt = 1.0", "events[0].formation", "missing"),
+        ("[[events]]\nt = 1.0\nformation = { shape = 'line', bogus_key = 1 }", "events[0].formation.bogus_key",
+         "unknown"),
+        ("[formation]\nshape = 'explicit'", "formation.deltas", "missing"),
+        ("[formation]\nshape = 'explicit'\ndeltas = 'x'", "formation.deltas", "type"),
+        ("[robots]\ncount = 2\ninitial = [[0.0, 0.0, 0.0, 'a'], [1.0, 1.0, 0.0, 1.0]]", "robots.initial[0][3]",
+         "type"),
+        ("[robots]\ncount = 2\ninitial = [[0.0, 0.0, 0.0, 1.0]]", "robots.initial", "range"),
+        ("[sensing]\nk = 5", "sensing.k", "range"),
+        ("[robots]\ncount = 65", "robots.count", "range"),
+        ("[faults]\ndrop_prob = 1.5", "faults.drop_prob", "range"),
+        ("[network]\nlease_ms = 99", "network.lease_ms", "range"),
+        ("[network]\nnamespace = 'a//b'", "namespace", "range"),
+        ("[controller]\neps_r = 'x'", "controller.eps_r", "type"),
+        ("robots = 3", "robots", "type"),
+    ]
+    return cases
+
+
+CASES = _cases()
+
+
+def test_the_generated_cases_cover_every_field_of_every_table():
+    covered = {where for _, where, _ in CASES}
+    for table, cls in TABLES.items():
+        for f in dataclasses.fields(cls):
+            assert any(w.startswith(f"{table}.{f.name}") for w in covered), f"{table}.{f.name}"
+    assert all(name in covered for name in TOP)
+    assert len(CASES) > 80
+
+
+@pytest.mark.parametrize("text, where, what", CASES, ids=[f"{w}-{k}" for _, w, k in CASES])
+def test_a_bad_value_names_the_field(text, where, what):
+    with pytest.raises(S.ScenarioError) as info:
+        S.parse_scenario(text)
+    assert where in str(info.value), (what, str(info.value))
+
+
+@pytest.mark.parametrize("text, where, what", CASES[::3], ids=[f"{w}-{k}" for _, w, k in CASES[::3]])
+def test_the_launcher_starts_nothing_on_a_bad_value(tmp_path, monkeypatch, capsys, text, where, what):
+    from launch import __main__ as launch_main, processes
+
+    def no_spawn(*_a, **_k):
+        raise AssertionError("a process was started for an invalid scenario")
+
+    monkeypatch.setattr(processes, "spawn", no_spawn)
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    assert launch_main.main([str(path), "--out", str(tmp_path / "run"), "--no-warmup"]) == 2
+    assert where in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
