@@ -268,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
         interval = 1.0 / args.rate
         started = time.monotonic()
         done = 0
-        while sum(fz.sent.values()) + fz.forgeries_skipped < args.count:
+        while sum(fz.sent.values()) < args.count:
             fz.send(rng.choice(fz.targets), random_payload(rng, seed_bytes, bodies, pool))
             done += 1
             ahead = started + done * interval - time.monotonic()

@@ -72,7 +72,7 @@ def _rows(run_dir):
 def check_fuzzed_run(procs, tmp, steps: int, count: int) -> dict:
     clean, clean_stats, _ = _run(procs, tmp, "clean", steps)
     fuzzed, stats, report = _run(procs, tmp, "fuzzed", steps, fuzz=count)
-    assert report["total"] + report["forgeries_skipped"] >= count
+    assert report["total"] >= count
     assert report["last_step"] is not None and report["last_step"] < steps - 1, \
         f"the fuzzer must finish while the run goes on: {report}"
     # every payload on a world-subscribed key is counted once, by reason
