@@ -68,7 +68,7 @@ class Settings:
         if quick:
             # 1 seed and 2 episodes at once: start-up (≈ 5 s per episode) dominates short runs
             return Settings(True, seeds or 1, 5.0, 2.0, 4.0, 0.3, (1.0,), max(jobs, 2))
-        return Settings(False, seeds or 10, None, 60.0, 120.0, 10.0, (1.0, 10.0), jobs, quick_analyses)
+        return Settings(False, seeds or 10, None, 60.0, 120.0, 20.0, (1.0, 10.0), jobs, quick_analyses)
 
 
 class Reproduction:
@@ -144,7 +144,7 @@ class Reproduction:
             res = self.batch(f"lam-sweep-lam{lam:g}", "pentagon-infinite", ["infinite"], (f"lam={lam:g}",),
                              where=f"lam-sweep/lam{lam:g}")
             sweep[lam] = res["episodes"]
-        self.data["lam_sweep"] = {lam: batch.summarise(rows, ["infinite"])[0] | {"episodes": rows}
+        self.data["lam_sweep"] = {lam: batch.summarise(rows, ["infinite"])[0] | {"rows": rows}
                                   for lam, rows in sorted(sweep.items())}
         plot_lam_sweep(sweep, self.fig_dir / "lam_sweep.png")
         self.figures["lam_sweep"] = self.fig_dir / "lam_sweep.png"
@@ -179,14 +179,19 @@ class Reproduction:
 
     def mpc_runtime(self) -> None:
         """Fig. 8b through the runtime: mode mpc against the smoother, same seed and start."""
+        # The world waits up to command_timeout for each step's commands, then applies the
+        # fallback: an IPOPT solve can take seconds with five agents on 2 cores, so the
+        # MPC comparison waits up to 60 s (lockstep: the trajectory does not depend on it).
+        text = catalog.resolve("pentagon-infinite").read_text(encoding="utf-8")
+        assert "command_timeout = 5.0" in text
+        text = text.replace("command_timeout = 5.0", "command_timeout = 60.0")
         if self.s.quick:    # 2 robots (M = 1): the NLP builds in a second, not a minute per agent
-            scen = self.run_dir / "scenarios" / "pair-infinite.toml"
-            text = catalog.resolve("pentagon-infinite").read_text(encoding="utf-8")
-            scen.write_text(text.replace("count = 5", "count = 2").replace('name = "pentagon-infinite"',
-                                                                         'name = "pair-infinite"'))
-            scenario = str(scen)
-        else:
-            scenario = "pentagon-infinite"
+            text = text.replace("count = 5", "count = 2").replace('name = "pentagon-infinite"',
+                                                                  'name = "pair-infinite"')
+        scen = self.run_dir / "scenarios" / ("pair-infinite.toml" if self.s.quick else "pentagon-infinite-wait.toml")
+        scen.parent.mkdir(parents=True, exist_ok=True)
+        scen.write_text(text, encoding="utf-8")
+        scenario = str(scen)
         # Each MPC agent builds its casadi NLP (SX expansion, M = 4) before it declares
         # itself alive: ~1 min per agent, five at once on 2 cores, beyond launch's 60 s default.
         eps = {c: batch.Episode(scenario, c, 1, self.run_dir / "mpc-runtime" / c, (), self.s.mpc_duration,
@@ -397,7 +402,9 @@ def write_results(r: Reproduction, wall_s: float) -> Path:
         add("CUF and reference runs stop when the team is in F (`stop_when_formed`), so their final "
             "error is the error at F when F was reached. Cost is (13) (undiscounted) for `cuf` and "
             "`reference`, (17) (discounted) for `infinite`: compare it within a controller, not "
-            "across. `reference` has no correction, so its cost is the state cost alone.\n")
+            "across. `reference` has no correction, so its cost is the state cost alone. The minimum "
+            "distance is over the whole run including t = 0: the smallest values (2.7 m) are initial "
+            "draws (the scenario only asks ≥ 2 m), the same for every controller.\n")
         cs, rs = _summ(r, "batch-pentagon-cuf", "cuf"), _summ(r, "batch-pentagon-cuf", "reference")
         add(f"- {_ctl_sentence(cs, 'CUF')}")
         add(f"- {_ctl_sentence(rs, 'The reference alone')}")
@@ -467,8 +474,8 @@ def write_results(r: Reproduction, wall_s: float) -> Path:
                 rows.append(f"| {comp} | {reg} | {a['cells']} | {f(a['sign_agreement'])} | "
                             f"{f(a['mean_abs_mca'])} | {f(a['mean_abs_smoother'])} | "
                             f"{f(a['corr_gradient_raw'])} |")
-        add("Slice θ = θ_1 = 0: | component | region | cells | sign agreement (rounded) | mean abs MCA | "
-            "mean abs smoother | corr. smoother vs −R⁻¹∂V |\n")
+        add("Slice θ = θ_1 = 0 (sign agreement: the smoother rounded to the MCA's control grid against "
+            "the MCA policy; last column: the raw smoother against the MCA's continuous −R⁻¹∂V):\n")
         add("| component | region | cells | sign agreement | mean abs MCA (rad/s) | mean abs smoother "
             "(rad/s) | corr(smoother, MCA gradient control) |")
         add("|---|---|---|---|---|---|---|")
@@ -511,7 +518,9 @@ def write_results(r: Reproduction, wall_s: float) -> Path:
     if mr:
         add(f"Through the runtime (`--controller mpc`, each agent an IPOPT solve of (43) from its own "
             f"view, 200 decision variables for M = 4, cold start each step), "
-            f"{'2 robots (quick)' if s.quick else 'pentagon-infinite seed 1'}, {s.mpc_duration:g} s:\n")
+            f"{'2 robots (quick)' if s.quick else 'pentagon-infinite seed 1'}, {s.mpc_duration:g} s, "
+            "`world.command_timeout` 60 s so that no MPC step falls back (a missed step would apply the "
+            "world's fallback command instead of the MPC's):\n")
         add("| controller | compute per agent per step, ms: median (p99) | formation error at the end, m | "
             "missed steps |")
         add("|---|---|---|---|")
