@@ -242,10 +242,10 @@ def test_an_agent_that_does_not_come_up_is_named_and_everything_stops(tmp_path, 
 
     real = runner.agent_argv
 
-    def broken_agent_3(plan, agent_id, connect, params=()):
+    def broken_agent_3(plan, agent_id, connect, params=(), *more):
         if agent_id == 3:
             return [sys.executable, "-c", "import sys; print('agent 3 cannot start'); sys.exit(4)"]
-        return real(plan, agent_id, connect, params)
+        return real(plan, agent_id, connect, params, *more)
 
     monkeypatch.setattr(runner, "agent_argv", broken_agent_3)
     plan = catalog.plan("pentagon-infinite", controller="reference", duration=2.0)

@@ -1,7 +1,7 @@
 """Faults with real processes and real Zenoh sessions on 127.0.0.1: frozen agents, a killed
 world, injected loss and delay, signals to the launcher while it shuts down, a router restart.
 
-Each test prints one ``FAULT {json}`` line on stderr with its figures (README, Reliability).
+The slower ones carry the ``slow`` marker (second CI stage). Each test prints one ``FAULT {json}`` line on stderr with its figures (README, Reliability).
 (Agent SIGKILL + restart, and SIGINT/SIGTERM to launch at start-up and mid-run, are in
 tests/test_launch_distributed.py.)
 """
@@ -47,6 +47,7 @@ def stats_of(procs, name: str) -> dict:
     return json.loads(procs.text(name, "out").strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 def test_an_agent_frozen_longer_than_its_timeout_gets_the_fallback_and_is_picked_up(procs, tmp_path):
     port = free_port()
     sc = write_scenario(tmp_path, port, "[world]\ncommand_timeout = 0.3\n", count=3, duration=200.0)
@@ -137,6 +138,7 @@ def test_lockstep_with_injected_loss_and_delay_completes_every_step_reproducibly
            completed_steps=rec.completed_steps, identical_rerun=True)
 
 
+@pytest.mark.slow
 def test_realtime_with_injected_loss_counts_deadline_misses_and_stale_commands(procs, tmp_path):
     port = free_port()
     sc = write_scenario(tmp_path, port, FAULTS, count=3, duration=5.0)
@@ -156,6 +158,7 @@ def test_realtime_with_injected_loss_counts_deadline_misses_and_stale_commands(p
            command_age_max=m["command_age_steps_max"], fallbacks=m["fallbacks"])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_to_launch_while_it_stops_the_agents_leaves_nothing_behind(tmp_path, signum):
     port = free_port()
@@ -188,6 +191,7 @@ def test_a_signal_to_launch_while_it_stops_the_agents_leaves_nothing_behind(tmp_
            left_behind=len(pids_with(endpoint)))
 
 
+@pytest.mark.slow
 def test_a_router_restart_in_the_several_hosts_layout_reconnects_and_the_run_goes_on(tmp_path):
     router_port, world_port = free_port(), free_port()
     router_ep = f"tcp/127.0.0.1:{router_port}"
