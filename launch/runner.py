@@ -23,7 +23,7 @@ from .processes import Child
 POLL = 0.05          # s between checks of children and signals
 WORLD_GRACE = 15.0   # s the world gets after SIGINT to finish its step and write its metrics
 AGENT_GRACE = 5.0    # s an agent gets after SIGTERM before SIGKILL
-WORLD_REJOIN_GRACE = 2.0  # --only agents through a router: s the world's token may be away
+WORLD_REJOIN_GRACE = 5.0  # --only agents through a router: s the world's token may be away once the router is back
 
 
 def _say(msg: str) -> None:

@@ -183,3 +183,47 @@ def test_the_pentagon_completes_across_network_namespaces_through_a_router(names
     assert m["completed"] is True and m["completed_steps"] == 100 and m["fallbacks"] == 0
     _figure("netns_pentagon", steps=m["completed_steps"], fallbacks=m["fallbacks"],
             wall_per_step_ms_median=round(m["wall_per_step_ms_median"], 2))
+
+
+def test_a_router_restart_between_network_namespaces_reconnects_every_client(namespaces, tmp_path):
+    """Here the router is the only path: its restart interrupts the run, which then goes on.
+    Real time, so that the world does not coast through the rest of the run (in lockstep a
+    world without agents steps as fast as it can) before the router is back."""
+    ns = namespaces
+    router_w, router_a = "tcp/10.213.1.2:7447", "tcp/10.213.2.2:7447"
+    common = ["pentagon-infinite", "--controller", "reference", "--duration", "20", "--seed", "5", "--quiet",
+              "--client", "--mode", "realtime"]
+    run_dir = tmp_path / "run"
+    router_argv = _in(ns["r"], launch_argv("router", "--listen", router_w, "--listen", router_a))
+    router = start(router_argv, tmp_path / "router.log")
+    world = agents = router2 = None
+    try:
+        assert wait_for(lambda: "listening" in (tmp_path / "router.log").read_text(), 30)
+        world = start(_in(ns["w"], launch_argv(*common, "--only", "world", "--listen", "tcp/10.213.1.1:7448",
+                                                "--connect", router_w, "--out", str(run_dir),
+                                                "--alive-timeout", "120")), tmp_path / "world.log")
+        agents = start(_in(ns["a"], launch_argv(*common, "--only", "agents", "--connect", router_a,
+                                                 "--alive-timeout", "120")), tmp_path / "agents.log")
+        rows = lambda: (run_dir / "trajectory.jsonl").read_text().count("\n") if (run_dir / "trajectory.jsonl").is_file() else 0  # noqa: E731
+        assert wait_for(lambda: rows() >= 50, 120), (tmp_path / "world.log").read_text()[-2000:]
+        os.killpg(router.pid, 9)
+        router.wait(10)
+        killed_at = rows()
+        import time
+        time.sleep(1.0)
+        router2 = start(router_argv, tmp_path / "router2.log")
+        assert world.wait(300) == 0, (tmp_path / "world.log").read_text()[-3000:]
+        assert agents.wait(60) == 0, (tmp_path / "agents.log").read_text()[-3000:]
+    finally:
+        for p in (world, agents, router, router2):
+            if p is not None:
+                kill_group(p)
+    from world.record import read_record
+    rec = read_record(run_dir)
+    assert rec.completed_steps == 200 and rec.metrics["completed"] is True
+    fb = rec.fallback[:-1]
+    assert fb[killed_at - 1:].any(), "the router was the only path"
+    assert not fb[-50:].any(), "every agent drives its robot again after the restart"
+    back = next(k for k in range(len(fb) - 1, -1, -1) if fb[k].any()) + 1
+    _figure("netns_router_restart", steps=rec.completed_steps, killed_at_step=killed_at,
+            fallback_robot_steps=int(fb.sum()), all_back_at_step=back, lost_steps=200 - rec.completed_steps)
