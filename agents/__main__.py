@@ -3,6 +3,7 @@
     python -m agents --id I [--scenario FILE] [--mode reference|cuf|infinite|mpc]
                      [--param name=value ...] [--connect EP ...] [--namespace NS]
                      [--stepping lockstep|realtime] [--listen EP ...] [--lease-ms MS]
+                     [--client] [--secure CERT_DIR]
 
 Configuration, in order: ``agents.config`` defaults; Δt from the scenario's
 ``world.dt``; the scenario's ``[controller]`` table; ``--param`` overrides
@@ -12,6 +13,8 @@ reference. Endpoints: ``--connect`` (repeatable), else the scenario's
 network.endpoint, else tcp/127.0.0.1:7447. The agent listens nowhere unless
 ``--listen`` is given (a peer that only connects is reached only through the
 peers it connects to; the world, a peer, does not route between others).
+``--client``: a Zenoh client of the router at ``--connect``; ``--secure``: the same
+over mutual TLS as ``agent-I`` (``launch.secure``).
 
 Loop: warm the controller up (numba compilation) on a dummy view; open the
 session; subscribe to {ns}/agent/I/obs (FIFO in lockstep, newest-only ring in

@@ -3,10 +3,12 @@
     python -m world --scenario FILE [--seed N] [--out RUN_DIR] [--duration S]
                     [--mode lockstep|realtime] [--controller reference|cuf|infinite]
                     [--listen EP] [--connect EP ...] [--namespace NS]
-                    [--wait-agents SECONDS] [--lease-ms MS]
+                    [--wait-agents SECONDS] [--lease-ms MS] [--client] [--secure CERT_DIR]
 
 Listens on ``--listen`` (default: the scenario's network.endpoint,
-tcp/127.0.0.1:7447); agents connect there. Options override the scenario; the
+tcp/127.0.0.1:7447); agents connect there. With ``--client`` or ``--secure`` it is
+instead a Zenoh client of the router at ``--connect`` (``--secure``: mutual TLS
+as ``world``, see ``launch.secure``) and listens nowhere. Options override the scenario; the
 record's scenario.toml holds the scenario as run. ``--controller`` only names
 the agents' mode in the record (cost discounting); the world never imports the
 controller.
