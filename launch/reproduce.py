@@ -62,13 +62,16 @@ class Settings:
     lams: tuple[float, ...]      # λ sweep besides the paper's λ = 100
     jobs: int
     quick_analyses: bool = False  # the PI check and MPC comparison at their quick settings
+    # Further single-parameter changes at the paper's λ = 100 (full runs only): label -> --param
+    axes: tuple[tuple[str, str], ...] = ()
 
     @staticmethod
     def make(quick: bool, seeds: int | None, jobs: int, quick_analyses: bool = False) -> "Settings":
         if quick:
             # 1 seed and 2 episodes at once: start-up (≈ 5 s per episode) dominates short runs
             return Settings(True, seeds or 1, 5.0, 2.0, 4.0, 0.3, (1.0,), max(jobs, 2))
-        return Settings(False, seeds or 10, None, 60.0, 120.0, 20.0, (1.0, 10.0), jobs, quick_analyses)
+        return Settings(False, seeds or 10, None, 60.0, 120.0, 20.0, (1.0, 10.0), jobs, quick_analyses,
+                        (("β = 0.1 (paper 0.5)", "beta=0.1"), ("κ = 0 (paper's toolbox default 3 − n)", "ut_kappa=0")))
 
 
 class Reproduction:
@@ -148,6 +151,17 @@ class Reproduction:
                                   for lam, rows in sorted(sweep.items())}
         plot_lam_sweep(sweep, self.fig_dir / "lam_sweep.png")
         self.figures["lam_sweep"] = self.fig_dir / "lam_sweep.png"
+        if not self.s.axes:
+            return
+        curves = {"λ = 100 (paper)": sweep[100.0]}
+        for label, param in self.s.axes:
+            tag = param.replace("=", "")
+            res = self.batch(f"axis-{tag}", "pentagon-infinite", ["infinite"], (param,), where=f"axes/{tag}")
+            curves[f"λ = 100, {label}"] = res["episodes"]
+        self.data["axes"] = {k: batch.summarise(rows, ["infinite"])[0] for k, rows in curves.items()}
+        plot_lam_sweep(curves, self.fig_dir / "axes_sweep.png",
+                       "pentagon-infinite at λ = 100: other parameters (median, quartile band)")
+        self.figures["axes_sweep"] = self.fig_dir / "axes_sweep.png"
 
     def morph(self) -> None:
         from . import plots
@@ -212,7 +226,7 @@ class Reproduction:
         from analysis import hjb
         d = self.ana_dir / "fig3"
         res = cached_json(d / "fig3.json", lambda: hjb.run_fig3(d, quick=self.s.quick, progress=False),
-                          self.s.quick)
+                          self.s.quick, lambda res: res["grid"]["cells"] == 25600)
         self.data["fig3"] = res
         self.fig("fig3", d / "fig3.png")
         self.fig("fig3_continuous", d / "fig3_continuous.png")
@@ -221,7 +235,7 @@ class Reproduction:
         from analysis import pi_montecarlo
         d = self.ana_dir / "pi_check"
         res = cached_json(d / "pi_check.json", lambda: pi_montecarlo.run_pi_check(d, self.aq),
-                          self.aq)
+                          self.aq, lambda res: not res["config"]["quick"])
         self.data["pi_check"] = res
         self.fig("pi_check", d / "pi_check.png")
 
@@ -232,15 +246,20 @@ class Reproduction:
             raise RuntimeError(f"analysis.mpc_compare is missing ({exc})") from None
         d = self.ana_dir / "mpc_compare"
         res = cached_json(d / "mpc_compare.json", lambda: mpc_compare.run_mpc_compare(d, self.aq),
-                          self.aq)
+                          self.aq, lambda res: "literal_euler" in res)
         self.data["mpc_compare"] = res
         self.fig("fig8_mpc_compare", d / "mpc_compare.png")
 
 
-def cached_json(path: Path, compute: Callable[[], dict], quick: bool) -> dict:
-    """An analysis' JSON if a previous full reproduce left it (with its PNG), else compute it."""
-    if not quick and path.is_file() and any(path.parent.glob("*.png")):
-        return json.loads(path.read_text(encoding="utf-8"))
+def cached_json(path: Path, compute: Callable[[], dict], quick: bool,
+                valid: Callable[[dict], bool] = lambda res: True) -> dict:
+    """An analysis' JSON if a previous run left it (with its PNG) at full settings (``valid``),
+    else compute it (at quick settings when ``quick``): a full result is never replaced by
+    a quick one."""
+    if path.is_file() and any(path.parent.glob("*.png")):
+        res = json.loads(path.read_text(encoding="utf-8"))
+        if valid(res):
+            return res
     return compute()
 
 
@@ -298,19 +317,20 @@ def plot_error_bands(res: dict, path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def plot_lam_sweep(sweep: dict[float, list[dict]], path: Path) -> None:
+def plot_lam_sweep(sweep: dict, path: Path, title: str | None = None) -> None:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(8, 4.2))
-    for lam, rows in sorted(sweep.items()):
+    for lam, rows in (sorted(sweep.items()) if all(isinstance(k, float) for k in sweep) else sweep.items()):
         t, e = _series(rows)
         q1, q2, q3 = np.nanpercentile(e, [25, 50, 75], axis=0)
-        label = f"λ = {lam:g}" + (" (paper)" if lam == 100.0 else "") + f", {len(rows)} seeds"
+        label = (lam if isinstance(lam, str) else f"λ = {lam:g}" + (" (paper)" if lam == 100.0 else "")) \
+            + f", {len(rows)} seeds"
         line, = ax.plot(t, q2, label=label)
         ax.fill_between(t, q1, q3, color=line.get_color(), alpha=0.2)
     ax.set_yscale("log")
     ax.set_xlabel("t (s)")
     ax.set_ylabel("Σ_{i<j} |r_ij − δ_ij| (m)")
-    ax.set_title("pentagon-infinite: formation error vs λ (median, quartile band)")
+    ax.set_title(title or "pentagon-infinite: formation error vs λ (median, quartile band)")
     ax.grid(alpha=0.3, which="both")
     ax.legend()
     fig.tight_layout()
@@ -375,7 +395,8 @@ def write_results(r: Reproduction, wall_s: float) -> Path:
            "experiment)" if s.quick else f"full: {s.seeds} seeds per controller, the scenarios' durations"
     add("# Results: the paper's section 5 reproduced with this runtime\n")
     add(f"Generated by `python -m launch reproduce{' --quick' if s.quick else ''}` ({mode}); "
-        f"wall time {wall_s / 60:.1f} min on this machine. Every robot run went through the runtime "
+        f"this invocation took {wall_s / 60:.1f} min (finished runs and analyses are reused; each "
+        "episode's own wall time is the `batch_wall_s` column of `tables/*.csv`). Every robot run went through the runtime "
         "(world and agents as separate processes over Zenoh, lockstep, one `python -m launch` per "
         "episode); Fig. 3, the path-integral check and the MPC timing call the controller directly. "
         "Parameters are CONTROL.md section 5 (λ = 100, Q = 100 I, σ = 0.1, Δt = 0.1 s, β = 0.5, "
@@ -452,6 +473,16 @@ def write_results(r: Reproduction, wall_s: float) -> Path:
                 f"{sm['min_distance_min']:.2f} | {sm['collisions_total']} |")
         add("")
         add(_img(r, "lam_sweep") + "\n")
+    if "axes" in r.data:
+        add("Other axes, one change at a time at the paper's λ = 100 (a Q sweep is not needed: Q acts "
+            "only through λQ⁻¹, see above):\n")
+        add("| setting | F reached (≤ 60 s) | error at 20 s, m (median) | final error, m: median [q1, q3] |")
+        add("|---|---|---|---|")
+        for label, sm in r.data["axes"].items():
+            add(f"| {label} | {sm['successes']}/{sm['episodes']} | "
+                f"{(sm['error_20s_q'] or [0, float('nan')])[1]:.2f} | {_q(sm['formation_error_final_q'], 2)} |")
+        add("")
+        add(_img(r, "axes_sweep") + "\n")
         add("Scenarios: `pentagon-infinite` is the paper-literal λ = 100; "
             "`pentagon-infinite-lam1` is the re-parameterised one (λ = 1, labelled in its header, "
             "equivalent to Cov η = λΔt Q⁻¹ at the paper's λ = 100).\n")
