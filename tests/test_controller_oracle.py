@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agents import controller, filterpy_backend
+from agents import controller
 from agents.config import ControllerConfig
 from agents.model import build_problem
 from tests.controller_cases import random_view
@@ -24,20 +24,33 @@ RTOL = 1e-6
 STATES = 20
 
 
+# The oracle runs every CUF horizon separately (that is what it checks), so on
+# the 20 states per size CUF uses three horizons; the paper's ten are checked
+# on a few states below. Both exercise the shared forward pass, the terminal
+# updates and the horizon average.
+CUF_TAUS = (1.0, 2.0, 3.0)
+
+
+def _check_against_oracle(m: int, mode: str, config: ControllerConfig, states: int, seed: int) -> None:
+    slow = config.replace(backend="filterpy")
+    rng = np.random.default_rng(seed)
+    for _ in range(states):
+        problem = build_problem(random_view(rng, m), config)
+        fast = controller.correction(problem, mode, config)
+        oracle = controller.correction(problem, mode, slow)     # filterpy_backend.smoothed_first_mean
+        np.testing.assert_allclose(fast.x1, oracle.x1, rtol=RTOL, atol=ATOL * config.dt)
+        np.testing.assert_allclose(fast.u, oracle.u, rtol=RTOL, atol=ATOL)
+
+
 @pytest.mark.parametrize("mode", ["infinite", "cuf"])
 @pytest.mark.parametrize("m", [1, 2, 4])
 def test_fast_smoother_matches_filterpy_oracle(m, mode):
-    config = ControllerConfig()
-    slow = config.replace(backend="filterpy")
-    rng = np.random.default_rng(1000 * m + len(mode))
-    for _ in range(STATES):
-        problem = build_problem(random_view(rng, m), config)
-        fast_x1 = controller.smoothed_first_mean(problem, mode, config)
-        oracle_x1 = filterpy_backend.smoothed_first_mean(problem, mode, config)
-        np.testing.assert_allclose(fast_x1, oracle_x1, rtol=RTOL, atol=ATOL * config.dt)
-        fast_u = controller.correction(problem, mode, config).u
-        oracle_u = controller.correction(problem, mode, slow).u
-        np.testing.assert_allclose(fast_u, oracle_u, rtol=RTOL, atol=ATOL)
+    config = ControllerConfig() if mode == "infinite" else ControllerConfig(taus=CUF_TAUS)
+    _check_against_oracle(m, mode, config, STATES, seed=1000 * m + len(mode))
+
+
+def test_fast_cuf_with_the_papers_ten_horizons_matches_filterpy_oracle():
+    _check_against_oracle(4, "cuf", ControllerConfig(), 3, seed=77)
 
 
 def test_filterpy_backend_is_selectable_through_the_config():
