@@ -654,7 +654,9 @@ def summary_text(r: Reproduction) -> str:
                    f"agent per step against {mr['infinite']['compute_ms_median']:.1f} ms for the smoother "
                    "(paper: ~30 min against ≈ 0.34 s per agent); formation error after "
                    f"{r.s.mpc_duration:g} s: MPC {mr['mpc']['formation_error_final']:.1f} m, smoother "
-                   f"{mr['infinite']['formation_error_final']:.1f} m (similar, as in the paper).")
+                   f"{mr['infinite']['formation_error_final']:.1f} m — similar, as in the paper, but at λ = 100 both "
+                   "corrections are small next to the reference law (the curves are near the reference "
+                   "alone), so this agreement says little; MPC at λ = 1 was not run.")
     mo = r.data.get("morph")
     if mo:
         pa = mo["paper"]["line_error"]
