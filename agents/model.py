@@ -99,7 +99,7 @@ def model_params(config: ControllerConfig) -> np.ndarray:
                      1.0 if config.fixed_speed else 0.0])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def drift(x, m, delta, params, out, trig):
     """f(x) of (12) for one state x (n,), written into out (n,).
 
@@ -136,7 +136,7 @@ def drift(x, m, delta, params, out, trig):
             out[3 * m + 2 + j] = 0.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def measure(x, m, out):
     """h(x) of (15) for one state x (n,), written into out (3M,)."""
     th = x[2 * m]

@@ -23,7 +23,7 @@ import numba
 import numpy as np
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def reference_law_cs(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min):
     """(ω_R, a_R) of one agent from its neighbours, headings given as cos/sin.
 
@@ -51,7 +51,7 @@ def reference_law_cs(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, 
     return omega, accel
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def pair_reference_law_cs(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min):
     """:func:`reference_law_cs` for an agent whose only neighbour is one other (Fig. 1).
 
@@ -69,7 +69,7 @@ def pair_reference_law_cs(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_
     return omega, accel
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def reference_law(theta, v, dx, dy, theta_nb, v_nb, delta, k_v, k_p, v_min, rho_min):
     """(ω_R, a_R) of one agent from its neighbours, headings as angles (rad)."""
     return reference_law_cs(math.cos(theta), math.sin(theta), v, dx, dy, np.cos(theta_nb),

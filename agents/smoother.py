@@ -55,7 +55,7 @@ PIVOT_RTOL = 1e-12
 LAPACK_MIN_N = 48   # below this size the loop Cholesky beats a LAPACK call (1.5 vs 1.9 µs at n = 18)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _cholesky_semidefinite(a, out, tol):
     """Cholesky with zero pivots (the EKF/UKF toolbox's ``schol``); False if indefinite."""
     n = a.shape[0]
@@ -80,7 +80,7 @@ def _cholesky_semidefinite(a, out, tol):
     return True
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _cholesky_lapack(a, out, tol):
     """LAPACK's Cholesky when a is clearly positive definite (every pivot > tol)."""
     try:
@@ -94,7 +94,7 @@ def _cholesky_lapack(a, out, tol):
     return True
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def psd_cholesky(a, out, pinv_w):
     """Square root of a PSD-or-nearly-PSD a (n, n): L (out) with L Lᵀ = a⁺.
 
@@ -134,7 +134,7 @@ def psd_cholesky(a, out, pinv_w):
     return True
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def psd_whiten(lower, pinv_w, projected, b):
     """F b in place of b (d, k), where a⁺ = Fᵀ F for a factored by ``psd_cholesky``.
 
@@ -162,7 +162,7 @@ def psd_whiten(lower, pinv_w, projected, b):
             b[i, c] *= inv
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def psd_solve(lower, pinv_w, projected, b):
     """x = a⁺ b = Fᵀ F b in place of b (d, k) for a factored by ``psd_cholesky``.
 
@@ -192,7 +192,7 @@ def psd_solve(lower, pinv_w, projected, b):
             b[i, c] *= inv
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def ut_weights(n, alpha, beta, kappa):
     """Scaled-UT weights (Wm (2n+1,), Wc (2n+1,), c = α²(n+κ)) (Särkkä S(9)-(10))."""
     c = alpha * alpha * (n + kappa)
@@ -204,7 +204,7 @@ def ut_weights(n, alpha, beta, kappa):
     return wm, wc, c
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _sigma_points(mean, lower, sqrt_c, out):
     n = mean.shape[0]
     for i in range(n):
@@ -216,7 +216,7 @@ def _sigma_points(mean, lower, sqrt_c, out):
             out[1 + n + j, i] = mean[i] - d
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _weighted_mean(points, wm, out):
     for i in range(points.shape[1]):
         acc = 0.0
@@ -225,7 +225,7 @@ def _weighted_mean(points, wm, out):
         out[i] = acc
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _weighted_cov(points, mean, wc, dev, wdev):
     """Σ_q Wc_q (points_q − mean)(points_q − mean)ᵀ using scratch dev, wdev (npts, d)."""
     for q in range(points.shape[0]):
@@ -236,7 +236,7 @@ def _weighted_cov(points, mean, wc, dev, wdev):
     return dev.T @ wdev
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _plus_minus(points, n, out):
     """out[j] = points[1 + j] − points[1 + n + j]: the symmetric sigma-point differences."""
     for j in range(n):
@@ -244,7 +244,7 @@ def _plus_minus(points, n, out):
             out[j, i] = points[1 + j, i] - points[1 + n + j, i]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _measure_jacobian(x, m, out):
     """∂h/∂x (3M, n) of (15) at x."""
     out[:, :] = 0.0
@@ -259,7 +259,7 @@ def _measure_jacobian(x, m, out):
         out[2 * m + j, 3 * m + 2 + j] = -1.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def terminal_projection(start, lower, m, mu, iters):
     """The unscented terminal mean moved onto {x : h(x) = μ}, the formation (CUF's end).
 
@@ -316,7 +316,7 @@ def terminal_projection(start, lower, m, mu, iters):
     return best
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def forward_pass(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, terminal_iters):
     """Unscented filter over k = 1..N storing what the mean-only smoother needs.
 
@@ -436,7 +436,7 @@ def forward_pass(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, termi
     return m_pred, m_filt, lfilt, dprop, lpred, wpred, proj, m_end, half
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _gain_times(k, lfilt, dprop, lpred, wpred, proj, half, vec):
     """G_k vec = D_{k+1} (P⁻_{k+1})⁻¹ vec (Särkkä S(27)) from the stored factors."""
     b = np.empty((vec.shape[0], 1))
@@ -445,7 +445,7 @@ def _gain_times(k, lfilt, dprop, lpred, wpred, proj, half, vec):
     return half * (lfilt[k + 1] @ (dprop[k + 1] @ b))[:, 0]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def backward_first_mean(m_pred, m_filt, lfilt, dprop, lpred, wpred, proj, m_end, half, ends):
     """Uniform average over horizons of the smoothed mean x̂_1 (Algorithm 1).
 
