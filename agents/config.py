@@ -201,10 +201,3 @@ def parse_override(text: str) -> tuple[str, Any]:
         return name, tomllib.loads(f"v = {value.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         return name, value.strip()
-
-
-def to_mapping(config: ControllerConfig) -> dict[str, Any]:
-    """Plain dict of a config (for records and scenario files)."""
-    out = dataclasses.asdict(config)
-    out["taus"] = list(config.taus)
-    return out

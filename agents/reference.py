@@ -17,10 +17,7 @@ directly; it is also callable from Python.
 
 from __future__ import annotations
 
-import math
-
 import numba
-import numpy as np
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -67,27 +64,3 @@ def pair_reference_law_cs(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_
     accel = c * wx + s * wy
     omega = (-s * wx + c * wy) / max(v, v_min)
     return omega, accel
-
-
-@numba.njit(cache=True, error_model="numpy")
-def reference_law(theta, v, dx, dy, theta_nb, v_nb, delta, k_v, k_p, v_min, rho_min):
-    """(ω_R, a_R) of one agent from its neighbours, headings as angles (rad)."""
-    return reference_law_cs(math.cos(theta), math.sin(theta), v, dx, dy, np.cos(theta_nb),
-                            np.sin(theta_nb), v_nb, delta, k_v, k_p, v_min, rho_min)
-
-
-def reference_from_arrays(theta: float, v: float, p_minus_nb: np.ndarray, theta_nb: np.ndarray,
-                          v_nb: np.ndarray, delta: np.ndarray, k_v: float, k_p: float,
-                          v_min: float, rho_min: float) -> tuple[float, float]:
-    """Python entry to :func:`reference_law` with array coercion (any frame).
-
-    p_minus_nb (M, 2) holds p_i − p_j. Used by baselines and tools that hold a
-    global state; the agent itself goes through ``agents.controller``.
-    """
-    p = np.ascontiguousarray(p_minus_nb, dtype=np.float64).reshape(-1, 2)
-    return reference_law(float(theta), float(v), np.ascontiguousarray(p[:, 0]),
-                         np.ascontiguousarray(p[:, 1]),
-                         np.ascontiguousarray(theta_nb, dtype=np.float64),
-                         np.ascontiguousarray(v_nb, dtype=np.float64),
-                         np.ascontiguousarray(delta, dtype=np.float64),
-                         float(k_v), float(k_p), float(v_min), float(rho_min))
