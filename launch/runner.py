@@ -42,13 +42,19 @@ def world_argv(plan: catalog.Plan, run_dir: Path, listen: str, connect: Sequence
         "--duration", repr(plan.duration), "--mode", plan.stepping, "--listen", listen,
         "--namespace", plan.namespace, "--wait-agents", repr(wait_agents),
         "--controller", plan.controller)
+    return argv + _transport_args(connect, secure, client)
+
+
+def _transport_args(connect: Sequence[str], secure: Path | None, client: bool) -> list[str]:
+    """The ``--connect``/``--secure``/``--client`` options world and agents share."""
+    out: list[str] = []
     for ep in connect:
-        argv += ["--connect", ep]
+        out += ["--connect", ep]
     if secure is not None:
-        argv += ["--secure", str(secure)]
+        out += ["--secure", str(secure)]
     if client:
-        argv.append("--client")
-    return argv
+        out.append("--client")
+    return out
 
 
 def agent_argv(plan: catalog.Plan, agent_id: int, connect: Sequence[str],
@@ -58,13 +64,7 @@ def agent_argv(plan: catalog.Plan, agent_id: int, connect: Sequence[str],
         "--namespace", plan.namespace, "--stepping", plan.stepping)
     for text in params:
         argv += ["--param", text]
-    for ep in connect:
-        argv += ["--connect", ep]
-    if secure is not None:
-        argv += ["--secure", str(secure)]
-    if client:
-        argv.append("--client")
-    return argv
+    return argv + _transport_args(connect, secure, client)
 
 
 class _NotUp(Exception):
