@@ -133,22 +133,6 @@ class Settings:
             raise ValueError(f"--id: {args.id} is not a robot of the scenario (0..{sc.robots.count - 1})")
 
 
-def warm_up(mode: str, config, neighbors: int = 1) -> float:
-    """Run the controller once on a dummy view outside F (compiles numba kernels); ms.
-
-    ``neighbors``: how many the dummy view has. MPC builds one NLP per
-    neighbour count (seconds each), so its warm-up uses the count it will see.
-    """
-    from agents.controller import compute_command
-    from agents.view import LocalView, Neighbor
-
-    start = time.perf_counter()
-    view = LocalView(1.0, tuple(Neighbor(j + 1, (3.0 + 4.0 * j, 1.0 - 3.0 * j), 0.3, 1.2, 5.0)
-                                for j in range(max(1, neighbors))))
-    compute_command(view, mode, config)
-    return (time.perf_counter() - start) * 1e3
-
-
 def _pump(tag: str, receiver: Any, out: "queue.Queue") -> None:
     try:
         while True:
@@ -233,7 +217,7 @@ class Agent:
         return obs
 
     def handle_observation(self, obs) -> None:
-        from agents.controller import compute_command
+        from agents.controller import compute_control
         from agents.view import LocalView, Neighbor, ViewError
         from protocol.codec import encode
         from protocol.messages import Command, NeighborCorrection, ProtocolError
@@ -259,7 +243,7 @@ class Agent:
             log(self.s.id, f"step {obs.step}: unusable view, step skipped: {exc}")
             return
         try:
-            cmd = compute_command(view, self.s.mode, config)
+            cmd = compute_control(view, self.s.mode, config)
         except (ViewError, FloatingPointError, ValueError, ArithmeticError) as exc:
             if self.s.mode == "reference":
                 self.skipped += 1
@@ -267,7 +251,7 @@ class Agent:
                 return
             log(self.s.id, f"step {obs.step}: {self.s.mode} failed ({exc}); publishing the reference part")
             try:
-                cmd = compute_command(view, "reference", config)
+                cmd = compute_control(view, "reference", config)
             except (ViewError, FloatingPointError, ValueError, ArithmeticError) as exc2:
                 self.skipped += 1
                 log(self.s.id, f"step {obs.step}: reference failed too, step skipped: {exc2}")
@@ -351,7 +335,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"agent {args.id}: error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
     log(s.id, f"warming up the {s.mode} controller (numba kernels compile on first use)")
-    ms = warm_up(s.mode, s.config, s.robots - 1 if s.mode == "mpc" and s.robots else 1)
+    from agents.controller import warm_up
+    ms = 1e3 * warm_up(s.mode, s.config, s.robots - 1 if s.mode == "mpc" and s.robots else 1)
     log(s.id, f"controller warmed up in {ms:.0f} ms")
     if stop.is_set():
         return EXIT_OK

@@ -1,7 +1,7 @@
 """Benchmark of one correction: ``python -m agents.bench``.
 
 Prints, for M = 1, 2, 4, 8, 16 neighbours and both smoother modes, the median
-wall time of one ``compute_command`` (fast backend), the growth exponent of the
+wall time of one ``compute_control`` (fast backend), the growth exponent of the
 cost in M (the paper: ~M³), and for M = 4 the ratio against the filterpy
 backend on the same states, measured in the same run (the machine is shared and
 noisy: compare ratios, not absolute figures across runs). One core: BLAS
@@ -23,10 +23,10 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .config import ControllerConfig  # noqa: E402
-from .controller import compute_command  # noqa: E402
+from .controller import compute_control  # noqa: E402
 from .view import LocalView, Neighbor  # noqa: E402
 
-MODES = ("infinite", "cuf")
+BENCHED_MODES = ("infinite", "cuf")
 
 
 def scene_views(m: int, count: int, seed: int) -> list[LocalView]:
@@ -54,12 +54,12 @@ def scene_views(m: int, count: int, seed: int) -> list[LocalView]:
 
 def time_corrections(views: list[LocalView], mode: str, config: ControllerConfig, repeats: int) -> float:
     """Median ms of one correction over views × repeats (after one warm call)."""
-    compute_command(views[0], mode, config)
+    compute_control(views[0], mode, config)
     samples = []
     for _ in range(repeats):
         for view in views:
             t0 = time.perf_counter()
-            compute_command(view, mode, config)
+            compute_control(view, mode, config)
             samples.append((time.perf_counter() - t0) * 1e3)
     return statistics.median(samples)
 
@@ -74,21 +74,21 @@ def main(argv: list[str] | None = None) -> int:
     sizes = [int(s) for s in args.sizes.split(",")]
     fast = ControllerConfig()
     print("warming up the compiled kernels ...", file=sys.stderr, flush=True)
-    compute_command(scene_views(1, 1, 0)[0], "cuf", fast)
+    compute_control(scene_views(1, 1, 0)[0], "cuf", fast)
 
-    print(f"{'M':>3} {'n':>4} " + " ".join(f"{m + ' ms':>12}" for m in MODES))
-    results: dict[str, list[float]] = {m: [] for m in MODES}
+    print(f"{'M':>3} {'n':>4} " + " ".join(f"{m + ' ms':>12}" for m in BENCHED_MODES))
+    results: dict[str, list[float]] = {m: [] for m in BENCHED_MODES}
     for m in sizes:
         views = scene_views(m, args.states, seed=m)
         reps = args.repeats if m <= 8 else max(1, args.repeats // 2)
-        row = [time_corrections(views, mode, fast, reps) for mode in MODES]
-        for mode, ms in zip(MODES, row):
+        row = [time_corrections(views, mode, fast, reps) for mode in BENCHED_MODES]
+        for mode, ms in zip(BENCHED_MODES, row):
             results[mode].append(ms)
         print(f"{m:>3} {4 * m + 2:>4} " + " ".join(f"{ms:>12.2f}" for ms in row), flush=True)
 
     if len(sizes) >= 2:
         logm = np.log(sizes)
-        for mode in MODES:
+        for mode in BENCHED_MODES:
             top = [i for i, m in enumerate(sizes) if m >= 4] or list(range(len(sizes)))
             slope = np.polyfit(logm[top], np.log(np.array(results[mode])[top]), 1)[0] if len(top) > 1 else float("nan")
             print(f"growth ({mode}, M >= 4): time ~ M^{slope:.2f}")
@@ -97,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
         slow = fast.replace(backend="filterpy")
         views = scene_views(4, 2, seed=4)
         print("filterpy baseline at M = 4 (same states, same run):")
-        for mode in MODES:
+        for mode in BENCHED_MODES:
             ms_fast = time_corrections(views, mode, fast, 3)
             ms_slow = time_corrections(views, mode, slow, 1)
             print(f"  {mode:>8}: fast {ms_fast:8.2f} ms   filterpy {ms_slow:9.1f} ms   ratio {ms_slow / ms_fast:7.0f}x")

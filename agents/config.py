@@ -12,8 +12,9 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
-# "mpc": the baseline of Fig. 8 (agents/mpc.py), not a smoother; dispatched in controller.py.
-MODES = ("reference", "cuf", "infinite", "mpc")
+# The one list of controller modes ("mpc": the baseline of Fig. 8, agents/mpc.py, not a smoother).
+from protocol.scenario import CONTROLLERS  # noqa: E402  (re-exported)
+
 BACKENDS = ("fast", "filterpy")
 
 

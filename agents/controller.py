@@ -1,6 +1,6 @@
 """Corrections: `reference`, `cuf` (Algorithm 1) and `infinite` (Algorithm 2).
 
-``compute_command(view, mode, config)`` is the controller's one entry point,
+``compute_control(view, mode, config)`` is the controller's one entry point,
 used by the agent process, the probe, the benchmark and every experiment.
 
 From the smoothed mean x̂_1 the correction is (41)/(42)/(52)
@@ -20,9 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import smoother
-from .config import MODES, ControllerConfig
+from .config import CONTROLLERS, ControllerConfig
 from .model import Problem, build_problem, controlled_slice, drift_of, in_formation, noise_schedules
-from .view import Command, LocalView, NeighborCorrection, ViewError
+from .view import ControlResult, ExpectedCorrection, LocalView, Neighbor, ViewError
 
 
 @dataclass(frozen=True)
@@ -86,7 +86,7 @@ def correction(problem: Problem, mode: str, config: ControllerConfig) -> Correct
     return Correction(u=u_full[controlled_slice(problem.m)].copy(), x1=x1)
 
 
-def compute_command(view: LocalView, mode: str, config: ControllerConfig) -> Command:
+def compute_control(view: LocalView, mode: str, config: ControllerConfig) -> ControlResult:
     """The command of one agent for one control period.
 
     mode: "reference" (no correction), "cuf" (Algorithm 1; zero correction
@@ -95,12 +95,12 @@ def compute_command(view: LocalView, mode: str, config: ControllerConfig) -> Com
     mode cannot use (e.g. no neighbour).
     """
     start = time.perf_counter()
-    if mode not in MODES:
-        raise ViewError(f"mode: expected one of {MODES}, got {mode!r}")
+    if mode not in CONTROLLERS:
+        raise ViewError(f"mode: expected one of {CONTROLLERS}, got {mode!r}")
     if not view.neighbors:
         if mode != "reference":
             raise ViewError(f"neighbors: mode {mode!r} needs at least one observed neighbour")
-        return Command(0.0, 0.0, 0.0, 0.0, (), False, (time.perf_counter() - start) * 1e3)
+        return ControlResult(0.0, 0.0, 0.0, 0.0, (), False, (time.perf_counter() - start) * 1e3)
     problem = build_problem(view, config)
     m = problem.m
     f0 = drift_of(problem)
@@ -119,7 +119,22 @@ def compute_command(view: LocalView, mode: str, config: ControllerConfig) -> Com
             u[1] = 0.0
             u[2 + m:] = 0.0
     slot = {nid: j for j, nid in enumerate(problem.ids)}   # the model's (sorted) order
-    neighbors = tuple(NeighborCorrection(nb.id, float(u[2 + slot[nb.id]]), float(u[2 + m + slot[nb.id]]))
+    neighbors = tuple(ExpectedCorrection(nb.id, float(u[2 + slot[nb.id]]), float(u[2 + m + slot[nb.id]]))
                       for nb in view.neighbors)
-    return Command(omega_ref, accel_ref, float(u[0]), float(u[1]), neighbors, inside,
+    return ControlResult(omega_ref, accel_ref, float(u[0]), float(u[1]), neighbors, inside,
                    (time.perf_counter() - start) * 1e3)
+
+
+def warm_up(mode: str, config: ControllerConfig, neighbors: int = 2) -> float:
+    """Compute one control of ``mode`` on a dummy view outside F; wall seconds.
+
+    The one warm-up (launcher, batch and agent process): the first smoother
+    call compiles the numba kernels (cached on disk afterwards), and MPC builds
+    one NLP per neighbour count, so the dummy view has ``neighbors`` neighbours.
+    """
+    start = time.perf_counter()
+    view = LocalView(1.0, tuple(Neighbor(j + 1, (3.0 + 4.0 * j, 1.0 - 3.0 * j), 0.3, 1.2, 5.0)
+                                for j in range(max(1, neighbors))))
+    compute_control(view, mode, config)
+    return time.perf_counter() - start
+

@@ -25,8 +25,8 @@ import json
 import sys
 from typing import Any, TextIO
 
-from .config import MODES, ConfigError, ControllerConfig, from_mapping
-from .controller import compute_command
+from .config import CONTROLLERS, ConfigError, ControllerConfig, from_mapping
+from .controller import compute_control
 from .view import LocalView, Neighbor, ViewError
 
 QUERY_FIELDS = {"mode", "own_speed", "neighbors", "params"}
@@ -56,8 +56,8 @@ def parse_query(line: str) -> tuple[LocalView, str, dict]:
         if name not in query:
             raise QueryError(f"{name}: missing")
     mode = query["mode"]
-    if mode not in MODES:
-        raise QueryError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
+    if mode not in CONTROLLERS:
+        raise QueryError(f"mode: expected one of {', '.join(CONTROLLERS)}, got {mode!r}")
     params = query.get("params", {})
     if not isinstance(params, dict):
         raise QueryError("params: expected an object of config fields")
@@ -92,7 +92,7 @@ def answer(line: str, configs: dict) -> dict:
         key = json.dumps(params, sort_keys=True)
         if key not in configs:
             configs[key] = from_mapping(params, base=ControllerConfig())
-        cmd = compute_command(view, mode, configs[key])
+        cmd = compute_control(view, mode, configs[key])
     except (QueryError, ViewError, ConfigError) as exc:
         return {"error": str(exc)}
     except FloatingPointError as exc:

@@ -82,7 +82,7 @@ class LocalView:
 
 
 @dataclass(frozen=True)
-class NeighborCorrection:
+class ExpectedCorrection:
     """The correction (ω_m, a_m) agent i expects neighbour m to apply."""
 
     id: int
@@ -91,7 +91,7 @@ class NeighborCorrection:
 
 
 @dataclass(frozen=True)
-class Command:
+class ControlResult:
     """An agent's decision for one control period.
 
     omega_ref, accel_ref    reference law (ω_R, a_R), rad/s and m/s².
@@ -105,7 +105,7 @@ class Command:
     accel_ref: float
     omega_corr: float
     accel_corr: float
-    neighbors: tuple[NeighborCorrection, ...] = ()
+    neighbors: tuple[ExpectedCorrection, ...] = ()
     in_formation: bool = False
     compute_ms: float = 0.0
 

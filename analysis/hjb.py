@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from agents.config import ControllerConfig
-from agents.controller import compute_command
+from agents.controller import compute_control
 from agents.reference import pair_reference_law_cs
 from agents.view import LocalView, Neighbor
 
@@ -174,7 +174,7 @@ def smoother_map(states: np.ndarray, grid: Fig3Grid, config: ControllerConfig,
 
     The wall time excludes a one-cell warm-up (numba compilation/cache load).
     """
-    compute_command(view_of(states[0], grid), "infinite", config)
+    compute_control(view_of(states[0], grid), "infinite", config)
     out = np.empty((states.shape[0], 2))
     rows = range(states.shape[0])
     if progress:
@@ -182,7 +182,7 @@ def smoother_map(states: np.ndarray, grid: Fig3Grid, config: ControllerConfig,
         rows = tqdm(rows, desc="smoother map", unit="cell", mininterval=0.5)
     start = time.perf_counter()
     for n in rows:
-        cmd = compute_command(view_of(states[n], grid), "infinite", config)
+        cmd = compute_control(view_of(states[n], grid), "infinite", config)
         out[n, 0] = cmd.omega_corr
         out[n, 1] = cmd.neighbors[0].omega_corr
     return out, time.perf_counter() - start

@@ -13,7 +13,7 @@
    numbers). This closed loop runs **in process** (``world.dynamics.step`` and
    ``world.sensing.observe``, as ``tests/simulate.py``), not through the
    runtime: here each robot's MPC keeps its warm start (``MPCController``),
-   which the stateless ``compute_command(view, "mpc", config)`` of an agent
+   which the stateless ``compute_control(view, "mpc", config)`` of an agent
    process does not (it solves cold from zero corrections), and a 30 s episode
    of five MPC agents costs minutes of wall time either way. The physics and
    the controller are the same code the runtime runs; the runtime's own
@@ -34,7 +34,7 @@ import numpy as np
 
 from agents import mpc
 from agents.config import ControllerConfig
-from agents.controller import compute_command, correction
+from agents.controller import compute_control, correction
 from agents.model import build_problem
 from analysis.pi_montecarlo import pentagon_states, view_of
 from world import dynamics, formation, metrics
@@ -78,9 +78,9 @@ def closed_loop(start: np.ndarray, deltas: np.ndarray, mode: str, config: Contro
                 duration: float, seed: int, mpc_config: mpc.MPCConfig, substeps: int = 10) -> dict:
     """One in-process episode: formation error per step and controller wall time per step.
 
-    mode "infinite" calls ``compute_command``; "mpc" keeps one warm-started
+    mode "infinite" calls ``compute_control``; "mpc" keeps one warm-started
     ``MPCController`` per robot (the reference part of its command is the same
-    ``compute_command(..., "reference")``).
+    ``compute_control(..., "reference")``).
     """
     rng = dynamics.noise_rng(seed)
     states = np.array(start, dtype=float)
@@ -95,10 +95,10 @@ def closed_loop(start: np.ndarray, deltas: np.ndarray, mode: str, config: Contro
         for i in range(n):
             view = view_of(states, i, deltas)
             if ctls is None:
-                cmd = compute_command(view, mode, config)
+                cmd = compute_control(view, mode, config)
                 omega[i], accel[i] = cmd.omega, cmd.accel
             else:
-                ref = compute_command(view, "reference", config)
+                ref = compute_control(view, "reference", config)
                 u = ctls[i].correction(build_problem(view, config))
                 statuses.append(ctls[i].last.status)
                 omega[i], accel[i] = ref.omega_ref + u[0], ref.accel_ref + u[1]
@@ -129,7 +129,7 @@ def run_mpc_compare(out_dir, quick: bool, seed: int = 0) -> dict:
     t0 = time.perf_counter()
     mpc.nlp_for(build_problem(view_of(states_list[0][1], 0, states_list[0][2]), config), config, mpc_config)
     build_s = time.perf_counter() - t0
-    compute_command(view_of(states_list[0][1], 0, states_list[0][2]), "infinite", config)  # compile
+    compute_control(view_of(states_list[0][1], 0, states_list[0][2]), "infinite", config)  # compile
     result = {"mpc_config": {"dt": mpc_config.dt, "horizon": mpc_config.horizon,
                              "substeps": mpc_config.substeps, "expand": mpc_config.expand,
                              "decision_variables": 2 * 5 * mpc_config.steps},

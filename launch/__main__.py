@@ -16,18 +16,19 @@ from __future__ import annotations
 import argparse
 import json
 import signal
-import socket
 import sys
 import time
 from pathlib import Path
 from typing import Sequence
 
+from protocol.zconfig import free_port
+
 from . import catalog, processes
 from .catalog import ScenarioError
+from .report import EXIT_INCOMPLETE, EXIT_NOT_UP, EXIT_OK, EXIT_USAGE, read_metrics, summary_table  # noqa: F401
 
 ALIVE_TIMEOUT = 60.0     # s a process may take to declare its liveliness token
 
-EXIT_OK, EXIT_INCOMPLETE, EXIT_USAGE, EXIT_NOT_UP = 0, 1, 2, 3
 
 
 # ----------------------------------------------------------------- arguments
@@ -49,7 +50,7 @@ def _run_parser() -> argparse.ArgumentParser:
                    help="run directory (default runs/<scenario>-<controller>-seed<N>-<timestamp>)")
     p.add_argument("--duration", type=float, metavar="S", help="override the simulated duration, s")
     p.add_argument("--mode", choices=catalog.STEPPINGS, help="stepping (default: the scenario's)")
-    p.add_argument("--controller", choices=catalog.MODES, help="controller mode of every agent")
+    p.add_argument("--controller", choices=catalog.CONTROLLERS, help="controller mode of every agent")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="controller parameter for every agent (an agents.config field, TOML value: "
                         "--param lam=50 --param taus=[1,2,3]); repeatable")
@@ -126,13 +127,6 @@ def _parse_ids(text: str | None, count: int) -> list[int]:
     return ids
 
 
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def default_run_dir(plan: catalog.Plan) -> Path:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     return Path("runs") / f"{plan.name}-{plan.controller}-seed{plan.seed}-{stamp}"
@@ -154,55 +148,6 @@ class Interrupt:
     def install(self) -> None:
         signal.signal(signal.SIGINT, self)
         signal.signal(signal.SIGTERM, self)
-
-
-# ----------------------------------------------------------------- summary
-def _fmt(value, unit: str = "", digits: int = 3) -> str:
-    if value is None:
-        return "n/a"
-    if isinstance(value, bool):
-        return "yes" if value else "no"
-    if isinstance(value, float):
-        return f"{value:.{digits}f} {unit}".strip()
-    return f"{value} {unit}".strip()
-
-
-def summary_table(metrics: dict, plan: catalog.Plan | None = None) -> str:
-    """The run's metrics as a small aligned table."""
-    ttf = metrics.get("time_to_formation")
-    fallbacks = metrics.get("fallbacks", metrics.get("fallback_steps"))
-    missed = metrics.get("missed_steps", metrics.get("deadline_misses"))
-    rows = [
-        ("completed", _fmt(metrics.get("completed"))),
-        ("steps", _fmt(metrics.get("completed_steps"))),
-        ("time to formation", "not reached" if ttf is None else f"{ttf:.1f} s"),
-        ("min pairwise distance", _fmt(metrics.get("min_distance"), "m")),
-        ("collisions", _fmt(metrics.get("collisions"))),
-        ("final formation error", _fmt(metrics.get("formation_error_final"), "m")),
-        ("compute median", _fmt(metrics.get("compute_ms_median"), "ms", 2)),
-        ("compute p99", _fmt(metrics.get("compute_ms_p99"), "ms", 2)),
-        ("missed steps / fallbacks", f"{_fmt(missed)} / {_fmt(fallbacks)}"),
-    ]
-    if metrics.get("wall_per_step_ms_median") is not None:
-        rows.append(("wall per step (median)", _fmt(metrics["wall_per_step_ms_median"], "ms", 2)))
-    rejected = metrics.get("rejected")
-    if isinstance(rejected, dict):
-        rows.append(("rejected messages", str(sum(v for v in rejected.values() if isinstance(v, int)))))
-    elif rejected is not None:
-        rows.append(("rejected messages", _fmt(rejected)))
-    width = max(len(k) for k, _ in rows)
-    head = ""
-    if plan is not None:
-        head = (f"{plan.name}  controller={plan.controller}  seed={plan.seed}  "
-                f"stepping={plan.stepping}  robots={plan.robots}\n")
-    return head + "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)
-
-
-def read_metrics(run_dir: Path) -> dict | None:
-    try:
-        return json.loads((run_dir / "metrics.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
 
 
 # ----------------------------------------------------------------- run
@@ -264,10 +209,11 @@ def run(argv: Sequence[str]) -> int:
         connect = list(args.connect) if args.connect else [listen.replace("0.0.0.0", "127.0.0.1")]
 
     if not args.no_warmup and ids and plan.controller != "reference":
-        from .warmup import warm
+        from agents.config import from_mapping
+        from agents.controller import warm_up
         _say(f"warming the {plan.controller} controller kernels ...")
         try:
-            took = warm(plan.controller, plan.controller_table)
+            took = warm_up(plan.controller, from_mapping(dict(plan.controller_table)))
         except KeyboardInterrupt:  # nothing is started yet: just leave
             _say("interrupted during the warm-up; nothing was started")
             return 128 + signal.SIGINT
@@ -292,7 +238,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "plot":
         args = _plot_parser().parse_args(argv[1:])
-        from . import plots
+        from viewing import plots
         try:
             times = None if args.times is None else [float(t) for t in args.times.split(",") if t]
         except ValueError:
@@ -307,10 +253,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(path)
         return EXIT_OK
     if argv and argv[0] == "batch":
-        from . import batch
+        from experiments import batch
         return batch.main(argv[1:])
     if argv and argv[0] == "reproduce":
-        from . import reproduce
+        from experiments import reproduce
         return reproduce.main(argv[1:])
     if argv and argv[0] == "router":
         args = _router_parser().parse_args(argv[1:])

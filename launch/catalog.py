@@ -15,8 +15,7 @@ from pathlib import Path
 from typing import Any
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
-MODES = ("reference", "cuf", "infinite", "mpc")
-STEPPINGS = ("lockstep", "realtime")
+from protocol.scenario import CONTROLLERS, STEPPINGS  # noqa: E402  (the one place of each list)
 
 
 class ScenarioError(ValueError):
@@ -83,10 +82,10 @@ def plan(spec: str, *, seed: int | None = None, duration: float | None = None,
         raise ScenarioError(f"--seed: expected a non-negative integer, got {seed!r}")
     if duration is not None and not (0 < duration < float("inf")):
         raise ScenarioError(f"--duration: expected a positive number of seconds, got {duration!r}")
-    if controller is not None and controller not in MODES:
-        raise ScenarioError(f"--controller: expected one of {MODES}, got {controller!r}")
+    if controller is not None and controller not in CONTROLLERS:
+        raise ScenarioError(f"--controller: expected one of {CONTROLLERS}, got {controller!r}")
     if stepping is not None and stepping not in STEPPINGS:
-        raise ScenarioError(f"--mode: expected one of {STEPPINGS}, got {stepping!r}")
+        raise ScenarioError(f"--stepping: expected one of {STEPPINGS}, got {stepping!r}")
     try:
         scenario = scenario.with_overrides(**{k: v for k, v in (
             ("seed", seed), ("duration", duration), ("controller", controller),

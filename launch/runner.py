@@ -17,7 +17,11 @@ import time
 from pathlib import Path
 from typing import Sequence
 
+from protocol.zconfig import tls_identity
+
 from . import catalog, processes
+from .report import EXIT_INCOMPLETE, EXIT_NOT_UP, EXIT_OK, read_metrics, summary_table
+from .watch import AliveWatch, open_session
 from .processes import Child
 
 POLL = 0.05          # s between checks of children and signals
@@ -97,9 +101,6 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
     ``secure``: a certificate directory (``launch.secure``): a router child listens on
     ``listen`` with mutual TLS and access control; everyone else is its client.
     """
-    from .__main__ import EXIT_INCOMPLETE, EXIT_NOT_UP, EXIT_OK, read_metrics, summary_table
-    from protocol.zconfig import tls_identity
-    from .watch import AliveWatch, open_session
 
     world: Child | None = None
     agents: list[Child] = []

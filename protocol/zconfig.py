@@ -19,9 +19,18 @@ from __future__ import annotations
 import json
 from typing import Iterable, Mapping
 
-MODES = ("peer", "client", "router")
+SESSION_MODES = ("peer", "client", "router")
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_LEASE_MS = 3000
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port on ``host`` that was free a moment ago (the one place that picks ports)."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
 
 
 class ZConfigError(ValueError):
@@ -63,8 +72,8 @@ def build_config(mode: str = "peer", listen: Iterable[str] = (), connect: Iterab
     """
     import zenoh
 
-    if mode not in MODES:
-        raise ZConfigError(f"mode: expected one of {MODES}, got {mode!r}")
+    if mode not in SESSION_MODES:
+        raise ZConfigError(f"mode: expected one of {SESSION_MODES}, got {mode!r}")
     listen = [check_endpoint("listen", e) for e in listen]
     connect = [check_endpoint("connect", e) for e in connect]
     conf = zenoh.Config()

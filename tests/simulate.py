@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from agents.config import ControllerConfig
-from agents.controller import compute_command
+from agents.controller import compute_control
 from agents.view import LocalView, Neighbor
 from world import dynamics, sensing
 
@@ -50,7 +50,7 @@ def run(start: np.ndarray, deltas: np.ndarray, mode: str, config: ControllerConf
     states = np.array(start, dtype=float)
     total = 0.0
     for k in range(round(duration / config.dt)):
-        cmds = [compute_command(view_of(states, i, deltas), mode, config) for i in range(states.shape[0])]
+        cmds = [compute_control(view_of(states, i, deltas), mode, config) for i in range(states.shape[0])]
         disc = np.exp(-config.beta * k * config.dt) * config.dt
         total += disc * sum(discounted_cost(states, i, deltas, c.omega_corr, c.accel_corr, config)
                             for i, c in enumerate(cmds))

@@ -56,7 +56,7 @@ def test_fast_cuf_with_the_papers_ten_horizons_matches_filterpy_oracle():
 def test_filterpy_backend_is_selectable_through_the_config():
     rng = np.random.default_rng(7)
     view = random_view(rng, 2)
-    fast = controller.compute_command(view, "infinite", ControllerConfig())
-    slow = controller.compute_command(view, "infinite", ControllerConfig(backend="filterpy"))
+    fast = controller.compute_control(view, "infinite", ControllerConfig())
+    slow = controller.compute_control(view, "infinite", ControllerConfig(backend="filterpy"))
     assert slow.omega_corr == pytest.approx(fast.omega_corr, abs=ATOL)
     assert slow.accel_corr == pytest.approx(fast.accel_corr, abs=ATOL)

@@ -9,7 +9,7 @@ import pytest
 
 from agents import controller, smoother
 from agents.config import ConfigError, ControllerConfig, from_mapping
-from agents.controller import compute_command
+from agents.controller import compute_control
 from agents.model import build_problem, measure_of
 from agents.view import LocalView, Neighbor, ViewError
 from tests.controller_cases import polygon, polygon_deltas, random_scene, random_view, view_from_scene
@@ -36,8 +36,8 @@ def test_common_rotation_and_translation_of_the_scene_leaves_the_correction_unch
     for _ in range(3):
         scene = random_scene(rng, 4)
         moved = _rotate_translate(scene, float(rng.uniform(-np.pi, np.pi)), rng.uniform(-50, 50, 2))
-        a = compute_command(view_from_scene(scene, 0, deltas), mode, CONFIG)
-        b = compute_command(view_from_scene(moved, 0, deltas), mode, CONFIG)
+        a = compute_control(view_from_scene(scene, 0, deltas), mode, CONFIG)
+        b = compute_control(view_from_scene(moved, 0, deltas), mode, CONFIG)
         assert b.omega_corr == pytest.approx(a.omega_corr, abs=1e-8)
         assert b.accel_corr == pytest.approx(a.accel_corr, abs=1e-8)
         for nid, (w, acc) in _by_id(a).items():
@@ -66,8 +66,8 @@ def test_permuting_neighbours_permutes_their_corrections_and_keeps_the_own(mode)
     rng = np.random.default_rng(23)
     scene = random_scene(rng, 5)
     deltas = polygon_deltas(5)
-    a = compute_command(view_from_scene(scene, 2, deltas, order=[0, 1, 3, 4]), mode, CONFIG)
-    b = compute_command(view_from_scene(scene, 2, deltas, order=[4, 0, 3, 1]), mode, CONFIG)
+    a = compute_control(view_from_scene(scene, 2, deltas, order=[0, 1, 3, 4]), mode, CONFIG)
+    b = compute_control(view_from_scene(scene, 2, deltas, order=[4, 0, 3, 1]), mode, CONFIG)
     assert (b.omega_corr, b.accel_corr) == (a.omega_corr, a.accel_corr)
     assert [nb.id for nb in b.neighbors] == [4, 0, 3, 1]
     assert _by_id(b) == _by_id(a)
@@ -79,7 +79,7 @@ def _pentagon_view(heading=0.3, speed=1.0):
 
 
 def test_in_formation_the_infinite_horizon_correction_is_nearly_zero():
-    cmd = compute_command(_pentagon_view(), "infinite", CONFIG)
+    cmd = compute_control(_pentagon_view(), "infinite", CONFIG)
     assert abs(cmd.omega_ref) < 1e-12 and abs(cmd.accel_ref) < 1e-12
     assert abs(cmd.omega_corr) < 1e-4 and abs(cmd.accel_corr) < 1e-4
     assert all(abs(w) < 1e-4 and abs(a) < 1e-4 for w, a in _by_id(cmd).values())
@@ -90,7 +90,7 @@ def test_cuf_inside_the_formation_set_applies_exactly_zero():
     # Perturb within F (63): 5 cm, 5°, 5 cm/s are inside ε_r, ε_θ, ε_v.
     nbs = tuple(Neighbor(nb.id, (nb.rel_pos[0] + 0.05, nb.rel_pos[1]), nb.rel_heading + math.radians(5),
                          nb.speed + 0.05, nb.delta) for nb in view.neighbors)
-    cmd = compute_command(LocalView(view.own_speed, nbs), "cuf", CONFIG)
+    cmd = compute_control(LocalView(view.own_speed, nbs), "cuf", CONFIG)
     assert cmd.in_formation
     assert (cmd.omega_corr, cmd.accel_corr) == (0.0, 0.0)
     assert all(v == (0.0, 0.0) for v in _by_id(cmd).values())
@@ -101,7 +101,7 @@ def test_cuf_resumes_correcting_once_outside_the_formation_set():
     nbs = (Neighbor(view.neighbors[0].id, (view.neighbors[0].rel_pos[0] + 1.0, view.neighbors[0].rel_pos[1]),
                     view.neighbors[0].rel_heading, view.neighbors[0].speed, view.neighbors[0].delta),
            ) + view.neighbors[1:]
-    cmd = compute_command(LocalView(view.own_speed, nbs), "cuf", CONFIG)
+    cmd = compute_control(LocalView(view.own_speed, nbs), "cuf", CONFIG)
     assert not cmd.in_formation
     assert abs(cmd.omega_corr) + abs(cmd.accel_corr) > 0.0
 
@@ -130,13 +130,13 @@ def test_terminal_iters_zero_keeps_the_plain_unscented_update_which_hits_heading
 
 
 def test_reference_mode_applies_the_reference_law_only():
-    cmd = compute_command(random_view(np.random.default_rng(3), 3), "reference", CONFIG)
+    cmd = compute_control(random_view(np.random.default_rng(3), 3), "reference", CONFIG)
     assert (cmd.omega_corr, cmd.accel_corr) == (0.0, 0.0)
     assert cmd.omega == cmd.omega_ref and cmd.accel == cmd.accel_ref
 
 
 def test_dropping_the_reference_law_zeroes_the_reference_part():
-    cmd = compute_command(random_view(np.random.default_rng(3), 3), "infinite",
+    cmd = compute_control(random_view(np.random.default_rng(3), 3), "infinite",
                           CONFIG.replace(use_reference=False))
     assert (cmd.omega_ref, cmd.accel_ref) == (0.0, 0.0)
     assert math.isfinite(cmd.omega_corr) and math.isfinite(cmd.accel_corr)
@@ -144,8 +144,8 @@ def test_dropping_the_reference_law_zeroes_the_reference_part():
 
 def test_reference_law_pushes_apart_when_too_close_and_pulls_when_too_far():
     # Neighbour straight ahead, same heading and speed: only the potential acts.
-    near = compute_command(LocalView(1.0, (Neighbor(1, (2.0, 0.0), 0.0, 1.0, 5.0),)), "reference", CONFIG)
-    far = compute_command(LocalView(1.0, (Neighbor(1, (8.0, 0.0), 0.0, 1.0, 5.0),)), "reference", CONFIG)
+    near = compute_control(LocalView(1.0, (Neighbor(1, (2.0, 0.0), 0.0, 1.0, 5.0),)), "reference", CONFIG)
+    far = compute_control(LocalView(1.0, (Neighbor(1, (8.0, 0.0), 0.0, 1.0, 5.0),)), "reference", CONFIG)
     assert near.accel_ref < 0 < far.accel_ref
     assert abs(near.omega_ref) < 1e-12 and abs(far.omega_ref) < 1e-12
 
@@ -172,12 +172,12 @@ def test_bad_views_raise_an_error_that_names_the_field(build, where):
 @pytest.mark.parametrize("mode", ["cuf", "infinite"])
 def test_smoother_modes_need_a_neighbour(mode):
     with pytest.raises(ViewError, match="neighbour"):
-        compute_command(LocalView(1.0, ()), mode, CONFIG)
+        compute_control(LocalView(1.0, ()), mode, CONFIG)
 
 
 def test_unknown_mode_is_rejected():
     with pytest.raises(ViewError, match="mode"):
-        compute_command(random_view(np.random.default_rng(1), 1), "mpc-typo", CONFIG)
+        compute_control(random_view(np.random.default_rng(1), 1), "mpc-typo", CONFIG)
 
 
 @pytest.mark.parametrize("values, where", [
@@ -211,8 +211,8 @@ def test_config_defaults_are_the_papers():
 def test_fixed_speed_variant_keeps_speeds_and_matches_the_oracle():
     config = CONFIG.replace(fixed_speed=True)
     view = LocalView(1.0, (Neighbor(1, (8.0, 2.0), 0.2, 1.0, 5.0),))
-    fast = compute_command(view, "infinite", config)
-    slow = compute_command(view, "infinite", config.replace(backend="filterpy"))
+    fast = compute_control(view, "infinite", config)
+    slow = compute_control(view, "infinite", config.replace(backend="filterpy"))
     assert fast.accel_ref == 0.0 and fast.accel_corr == 0.0 and fast.neighbors[0].accel_corr == 0.0
     assert fast.omega_corr != 0.0
     assert slow.omega_corr == pytest.approx(fast.omega_corr, abs=1e-9)

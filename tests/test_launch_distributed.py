@@ -117,7 +117,7 @@ def test_the_smoother_changes_the_commands(runs):
 
 
 def test_plot_of_a_real_run_writes_the_figures(runs, tmp_path):
-    from launch import plots
+    from viewing import plots
 
     run_dir = runs["infinite"][0][2]
     written = plots.plot_run(run_dir, out_dir=tmp_path)
@@ -238,7 +238,8 @@ def test_an_agent_that_does_not_come_up_is_named_and_everything_stops(tmp_path, 
     import sys
 
     from launch import catalog, runner
-    from launch.__main__ import EXIT_NOT_UP, Interrupt
+    from launch.__main__ import Interrupt
+    from launch.report import EXIT_NOT_UP
 
     real = runner.agent_argv
 

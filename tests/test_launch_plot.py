@@ -5,7 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
-from launch import plots
+from viewing import plots
 from tests.launch_support import REPO, env, fake_run_dir
 
 

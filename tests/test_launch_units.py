@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from launch import catalog
-from launch.__main__ import summary_table
+from launch.report import summary_table
 
 
 def test_a_shipped_scenario_is_found_by_name_with_or_without_suffix():

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from agents.config import ControllerConfig
-from agents.controller import compute_command
+from agents.controller import compute_control
 from agents.model import build_problem, drift_of
 from agents import mpc
 from tests.controller_cases import polygon, polygon_deltas, random_view, view_from_scene
@@ -85,7 +85,7 @@ def test_in_formation_the_mpc_correction_vanishes():
 
 def test_mode_mpc_returns_a_finite_command():
     view = random_view(np.random.default_rng(7), 2)
-    cmd = compute_command(view, "mpc", CONFIG)
+    cmd = compute_control(view, "mpc", CONFIG)
     values = [cmd.omega_ref, cmd.accel_ref, cmd.omega_corr, cmd.accel_corr]
     values += [v for nb in cmd.neighbors for v in (nb.omega_corr, nb.accel_corr)]
     assert np.all(np.isfinite(values))

@@ -22,12 +22,6 @@ from world.record import read_record
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def write_scenario(tmp_path: Path, port: int, body: str = "", count: int = 2, duration: float = 2.0,
                    name: str = "t") -> Path:
     text = textwrap.dedent(f"""

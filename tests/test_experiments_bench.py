@@ -1,4 +1,4 @@
-"""`python -m launch.bench --quick` runs and reports its figures (a smoke test of the command)."""
+"""`python -m experiments.bench --quick` runs and reports its figures (a smoke test of the command)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from tests.launch_support import REPO, env
 
 
 def test_bench_reports_overhead_and_episode_wall_time():
-    done = subprocess.run([sys.executable, "-m", "launch.bench", "--quick", "--json"],
+    done = subprocess.run([sys.executable, "-m", "experiments.bench", "--quick", "--json"],
                           capture_output=True, text=True, cwd=REPO, env=env(), timeout=240)
     assert done.returncode == 0, done.stderr[-3000:]
     figures = json.loads(done.stdout.strip().splitlines()[-1])

@@ -13,7 +13,7 @@ Writes into DIR (default ``results/``):
 
 Everything that moves robots runs through the real runtime (``python -m
 launch`` in a subprocess: world and agents as processes over Zenoh), via
-``launch.batch``; the grid and Monte-Carlo analyses (Fig. 3, the path-integral
+``experiments.batch``; the grid and Monte-Carlo analyses (Fig. 3, the path-integral
 check, the MPC timing on fixed states) call the controller directly. Finished
 runs are reused (resumable), so an interrupted reproduce continues where it
 stopped; delete ``DIR/runs`` to start afresh.
@@ -37,7 +37,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from . import batch, catalog
+from launch import catalog
+from . import batch
 
 PAPER = {   # CONTROL.md section 7 (the paper's section 5)
     "fig3": "MCA (3.7 h in Matlab) and smoother (37.26 s) maps look alike: little correction for r ≤ 5, "
@@ -128,7 +129,7 @@ class Reproduction:
         self.figures["batch_pentagon-infinite"] = self.fig_dir / "batch_pentagon-infinite.png"
 
     def run_plots(self) -> None:
-        from . import plots
+        from viewing import plots
         for key, ctl, figs in (("batch-pentagon-cuf", "cuf", ("fig4", "fig5")),
                                ("batch-pentagon-cuf", "reference", ("fig4", "fig5")),
                                ("batch-pentagon-infinite", "infinite", ("fig6", "fig7")),
@@ -164,7 +165,7 @@ class Reproduction:
         self.figures["axes_sweep"] = self.fig_dir / "axes_sweep.png"
 
     def morph(self) -> None:
-        from . import plots
+        from viewing import plots
         scen = self.run_dir / "scenarios" / "pentagon-to-line.toml"
         scen.parent.mkdir(parents=True, exist_ok=True)
         text = catalog.resolve("pentagon-to-line").read_text(encoding="utf-8")
@@ -678,7 +679,7 @@ LAMBDA_TEXT = """\
 Cov ε_k = Δt Σ e^{βt_k} (no λ) and the measurement noise is Cov η_k = (λ/Δt) Q⁻¹ e^{βt_k}.
 So λ and Q enter the smoother **only through the one matrix (λ/Δt) Q⁻¹**: the correction at
 (λ, Q) equals the correction at (cλ, cQ) for every c > 0, and any constant factor c in front of
-Cov η is the same as running with λ' = cλ. Checked numerically: `compute_command` at λ = 1,
+Cov η is the same as running with λ' = cλ. Checked numerically: `compute_control` at λ = 1,
 Q = 100 I and at λ = 100, Q = 10⁴ I gives bit-identical commands (CUF and infinite). A Q sweep
 is therefore the λ sweep read backwards, and we ran λ only.
 

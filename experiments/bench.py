@@ -1,4 +1,4 @@
-"""``python -m launch.bench``: what the distributed runtime costs, measured in one run.
+"""``python -m experiments.bench``: what the distributed runtime costs, measured in one run.
 
 1. **Lockstep transport overhead per step**, 5 agents, ``reference`` (no
    smoother): the per-step wall time of the real runtime (world + 5 agent
@@ -28,14 +28,14 @@ from pathlib import Path
 
 import numpy as np
 
-from . import catalog
-from .__main__ import free_port
+from launch import catalog
+from protocol.zconfig import free_port
 
 
 def in_process_steps(plan: catalog.Plan, mode: str, steps: int) -> np.ndarray:
     """(steps,) wall seconds per step of the world + controllers in one process, no transport."""
     from agents.config import from_mapping
-    from agents.controller import compute_command
+    from agents.controller import compute_control
     from agents.view import LocalView, Neighbor
     from world.dynamics import initial_states, noise_rng, step
     from world.formation import formation_matrix
@@ -61,7 +61,7 @@ def in_process_steps(plan: catalog.Plan, mode: str, steps: int) -> np.ndarray:
             own, rows = observe(states, i, graph[i])
             view = LocalView(own, tuple(Neighbor(m, (rx, ry), rh, vm, float(deltas[i, m]))
                                         for m, rx, ry, rh, vm in rows))
-            cmd = compute_command(view, mode, config)
+            cmd = compute_control(view, mode, config)
             omega[i], accel[i] = cmd.omega, cmd.accel
             commands[i] = (cmd.omega_ref, cmd.accel_ref, cmd.omega_corr, cmd.accel_corr)
             compute[i] = cmd.compute_ms
@@ -79,7 +79,7 @@ class StateClock:
     """Arrival times of ``{ns}/world/state`` samples (one per world step)."""
 
     def __init__(self, endpoint: str, namespace: str, deadline: float) -> None:
-        from .watch import open_session
+        from launch.watch import open_session
 
         self.times: list[float] = []
         self._lock = threading.Lock()
@@ -136,7 +136,7 @@ def _ms(x: np.ndarray, q: float) -> float:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m launch.bench", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m experiments.bench", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="10 s episodes instead of 60 s")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--json", action="store_true", help="print the figures as one JSON object too")

@@ -51,8 +51,8 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from . import catalog
-from .catalog import ScenarioError
+from launch import catalog
+from launch.catalog import ScenarioError
 
 SUCCESS_WITHIN = 60.0     # s: "F reached within 60 s" (paper, Figs. 4-7)
 EPISODE_TIMEOUT = 1800.0  # s of wall time one episode may take before it is killed
@@ -219,8 +219,8 @@ def run_batch(scenario: str, seeds: int | Sequence[int], controllers: Sequence[s
     plan = catalog.plan(scenario)                 # validates the scenario (and names the field)
     catalog.with_params(plan, list(params))       # ... and the parameters, before anything runs
     for c in controllers:
-        if c not in catalog.MODES:
-            raise ScenarioError(f"--controllers: {c!r} is not one of {catalog.MODES}")
+        if c not in catalog.CONTROLLERS:
+            raise ScenarioError(f"--controllers: {c!r} is not one of {catalog.CONTROLLERS}")
     seed_list = list(range(1, seeds + 1)) if isinstance(seeds, int) else list(seeds)
     if not seed_list:
         raise ScenarioError("--seeds: expected at least 1")
@@ -232,8 +232,9 @@ def run_batch(scenario: str, seeds: int | Sequence[int], controllers: Sequence[s
     # Compile the kernels once here (cached on disk) so parallel launches do not all compile.
     for c in dict.fromkeys(controllers):
         if c in ("cuf", "infinite"):
-            from .warmup import warm
-            warm(c, catalog.with_params(plan, list(params)).controller_table)
+            from agents.config import from_mapping
+            from agents.controller import warm_up
+            warm_up(c, from_mapping(dict(catalog.with_params(plan, list(params)).controller_table)))
 
     results: dict[Episode, dict] = {}
     failures: list[str] = []
