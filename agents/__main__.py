@@ -1,6 +1,6 @@
 """``python -m agents --id I``: one robot's agent, a thin zenoh loop around the controller.
 
-    python -m agents --id I [--scenario FILE] [--mode reference|cuf|infinite|mpc]
+    python -m agents --id I [--scenario FILE] [--controller reference|cuf|infinite|mpc]
                      [--param name=value ...] [--connect EP ...] [--namespace NS]
                      [--stepping lockstep|realtime] [--listen EP ...] [--lease-ms MS]
                      [--client] [--secure CERT_DIR]
@@ -8,7 +8,7 @@
 Configuration, in order: ``agents.config`` defaults; Δt from the scenario's
 ``world.dt``; the scenario's ``[controller]`` table; ``--param`` overrides
 (values in TOML syntax: ``lam=50``, ``use_reference=false``, ``taus=[1,2]``).
-Errors name the field (exit 1). Mode: ``--mode``, else the scenario's, else
+Errors name the field (exit 1). Mode: ``--controller``, else the scenario's, else
 reference. Endpoints: ``--connect`` (repeatable), else the scenario's
 network.endpoint, else tcp/127.0.0.1:7447. The agent listens nowhere unless
 ``--listen`` is given (a peer that only connects is reached only through the
@@ -53,6 +53,8 @@ import threading
 import time
 from typing import Any
 
+from protocol.scenario import CONTROLLERS, STEPPINGS
+
 EXIT_OK, EXIT_CONFIG, EXIT_USAGE = 0, 1, 2
 LOG_FIRST = 20
 
@@ -63,7 +65,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                                 epilog="Exit status: 0 stopped by SIGINT/SIGTERM, 1 config error, 2 usage.")
     p.add_argument("--id", type=int, required=True, help="robot id (0-based)")
     p.add_argument("--scenario", help="scenario TOML file ([controller], world.dt, network)")
-    p.add_argument("--mode", choices=("reference", "cuf", "infinite", "mpc"), help="controller mode")
+    p.add_argument("--controller", choices=CONTROLLERS, help="controller mode (default: the scenario's)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="controller config field override (TOML value); repeatable")
     p.add_argument("--connect", action="append", default=[], metavar="EP",
@@ -72,7 +74,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="endpoint to also listen on (none by default; lets other peers, e.g. a test "
                         "or a viewer, reach this agent directly); repeatable")
     p.add_argument("--namespace", help="key-expression namespace")
-    p.add_argument("--stepping", choices=("lockstep", "realtime"),
+    p.add_argument("--stepping", choices=STEPPINGS,
                    help="observation handling (default: the scenario's stepping)")
     p.add_argument("--lease-ms", type=int, help="zenoh link lease, ms")
     p.add_argument("--client", action="store_true",
@@ -114,7 +116,7 @@ class Settings:
             self.config = from_mapping(params, base=base)
         except ConfigError as exc:
             raise ValueError(f"controller.{exc}") from None
-        self.mode = args.mode or (sc.controller if sc else "reference")
+        self.mode = args.controller or (sc.controller if sc else "reference")
         self.stepping = args.stepping or (sc.stepping if sc else "lockstep")
         self.namespace = check_namespace(args.namespace or (sc.network.namespace if sc else DEFAULT_NAMESPACE))
         self.keys = Keys(self.namespace)

@@ -108,7 +108,7 @@ def runtime_episode(scenario: str, controller: str, duration: float, seed: int,
     with tempfile.TemporaryDirectory(prefix="bench-") as tmp:
         out = Path(tmp) / "run"
         argv = [sys.executable, "-m", "launch", scenario, "--controller", controller,
-                "--duration", str(duration), "--seed", str(seed), "--mode", "lockstep",
+                "--duration", str(duration), "--seed", str(seed), "--stepping", "lockstep",
                 "--port", str(port), "--out", str(out), "--quiet"]
         start = time.perf_counter()
         proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,

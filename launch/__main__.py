@@ -49,7 +49,7 @@ def _run_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, metavar="DIR",
                    help="run directory (default runs/<scenario>-<controller>-seed<N>-<timestamp>)")
     p.add_argument("--duration", type=float, metavar="S", help="override the simulated duration, s")
-    p.add_argument("--mode", choices=catalog.STEPPINGS, help="stepping (default: the scenario's)")
+    p.add_argument("--stepping", choices=catalog.STEPPINGS, help="lockstep or realtime (default: the scenario's)")
     p.add_argument("--controller", choices=catalog.CONTROLLERS, help="controller mode of every agent")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="controller parameter for every agent (an agents.config field, TOML value: "
@@ -160,7 +160,7 @@ def run(argv: Sequence[str]) -> int:
     interrupt = Interrupt()
     try:
         plan = catalog.plan(args.scenario, seed=args.seed, duration=args.duration,
-                            controller=args.controller, stepping=args.mode)
+                            controller=args.controller, stepping=args.stepping)
         ids = _parse_ids(args.agents, plan.robots) if args.only != "world" else []
         plan = catalog.with_params(plan, args.param)
         if args.port is not None and not 0 < args.port < 65536:

@@ -43,7 +43,7 @@ def world_argv(plan: catalog.Plan, run_dir: Path, listen: str, connect: Sequence
                wait_agents: float, secure: Path | None = None, client: bool = False) -> list[str]:
     argv = processes.python_module(
         "world", "--scenario", str(plan.path), "--seed", str(plan.seed), "--out", str(run_dir),
-        "--duration", repr(plan.duration), "--mode", plan.stepping, "--listen", listen,
+        "--duration", repr(plan.duration), "--stepping", plan.stepping, "--listen", listen,
         "--namespace", plan.namespace, "--wait-agents", repr(wait_agents),
         "--controller", plan.controller)
     return argv + _transport_args(connect, secure, client)
@@ -64,7 +64,7 @@ def _transport_args(connect: Sequence[str], secure: Path | None, client: bool) -
 def agent_argv(plan: catalog.Plan, agent_id: int, connect: Sequence[str],
                params: Sequence[str] = (), secure: Path | None = None, client: bool = False) -> list[str]:
     argv = processes.python_module(
-        "agents", "--id", str(agent_id), "--scenario", str(plan.path), "--mode", plan.controller,
+        "agents", "--id", str(agent_id), "--scenario", str(plan.path), "--controller", plan.controller,
         "--namespace", plan.namespace, "--stepping", plan.stepping)
     for text in params:
         argv += ["--param", text]

@@ -16,7 +16,7 @@ from world.record import read_record
 def test_agent_help_and_config_errors_name_the_field(tmp_path):
     out = subprocess.run([sys.executable, "-m", "agents", "--help"], cwd=ROOT, capture_output=True, text=True)
     assert out.returncode == 0
-    for flag in ("--id", "--scenario", "--mode", "--param", "--connect", "--namespace"):
+    for flag in ("--id", "--scenario", "--controller", "--param", "--connect", "--namespace"):
         assert flag in out.stdout
     bad = subprocess.run([sys.executable, "-m", "agents", "--id", "0", "--param", "lam=-1"], cwd=ROOT,
                          capture_output=True, text=True)

@@ -68,7 +68,7 @@ def runs(tmp_path_factory):
         for k in range(2):
             pair.append(_run_launch(tmp, f"{mode}-{k}", "pentagon-infinite", "--controller", mode,
                                     "--duration", str(DURATION), "--seed", "11",
-                                    "--mode", "lockstep"))
+                                    "--stepping", "lockstep"))
         done[mode] = tuple(pair)
     return done
 
@@ -154,7 +154,7 @@ def test_killed_agent_gets_the_fallback_and_is_picked_up_when_restarted(tmp_path
     endpoint = f"tcp/127.0.0.1:{port}"
     run_dir = tmp_path / "run"
     launcher = start(launch_argv(str(scenario), "--port", str(port), "--out", str(run_dir),
-                                 "--duration", str(duration), "--mode", stepping, "--quiet"),
+                                 "--duration", str(duration), "--stepping", stepping, "--quiet"),
                      tmp_path / "launch.log")
     restarted = None
     try:
@@ -168,7 +168,7 @@ def test_killed_agent_gets_the_fallback_and_is_picked_up_when_restarted(tmp_path
         killed_at = len(_trajectory_rows(run_dir))
         time.sleep(1.5)
         restarted = start(launch_argv(str(scenario), "--only", "agents", "--agents", "2",
-                                      "--port", str(port), "--mode", stepping, "--quiet"),
+                                      "--port", str(port), "--stepping", stepping, "--quiet"),
                           tmp_path / "restart.log")
         assert launcher.wait(90) == 0, (tmp_path / "launch.log").read_text()
         assert restarted.wait(30) == 0, (tmp_path / "restart.log").read_text()
@@ -197,7 +197,7 @@ def test_a_signal_to_launch_stops_everything_and_leaves_a_readable_record(tmp_pa
     endpoint = f"tcp/127.0.0.1:{port}"
     run_dir = tmp_path / "run"
     launcher = start(launch_argv("pentagon-infinite", "--controller", "reference", "--port", str(port),
-                                 "--out", str(run_dir), "--mode", "realtime", "--quiet"),
+                                 "--out", str(run_dir), "--stepping", "realtime", "--quiet"),
                      tmp_path / "launch.log")
     try:
         assert wait_for(lambda: (run_dir / "trajectory.jsonl").is_file()

@@ -52,7 +52,7 @@ def test_an_agent_frozen_longer_than_its_timeout_gets_the_fallback_and_is_picked
     port = free_port()
     sc = write_scenario(tmp_path, port, "[world]\ncommand_timeout = 0.3\n", count=3, duration=200.0)
     w = world(procs, sc, tmp_path / "run", "--wait-agents", "60")
-    agents = [agent(procs, i, sc, "--mode", "reference") for i in range(3)]
+    agents = [agent(procs, i, sc, "--controller", "reference") for i in range(3)]
     assert wait_for(lambda: (tmp_path / "run" / "trajectory.jsonl").is_file() and len(rows(tmp_path / "run")) >= 20, 60)
     os.kill(agents[1].pid, signal.SIGSTOP)
     stopped_at = len(rows(tmp_path / "run"))
@@ -82,7 +82,7 @@ def test_agents_of_a_killed_world_idle_exit_cleanly_and_resume_with_a_restarted_
     port = free_port()
     sc = write_scenario(tmp_path, port, "[world]\ncommand_timeout = 0.5\n", count=2, duration=10000.0)
     w = world(procs, sc, tmp_path / "run1", "--wait-agents", "60", name="world1")
-    agents = [agent(procs, i, sc, "--mode", "reference") for i in range(2)]
+    agents = [agent(procs, i, sc, "--controller", "reference") for i in range(2)]
     assert wait_for(lambda: (tmp_path / "run1" / "trajectory.jsonl").is_file()
                     and len(rows(tmp_path / "run1")) >= 30, 60)
     w.kill()
@@ -119,7 +119,7 @@ def test_lockstep_with_injected_loss_and_delay_completes_every_step_reproducibly
         port = free_port()
         sc = write_scenario(tmp_path, port, FAULTS, count=3, duration=10.0)
         w = world(procs, sc, tmp_path / f"run{k}", "--wait-agents", "60", name=f"world{k}")
-        agents = [agent(procs, i, sc, "--mode", "reference") for i in range(3)]
+        agents = [agent(procs, i, sc, "--controller", "reference") for i in range(3)]
         assert w.wait(120) == 0, procs.text(f"world{k}")[-3000:]
         for a in agents:
             a.send_signal(signal.SIGTERM)
@@ -143,7 +143,7 @@ def test_realtime_with_injected_loss_counts_deadline_misses_and_stale_commands(p
     port = free_port()
     sc = write_scenario(tmp_path, port, FAULTS, count=3, duration=5.0)
     sc.write_text(sc.read_text().replace('name = "t"', 'name = "t"\nstepping = "realtime"'))
-    agents = [agent(procs, i, sc, "--mode", "reference") for i in range(3)]
+    agents = [agent(procs, i, sc, "--controller", "reference") for i in range(3)]
     w = world(procs, sc, tmp_path / "run", "--wait-agents", "60")
     assert w.wait(60) == 0, procs.text("world")[-3000:]
     for a in agents:
@@ -166,7 +166,7 @@ def test_a_signal_to_launch_while_it_stops_the_agents_leaves_nothing_behind(tmp_
     run_dir = tmp_path / "run"
     log = tmp_path / "launch.log"
     launcher = start(launch_argv("pentagon-infinite", "--controller", "reference", "--port", str(port),
-                                 "--out", str(run_dir), "--mode", "realtime", "--duration", "3",
+                                 "--out", str(run_dir), "--stepping", "realtime", "--duration", "3",
                                  "--quiet"), log)
     try:
         assert wait_for(lambda: (run_dir / "trajectory.jsonl").is_file() and len(rows(run_dir)) >= 5, 60), \

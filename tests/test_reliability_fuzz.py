@@ -33,7 +33,7 @@ def _run(procs, tmp, name: str, steps: int, fuzz: int | None = None):
     agents = []
 
     def start_agent(i):
-        p = agent(procs, i, sc, "--mode", "reference", "--listen", agent_eps[i])
+        p = agent(procs, i, sc, "--controller", "reference", "--listen", agent_eps[i])
         agents.append(p)
 
     for i in range(ROBOTS - 1):

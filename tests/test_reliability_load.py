@@ -192,7 +192,7 @@ def test_a_router_restart_between_network_namespaces_reconnects_every_client(nam
     ns = namespaces
     router_w, router_a = "tcp/10.213.1.2:7447", "tcp/10.213.2.2:7447"
     common = ["pentagon-infinite", "--controller", "reference", "--duration", "20", "--seed", "5", "--quiet",
-              "--client", "--mode", "realtime"]
+              "--client", "--stepping", "realtime"]
     run_dir = tmp_path / "run"
     router_argv = _in(ns["r"], launch_argv("router", "--listen", router_w, "--listen", router_a))
     router = start(router_argv, tmp_path / "router.log")

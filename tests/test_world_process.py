@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import textwrap
@@ -17,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from protocol.zconfig import free_port  # noqa: F401  (shared with the other process tests)
 from world.record import read_record
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -105,7 +105,7 @@ def summary(procs: Procs, name: str = "world") -> dict:
 def test_world_help_names_every_flag():
     out = subprocess.run([sys.executable, "-m", "world", "--help"], cwd=ROOT, capture_output=True, text=True)
     assert out.returncode == 0
-    for flag in ("--scenario", "--seed", "--out", "--duration", "--mode", "--listen", "--connect",
+    for flag in ("--scenario", "--seed", "--out", "--duration", "--stepping", "--listen", "--connect",
                  "--namespace", "--wait-agents", "--controller"):
         assert flag in out.stdout
 

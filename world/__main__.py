@@ -1,7 +1,7 @@
 """``python -m world``: the world server (integrates, senses, records) over Zenoh.
 
     python -m world --scenario FILE [--seed N] [--out RUN_DIR] [--duration S]
-                    [--mode lockstep|realtime] [--controller reference|cuf|infinite]
+                    [--stepping lockstep|realtime] [--controller reference|cuf|infinite|mpc]
                     [--listen EP] [--connect EP ...] [--namespace NS]
                     [--wait-agents SECONDS] [--lease-ms MS] [--client] [--secure CERT_DIR]
 
@@ -35,6 +35,8 @@ import sys
 import time
 from pathlib import Path
 
+from protocol.scenario import CONTROLLERS, STEPPINGS
+
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 3
 SUMMARY_KEYS = ("time_to_formation", "min_distance", "collisions", "completed_steps",
                 "formation_error_final", "completed", "missed_steps", "fallbacks", "rejected_total",
@@ -49,8 +51,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, help="override the scenario's seed")
     p.add_argument("--out", help="run directory (default runs/<name>-s<seed>-<time>)")
     p.add_argument("--duration", type=float, help="override the simulated duration, s")
-    p.add_argument("--mode", choices=("lockstep", "realtime"), help="stepping (override)")
-    p.add_argument("--controller", choices=("reference", "cuf", "infinite", "mpc"),
+    p.add_argument("--stepping", choices=STEPPINGS, help="lockstep or realtime (override)")
+    p.add_argument("--controller", choices=CONTROLLERS,
                    help="the agents' controller mode, for the record (override)")
     p.add_argument("--listen", help="endpoint to listen on (default: scenario network.endpoint)")
     p.add_argument("--connect", action="append", default=[], metavar="EP",
@@ -83,8 +85,8 @@ def main(argv: list[str] | None = None) -> int:
             changes["seed"] = args.seed
         if args.duration is not None:
             changes["duration"] = args.duration
-        if args.mode is not None:
-            changes["stepping"] = args.mode
+        if args.stepping is not None:
+            changes["stepping"] = args.stepping
         if args.controller is not None:
             changes["controller"] = args.controller
         net = sc.network
