@@ -5,7 +5,8 @@ Wire format (schema version ``SCHEMA_VERSION``): one msgpack map
     {"schema": 1, "kind": "<kind>", <field>: <value>, ...}
 
 with exactly the fields of the message's dataclass (``protocol.messages``);
-kinds: "observation", "command", "world_state", "formation". Nested records
+kinds: "observation", "command", "world_state", "formation", "record_line"
+(viewers; its body is a map as written to the record). Nested records
 are compact arrays:
 
     Observation.neighbors             [[id, [x, y], rel_heading, speed], ...]
@@ -28,7 +29,7 @@ from typing import Any, TypeVar
 import msgpack
 
 from .messages import (Command, Formation, NeighborCorrection, ObservedNeighbor, Observation,
-                       ProtocolError, WorldState)
+                       ProtocolError, RecordLine, WorldState)
 
 SCHEMA_VERSION = 1
 MAX_PAYLOAD_BYTES = 256 * 1024  # a 64-robot Formation is ≈ 37 kB
@@ -38,6 +39,7 @@ KINDS: dict[str, type] = {
     "command": Command,
     "world_state": WorldState,
     "formation": Formation,
+    "record_line": RecordLine,
 }
 _KIND_OF = {cls: kind for kind, cls in KINDS.items()}
 _FIELDS = {cls: tuple(f.name for f in dataclasses.fields(cls)) for cls in KINDS.values()}

@@ -4,6 +4,8 @@
     {ns}/agent/{i}/cmd      agent i → world: Command
     {ns}/agent/*/cmd        what the world subscribes to
     {ns}/world/state        world → viewers: WorldState, every step
+    {ns}/viewer/record      world → viewers: RecordLine, every record line (dropped under congestion)
+    {ns}/viewer/**          what viewers may see besides the world state and the formation
     {ns}/formation          world → all: Formation (put on change + queryable)
     {ns}/alive/agent/{i}    liveliness token of agent i
     {ns}/alive/agent/*      what the world's liveliness subscriber watches
@@ -56,6 +58,14 @@ class Keys:
     @property
     def world_state(self) -> str:
         return f"{self.namespace}/world/state"
+
+    @property
+    def viewer_record(self) -> str:
+        return f"{self.namespace}/viewer/record"
+
+    @property
+    def all_viewer(self) -> str:
+        return f"{self.namespace}/viewer/**"
 
     @property
     def formation(self) -> str:

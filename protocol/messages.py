@@ -270,4 +270,59 @@ class Formation:
         return self.deltas[i][j]
 
 
-MESSAGE_TYPES = (Observation, Command, WorldState, Formation)
+RECORD_STREAMS = ("step", "final", "event")
+MAX_RECORD_DEPTH = 6
+
+
+def _json_value(where: str, value: Any, depth: int = 0) -> Any:
+    """A JSON-like value (None, bool, int, finite float, str, list, str-keyed map), copied."""
+    if depth > MAX_RECORD_DEPTH:
+        raise ProtocolError(f"{where}: nested deeper than {MAX_RECORD_DEPTH}")
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, int):
+        return value
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ProtocolError(f"{where}: must be finite, got {value}", "non_finite")
+        return value
+    if isinstance(value, (list, tuple)):
+        return [_json_value(f"{where}[{i}]", v, depth + 1) for i, v in enumerate(value)]
+    if isinstance(value, dict):
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise ProtocolError(f"{where}: keys must be strings, got {type(k).__name__}")
+            out[k] = _json_value(f"{where}.{k}", v, depth + 1)
+        return out
+    raise ProtocolError(f"{where}: unsupported type {type(value).__name__}")
+
+
+@dataclass(frozen=True)
+class RecordLine:
+    """A line of the run's record, as the world writes it, for viewers ({ns}/viewer/record).
+
+    stream            "step" or "final" (a trajectory.jsonl line) or "event" (events.jsonl).
+    origin_ns         the run's log time origin, ns since the epoch (meta.json).
+    collision_radius  the scenario's world.collision_radius, m.
+    body              the line: a JSON object (str keys; None, bool, int, finite float, str,
+                      lists, maps; at most MAX_RECORD_DEPTH deep). Its fields are checked by
+                      the viewer that draws them (``world.foxglove_channels``).
+    """
+
+    stream: str
+    origin_ns: int
+    collision_radius: float
+    body: dict
+
+    def __post_init__(self) -> None:
+        if self.stream not in RECORD_STREAMS:
+            raise ProtocolError(f"record_line.stream: expected one of {RECORD_STREAMS}, got {self.stream!r}")
+        _set(self, "origin_ns", _int("record_line.origin_ns", self.origin_ns, 0, 2 ** 63 - 1))
+        _set(self, "collision_radius", _float("record_line.collision_radius", self.collision_radius))
+        if not isinstance(self.body, dict):
+            raise ProtocolError(f"record_line.body: expected a map, got {type(self.body).__name__}")
+        _set(self, "body", _json_value("record_line.body", self.body))
+
+
+MESSAGE_TYPES = (Observation, Command, WorldState, Formation, RecordLine)

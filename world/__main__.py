@@ -4,12 +4,16 @@
                     [--stepping lockstep|realtime] [--controller reference|cuf|infinite|mpc]
                     [--listen EP] [--connect EP ...] [--namespace NS]
                     [--wait-agents SECONDS] [--lease-ms MS] [--client] [--secure CERT_DIR]
+                    [--pace F] [--no-mcap]
 
 Listens on ``--listen`` (default: the scenario's network.endpoint,
 tcp/127.0.0.1:7447); agents connect there. With ``--client`` or ``--secure`` it is
 instead a Zenoh client of the router at ``--connect`` (``--secure``: mutual TLS
 as ``world``, see ``launch.secure``) and listens nowhere. Options override the scenario; the
-record's scenario.toml holds the scenario as run. ``--controller`` only names
+record's scenario.toml holds the scenario as run; RUN_DIR/run.mcap holds the run as
+Foxglove channels (``world.foxglove_channels``; ``--no-mcap`` leaves it out), and
+every record line is also put on {ns}/viewer/record while a viewer subscribes
+(``python -m launch view``; dropped under congestion, never waited for). ``--controller`` only names
 the agents' mode in the record (cost discounting); the world never imports the
 controller.
 
@@ -67,7 +71,32 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--secure", metavar="CERT_DIR",
                    help="secure profile: a client of the router at --connect over mutual TLS with "
                         "CERT_DIR/world.pem (launch.secure); listens nowhere")
-    return p.parse_args(argv)
+    p.add_argument("--pace", type=float, metavar="F",
+                   help="lockstep: keep F x real time (sleep after each step; e.g. 1.0 for a demo); "
+                        "default as fast as the agents answer")
+    p.add_argument("--no-mcap", action="store_true", help="do not write RUN_DIR/run.mcap")
+    args = p.parse_args(argv)
+    if args.pace is not None and not (args.pace > 0 and args.pace < float("inf")):
+        p.error(f"--pace: expected a factor > 0, got {args.pace}")
+    return args
+
+
+def _viewer_tap(link, origin_ns: int, radius: float):
+    """Record lines to {ns}/viewer/record while a viewer subscribes (never raises)."""
+    from protocol.codec import encode
+    from protocol.messages import ProtocolError, RecordLine
+
+    def tap(stream: str, line: dict) -> None:
+        if not link.viewers:
+            return
+        try:
+            link.publish_record(encode(RecordLine(stream, origin_ns, radius, line)))
+        except ProtocolError as exc:  # e.g. a line over the payload limit: viewers miss it
+            print(f"world: record line not sent to viewers: {exc}", file=sys.stderr, flush=True)
+        except Exception as exc:  # the session closing: viewers are never worth a crash
+            print(f"world: record line not sent to viewers: {exc}", file=sys.stderr, flush=True)
+
+    return tap
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -126,7 +155,8 @@ def main(argv: list[str] | None = None) -> int:
 
     writer = RunWriter(run_dir, dump_scenario(sc), {"seed": sc.seed, "scenario_file": str(args.scenario),
                                                    "endpoint": sc.network.endpoint,
-                                                   "namespace": sc.network.namespace})
+                                                   "namespace": sc.network.namespace},
+                       mcap=not args.no_mcap, collision_radius=sc.world.collision_radius)
     stepper: Stepper | None = None
     interrupted = []
 
@@ -146,7 +176,8 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_ERROR
         with session:
             link = WorldLink(session, Keys(sc.network.namespace), sc.robots.count)
-            stepper = Stepper(sc, link, writer, wait_agents=args.wait_agents)
+            writer.add_tap(_viewer_tap(link, writer.meta["log_time_origin_ns"], sc.world.collision_radius))
+            stepper = Stepper(sc, link, writer, wait_agents=args.wait_agents, pace=args.pace)
             if interrupted:
                 stepper.stop()
             log(f"listening on {sc.network.endpoint}, namespace {sc.network.namespace!r}, "

@@ -3,7 +3,8 @@
 Files (a crash loses at most the line in flight; the reader skips a torn last line):
 
     scenario.toml     the scenario as run (seed, duration, mode overrides included)
-    meta.json         versions (python, numpy, zenoh, this package), start time, command line
+    meta.json         versions (python, numpy, zenoh, this package), start time, command line,
+                      log_time_origin_ns (ns since the epoch: t = 0 of run.mcap's log times)
     trajectory.jsonl  one JSON object per control step k, flushed each step:
         {"step": k, "t": t_k, "states": [[x, y, θ, v], ...],          state at t_k, by robot id
          "commands": [[ω_ref, a_ref, ω_corr, a_corr], ...],          applied over [t_k, t_k+1)
@@ -17,6 +18,10 @@ Files (a crash loses at most the line in flight; the reader skips a torn last li
       kinds: start, formation (version, name, use_reference, deltas, slots),
       join, leave, timeout, fallback, rejected (reason, key, detail), deadline_miss, stop
     metrics.json      at the end (see ``world.metrics.run_metrics``)
+
+    run.mcap          the same run as Foxglove channels (``world.foxglove_channels``), when the
+                      writer is given ``mcap=True``; every line written above is also given,
+                      as written, to the taps (``add_tap``): the MCAP record, the viewers' key
 
 Floats are written with Python's shortest round-trip repr: reading back is bit-exact.
 """
@@ -70,31 +75,51 @@ def software_versions() -> dict[str, str]:
 class RunWriter:
     """Writes one run directory incrementally (see the module docstring)."""
 
-    def __init__(self, run_dir: str | Path, scenario_text: str, meta: dict[str, Any] | None = None):
+    def __init__(self, run_dir: str | Path, scenario_text: str, meta: dict[str, Any] | None = None,
+                 *, mcap: bool = False, collision_radius: float = 0.2):
         self.dir = Path(run_dir)
         self.dir.mkdir(parents=True, exist_ok=True)
         (self.dir / "scenario.toml").write_text(scenario_text, encoding="utf-8")
+        origin = time.time_ns()
         info = {"versions": software_versions(), "start_time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                "start_unix": time.time(), "command_line": list(sys.argv), "platform": platform.platform()}
+                "start_unix": origin / 1e9, "log_time_origin_ns": origin,
+                "command_line": list(sys.argv), "platform": platform.platform()}
         info.update(meta or {})
-        (self.dir / "meta.json").write_text(json.dumps(_clean(info), indent=2), encoding="utf-8")
+        self.meta = _clean(info)
+        (self.dir / "meta.json").write_text(json.dumps(self.meta, indent=2), encoding="utf-8")
         self._traj = open(self.dir / "trajectory.jsonl", "w", encoding="utf-8")
         self._events = open(self.dir / "events.jsonl", "w", encoding="utf-8")
+        self._taps: list[Any] = []
+        self._mcap = None
+        if mcap:
+            from .foxglove_channels import McapRecord
+
+            self._mcap = McapRecord(self.dir / "run.mcap", scenario_text, self.meta, collision_radius)
+            self._taps.append(self._mcap.line)
+
+    def add_tap(self, tap) -> None:
+        """Also give every later line to ``tap(stream, line)`` (stream "step", "final", "event")."""
+        self._taps.append(tap)
 
     def step(self, step: int, t: float, states: np.ndarray, commands: np.ndarray, applied: np.ndarray,
              compute_ms: list[float | None], fallback: list[int], formation_version: int) -> None:
         """One control step: state at t_k and what was applied over [t_k, t_k+1)."""
         line = {"step": step, "t": t, "states": states, "commands": commands, "applied": applied,
                 "compute_ms": compute_ms, "fallback": fallback, "formation_version": formation_version}
-        self._write(self._traj, line)
+        self._tap("step", self._write(self._traj, line))
 
     def final(self, step: int, t: float, states: np.ndarray, formation_version: int) -> None:
         """The state reached at the end of the run."""
-        self._write(self._traj, {"step": step, "t": t, "states": states, "final": True,
-                                 "formation_version": formation_version})
+        self._tap("final", self._write(self._traj, {"step": step, "t": t, "states": states, "final": True,
+                                                    "formation_version": formation_version}))
 
     def event(self, kind: str, step: int | None = None, t: float | None = None, **data: Any) -> None:
-        self._write(self._events, {"wall": time.time(), "step": step, "t": t, "kind": kind, **data})
+        self._tap("event", self._write(self._events, {"wall": time.time(), "step": step, "t": t,
+                                                      "kind": kind, **data}))
+
+    def _tap(self, stream: str, line: dict[str, Any]) -> None:
+        for tap in self._taps:
+            tap(stream, line)
 
     def metrics(self, metrics: dict[str, Any]) -> None:
         path = self.dir / "metrics.json"
@@ -103,14 +128,20 @@ class RunWriter:
         tmp.replace(path)
 
     def close(self) -> None:
+        """Close the files (run.mcap too: its summary is written here)."""
+        self._taps.clear()
         for f in (self._traj, self._events):
             if not f.closed:
                 f.close()
+        if self._mcap is not None:
+            self._mcap.close()
 
     @staticmethod
-    def _write(f, obj: dict[str, Any]) -> None:
-        f.write(json.dumps(_clean(obj), separators=(",", ":"), allow_nan=False) + "\n")
+    def _write(f, obj: dict[str, Any]) -> dict[str, Any]:
+        line = _clean(obj)
+        f.write(json.dumps(line, separators=(",", ":"), allow_nan=False) + "\n")
         f.flush()
+        return line
 
 
 @dataclass
@@ -145,6 +176,11 @@ class Record:
     def completed_steps(self) -> int:
         """Steps integrated (rows with commands)."""
         return int(len(self.t) - (1 if self.has_final else 0))
+
+
+def read_jsonl(path: Path) -> list[dict[str, Any]]:
+    """The objects of a JSON Lines file ([] if missing), up to a torn last line."""
+    return _read_jsonl(path)
 
 
 def _read_jsonl(path: Path) -> list[dict[str, Any]]:

@@ -1,7 +1,9 @@
 """The world's zenoh side: one thin object between the session and the stepper.
 
 ``WorldLink`` declares (key expressions from ``protocol.keys``):
-    publishers     {ns}/agent/{i}/obs (express), {ns}/world/state, {ns}/formation
+    publishers     {ns}/agent/{i}/obs (express), {ns}/world/state, {ns}/formation,
+                   {ns}/viewer/record (DROP, low priority: the world never waits for a viewer;
+                   encoded only while a subscriber matches, see ``viewers``)
     subscribers    {ns}/agent/*/cmd (FIFO), liveliness {ns}/alive/agent/* (FIFO, history)
     queryable      {ns}/formation, answered with the formation in force
     token          {ns}/alive/world (declared by ``announce``)
@@ -45,6 +47,10 @@ class WorldLink:
                      for i in range(n_robots)]
         self._state = session.declare_publisher(keys.world_state, express=True)
         self._form = session.declare_publisher(keys.formation, congestion_control=block)
+        self._record = session.declare_publisher(keys.viewer_record, congestion_control=zenoh.CongestionControl.DROP,
+                                                 priority=zenoh.Priority.DATA_LOW)
+        self.viewers = False  # a subscriber matches {ns}/viewer/record (set by zenoh's callback)
+        self._matching = self._record.declare_matching_listener(self._on_matching)
         self._cmds = session.declare_subscriber(keys.all_cmds, zenoh.handlers.FifoChannel(4096))
         self._live = session.liveliness().declare_subscriber(
             keys.all_alive_agents, zenoh.handlers.FifoChannel(1024), history=True)
@@ -80,6 +86,13 @@ class WorldLink:
 
     def publish_state(self, payload: bytes) -> None:
         self._state.put(payload)
+
+    def _on_matching(self, status: Any) -> None:
+        self.viewers = bool(status.matching)
+
+    def publish_record(self, payload: bytes) -> None:
+        """A record line for viewers (dropped, never waited for, under congestion)."""
+        self._record.put(payload)
 
     def poll(self, timeout: float) -> tuple[str, Any, Any] | None:
         """Next event, or None after ``timeout`` s.

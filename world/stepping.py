@@ -79,12 +79,13 @@ class Stepper:
     """One run of the world (construct, then ``run()``; ``stop()`` from a signal handler)."""
 
     def __init__(self, scenario: Scenario, link: Any, writer: RunWriter, *, wait_agents: float = 60.0,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic, pace: float | None = None):
         self.sc = scenario
         self.link = link
         self.writer = writer
         self.wait_agents = wait_agents
         self.clock = clock
+        self.pace = pace  # lockstep: keep pace x real time (sleep after each step); None: flat out
         self.keys = Keys(scenario.network.namespace)
         self.n = scenario.robots.count
         self.dt = scenario.world.dt
@@ -342,6 +343,8 @@ class Stepper:
                 reasons = self._collect_lockstep(k, dropped)
             self._integrate(k, t, reasons)
             self.stats.wall_per_step_ms.append((self.clock() - step_start) * 1e3)
+            if self.pace and not realtime:
+                self._sleep_until(t0_wall + (k + 1) * self.dt / self.pace)
             k += 1
         self._step, self._t = k, k * self.dt
         self.writer.final(k, k * self.dt, self.states, self.formation.version)
@@ -349,6 +352,11 @@ class Stepper:
         self._event("stop", reason=reason, completed=completed)
         log(f"stopped at step {k} (t = {k * self.dt:.2f} s): {reason}")
         return completed
+
+    def _sleep_until(self, wall: float) -> None:
+        """--pace: sleep until ``wall`` (this clock), waking early on stop()."""
+        while not self.stopping and (left := wall - self.clock()) > 0:
+            time.sleep(min(left, 0.05))
 
     def _integrate(self, k: int, t: float, reasons: dict[int, str]) -> None:
         cmds = np.zeros((self.n, 4))
