@@ -5,6 +5,9 @@
     python -m launch router [--listen EP]   a router-mode Zenoh session (multi-machine)
     python -m launch batch SCENARIO --seeds N   seeded episodes per controller, and a table
     python -m launch reproduce [--quick]    every figure and table of the paper into results/
+    python -m launch view [--port 8765]     live Foxglove view of a run (viewing.live)
+    python -m launch export RUN_DIR         (re)write RUN_DIR/run.mcap from the record
+    python -m launch animate RUN_DIR        GIF/MP4 of a recorded run
 
 Exit status of a run: 0 when the world completed its run, 1 when it ran but
 did not complete, 2 on a usage or scenario error (nothing was started), 3 when
@@ -38,6 +41,8 @@ def _run_parser() -> argparse.ArgumentParser:
         description="Run a formation scenario: the world and one agent process per robot over "
                     "Zenoh on loopback (or across machines with --only/--connect).",
         epilog="Subcommands: 'python -m launch plot RUN_DIR' writes PNG figures of a record; "
+               "'view' serves a live Foxglove view, 'export RUN_DIR' (re)writes run.mcap, "
+               "'animate RUN_DIR' a GIF/MP4; "
                "'python -m launch router [--listen EP]' runs a Zenoh router for multi-machine runs. "
                f"Shipped scenarios: {', '.join(catalog.shipped())}. "
                "Exit status: 0 the run completed, 1 it did not, 2 usage or scenario error "
@@ -75,6 +80,14 @@ def _run_parser() -> argparse.ArgumentParser:
                         "for the run into RUN_DIR/secure/ unless --certs is given")
     p.add_argument("--certs", type=Path, metavar="DIR",
                    help="with --secure: take ca.pem, <name>.pem, <name>-key.pem from DIR")
+    p.add_argument("--view", action="store_true",
+                   help="also start a live Foxglove viewer (python -m launch view) on ws://127.0.0.1:PORT")
+    p.add_argument("--view-port", type=int, default=8765, metavar="P",
+                   help="with --view: the WebSocket port (default 8765)")
+    p.add_argument("--pace", type=float, metavar="F",
+                   help="lockstep: keep F x real time (1.0 for a demo to watch); default as fast as "
+                        "the agents answer")
+    p.add_argument("--no-mcap", action="store_true", help="do not write RUN_DIR/run.mcap")
     p.add_argument("--no-warmup", action="store_true",
                    help="do not compile the controller kernels in the launcher first")
     p.add_argument("--quiet", action="store_true", help="do not echo the world's output")
@@ -132,6 +145,20 @@ def default_run_dir(plan: catalog.Plan) -> Path:
     return Path("runs") / f"{plan.name}-{plan.controller}-seed{plan.seed}-{stamp}"
 
 
+def _check_view_port(port: int) -> None:
+    """--view-port must be free on 127.0.0.1 (checked before anything starts)."""
+    import socket
+
+    if not 0 < port < 65536:
+        raise ScenarioError(f"--view-port: expected 1..65535, got {port}")
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError as exc:
+            raise ScenarioError(f"--view-port: 127.0.0.1:{port} is in use ({exc.strerror}); "
+                                "pick another with --view-port") from None
+
+
 # ----------------------------------------------------------------- signals
 class Interrupt:
     """Remembers the first SIGINT/SIGTERM; the main loop polls it."""
@@ -167,6 +194,12 @@ def run(argv: Sequence[str]) -> int:
             raise ScenarioError(f"--port: expected 1..65535, got {args.port}")
         if args.alive_timeout <= 0:
             raise ScenarioError(f"--alive-timeout: expected > 0, got {args.alive_timeout}")
+        if args.pace is not None and not 0 < args.pace < float("inf"):
+            raise ScenarioError(f"--pace: expected a factor > 0, got {args.pace}")
+        if args.pace is not None and plan.stepping != "lockstep":
+            raise ScenarioError("--pace: only for lockstep stepping (real time keeps the wall clock)")
+        if args.view:
+            _check_view_port(args.view_port)
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -186,9 +219,9 @@ def run(argv: Sequence[str]) -> int:
         from .secure import identities, make_pki
         from protocol.zconfig import ZConfigError, tls_identity
 
-        certs = args.certs or make_pki(run_dir / "secure", identities(plan.robots))
+        certs = args.certs or make_pki(run_dir / "secure", identities(plan.robots, viewer=True))
         try:
-            for name in identities(plan.robots):
+            for name in identities(plan.robots, viewer=args.view):
                 tls_identity(certs, name)
         except ZConfigError as exc:
             print(f"error: --certs: {exc}".replace("--secure: ", ""), file=sys.stderr)
@@ -229,7 +262,8 @@ def run(argv: Sequence[str]) -> int:
                           start_world=args.only != "agents",
                           world_connect=connect if args.secure else list(args.connect),
                           secure=Path(certs) if args.secure else None, client=args.client,
-                          params=list(args.param),
+                          params=list(args.param), pace=args.pace, mcap=not args.no_mcap,
+                          view_port=args.view_port if args.view else None,
                           alive_timeout=args.alive_timeout, quiet=args.quiet, interrupt=interrupt,
                           verbose=args.verbose and not args.quiet)
 
@@ -258,6 +292,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if argv and argv[0] == "reproduce":
         from experiments import reproduce
         return reproduce.main(argv[1:])
+    if argv and argv[0] == "view":
+        from viewing import live
+        return live.main(argv[1:])
+    if argv and argv[0] == "export":
+        from viewing import export
+        return export.main(argv[1:])
+    if argv and argv[0] == "animate":
+        from viewing import animate
+        return animate.main(argv[1:])
     if argv and argv[0] == "router":
         args = _router_parser().parse_args(argv[1:])
         from . import router

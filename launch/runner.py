@@ -40,13 +40,22 @@ def router_argv(plan: catalog.Plan, listen: str, secure: Path) -> list[str]:
 
 
 def world_argv(plan: catalog.Plan, run_dir: Path, listen: str, connect: Sequence[str],
-               wait_agents: float, secure: Path | None = None, client: bool = False) -> list[str]:
+               wait_agents: float, secure: Path | None = None, client: bool = False,
+               pace: float | None = None, mcap: bool = True) -> list[str]:
     argv = processes.python_module(
         "world", "--scenario", str(plan.path), "--seed", str(plan.seed), "--out", str(run_dir),
         "--duration", repr(plan.duration), "--stepping", plan.stepping, "--listen", listen,
         "--namespace", plan.namespace, "--wait-agents", repr(wait_agents),
         "--controller", plan.controller)
+    argv += (["--pace", repr(pace)] if pace is not None else []) + ([] if mcap else ["--no-mcap"])
     return argv + _transport_args(connect, secure, client)
+
+
+def viewer_argv(plan: catalog.Plan, connect: Sequence[str], port: int, secure: Path | None = None) -> list[str]:
+    """``python -m launch view``: a Zenoh client of the world (or, secure, of the router)."""
+    argv = processes.python_module("launch", "view", "--port", str(port), "--namespace", plan.namespace,
+                                   "--client")
+    return argv + _transport_args(connect, secure, False)
 
 
 def _transport_args(connect: Sequence[str], secure: Path | None, client: bool) -> list[str]:
@@ -95,8 +104,12 @@ def _tail_block(child: Child) -> str:
 def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: str,
             connect: Sequence[str], start_world: bool, world_connect: Sequence[str],
             alive_timeout: float, quiet: bool, interrupt, params: Sequence[str] = (),
-            verbose: bool = False, secure: Path | None = None, client: bool = False) -> int:
+            verbose: bool = False, secure: Path | None = None, client: bool = False,
+            pace: float | None = None, mcap: bool = True, view_port: int | None = None) -> int:
     """Run and return the launcher's exit status (see ``launch.__main__``).
+
+    ``view_port``: also start a live viewer (``viewing.live``) serving that port; it is
+    not waited for, and its death changes nothing in the run.
 
     ``secure``: a certificate directory (``launch.secure``): a router child listens on
     ``listen`` with mutual TLS and access control; everyone else is its client.
@@ -109,6 +122,7 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
     failure: str | None = None
     started = time.monotonic()
     router: Child | None = None
+    viewer: Child | None = None
     try:
         if secure is not None:
             router = processes.spawn("router", router_argv(plan, listen, secure), echo=verbose, keep_all=True)
@@ -121,8 +135,11 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
                 raise _NotUp
         if start_world:
             world = processes.spawn("world", world_argv(plan, run_dir, listen, world_connect,
-                                                        alive_timeout, secure, client),
+                                                        alive_timeout, secure, client, pace, mcap),
                                     echo=not quiet, keep_all=True)
+        if view_port is not None:
+            viewer = processes.spawn("viewer", viewer_argv(plan, connect, view_port, secure),
+                                     echo=not quiet, keep_all=True)
         for i in ids:
             agents.append(processes.spawn(f"agent {i}", agent_argv(plan, i, connect, params, secure, client),
                                           echo=verbose, keep_all=True))
@@ -225,12 +242,13 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
                 session.close()
             except Exception:
                 pass
-        statuses = processes.stop(([world] if world else []) + agents, signum=signal.SIGTERM, grace=AGENT_GRACE)
+        statuses = processes.stop(([world] if world else []) + agents + ([viewer] if viewer else []),
+                                  signum=signal.SIGTERM, grace=AGENT_GRACE)
         if router is not None:  # last: the others close their sessions through it
             processes.stop([router], signum=signal.SIGTERM, grace=AGENT_GRACE)
 
     if run_dir.is_dir():
-        for c in ([router] if router else []) + ([world] if world else []) + agents:
+        for c in ([router] if router else []) + ([world] if world else []) + agents + ([viewer] if viewer else []):
             processes.write_log(c, run_dir / "logs" / (c.name.replace(" ", "-") + ".log"))
 
     if interrupt.signum is not None:

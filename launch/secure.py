@@ -9,6 +9,7 @@ certificate's common name:
     world        the world process
     agent-{i}    agent i
     launcher     the launcher's liveliness watcher
+    viewer       the live viewer (``python -m launch view``, ``--view``)
     router       the router (server certificate, SAN 127.0.0.1 / localhost)
 
 Certificates are made with the ``cryptography`` package (ECDSA P-256, valid 7
@@ -28,6 +29,9 @@ declare, egress = what the router forwards to it):
                {ns}/alive/world; receives only its own observations, the formation (put
                and replies) and the world's token.
     launcher   may watch {ns}/alive/** and receives those tokens only.
+    viewer     may only subscribe: to {ns}/world/state, {ns}/viewer/** and {ns}/formation
+               (and query it), and watch {ns}/alive/world; receives those only. It can put,
+               reply or declare nothing, so it cannot reach the world or the agents.
 
 Declarations (who subscribes, who answers) are forwarded within {ns}/** to
 everyone so that routing works; data (put, reply, query) only as listed. A
@@ -45,8 +49,8 @@ from typing import Iterable
 ALL_DECLARATIONS = ["declare_subscriber", "declare_queryable", "liveliness_token"]
 
 
-def identities(robots: int) -> list[str]:
-    return ["router", "world", "launcher"] + [f"agent-{i}" for i in range(robots)]
+def identities(robots: int, viewer: bool = False) -> list[str]:
+    return ["router", "world", "launcher"] + (["viewer"] if viewer else []) + [f"agent-{i}" for i in range(robots)]
 
 
 def make_pki(directory: Path, names: Iterable[str], hosts: Iterable[str] = ("127.0.0.1", "localhost")) -> Path:
@@ -113,7 +117,8 @@ def access_control(namespace: str, robots: int) -> dict:
     ns = namespace
     rules = [
         _rule("declarations-out", "egress", ALL_DECLARATIONS, [f"{ns}/**"]),
-        _rule("world-in-put", "ingress", ["put"], [f"{ns}/agent/*/obs", f"{ns}/world/state", f"{ns}/formation"]),
+        _rule("world-in-put", "ingress", ["put"], [f"{ns}/agent/*/obs", f"{ns}/world/state", f"{ns}/formation",
+                                                   f"{ns}/viewer/**"]),
         _rule("world-in-sub", "ingress", ["declare_subscriber"], [f"{ns}/agent/*/cmd"]),
         _rule("world-in-queryable", "ingress", ["declare_queryable", "reply"], [f"{ns}/formation"]),
         _rule("world-in-token", "ingress", ["liveliness_token"], [f"{ns}/alive/world"]),
@@ -126,14 +131,25 @@ def access_control(namespace: str, robots: int) -> dict:
         _rule("agents-formation-out", "egress", ["put", "reply"], [f"{ns}/formation"]),
         _rule("agents-watch-world", "ingress", ["declare_liveliness_subscriber", "liveliness_query"],
               [f"{ns}/alive/world"]),
+        _rule("viewer-in-sub", "ingress", ["declare_subscriber"],
+              [f"{ns}/world/state", f"{ns}/viewer/**", f"{ns}/formation"]),
+        _rule("viewer-in-query", "ingress", ["query"], [f"{ns}/formation"]),
+        _rule("viewer-in-watch", "ingress", ["declare_liveliness_subscriber", "liveliness_query"],
+              [f"{ns}/alive/world"]),
+        _rule("viewer-out", "egress", ["put"], [f"{ns}/world/state", f"{ns}/viewer/**", f"{ns}/formation"]),
+        _rule("viewer-out-reply", "egress", ["reply"], [f"{ns}/formation"]),
     ]
     subjects = [{"id": "world", "cert_common_names": ["world"]},
-                {"id": "launcher", "cert_common_names": ["launcher"]}]
+                {"id": "launcher", "cert_common_names": ["launcher"]},
+                {"id": "viewer", "cert_common_names": ["viewer"]}]
     policies = [
         {"id": "world", "subjects": ["world"],
          "rules": ["declarations-out", "world-in-put", "world-in-sub", "world-in-queryable", "world-in-token",
                    "world-in-watch", "world-out", "world-out-query"]},
         {"id": "launcher", "subjects": ["launcher"], "rules": ["declarations-out", "launcher-in"]},
+        {"id": "viewer", "subjects": ["viewer"],
+         "rules": ["declarations-out", "viewer-in-sub", "viewer-in-query", "viewer-in-watch", "viewer-out",
+                   "viewer-out-reply"]},
     ]
     for i in range(robots):
         rules += [

@@ -13,10 +13,11 @@ formation). Channels (names fixed: tests, the shipped layout and users rely on t
     /poses            foxglove.PosesInFrame     every robot's pose in ``world``, every row
     /scene            foxglove.SceneUpdate      entity "robots": unicycle triangles, collision
                                                 discs (radius: scenario world.collision_radius),
-                                                ids; "trails": the last TRAIL_POINTS positions,
-                                                one every TRAIL_EVERY steps; "edges": formation
-                                                edges coloured by |r_mn - δ_mn| (green 0 ->
-                                                red >= EDGE_ERROR_RED m)
+                                                ids; "edges": the formation's edges
+                                                (``formation_edges``) coloured by |r_mn - δ_mn|
+                                                (green 0 -> red >= EDGE_ERROR_RED m), every row;
+                                                "trails": the last TRAIL_POINTS positions, one
+                                                every TRAIL_EVERY steps, sent at those steps
     /robot_<i>/state  JSON (ROBOT_STATE_SCHEMA) x, y, θ, v, ω_ref, a_ref, ω_corr, a_corr,
                                                 compute_ms, fallback and its reason
     /metrics          JSON (METRICS_SCHEMA)     formation error Σ_{m<n}|r_mn − δ_mn|, min pair
@@ -33,9 +34,9 @@ simulated pace; an event without t (before step 0) takes the time of the last ro
 (or the origin). Messages carry the same time in their ``timestamp`` fields.
 
 Large teams (100+ robots): one triangle list holds every glyph, texts and discs are
-one per robot, trails are bounded (TRAIL_POINTS per robot), and above
-``ALL_PAIRS_MAX`` robots the edges and the /metrics pairs are those to each robot's
-``EDGE_NEIGHBOURS`` nearest formation neighbours (smallest δ), not all R(R−1)/2.
+one per robot, trails are bounded (TRAIL_POINTS per robot), the drawn edges are each
+robot's nearest-δ partners, and above ``ALL_PAIRS_MAX`` robots the /metrics pairs are
+those edges, not all R(R−1)/2 pairs (the formation error still sums over all pairs).
 """
 
 from __future__ import annotations
@@ -59,8 +60,7 @@ SCHEMAS = {TOPIC_TF: "foxglove.FrameTransform", TOPIC_POSES: "foxglove.PosesInFr
 
 TRAIL_EVERY = 5          # steps between trail points (0.5 s at Δt = 0.1 s)
 TRAIL_POINTS = 20        # trail points kept per robot (10 s at the above)
-ALL_PAIRS_MAX = 12       # up to this many robots every pair is an edge and a /metrics pair
-EDGE_NEIGHBOURS = 3      # above it: each robot's nearest formation neighbours (by δ)
+ALL_PAIRS_MAX = 12       # up to this many robots every pair is a /metrics pair
 EDGE_ERROR_RED = 2.0     # |r − δ| (m) drawn fully red
 GLYPH_LENGTH = 1.2       # unicycle triangle, nose to tail, m
 GLYPH_WIDTH = 0.7        # m
@@ -187,15 +187,28 @@ def poses_in_frame(p: Poses, ns: int) -> PosesInFrame:
                         poses=[Pose(position=pos, orientation=rot) for pos, rot in zip(p.position, p.rotation)])
 
 
-def edge_pairs(deltas: np.ndarray | None, robots: int) -> tuple[np.ndarray, np.ndarray]:
-    """(I, J) with I < J: every pair up to ALL_PAIRS_MAX robots, else nearest-δ neighbours."""
+def formation_edges(deltas: np.ndarray, rel_tol: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """(I, J), I < J: the formation's drawn edges, each robot to its nearest-δ partners.
+
+    A pair (m, n) is an edge when δ_mn is the smallest δ of m or of n (within rel_tol):
+    a polygon's sides, a line's consecutive pairs. At most a few per robot, so the
+    drawing stays readable and bounded for 100+ robots; the set changes with the shape.
+    """
+    n = len(deltas)
+    if n < 2:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    d = np.where(np.eye(n, dtype=bool), np.inf, np.asarray(deltas, dtype=float))
+    near = d <= d.min(axis=1, keepdims=True) * (1 + rel_tol)
+    i, j = np.nonzero(np.triu(near | near.T, 1))
+    return i.astype(np.int64), j.astype(np.int64)
+
+
+def metric_pairs(deltas: np.ndarray | None, robots: int) -> tuple[np.ndarray, np.ndarray]:
+    """(I, J) of the /metrics pairs: all pairs up to ALL_PAIRS_MAX robots, else the drawn edges."""
     if robots <= ALL_PAIRS_MAX or deltas is None:
         i, j = np.triu_indices(robots, 1)
-        return i, j
-    d = np.where(np.eye(robots, dtype=bool), np.inf, deltas)
-    near = np.argsort(d, axis=1, kind="stable")[:, :EDGE_NEIGHBOURS]
-    pairs = sorted({(min(a, b), max(a, b)) for a in range(robots) for b in near[a].tolist()})
-    return np.array([a for a, _ in pairs], dtype=np.int64), np.array([b for _, b in pairs], dtype=np.int64)
+        return i.astype(np.int64), j.astype(np.int64)
+    return formation_edges(deltas)
 
 
 def robots_entity(p: Poses, radius: float, ns: int) -> SceneEntity:
@@ -387,14 +400,16 @@ class RunChannels:
             deltas = None
         key = (version if deltas is not None else -1, count)
         if key not in self._pairs:
-            self._pairs[key] = edge_pairs(deltas, count)
-        pairs = self._pairs[key]
+            edges = formation_edges(deltas) if deltas is not None else (np.zeros(0, np.int64),) * 2
+            self._pairs[key] = (metric_pairs(deltas, count), edges)
+        pairs, edges = self._pairs[key]
         p = Poses(states)
         r = pair_distances(p, pairs)
         for msg in frame_transforms(p, ns):
             self.tf.log(msg, log_time=ns)
         self.poses.log(poses_in_frame(p, ns), log_time=ns)
-        entities = [robots_entity(p, self.radius, ns), edges_entity(p, pairs, r, deltas, ns)]
+        entities = [robots_entity(p, self.radius, ns),
+                    edges_entity(p, edges, pair_distances(p, edges), deltas, ns)]
         # Trails change every TRAIL_EVERY steps; a SceneUpdate replaces only the entities it
         # holds, so the trails are sent then (and at the first and final rows) only.
         if step % TRAIL_EVERY == 0 or not self._trail or row.get("final"):

@@ -49,8 +49,6 @@ class WorldLink:
         self._form = session.declare_publisher(keys.formation, congestion_control=block)
         self._record = session.declare_publisher(keys.viewer_record, congestion_control=zenoh.CongestionControl.DROP,
                                                  priority=zenoh.Priority.DATA_LOW)
-        self.viewers = False  # a subscriber matches {ns}/viewer/record (set by zenoh's callback)
-        self._matching = self._record.declare_matching_listener(self._on_matching)
         self._cmds = session.declare_subscriber(keys.all_cmds, zenoh.handlers.FifoChannel(4096))
         self._live = session.liveliness().declare_subscriber(
             keys.all_alive_agents, zenoh.handlers.FifoChannel(1024), history=True)
@@ -87,8 +85,10 @@ class WorldLink:
     def publish_state(self, payload: bytes) -> None:
         self._state.put(payload)
 
-    def _on_matching(self, status: Any) -> None:
-        self.viewers = bool(status.matching)
+    @property
+    def viewers(self) -> bool:
+        """A subscriber matches {ns}/viewer/record (0.5 µs: checked before encoding a line)."""
+        return bool(self._record.matching_status.matching)
 
     def publish_record(self, payload: bytes) -> None:
         """A record line for viewers (dropped, never waited for, under congestion)."""

@@ -1,0 +1,248 @@
+"""``python -m launch view``: watch a run live in Foxglove (or Lichtblick) over WebSocket.
+
+    python -m launch view [--connect EP ...] [--namespace NS] [--port 8765] [--host 127.0.0.1]
+                          [--client] [--secure CERT_DIR]
+
+A read-only Zenoh node (``protocol.node``): it subscribes to what the world
+publishes for viewers — every record line on ``{ns}/viewer/record``
+(``protocol.messages.RecordLine``), ``{ns}/world/state`` and the formation
+(``{ns}/formation``, put on change and queried on arrival) — and watches the
+world's liveliness token. It publishes, declares and answers nothing, so it cannot
+slow or change the run: the world sends record lines with congestion control DROP
+(never waiting for a viewer) and only while one subscribes.
+
+It serves the Foxglove WebSocket protocol (``foxglove.start_server``, subprotocol
+``foxglove.sdk.v1``) with the same channels as the run's ``run.mcap``: the
+record lines go through the same ``world.foxglove_channels.RunChannels``. Open
+``ws://HOST:PORT`` in Foxglove (Open connection -> Foxglove WebSocket) and import
+the shipped layout (``viewing/foxglove_layout.json``).
+
+It may start before the world (it waits, saying so) or attach to a run already
+going, here or through a router on another machine (``--connect``, ``--client``);
+a late joiner asks for the formation in force and misses only the events before
+it came (e.g. the time to formation). When no record lines arrive (an older world,
+or lines dropped under congestion) the world state still moves the robots (rows
+without commands). When the world leaves, it waits for the next run.
+
+Exit status: 0 on SIGINT/SIGTERM; 1 the WebSocket port cannot be bound (in use) or
+the Zenoh session cannot be opened; 2 bad command line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from typing import Any, Sequence
+
+EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+WAIT_NOTE_S = 10.0     # s between "waiting for a world" lines
+STATE_FALLBACK = 2     # world-state steps without a record line before rows come from the state
+LOG_FIRST = 10         # log lines per rejection reason
+
+
+def say(msg: str) -> None:
+    print(f"view: {msg}", file=sys.stderr, flush=True)
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    from protocol.node import add_transport_arguments
+
+    p = argparse.ArgumentParser(
+        prog="python -m launch view", description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="Exit status: 0 stopped by SIGINT/SIGTERM, 1 the port is in use or Zenoh cannot be "
+               "opened, 2 bad command line.")
+    p.add_argument("--port", type=int, default=8765, help="WebSocket port (default 8765; 0: any free port)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to serve on (default 127.0.0.1; 0.0.0.0 serves other machines)")
+    add_transport_arguments(p, connect_help=f"the world's endpoint or a router (default {DEFAULT_CONNECT}); "
+                                            "repeatable")
+    args = p.parse_args(argv)
+    if not 0 <= args.port < 65536:
+        p.error(f"--port: expected 0..65535, got {args.port}")
+    return args
+
+
+class LiveView:
+    """Record lines, world states and formations in; Foxglove channels out (one Context).
+
+    Not thread-safe: the viewer's loop calls it. Counts what it had to reject.
+    """
+
+    def __init__(self, context: Any) -> None:
+        self.context = context
+        self.channels = None          # RunChannels of the current run (made at its first line)
+        self.rejected: dict[str, int] = {}
+        self.last_step: int | None = None     # the last row drawn
+        self.last_record_step: int | None = None
+        self._formations: dict[int, Any] = {}
+
+    def reject(self, reason: str, detail: str) -> None:
+        n = self.rejected[reason] = self.rejected.get(reason, 0) + 1
+        if n <= LOG_FIRST or n % 1000 == 0:
+            say(f"rejected ({reason}): {detail}" + (f" [{n} so far]" if n > LOG_FIRST else ""))
+
+    def _ensure(self, origin_ns: int, radius: float) -> Any:
+        if self.channels is None:
+            from world.foxglove_channels import RunChannels
+
+            self.channels = RunChannels(self.context, origin_ns, radius)
+            for version, deltas in self._formations.items():
+                self.channels.set_formation(version, deltas)
+        return self.channels
+
+    def new_run(self) -> None:
+        """The world (re)appeared: start the channels' state afresh at its first line."""
+        if self.channels is not None:
+            for ch in [self.channels.tf, self.channels.poses, self.channels.scene, self.channels.events,
+                       self.channels.metrics, *self.channels.robots]:
+                ch.close()
+        self.channels = None
+        self.last_step = self.last_record_step = None
+        self._formations = {}
+
+    def formation(self, data: bytes) -> None:
+        from protocol.codec import decode
+        from protocol.messages import Formation, ProtocolError
+
+        try:
+            f = decode(data, expect=Formation)
+        except ProtocolError as exc:
+            self.reject(exc.reason, f"formation: {exc}")
+            return
+        self._formations[f.version] = f.deltas
+        if self.channels is not None:
+            self.channels.set_formation(f.version, f.deltas)
+
+    def record(self, data: bytes) -> None:
+        from protocol.codec import decode
+        from protocol.messages import ProtocolError, RecordLine
+
+        try:
+            line = decode(data, expect=RecordLine)
+        except ProtocolError as exc:
+            self.reject(exc.reason, f"record line: {exc}")
+            return
+        body = line.body
+        if line.stream != "event":
+            step = body.get("step")
+            if not isinstance(step, int):
+                self.reject("field", "record line: a row without an integer step")
+                return
+            self.last_record_step = step
+            if self.last_step is not None and step <= self.last_step:
+                return  # already drawn from the world state
+        try:
+            self._ensure(line.origin_ns, line.collision_radius).line(line.stream, body)
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            self.reject("field", f"record line ({line.stream}): {exc!r}")
+            return
+        if line.stream != "event":
+            self.last_step = body["step"]
+
+    def world_state(self, data: bytes) -> None:
+        """A row from the world state when record lines have stopped arriving."""
+        from protocol.codec import decode
+        from protocol.messages import ProtocolError, WorldState
+
+        try:
+            ws = decode(data, expect=WorldState)
+        except ProtocolError as exc:
+            self.reject(exc.reason, f"world state: {exc}")
+            return
+        behind = self.last_record_step is None or ws.step - self.last_record_step > STATE_FALLBACK
+        if not behind or (self.last_step is not None and ws.step <= self.last_step):
+            return
+        origin = time.time_ns() - int(round(ws.t * 1e9))
+        row = {"step": ws.step, "t": ws.t, "states": [list(s) for s in ws.states], "commands": None,
+               "compute_ms": None, "fallback": [], "formation_version": max(self._formations, default=0)}
+        self._ensure(origin, 0.2).line("step", row)
+        self.last_step = ws.step
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse_args(argv)
+    import foxglove
+
+    from protocol.keys import Keys
+    from protocol.node import Node, NodeError, StopSignal, Transport, appeared, exit_process, payload
+    from protocol.zconfig import ZConfigError
+    from protocol.keys import KeyExprError
+
+    try:
+        transport = Transport.from_args(args, identity="viewer", default_connect=[DEFAULT_CONNECT])
+    except (ZConfigError, KeyExprError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    keys = Keys(transport.namespace)
+    stop = StopSignal()
+    context = foxglove.Context()
+    try:
+        server = foxglove.start_server(name="formation-runtime", host=args.host, port=args.port,
+                                       context=context)
+    except RuntimeError as exc:
+        print(f"error: view: cannot serve the Foxglove WebSocket on {args.host}:{args.port}: {exc}. "
+              "Is another viewer running? Pick another port with --port.", file=sys.stderr)
+        return EXIT_ERROR
+    url = f"ws://{args.host}:{server.port}"
+    say(f"serving {url} (Foxglove: Open connection -> Foxglove WebSocket -> {url}; "
+        f"layout: viewing/foxglove_layout.json)")
+    view = LiveView(context)
+    node = Node(transport, "view", open_timeout=30.0, should_stop=stop.is_set)
+    try:
+        node.open()
+    except NodeError as exc:
+        server.stop()
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    world_up = False
+    with node:
+        node.subscribe("record", keys.viewer_record, handler="ring", size=4096)
+        node.subscribe("state", keys.world_state, handler="ring", size=64)
+        node.subscribe("formation", keys.formation)
+        node.watch_liveliness("world", keys.alive_world)
+        say(f"subscribed to {keys.namespace}/viewer/record, world/state, formation ({transport.describe()}); "
+            f"waiting for a world on {keys.alive_world}")
+        next_note = time.monotonic() + WAIT_NOTE_S
+        while not stop.is_set():
+            ev = node.next(0.25)
+            if ev is None:
+                if not world_up and time.monotonic() >= next_note:
+                    say(f"still waiting for a world on {keys.alive_world} via {', '.join(transport.connect)} "
+                        "(start a run, or check --connect and --namespace)")
+                    next_note = time.monotonic() + WAIT_NOTE_S
+                continue
+            tag, item = ev
+            if tag == "world":
+                if appeared(item) and not world_up:
+                    world_up = True
+                    view.new_run()
+                    node.query_async("formation-reply", keys.formation)
+                    say(f"world is up; streaming to {url}")
+                elif not appeared(item) and world_up:
+                    world_up = False
+                    next_note = time.monotonic() + WAIT_NOTE_S
+                    say(f"the world left after step {view.last_step}; waiting for the next run")
+            elif tag == "record":
+                view.record(payload(item))
+            elif tag == "state":
+                view.world_state(payload(item))
+            elif tag == "formation":
+                view.formation(payload(item))
+            elif tag == "formation-reply":
+                from protocol.node import reply_payload
+
+                data = reply_payload(item)
+                if data is not None:
+                    view.formation(data)
+    server.stop()
+    if view.rejected:
+        say(f"rejected {sum(view.rejected.values())} messages: {view.rejected}")
+    say("stopped")
+    return exit_process(EXIT_OK, node)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
