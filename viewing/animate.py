@@ -7,7 +7,7 @@ simulated seconds; the formation's edges (``world.foxglove_channels.formation_ed
 a polygon's sides, a line's consecutive pairs) are coloured by |r_mn − δ_mn|
 (green 0 to red ≥ 2 m, as in the live view); the time and the formation error
 E = Σ_{m<n}|r_mn − δ_mn| are overlaid top left, the formation in force (name and
-version) top right, so a formation change (Fig. 9) shows as a new edge set and a
+version) above the axes on the right (``LABEL_BOX``), so a formation change (Fig. 9) shows as a new edge set and a
 new label. One frame every ``speed / fps`` simulated seconds (the nearest recorded
 row at or before it), played at ``fps``: ``speed`` × real time.
 
@@ -31,6 +31,7 @@ import numpy as np
 
 EXIT_OK, EXIT_USAGE = 0, 2
 EDGE_ERROR_RED = 2.0  # m, as world.foxglove_channels
+LABEL_BOX = (0.5, 0.0, 1.0, 0.06)  # the formation label's part of a frame (x0, y0, x1, y1), fractions from top left
 
 
 class AnimateError(ValueError):
@@ -136,13 +137,16 @@ def animate(run_dir: Path, out: Path | None = None, fps: float = 20.0, speed: fl
     count = rec.states.shape[1]
 
     fig, ax = plt.subplots(figsize=(6, 6), dpi=dpi)
+    fig.subplots_adjust(top=0.92)
     ax.set_aspect("equal")
     ax.set_xlim(mid[0] - 0.55 * span, mid[0] + 0.55 * span)
     ax.set_ylim(mid[1] - 0.55 * span, mid[1] + 0.55 * span)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     title = rec.meta.get("scenario_file") or run_dir.name
-    ax.set_title(Path(str(title)).stem, fontsize=10)
+    # Labels above the axes, where nothing else is drawn: the formation's label changes
+    # the pixels of LABEL_BOX only when the formation does.
+    fig.text(0.02, 0.985, Path(str(title)).stem, ha="left", va="top", fontsize=10)
     cmap = colors.LinearSegmentedColormap.from_list("err", [(0, 0.8, 0), (1, 0, 0)])
     norm = colors.Normalize(0.0, EDGE_ERROR_RED, clip=True)
     edges = LineCollection([], cmap=cmap, norm=norm, linewidths=2.0, zorder=2)
@@ -152,8 +156,7 @@ def animate(run_dir: Path, out: Path | None = None, fps: float = 20.0, speed: fl
         ax.add_collection(coll)
     clock = ax.text(0.02, 0.98, "", transform=ax.transAxes, va="top", ha="left", fontsize=9,
                     family="monospace", bbox=dict(facecolor="white", alpha=0.8, edgecolor="none"))
-    shape = ax.text(0.98, 0.98, "", transform=ax.transAxes, va="top", ha="right", fontsize=9,
-                    bbox=dict(facecolor="white", alpha=0.8, edgecolor="none"))
+    shape = fig.text(0.98, 0.985, "", ha="right", va="top", fontsize=10)
     fig.colorbar(edges, ax=ax, fraction=0.04, pad=0.02, label="|r - δ| (m)")
 
     def draw(i: int):

@@ -403,6 +403,7 @@ class RunChannels:
             edges = formation_edges(deltas) if deltas is not None else (np.zeros(0, np.int64),) * 2
             self._pairs[key] = (metric_pairs(deltas, count), edges)
         pairs, edges = self._pairs[key]
+        self._robot_channels(count)
         p = Poses(states)
         r = pair_distances(p, pairs)
         for msg in frame_transforms(p, ns):
@@ -418,7 +419,6 @@ class RunChannels:
             self._trail.append(p.point)
             entities.append(trails_entity([list(pts) for pts in zip(*self._trail)], ns))
         self.scene.log(SceneUpdate(entities=entities), log_time=ns)
-        self._robot_channels(count)
         reasons = self._reasons if self._reason_step == step else {}
         dumps = self._json.encode
         for ch, msg in zip(self.robots, robot_states(row, reasons)):
