@@ -236,6 +236,32 @@ def test_channels_stay_bounded_for_120_robots(tmp_path):
     assert all(len(line.points) <= 20 for e in trails for line in e.lines)
 
 
+def test_shipped_layout_is_the_built_one_and_names_existing_channels():
+    from viewing import layout
+
+    shipped = layout.LAYOUT_FILE.read_text(encoding="utf-8")
+    assert shipped == layout.text()
+    topics = set(TOPICS_FIXED) | {state_topic(i) for i in range(layout.ROBOTS)}
+    body = json.loads(shipped)
+    panels = []
+
+    def walk(node):
+        if isinstance(node, dict):
+            if node.get("type") == "panel":
+                panels.append(node)
+            for v in node.values():
+                walk(v)
+        elif isinstance(node, list):
+            for v in node:
+                walk(v)
+    walk(body)
+    kinds = {p["panelType"] for p in panels}
+    assert {"ThreeDee", "Plot", "Log", "Table"} <= kinds
+    paths = [s["value"] for p in panels if p["panelType"] == "Plot" for s in p["config"]["paths"]]
+    used = {v.split(".")[0] for v in paths} | {p["config"]["topicPath"] for p in panels if p["panelType"] == "Table"}
+    assert used <= topics and "/metrics.pairs[9].delta" in paths
+
+
 # ----------------------------------------------------------------- animate
 FPS, SPEED = 10, 3   # a frame every 0.3 s of the 6 s run; the formation changes at 1.5 s
 
