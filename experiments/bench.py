@@ -10,6 +10,16 @@
    (target ≤ 6 s on 2 cores, ≥ 10× faster than real time), stepping only and
    including process start-up.
 
+3. **Viewing cost** (``--viewing``, this section only): what ``run.mcap`` and a live
+   viewer cost the 60 s ``pentagon-infinite`` lockstep episode. MCAP writing: the CPU
+   time of writing the episode's record through the world's own channel functions
+   (``viewing.export``, the same calls the world makes per line) over the episode's
+   stepping wall time (target ≤ 3 %), and end to end, the stepping wall with
+   ``run.mcap`` against ``--no-mcap``. Viewer: the stepping wall with ``--view`` and a
+   Foxglove WebSocket client subscribed to every channel, against no viewer (target
+   ≤ 5 %). Episodes alternate (no-mcap, mcap, viewer) ``--reps`` times; medians over
+   the repetitions and their ratios, all measured in the same run.
+
 Per-step wall times of the runtime are the intervals between consecutive
 ``{ns}/world/state`` samples (one per step), received by a Zenoh client of this
 process; it is opened after the launcher is started (never fork with a session open).
@@ -131,6 +141,125 @@ def runtime_episode(scenario: str, controller: str, duration: float, seed: int,
             "summary": stdout}
 
 
+def _viewing_episode(plan: catalog.Plan, duration: float, seed: int, extra: list[str], run_dir: Path,
+                     view_port: int | None = None, timeout: float = 300.0) -> dict:
+    """One ``python -m launch`` episode with ``extra`` options, its record kept in ``run_dir``;
+    with ``view_port``, a WebSocket client subscribes to every channel while it runs."""
+    port = free_port()
+    argv = [sys.executable, "-m", "launch", "pentagon-infinite", "--controller", "infinite",
+            "--duration", str(duration), "--seed", str(seed), "--stepping", "lockstep",
+            "--port", str(port), "--out", str(run_dir), "--quiet", *extra]
+    if view_port is not None:
+        argv += ["--view", "--view-port", str(view_port)]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    clock = StateClock(f"tcp/127.0.0.1:{port}", plan.namespace, time.monotonic() + 180.0)
+    watcher = _Watcher(view_port) if view_port is not None else None
+    try:
+        _stdout, stderr = proc.communicate(timeout=timeout)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        clock.close()
+        if watcher is not None:
+            watcher.stop()
+    if proc.returncode != 0:
+        raise RuntimeError(f"bench: launch exited {proc.returncode}:\n{stderr[-2000:]}")
+    arrivals = np.asarray(clock.times)
+    return {"stepping_wall": float(arrivals[-1] - arrivals[0]), "per_step": np.diff(arrivals),
+            "ws_messages": watcher.count if watcher is not None else 0}
+
+
+class _Watcher:
+    """A Foxglove WebSocket client (subprotocol foxglove.sdk.v1) in a thread: subscribes to
+    every advertised channel and counts the messages it receives."""
+
+    def __init__(self, port: int) -> None:
+        import asyncio
+
+        self.count = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=lambda: asyncio.run(self._run(port)), daemon=True)
+        self._thread.start()
+
+    async def _run(self, port: int) -> None:
+        import asyncio
+
+        import websockets
+
+        deadline = time.monotonic() + 60
+        while not self._stop.is_set():
+            try:
+                async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
+                                              max_size=None) as ws:
+                    next_id = 1
+                    while not self._stop.is_set():
+                        try:
+                            msg = await asyncio.wait_for(ws.recv(), 0.5)
+                        except asyncio.TimeoutError:
+                            continue
+                        if isinstance(msg, str):
+                            body = json.loads(msg)
+                            if body.get("op") == "advertise":
+                                subs = [{"id": next_id + k, "channelId": c["id"]}
+                                        for k, c in enumerate(body["channels"])]
+                                next_id += len(subs)
+                                await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                        else:
+                            self.count += 1
+            except (OSError, websockets.exceptions.WebSocketException):
+                if time.monotonic() > deadline:
+                    return
+                await asyncio.sleep(0.2)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+
+
+def mcap_write_cpu(run_dir: Path) -> tuple[float, int]:
+    """(CPU seconds, rows) to write ``run_dir``'s record as MCAP with the world's functions."""
+    from viewing.export import load_run
+    from world.foxglove_channels import McapRecord, record_order
+
+    rows, events, scenario_text, meta, radius = load_run(run_dir)
+    lines = list(record_order(rows, events))
+    with tempfile.TemporaryDirectory(prefix="bench-mcap-") as tmp:
+        start = time.process_time()
+        with McapRecord(Path(tmp) / "run.mcap", scenario_text, meta, radius) as record:
+            for stream, line in lines:
+                record.line(stream, line)
+        return time.process_time() - start, len(rows)
+
+
+def viewing_cost(seed: int, duration: float, reps: int) -> dict:
+    """Section 3 (see the module docstring): medians and ratios of one run."""
+    plan = catalog.plan("pentagon-infinite", controller="infinite", duration=duration, seed=seed)
+    walls: dict[str, list[float]] = {"no_mcap": [], "mcap": [], "viewer": []}
+    write_cpu, ws_messages = [], []
+    with tempfile.TemporaryDirectory(prefix="bench-view-") as tmp:
+        for r in range(reps):
+            for name in walls:
+                run_dir = Path(tmp) / f"{name}-{r}"
+                extra = ["--no-mcap"] if name == "no_mcap" else []
+                ep = _viewing_episode(plan, duration, seed, extra, run_dir,
+                                      view_port=free_port() if name == "viewer" else None)
+                walls[name].append(ep["stepping_wall"])
+                if name == "mcap":
+                    cpu, rows = mcap_write_cpu(run_dir)
+                    write_cpu.append(cpu)
+                if name == "viewer":
+                    ws_messages.append(ep["ws_messages"])
+                print(f"  {name:8s} rep {r + 1}/{reps}: stepping wall {ep['stepping_wall']:.2f} s", flush=True)
+    med = {k: float(np.median(v)) for k, v in walls.items()}
+    return {"stepping_wall_s": med, "mcap_write_cpu_s": float(np.median(write_cpu)),
+            "mcap_write_ratio": float(np.median(write_cpu)) / med["mcap"],
+            "mcap_end_to_end_ratio": med["mcap"] / med["no_mcap"] - 1.0,
+            "viewer_ratio": med["viewer"] / med["mcap"] - 1.0,
+            "ws_messages_median": float(np.median(ws_messages)), "reps": reps,
+            "rows": rows}
+
+
 def _ms(x: np.ndarray, q: float) -> float:
     return float(np.percentile(x, q) * 1e3)
 
@@ -140,9 +269,27 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="10 s episodes instead of 60 s")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--json", action="store_true", help="print the figures as one JSON object too")
+    p.add_argument("--viewing", action="store_true",
+                   help="only section 3: what run.mcap and a live viewer cost the pentagon-infinite episode")
+    p.add_argument("--reps", type=int, default=3, help="--viewing: episodes per configuration (default 3)")
     args = p.parse_args(argv)
     duration = 10.0 if args.quick else 60.0
     steps = int(round(duration / 0.1))
+    if args.viewing:
+        print(f"viewing cost, pentagon-infinite, {duration:g} s lockstep, infinite controller, "
+              f"{args.reps} episodes per configuration", flush=True)
+        v = viewing_cost(args.seed, duration, args.reps)
+        w = v["stepping_wall_s"]
+        print(f"  stepping wall median: no mcap {w['no_mcap']:.2f} s, mcap {w['mcap']:.2f} s, "
+              f"mcap + viewer {w['viewer']:.2f} s")
+        print(f"  MCAP writing: {v['mcap_write_cpu_s'] * 1e3:.0f} ms CPU for {v['rows']} rows = "
+              f"{100 * v['mcap_write_ratio']:.2f} % of the stepping wall (target <= 3 %); "
+              f"end to end {100 * v['mcap_end_to_end_ratio']:+.1f} %")
+        print(f"  viewer attached (WebSocket client on every channel, {v['ws_messages_median']:.0f} messages): "
+              f"{100 * v['viewer_ratio']:+.1f} % stepping wall (target <= 5 %)")
+        if args.json:
+            print(json.dumps(v))
+        return 0
 
     plan = catalog.plan("pentagon-infinite", controller="reference", seed=args.seed)
     in_process_steps(plan, "reference", 20)  # imports, caches

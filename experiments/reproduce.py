@@ -192,6 +192,15 @@ class Reproduction:
             runs[label] = {"metrics": m, "line_error": line_error(ep.run_dir, self.s.morph_at)}
         self.data["morph"] = runs
 
+    def animations(self) -> None:
+        """GIFs (viewing.animate) of the CUF pentagon (seed 1) and the pentagon-to-line morph."""
+        from viewing import animate
+        fps, dpi = (5, 40) if self.s.quick else (10, 60)
+        for key, rd, speed in (("anim_pentagon-cuf", self.run_dir / "batch-pentagon-cuf" / "cuf" / "seed1", 4),
+                               ("anim_pentagon-to-line", self.run_dir / "morph" / "paper", 8)):
+            dst, _frames = animate.animate(rd, self.fig_dir / f"{key}.gif", fps=fps, speed=speed, dpi=dpi)
+            self.figures[key] = dst
+
     def mpc_runtime(self) -> None:
         """Fig. 8b through the runtime: mode mpc against the smoother, same seed and start."""
         # The world waits up to command_timeout for each step's commands, then applies the
@@ -599,6 +608,12 @@ def write_results(r: Reproduction, wall_s: float) -> Path:
     if "fig9_trajectories_lam1" in r.figures:
         add("\nλ = 1:\n\n" + _img(r, "fig9_trajectories_lam1") + "\n" + _img(r, "fig9_formation_error_lam1"))
     add("")
+    if "anim_pentagon-cuf" in r.figures or "anim_pentagon-to-line" in r.figures:
+        add("## Animations\n")
+        add("`python -m launch animate RUN_DIR` of the CUF pentagon (seed 1, Figs. 4-5) and of the "
+            "pentagon-to-line morph (Fig. 9): formation edges coloured by |r − δ|, the formation in "
+            "force top right.\n")
+        add(_img(r, "anim_pentagon-cuf") + "\n" + _img(r, "anim_pentagon-to-line") + "\n")
     add("## Tables and data\n")
     add("`tables/` holds every batch as Markdown, CSV (one row per episode) and JSON; `analysis/` the JSON "
         "of Fig. 3, the path-integral check and the MPC comparison. Run directories (records) are "
@@ -709,6 +724,7 @@ def run_reproduce(out: Path, quick: bool = False, seeds: int | None = None, jobs
     r.step("run plots (Figs. 4-7, seed 1)", r.run_plots)
     r.step("λ sweep", r.lam_sweep)
     r.step("morphing (Fig. 9)", r.morph)
+    r.step("animations (GIFs of Figs. 4-5 and 9)", r.animations)
     r.step("MPC through the runtime (Fig. 8b)", r.mpc_runtime)
     r.step("Fig. 3 (HJB MCA against the smoother)", r.fig3)
     r.step("path-integral Monte-Carlo check", r.pi_check)

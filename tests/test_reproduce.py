@@ -22,6 +22,7 @@ FIGURES = [
     "fig9_trajectories", "fig9_distances", "fig9_formation_error",
     "pi_check",
 ]
+GIFS = ["anim_pentagon-cuf", "anim_pentagon-to-line"]   # viewing.animate
 TABLES = ["batch-pentagon-cuf", "batch-pentagon-infinite", "lam-sweep-lam1"]
 
 
@@ -33,6 +34,8 @@ def test_reproduce_quick_writes_every_figure_and_table(tmp_path):
     for name in FIGURES:
         png = out / "figures" / f"{name}.png"
         assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    for name in GIFS:
+        assert (out / "figures" / f"{name}.gif").read_bytes()[:6] == b"GIF89a", name
     for name in TABLES:
         for ext in ("md", "csv", "json"):
             assert (out / "tables" / f"{name}.{ext}").stat().st_size > 0, f"{name}.{ext}"

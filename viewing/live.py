@@ -18,7 +18,9 @@ record lines go through the same ``world.foxglove_channels.RunChannels``. Open
 the shipped layout (``viewing/foxglove_layout.json``).
 
 It may start before the world (it waits, saying so) or attach to a run already
-going, here or through a router on another machine (``--connect``, ``--client``);
+going, here or through a router on another machine (``--connect``, ``--client``).
+It runs at a lower CPU priority (``--nice``) and, when it falls behind, draws only
+the newest step row (events are all drawn, in order);
 a late joiner asks for the formation in force and misses only the events before
 it came (e.g. the time to formation). When no record lines arrive (an older world,
 or lines dropped under congestion) the world state still moves the robots (rows
@@ -55,6 +57,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         epilog="Exit status: 0 stopped by SIGINT/SIGTERM, 1 the port is in use or Zenoh cannot be "
                "opened, 2 bad command line.")
     p.add_argument("--port", type=int, default=8765, help="WebSocket port (default 8765; 0: any free port)")
+    p.add_argument("--nice", type=int, default=10,
+                   help="lower this process's CPU priority by N (default 10: the run's processes come "
+                        "first; a viewer that falls behind draws only the newest row)")
     p.add_argument("--host", default="127.0.0.1",
                    help="address to serve on (default 127.0.0.1; 0.0.0.0 serves other machines)")
     add_transport_arguments(p, connect_help=f"the world's endpoint or a router (default {DEFAULT_CONNECT}); "
@@ -75,6 +80,7 @@ class LiveView:
         self.context = context
         self.channels = None          # RunChannels of the current run (made at its first line)
         self.rejected: dict[str, int] = {}
+        self.skipped = 0              # step rows not drawn because a newer one was queued
         self.last_step: int | None = None     # the last row drawn
         self.last_record_step: int | None = None
         self._formations: dict[int, Any] = {}
@@ -116,15 +122,19 @@ class LiveView:
         if self.channels is not None:
             self.channels.set_formation(f.version, f.deltas)
 
-    def record(self, data: bytes) -> None:
+    def decode_record(self, data: bytes):
+        """The RecordLine in ``data``, or None (counted)."""
         from protocol.codec import decode
         from protocol.messages import ProtocolError, RecordLine
 
         try:
-            line = decode(data, expect=RecordLine)
+            return decode(data, expect=RecordLine)
         except ProtocolError as exc:
             self.reject(exc.reason, f"record line: {exc}")
-            return
+            return None
+
+    def record(self, line) -> None:
+        """Draw one decoded RecordLine."""
         body = line.body
         if line.stream != "event":
             step = body.get("step")
@@ -177,6 +187,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     keys = Keys(transport.namespace)
+    if args.nice > 0:
+        import os
+
+        os.nice(args.nice)
     stop = StopSignal()
     context = foxglove.Context()
     try:
@@ -206,8 +220,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         say(f"subscribed to {keys.namespace}/viewer/record, world/state, formation ({transport.describe()}); "
             f"waiting for a world on {keys.alive_world}")
         next_note = time.monotonic() + WAIT_NOTE_S
+        pending = None   # a step row not drawn yet: replaced by a newer one while more is queued
         while not stop.is_set():
-            ev = node.next(0.25)
+            ev = node.next(0.25 if pending is None else 0.0)
+            if ev is not None and ev[0] == "record":
+                line = view.decode_record(payload(ev[1]))
+                if line is not None and line.stream == "step":
+                    if pending is not None:
+                        view.skipped += 1
+                    pending = line
+                    continue
+            if pending is not None:
+                view.record(pending)
+                pending = None
+            if ev is not None and ev[0] == "record":
+                if line is not None:
+                    view.record(line)
+                continue
             if ev is None:
                 if not world_up and time.monotonic() >= next_note:
                     say(f"still waiting for a world on {keys.alive_world} via {', '.join(transport.connect)} "
@@ -225,8 +254,6 @@ def main(argv: Sequence[str] | None = None) -> int:
                     world_up = False
                     next_note = time.monotonic() + WAIT_NOTE_S
                     say(f"the world left after step {view.last_step}; waiting for the next run")
-            elif tag == "record":
-                view.record(payload(item))
             elif tag == "state":
                 view.world_state(payload(item))
             elif tag == "formation":
@@ -240,6 +267,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     server.stop()
     if view.rejected:
         say(f"rejected {sum(view.rejected.values())} messages: {view.rejected}")
+    if view.skipped:
+        say(f"{view.skipped} step rows not drawn (newer ones were queued: the viewer fell behind)")
     say("stopped")
     return exit_process(EXIT_OK, node)
 
