@@ -17,7 +17,7 @@
    stepping wall time (target ≤ 3 %), and end to end, the stepping wall with
    ``run.mcap`` against ``--no-mcap``. Viewer: the stepping wall with ``--view`` and a
    Foxglove WebSocket client subscribed to every channel, against no viewer (target
-   ≤ 5 %). Episodes alternate (no-mcap, mcap, viewer) ``--reps`` times; medians over
+   ≤ 5 %), and the viewer process's CPU time (psutil) per stepping second. Episodes alternate (no-mcap, mcap, viewer) ``--reps`` times; medians over
    the repetitions and their ratios, all measured in the same run.
 
 Per-step wall times of the runtime are the intervals between consecutive
@@ -167,7 +167,8 @@ def _viewing_episode(plan: catalog.Plan, duration: float, seed: int, extra: list
         raise RuntimeError(f"bench: launch exited {proc.returncode}:\n{stderr[-2000:]}")
     arrivals = np.asarray(clock.times)
     return {"stepping_wall": float(arrivals[-1] - arrivals[0]), "per_step": np.diff(arrivals),
-            "ws_messages": watcher.count if watcher is not None else 0}
+            "ws_messages": watcher.count if watcher is not None else 0,
+            "viewer_cpu": watcher.viewer_cpu if watcher is not None else float("nan")}
 
 
 class _Watcher:
@@ -178,6 +179,8 @@ class _Watcher:
         import asyncio
 
         self.count = 0
+        self.viewer_cpu = float("nan")   # CPU s of the viewer process (psutil), last sample
+        self._port = port
         self._stop = threading.Event()
         self._thread = threading.Thread(target=lambda: asyncio.run(self._run(port)), daemon=True)
         self._thread.start()
@@ -198,6 +201,7 @@ class _Watcher:
                             msg = await asyncio.wait_for(ws.recv(), 0.5)
                         except asyncio.TimeoutError:
                             continue
+                        self._sample_cpu()
                         if isinstance(msg, str):
                             body = json.loads(msg)
                             if body.get("op") == "advertise":
@@ -211,6 +215,24 @@ class _Watcher:
                 if time.monotonic() > deadline:
                     return
                 await asyncio.sleep(0.2)
+
+    def _sample_cpu(self) -> None:
+        try:
+            import psutil
+        except ImportError:
+            return
+        now = time.monotonic()
+        if now < getattr(self, "_next_sample", 0.0):
+            return
+        self._next_sample = now + 0.5
+        marker = f"view --port {self._port}"
+        for proc in psutil.process_iter(["cmdline"]):
+            if marker in " ".join(proc.info["cmdline"] or ()):
+                try:
+                    t = proc.cpu_times()
+                    self.viewer_cpu = t.user + t.system
+                except psutil.Error:
+                    pass
 
     def stop(self) -> None:
         self._stop.set()
@@ -236,7 +258,7 @@ def viewing_cost(seed: int, duration: float, reps: int) -> dict:
     """Section 3 (see the module docstring): medians and ratios of one run."""
     plan = catalog.plan("pentagon-infinite", controller="infinite", duration=duration, seed=seed)
     walls: dict[str, list[float]] = {"no_mcap": [], "mcap": [], "viewer": []}
-    write_cpu, ws_messages = [], []
+    write_cpu, ws_messages, viewer_cpu = [], [], []
     with tempfile.TemporaryDirectory(prefix="bench-view-") as tmp:
         for r in range(reps):
             for name in walls:
@@ -250,6 +272,7 @@ def viewing_cost(seed: int, duration: float, reps: int) -> dict:
                     write_cpu.append(cpu)
                 if name == "viewer":
                     ws_messages.append(ep["ws_messages"])
+                    viewer_cpu.append(ep["viewer_cpu"] / ep["stepping_wall"])
                 print(f"  {name:8s} rep {r + 1}/{reps}: stepping wall {ep['stepping_wall']:.2f} s", flush=True)
     med = {k: float(np.median(v)) for k, v in walls.items()}
     return {"stepping_wall_s": med, "mcap_write_cpu_s": float(np.median(write_cpu)),
@@ -257,6 +280,7 @@ def viewing_cost(seed: int, duration: float, reps: int) -> dict:
             "mcap_end_to_end_ratio": med["mcap"] / med["no_mcap"] - 1.0,
             "viewer_ratio": med["viewer"] / med["mcap"] - 1.0,
             "ws_messages_median": float(np.median(ws_messages)), "reps": reps,
+            "viewer_cpu_share": float(np.median(viewer_cpu)),
             "rows": rows}
 
 
@@ -286,7 +310,8 @@ def main(argv=None) -> int:
               f"{100 * v['mcap_write_ratio']:.2f} % of the stepping wall (target <= 3 %); "
               f"end to end {100 * v['mcap_end_to_end_ratio']:+.1f} %")
         print(f"  viewer attached (WebSocket client on every channel, {v['ws_messages_median']:.0f} messages): "
-              f"{100 * v['viewer_ratio']:+.1f} % stepping wall (target <= 5 %)")
+              f"{100 * v['viewer_ratio']:+.1f} % stepping wall (target <= 5 %); the viewer process used "
+              f"{100 * v['viewer_cpu_share']:.1f} % of one core over the episode (nice 10)")
         if args.json:
             print(json.dumps(v))
         return 0

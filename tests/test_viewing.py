@@ -338,7 +338,7 @@ async def _watch(port: int, deadline: float) -> dict:
     async with ws:
         seen["subprotocol"] = ws.subprotocol
         channels: dict[str, int] = {}
-        subscribed = False
+        subscribed: set[int] = set()   # /tf channel ids subscribed to (a new run re-advertises)
         want = set(TOPICS_FIXED) | {state_topic(i) for i in range(ROBOTS)}
         while seen["tf_frames"] < 5 or not want <= seen["topics"]:
             msg = await asyncio.wait_for(ws.recv(), max(0.1, deadline - time.monotonic()))
@@ -348,11 +348,11 @@ async def _watch(port: int, deadline: float) -> dict:
                 for ch in body.get("channels", []) if body["op"] == "advertise" else []:
                     channels[ch["topic"]] = ch["id"]
                     seen["topics"].add(ch["topic"])
-                if "/tf" in channels and not subscribed:
-                    await ws.send(json.dumps({"op": "subscribe",
-                                              "subscriptions": [{"id": 7, "channelId": channels["/tf"]}]}))
-                    subscribed = True
-            elif msg[0] == 1 and struct.unpack("<I", msg[1:5])[0] == 7:   # message data, our subscription
+                if "/tf" in channels and channels["/tf"] not in subscribed:
+                    subscribed.add(channels["/tf"])
+                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                        {"id": 6 + len(subscribed), "channelId": channels["/tf"]}]}))
+            elif msg[0] == 1 and struct.unpack("<I", msg[1:5])[0] > 6:   # message data, our subscription
                 seen["tf_frames"] += 1
     return seen
 
@@ -423,3 +423,41 @@ def test_view_waits_with_a_message_while_no_world_is_there(tmp_path):
         assert p.wait(15) == 0
     finally:
         kill_group(p)
+
+
+def test_the_secure_viewer_identity_may_only_subscribe():
+    from launch.secure import access_control
+
+    acl = access_control("formation", 5)
+    rules = {r["id"]: r for r in acl["rules"]}
+    policy = next(p for p in acl["policies"] if p["subjects"] == ["viewer"])
+    ingress = {m for rid in policy["rules"] for m in rules[rid]["messages"] if "ingress" in rules[rid]["flows"]}
+    assert ingress <= {"declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query"}
+    keys = {k for rid in policy["rules"] if "ingress" in rules[rid]["flows"] for k in rules[rid]["key_exprs"]}
+    assert not any("/agent/" in k or k.endswith("/cmd") for k in keys)
+
+
+def test_a_viewer_attaches_mid_run_through_the_secure_router(tmp_path):
+    out, router, ws_port = tmp_path / "run", free_port(), free_port()
+    run = start(launch_argv(str(_scenario(tmp_path)), "--out", str(out), "--port", str(router), "--secure",
+                            "--pace", "1", "--duration", "20"), tmp_path / "launch.log")
+    view = None
+    try:
+        assert wait_for(lambda: (out / "trajectory.jsonl").is_file()
+                        and (out / "trajectory.jsonl").read_text().count("\n") >= 10, 90), \
+            (tmp_path / "launch.log").read_text()[-2000:]
+        view = start(launch_argv("view", "--port", str(ws_port), "--secure", str(out / "secure"), "--client",
+                                 "--connect", f"tls/127.0.0.1:{router}"), tmp_path / "view.log")
+        seen = asyncio.run(_watch(ws_port, time.monotonic() + 60))
+        assert seen["tf_frames"] >= 5 and "/metrics" in seen["topics"]
+    finally:
+        for p in (view, run):
+            if p is not None:
+                p.send_signal(signal.SIGINT)
+        for p in (view, run):
+            if p is not None:
+                try:
+                    p.wait(30)
+                except subprocess.TimeoutExpired:
+                    pass
+                kill_group(p)

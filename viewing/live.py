@@ -81,6 +81,7 @@ class LiveView:
         self.channels = None          # RunChannels of the current run (made at its first line)
         self.rejected: dict[str, int] = {}
         self.skipped = 0              # step rows not drawn because a newer one was queued
+        self.ended = False            # the world of the current channels has left
         self.last_step: int | None = None     # the last row drawn
         self.last_record_step: int | None = None
         self._formations: dict[int, Any] = {}
@@ -108,6 +109,7 @@ class LiveView:
         self.channels = None
         self.last_step = self.last_record_step = None
         self._formations = {}
+        self.ended = False
 
     def formation(self, data: bytes) -> None:
         from protocol.codec import decode
@@ -247,11 +249,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             if tag == "world":
                 if appeared(item) and not world_up:
                     world_up = True
-                    view.new_run()
+                    if view.ended:   # a new run: its steps start again at 0
+                        view.new_run()
                     node.query_async("formation-reply", keys.formation)
                     say(f"world is up; streaming to {url}")
                 elif not appeared(item) and world_up:
                     world_up = False
+                    view.ended = True
                     next_note = time.monotonic() + WAIT_NOTE_S
                     say(f"the world left after step {view.last_step}; waiting for the next run")
             elif tag == "state":
