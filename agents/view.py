@@ -38,6 +38,23 @@ class Neighbor:
     speed: float
     delta: float
 
+    @classmethod
+    def from_observed(cls, id: int, rel_pos: tuple[float, float], rel_heading: float, speed: float,
+                      delta: float) -> "Neighbor":
+        """A neighbour from a decoded wire ``ObservedNeighbor`` (``agents.wire``), whose types,
+        finiteness and heading were validated at the boundary: only what the wire cannot
+        know is checked here (distance 0, δ > 0), so nothing is validated twice."""
+        if rel_pos[0] == 0.0 and rel_pos[1] == 0.0 or math.hypot(*rel_pos) < 1e-9:
+            raise ViewError(f"neighbors[id={id}].rel_pos: neighbour coincides with the agent (distance 0): "
+                            "a collision")
+        if not delta > 0:
+            raise ViewError(f"neighbors[id={id}].delta: nominal distance must be > 0, got {delta}")
+        nb = object.__new__(cls)
+        for name, value in (("id", id), ("rel_pos", rel_pos), ("rel_heading", wrap_angle(rel_heading)),
+                            ("speed", speed), ("delta", float(delta))):
+            object.__setattr__(nb, name, value)
+        return nb
+
     def __post_init__(self) -> None:
         where = f"neighbors[id={self.id}]"
         if isinstance(self.id, bool) or not isinstance(self.id, int) or self.id < 0:
@@ -96,7 +113,7 @@ class ControlResult:
 
     omega_ref, accel_ref    reference law (ω_R, a_R), rad/s and m/s².
     omega_corr, accel_corr  the optimal correction (ω, a) (42)/(52).
-    neighbors               corrections expected of each neighbour (for the record).
+    neighbors               corrections expected of each neighbour (recorded by the world).
     in_formation            the agent's own view is inside F (63).
     compute_ms              wall time of the computation, ms.
     """

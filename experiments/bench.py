@@ -76,28 +76,27 @@ def in_process_steps(plan: catalog.Plan, mode: str, steps: int) -> np.ndarray:
 
 
 class StateClock:
-    """Arrival times of ``{ns}/world/state`` samples (one per world step)."""
+    """Arrival times of ``{ns}/world/state`` samples (one per world step), drained by a thread."""
 
     def __init__(self, endpoint: str, namespace: str, deadline: float) -> None:
-        from launch.watch import open_session
+        from launch.watch import open_watch
 
         self.times: list[float] = []
-        self._lock = threading.Lock()
-        self.session = open_session([endpoint], deadline)
-        if self.session is None:
+        self.node = open_watch([endpoint], deadline, name="bench")
+        if self.node is None:
             raise RuntimeError(f"bench: could not connect to {endpoint}")
-        self._sub = self.session.declare_subscriber(f"{namespace}/world/state", self._on_sample)
+        self.node.subscribe("state", f"{namespace}/world/state", size=4096)
+        self._thread = threading.Thread(target=self._drain, daemon=True)
+        self._thread.start()
 
-    def _on_sample(self, _sample) -> None:
-        now = time.perf_counter()
-        with self._lock:
-            self.times.append(now)
+    def _drain(self) -> None:
+        while self.node.session is not None:
+            if self.node.next(0.1) is not None:
+                self.times.append(time.perf_counter())
 
     def close(self) -> None:
-        try:
-            self._sub.undeclare()
-        finally:
-            self.session.close()
+        self.node.close()
+        self._thread.join(1.0)
 
 
 def runtime_episode(scenario: str, controller: str, duration: float, seed: int,

@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 from typing import Sequence
 
+from protocol.node import StopSignal
 from protocol.zconfig import free_port
 
 from . import catalog, processes
@@ -132,24 +133,6 @@ def default_run_dir(plan: catalog.Plan) -> Path:
     return Path("runs") / f"{plan.name}-{plan.controller}-seed{plan.seed}-{stamp}"
 
 
-# ----------------------------------------------------------------- signals
-class Interrupt:
-    """Remembers the first SIGINT/SIGTERM; the main loop polls it."""
-
-    def __init__(self) -> None:
-        self.signum: int | None = None
-        self.count = 0
-
-    def __call__(self, signum, _frame) -> None:
-        self.count += 1
-        if self.signum is None:
-            self.signum = signum
-
-    def install(self) -> None:
-        signal.signal(signal.SIGINT, self)
-        signal.signal(signal.SIGTERM, self)
-
-
 # ----------------------------------------------------------------- run
 def _say(msg: str) -> None:
     print(f"launch: {msg}", file=sys.stderr, flush=True)
@@ -157,7 +140,6 @@ def _say(msg: str) -> None:
 
 def run(argv: Sequence[str]) -> int:
     args = _run_parser().parse_args(argv)
-    interrupt = Interrupt()
     try:
         plan = catalog.plan(args.scenario, seed=args.seed, duration=args.duration,
                             controller=args.controller, stepping=args.stepping)
@@ -223,7 +205,7 @@ def run(argv: Sequence[str]) -> int:
         _say(f"controller ready in {took:.1f} s")
     # From here on children exist (or are about to): a signal is remembered and
     # the runner stops them in order.
-    interrupt.install()
+    interrupt = StopSignal()
     from . import runner
     return runner.execute(plan=plan, ids=ids, run_dir=run_dir, listen=listen, connect=connect,
                           start_world=args.only != "agents",

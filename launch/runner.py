@@ -21,7 +21,7 @@ from protocol.zconfig import tls_identity
 
 from . import catalog, processes
 from .report import EXIT_INCOMPLETE, EXIT_NOT_UP, EXIT_OK, read_metrics, summary_table
-from .watch import AliveWatch, open_session
+from .watch import AliveWatch, open_watch
 from .processes import Child
 
 POLL = 0.05          # s between checks of children and signals
@@ -104,7 +104,7 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
 
     world: Child | None = None
     agents: list[Child] = []
-    session = watch = None
+    node = watch = None
     status = EXIT_INCOMPLETE
     failure: str | None = None
     started = time.monotonic()
@@ -135,14 +135,13 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
         # ------------------------------------------------ wait until alive
         deadline = time.monotonic() + alive_timeout
         world_gone = lambda: world is not None and world.poll() is not None  # noqa: E731
-        session = open_session(connect, deadline,
-                               lambda: interrupt.signum is not None or world_gone(),
-                               tls=None if secure is None else tls_identity(secure, "launcher"))
-        if session is not None:
-            watch = AliveWatch(session, plan.namespace)
+        node = open_watch(connect, deadline, lambda: interrupt.signum is not None or world_gone(),
+                          tls=None if secure is None else tls_identity(secure, "launcher"))
+        if node is not None:
+            watch = AliveWatch(node, plan.namespace)
         expected = set(by_token)
         up = False
-        while interrupt.signum is None and session is not None:
+        while interrupt.signum is None and node is not None:
             alive, seen = watch.snapshot()
             if expected <= seen:
                 up = True
@@ -166,7 +165,7 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
         if (not up and failure is None and interrupt.signum is None and world is not None
                 and world.poll() not in (None, 0)):
             failure = f"world {_describe_exit(world)} before the run started:{_tail_block(world)}"
-        if session is None and failure is None and interrupt.signum is None and not world_gone():
+        if node is None and failure is None and interrupt.signum is None and not world_gone():
             failure = f"could not connect to {', '.join(connect)} within {alive_timeout:g} s"
         if up:
             _say(f"all {len(expected)} processes alive after {time.monotonic() - started:.1f} s; running")
@@ -183,7 +182,7 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
             else:
                 alive, seen = watch.snapshot()
                 world_seen = world_seen or "world" in seen
-                connected = bool(session.info.routers_zid())
+                connected = node.routers_connected()
                 via_router = via_router or connected
                 if world_seen and "world" not in alive:
                     # Through a router, a lost token may be the router restarting, not the
@@ -218,13 +217,8 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
             deadline = time.monotonic() + WORLD_GRACE
             while world.running() and time.monotonic() < deadline and interrupt.count < 2:
                 time.sleep(POLL)
-        if watch is not None:
-            watch.close()
-        if session is not None:
-            try:
-                session.close()
-            except Exception:
-                pass
+        if node is not None:
+            node.close()
         statuses = processes.stop(([world] if world else []) + agents, signum=signal.SIGTERM, grace=AGENT_GRACE)
         if router is not None:  # last: the others close their sessions through it
             processes.stop([router], signum=signal.SIGTERM, grace=AGENT_GRACE)

@@ -3,28 +3,37 @@
 The launcher joins the run as a Zenoh **client** connected to the world's
 endpoint (or a router): a client sees every token its peer or router knows,
 whereas a non-listening peer would see only the world's own token. It declares
-nothing and publishes nothing; it only subscribes to ``{ns}/alive/**``.
+nothing and publishes nothing; it only watches ``{ns}/alive/**`` (``protocol.node``).
 Open it only after every child has been started (never fork with a session open).
 """
 
 from __future__ import annotations
 
-import threading
-from typing import Iterable
+from typing import Callable, Iterable
 
-import zenoh
+from protocol.node import Node, NodeError, Transport, appeared, key
+
+HANDSHAKE_MS = 2000   # a handshake that does not complete is retried (the port may belong to
+                      # something that is not a Zenoh peer while the world failed)
 
 
-def client_config(connect: Iterable[str], tls: dict | None = None) -> zenoh.Config:
-    """Loopback-safe client config (``protocol.zconfig``): no scouting, explicit endpoints;
-    ``tls``: the launcher's identity in the secure profile."""
-    from protocol.zconfig import build_config
+def launcher_transport(connect: Iterable[str], tls: dict | None = None) -> Transport:
+    """Loopback-safe client transport; ``tls``: the launcher's identity in the secure profile."""
+    return Transport("client", (), tuple(connect), tls, handshake_ms=HANDSHAKE_MS)
 
-    conf = build_config("client", listen=(), connect=list(connect), tls=tls)
-    # A handshake that does not complete within 2 s is retried (the port may
-    # belong to something that is not a Zenoh peer while the world failed).
-    conf.insert_json5("transport/unicast/open_timeout", "2000")
-    return conf
+
+def open_watch(connect: Iterable[str], deadline: float, should_stop: Callable[[], bool] = lambda: False,
+               tls: dict | None = None, name: str = "launch") -> Node | None:
+    """The launcher's client node, retrying while the world is still starting; None when
+    ``deadline`` (a ``time.monotonic()`` value) passes or ``should_stop()`` turns true first."""
+    import time
+
+    node = Node(launcher_transport(connect, tls), name, open_timeout=max(0.0, deadline - time.monotonic()),
+                should_stop=should_stop)
+    try:
+        return node.open()
+    except NodeError:
+        return None
 
 
 class AliveWatch:
@@ -33,57 +42,36 @@ class AliveWatch:
     Names are the key suffixes: ``"world"``, ``"agent/3"``.
     """
 
-    def __init__(self, session: zenoh.Session, namespace: str) -> None:
+    def __init__(self, node: Node, namespace: str) -> None:
+        self.node = node
         self._prefix = f"{namespace}/alive/"
-        self._lock = threading.Lock()
-        self._changed = threading.Condition(self._lock)
         self.alive: set[str] = set()
         self.seen: set[str] = set()
-        self._sub = session.liveliness().declare_subscriber(
-            f"{namespace}/alive/**", self._on_sample, history=True)
+        node.watch_liveliness("alive", f"{namespace}/alive/**")
 
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        if not key.startswith(self._prefix):
+    def _apply(self, event) -> None:
+        _tag, sample = event
+        name = key(sample)
+        if not name.startswith(self._prefix):
             return
-        name = key[len(self._prefix):]
-        with self._changed:
-            if sample.kind == zenoh.SampleKind.PUT:
-                self.alive.add(name)
-                self.seen.add(name)
-            else:
-                self.alive.discard(name)
-            self._changed.notify_all()
+        name = name[len(self._prefix):]
+        if appeared(sample):
+            self.alive.add(name)
+            self.seen.add(name)
+        else:
+            self.alive.discard(name)
+
+    def _drain(self) -> None:
+        while (event := self.node.next_nowait()) is not None:
+            self._apply(event)
 
     def snapshot(self) -> tuple[set[str], set[str]]:
-        with self._lock:
-            return set(self.alive), set(self.seen)
+        self._drain()
+        return set(self.alive), set(self.seen)
 
     def wait_change(self, timeout: float) -> None:
-        with self._changed:
-            self._changed.wait(timeout)
-
-    def close(self) -> None:
-        try:
-            self._sub.undeclare()
-        except Exception:  # the session may already be closing
-            pass
-
-
-def open_session(connect: Iterable[str], deadline: float, should_stop=lambda: False,
-                 tls: dict | None = None) -> zenoh.Session | None:
-    """Open the client session, retrying while the world is still starting.
-
-    Returns None when ``deadline`` (a ``time.monotonic()`` value) passes or
-    ``should_stop()`` turns true first.
-    """
-    import time
-
-    endpoints = list(connect)
-    while True:
-        try:
-            return zenoh.open(client_config(endpoints, tls))
-        except zenoh.ZError:
-            if time.monotonic() >= deadline or should_stop():
-                return None
-            time.sleep(0.2)
+        """Wait up to ``timeout`` s for a token to appear or leave."""
+        event = self.node.next(timeout)
+        if event is not None:
+            self._apply(event)
+            self._drain()

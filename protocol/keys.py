@@ -72,12 +72,8 @@ class Keys:
     def alive_world(self) -> str:
         return f"{self.namespace}/alive/world"
 
-    def agent_of(self, key: str, suffix: str) -> int | None:
-        """The agent id in ``{ns}/agent/{i}/{suffix}`` (suffix "" for alive keys), or None."""
-        if suffix:
-            prefix, tail = f"{self.namespace}/agent/", f"/{suffix}"
-        else:
-            prefix, tail = f"{self.namespace}/alive/agent/", ""
+    def _agent_id(self, key: str, prefix: str, tail: str) -> int | None:
+        """The id i in ``{prefix}{i}{tail}``, or None (leading zeros and > 9 digits refused)."""
         key = str(key)
         if not key.startswith(prefix) or not key.endswith(tail):
             return None
@@ -87,7 +83,9 @@ class Keys:
         return int(middle)
 
     def agent_of_cmd(self, key: str) -> int | None:
-        return self.agent_of(key, "cmd")
+        """The agent id in ``{ns}/agent/{i}/cmd``, or None."""
+        return self._agent_id(key, f"{self.namespace}/agent/", "/cmd")
 
     def agent_of_token(self, key: str) -> int | None:
-        return self.agent_of(key, "")
+        """The agent id in ``{ns}/alive/agent/{i}``, or None."""
+        return self._agent_id(key, f"{self.namespace}/alive/agent/", "")

@@ -238,7 +238,7 @@ def test_an_agent_that_does_not_come_up_is_named_and_everything_stops(tmp_path, 
     import sys
 
     from launch import catalog, runner
-    from launch.__main__ import Interrupt
+    from protocol.node import StopSignal
     from launch.report import EXIT_NOT_UP
 
     real = runner.agent_argv
@@ -254,7 +254,7 @@ def test_an_agent_that_does_not_come_up_is_named_and_everything_stops(tmp_path, 
     endpoint = f"tcp/127.0.0.1:{port}"
     status = runner.execute(plan=plan, ids=range(5), run_dir=tmp_path / "run", listen=endpoint,
                             connect=[endpoint], start_world=True, world_connect=[],
-                            alive_timeout=30.0, quiet=True, interrupt=Interrupt())
+                            alive_timeout=30.0, quiet=True, interrupt=StopSignal(signals=()))
     err = capsys.readouterr().err
     assert status == EXIT_NOT_UP
     assert "agent 3 exited with status 4 before coming up" in err and "cannot start" in err

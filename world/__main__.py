@@ -2,8 +2,8 @@
 
     python -m world --scenario FILE [--seed N] [--out RUN_DIR] [--duration S]
                     [--stepping lockstep|realtime] [--controller reference|cuf|infinite|mpc]
-                    [--listen EP] [--connect EP ...] [--namespace NS]
-                    [--wait-agents SECONDS] [--lease-ms MS] [--client] [--secure CERT_DIR]
+                    [--wait-agents S] [--listen EP] [--connect EP ...] [--namespace NS]
+                    [--lease-ms MS] [--client] [--secure CERT_DIR]
 
 Listens on ``--listen`` (default: the scenario's network.endpoint,
 tcp/127.0.0.1:7447); agents connect there. With ``--client`` or ``--secure`` it is
@@ -29,13 +29,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import signal
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
-from protocol.scenario import CONTROLLERS, STEPPINGS
+from protocol.keys import Keys
+from protocol.node import Node, NodeError, StopSignal, Transport, add_transport_arguments, exit_process
+from protocol.scenario import CONTROLLERS, STEPPINGS, Scenario, ScenarioError, dump_scenario, load_scenario
+from protocol.zconfig import ZConfigError
+
+from .record import RunWriter
+from .server import WorldLink
+from .stepping import Stepper, log
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 3
 SUMMARY_KEYS = ("time_to_formation", "min_distance", "collisions", "completed_steps",
@@ -54,118 +60,61 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--stepping", choices=STEPPINGS, help="lockstep or realtime (override)")
     p.add_argument("--controller", choices=CONTROLLERS,
                    help="the agents' controller mode, for the record (override)")
-    p.add_argument("--listen", help="endpoint to listen on (default: scenario network.endpoint)")
-    p.add_argument("--connect", action="append", default=[], metavar="EP",
-                   help="endpoint to connect to (e.g. a router); repeatable")
-    p.add_argument("--namespace", help="key-expression namespace (override)")
     p.add_argument("--wait-agents", type=float, default=60.0, metavar="SECONDS",
                    help="max wall time to wait for all agents before step 0 (default 60)")
-    p.add_argument("--lease-ms", type=int, help="zenoh link lease, ms (default: scenario network.lease_ms)")
-    p.add_argument("--client", action="store_true",
-                   help="a Zenoh client of the router(s) at --connect, listening nowhere (hosts that "
-                        "reach each other only through a router: peers there exchange nothing)")
-    p.add_argument("--secure", metavar="CERT_DIR",
-                   help="secure profile: a client of the router at --connect over mutual TLS with "
-                        "CERT_DIR/world.pem (launch.secure); listens nowhere")
+    add_transport_arguments(p, listen_help="endpoint to listen on (default: the scenario's "
+                                           "network.endpoint); repeatable")
     return p.parse_args(argv)
+
+
+def configure(args: argparse.Namespace) -> tuple[Scenario, Transport]:
+    """The scenario as run (options applied) and the world's transport; raises the
+    scenario's or the transport's error naming the field."""
+    sc = load_scenario(args.scenario)
+    changes = {k: v for k, v in (("seed", args.seed), ("duration", args.duration),
+                                 ("stepping", args.stepping), ("controller", args.controller)) if v is not None}
+    transport = Transport.from_args(args, identity="world", default_listen=[sc.network.endpoint],
+                                    lease_ms=sc.network.lease_ms, namespace=sc.network.namespace)
+    network = replace(sc.network, namespace=transport.namespace, lease_ms=transport.lease_ms,
+                      endpoint=transport.listen[0] if transport.listen else sc.network.endpoint)
+    return sc.with_overrides(network=network, **changes), transport
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    from dataclasses import replace
-
-    from protocol.scenario import ScenarioError, dump_scenario, load_scenario
-    from protocol.zconfig import ZConfigError, build_config, check_endpoint, tls_identity
-    from protocol.keys import KeyExprError, check_namespace
-
+    stop = StopSignal()
     try:
-        sc = load_scenario(args.scenario)
-        changes = {}
-        if args.seed is not None:
-            changes["seed"] = args.seed
-        if args.duration is not None:
-            changes["duration"] = args.duration
-        if args.stepping is not None:
-            changes["stepping"] = args.stepping
-        if args.controller is not None:
-            changes["controller"] = args.controller
-        net = sc.network
-        if args.namespace is not None:
-            net = replace(net, namespace=check_namespace(args.namespace))
-        if args.listen is not None:
-            net = replace(net, endpoint=check_endpoint("--listen", args.listen))
-        if args.lease_ms is not None:
-            net = replace(net, lease_ms=args.lease_ms)
-        changes["network"] = net
-        sc = sc.with_overrides(**changes)
-        for ep in args.connect:
-            check_endpoint("--connect", ep)
-        if args.secure:
-            if not args.connect:
-                raise ZConfigError("--secure: needs --connect (the router)")
-            conf = build_config("client", connect=args.connect, lease_ms=sc.network.lease_ms,
-                                tls=tls_identity(args.secure, "world"))
-        elif args.client:
-            if not args.connect:
-                raise ZConfigError("--client: needs --connect (the router)")
-            conf = build_config("client", connect=args.connect, lease_ms=sc.network.lease_ms)
-        else:
-            conf = build_config("peer", listen=[sc.network.endpoint], connect=args.connect,
-                                lease_ms=sc.network.lease_ms)
-    except (ScenarioError, ZConfigError, KeyExprError, ValueError) as exc:
+        sc, transport = configure(args)
+    except (ScenarioError, ZConfigError, ValueError) as exc:
         print(f"world: error: {exc}", file=sys.stderr)
         return EXIT_ERROR
-
     run_dir = Path(args.out) if args.out else Path("runs") / f"{sc.name}-s{sc.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
-    import zenoh
-
-    from protocol.keys import Keys
-    from .record import RunWriter
-    from .server import WorldLink
-    from .stepping import Stepper, log
-
     writer = RunWriter(run_dir, dump_scenario(sc), {"seed": sc.seed, "scenario_file": str(args.scenario),
                                                    "endpoint": sc.network.endpoint,
                                                    "namespace": sc.network.namespace})
-    stepper: Stepper | None = None
-    interrupted = []
-
-    def on_signal(signum, _frame):
-        interrupted.append(signum)
-        if stepper is not None:
-            stepper.stop()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    node = Node(transport, "world")
     try:
         try:
-            session = zenoh.open(conf)
-        except Exception as exc:
-            log(f"error: cannot open a zenoh session listening on {sc.network.endpoint}: {exc}")
+            node.open()
+        except NodeError as exc:
+            log(f"error: {exc}")
             writer.event("error", detail=str(exc))
             return EXIT_ERROR
-        with session:
-            link = WorldLink(session, Keys(sc.network.namespace), sc.robots.count)
-            stepper = Stepper(sc, link, writer, wait_agents=args.wait_agents)
-            if interrupted:
-                stepper.stop()
-            log(f"listening on {sc.network.endpoint}, namespace {sc.network.namespace!r}, "
-                f"{sc.robots.count} robots, {sc.stepping}, record {run_dir}")
-            completed = stepper.run() and not interrupted
-            m = stepper.metrics(completed)
-            writer.metrics(m)
+        with node:
+            stepper = Stepper(sc, WorldLink(node, Keys(sc.network.namespace), sc.robots.count), writer,
+                              wait_agents=args.wait_agents, should_stop=stop.is_set)
+            log(f"{transport.describe()}, namespace {sc.network.namespace!r}, {sc.robots.count} robots, "
+                f"{sc.stepping}, record {run_dir}")
+            completed = stepper.run() and stop.signum is None
+            metrics = stepper.metrics(completed)
+            writer.metrics(metrics)
     finally:
         writer.close()
-    summary = {k: m.get(k) for k in SUMMARY_KEYS}
+    summary = {k: metrics.get(k) for k in SUMMARY_KEYS}
     summary["run_dir"] = str(run_dir)
     print(json.dumps(summary), flush=True)
     print(str(run_dir), flush=True)
-    code = EXIT_OK if completed else EXIT_INTERRUPTED
-    # A pump thread still inside recv() at interpreter shutdown would abort the process.
-    if not link.join(3.0):
-        sys.stderr.flush()
-        os._exit(code)
-    return code
+    return exit_process(EXIT_OK if completed else EXIT_INTERRUPTED, node)
 
 
 if __name__ == "__main__":

@@ -1,111 +1,74 @@
-"""The world's zenoh side: one thin object between the session and the stepper.
+"""The world's side of the wire: one thin object between its ``Node`` and the stepper.
 
-``WorldLink`` declares (key expressions from ``protocol.keys``):
-    publishers     {ns}/agent/{i}/obs (express), {ns}/world/state, {ns}/formation
+``WorldLink`` declares on the world's node (``protocol.node``; key expressions
+from ``protocol.keys``):
+    publishers     {ns}/agent/{i}/obs (express, BLOCK), {ns}/world/state (DROP: for viewers),
+                   {ns}/formation (BLOCK)
     subscribers    {ns}/agent/*/cmd (FIFO), liveliness {ns}/alive/agent/* (FIFO, history)
     queryable      {ns}/formation, answered with the formation in force
     token          {ns}/alive/world (declared by ``announce``)
-Channel receivers are drained by daemon pump threads (blocking ``recv`` releases
-the GIL; no zenoh call and no blocking inside a zenoh callback) into one queue
-that ``poll`` reads. Queries are answered inside ``poll`` so the stepper never
-sees them. Nothing here knows the physics.
+Queries are answered inside ``poll`` so the stepper never sees them. Nothing
+here knows the physics, and the stepper never sees zenoh.
 """
 
 from __future__ import annotations
 
-import queue
-import threading
 from typing import Any
 
-import zenoh
-
 from protocol.keys import Keys
+from protocol.node import Node, appeared, key, payload
 
-
-def _pump(tag: str, receiver: Any, out: "queue.Queue[tuple[str, Any]]") -> None:
-    try:
-        while True:
-            out.put((tag, receiver.recv()))
-    except Exception:  # the channel closes with the session
-        return
+CMD_QUEUE = 4096      # commands of every agent for a few steps: the world drains it each step
+LIVE_QUEUE = 1024
 
 
 class WorldLink:
     """Publish observations/state/formation, and poll commands and liveliness events."""
 
-    def __init__(self, session: "zenoh.Session", keys: Keys, n_robots: int):
-        self.session, self.keys = session, keys
-        self._inbox: "queue.Queue[tuple[str, Any]]" = queue.Queue()
+    def __init__(self, node: Node, keys: Keys, n_robots: int):
+        self.node, self.keys = node, keys
         self._formation: bytes | None = None
+        self._announced = False
         # BLOCK, not zenoh's default DROP: a DROP put waits only ~1 ms for room in the
         # send queue, and on a loaded machine (or through a router) observations were
         # lost and lockstep steps timed out. Viewers' world state may be dropped.
-        block = zenoh.CongestionControl.BLOCK
-        self._obs = [session.declare_publisher(keys.obs(i), express=True, congestion_control=block)
-                     for i in range(n_robots)]
-        self._state = session.declare_publisher(keys.world_state, express=True)
-        self._form = session.declare_publisher(keys.formation, congestion_control=block)
-        self._cmds = session.declare_subscriber(keys.all_cmds, zenoh.handlers.FifoChannel(4096))
-        self._live = session.liveliness().declare_subscriber(
-            keys.all_alive_agents, zenoh.handlers.FifoChannel(1024), history=True)
-        self._queries = session.declare_queryable(keys.formation, zenoh.handlers.FifoChannel(256))
-        self._token = None
-        self.threads = [threading.Thread(target=_pump, args=(tag, rx, self._inbox), daemon=True,
-                                         name=f"world-{tag}")
-                        for tag, rx in (("cmd", self._cmds), ("live", self._live), ("query", self._queries))]
-        for t in self.threads:
-            t.start()
-
-    def join(self, timeout: float = 3.0) -> bool:
-        """After the session is closed: wait for the pump threads; True if all ended."""
-        import time
-
-        deadline = time.monotonic() + timeout
-        for t in self.threads:
-            t.join(max(0.0, deadline - time.monotonic()))
-        return not any(t.is_alive() for t in self.threads)
+        self._obs = [node.publisher(keys.obs(i)) for i in range(n_robots)]
+        self._state = node.publisher(keys.world_state, block=False)
+        self._form = node.publisher(keys.formation, express=False)
+        node.subscribe("cmd", keys.all_cmds, size=CMD_QUEUE)
+        node.watch_liveliness("live", keys.all_alive_agents, size=LIVE_QUEUE)
+        node.queryable("query", keys.formation)
 
     def announce(self) -> None:
-        """Declare the world's liveliness token."""
-        if self._token is None:
-            self._token = self.session.liveliness().declare_token(self.keys.alive_world)
+        """Declare the world's liveliness token (once)."""
+        if not self._announced:
+            self.node.token(self.keys.alive_world)
+            self._announced = True
 
-    def publish_formation(self, payload: bytes) -> None:
+    def publish_formation(self, data: bytes) -> None:
         """Put a new formation and answer later queries with it."""
-        self._formation = payload
-        self._form.put(payload)
+        self._formation = data
+        self._form.put(data)
 
-    def publish_observation(self, agent_id: int, payload: bytes) -> None:
-        self._obs[agent_id].put(payload)
+    def publish_observation(self, agent_id: int, data: bytes) -> None:
+        self._obs[agent_id].put(data)
 
-    def publish_state(self, payload: bytes) -> None:
-        self._state.put(payload)
+    def publish_state(self, data: bytes) -> None:
+        self._state.put(data)
 
-    def poll(self, timeout: float) -> tuple[str, Any, Any] | None:
+    def poll(self, timeout: float) -> tuple[str, str, Any] | None:
         """Next event, or None after ``timeout`` s.
 
-        ("cmd", key, payload bytes) | ("join", key, None) | ("leave", key, None).
+        ("cmd", key, payload bytes) | ("join", key, None) | ("leave", key, None) | ("query", key, None).
         """
-        try:
-            tag, item = self._inbox.get(timeout=max(0.0, timeout)) if timeout > 0 else self._inbox.get_nowait()
-        except queue.Empty:
+        event = self.node.next(timeout)
+        if event is None:
             return None
+        tag, item = event
         if tag == "query":
-            key = str(item.key_expr)
-            self._answer(item)
-            return ("query", key, None)
+            asked = key(item)   # before the answer: a finished query has no key any more
+            self.node.answer(item, self.keys.formation, self._formation)
+            return ("query", asked, None)
         if tag == "live":
-            kind = "join" if item.kind == zenoh.SampleKind.PUT else "leave"
-            return (kind, str(item.key_expr), None)
-        return ("cmd", str(item.key_expr), item.payload.to_bytes())
-
-    def _answer(self, query: Any) -> None:
-        # A querier that has gone (or a reply the session refuses) must not end the run.
-        try:
-            if self._formation is not None:
-                query.reply(self.keys.formation, self._formation)
-        except Exception as exc:
-            import sys
-            print(f"world: formation query not answered: {exc}", file=sys.stderr, flush=True)
-        finally:
-            query.drop()
+            return ("join" if appeared(item) else "leave", key(item), None)
+        return ("cmd", key(item), payload(item))

@@ -79,12 +79,13 @@ class Stepper:
     """One run of the world (construct, then ``run()``; ``stop()`` from a signal handler)."""
 
     def __init__(self, scenario: Scenario, link: Any, writer: RunWriter, *, wait_agents: float = 60.0,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic, should_stop: Callable[[], bool] = lambda: False):
         self.sc = scenario
         self.link = link
         self.writer = writer
         self.wait_agents = wait_agents
         self.clock = clock
+        self._should_stop = should_stop   # polled: e.g. a StopSignal's is_set
         self.keys = Keys(scenario.network.namespace)
         self.n = scenario.robots.count
         self.dt = scenario.world.dt
@@ -111,6 +112,8 @@ class Stepper:
 
     @property
     def stopping(self) -> bool:
+        if self._stop_at is None and self._should_stop():
+            self.stop()
         return self._stop_at is not None
 
     # events ------------------------------------------------------------
@@ -238,7 +241,7 @@ class Stepper:
         deadline = self.clock() + self.sc.world.command_timeout
         while pending:
             now = self.clock()
-            if self._stop_at is not None:
+            if self.stopping:
                 deadline = min(deadline, self._stop_at + 1.0)
             if now >= deadline:
                 break
