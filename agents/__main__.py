@@ -132,7 +132,7 @@ class Settings:
 class Agent:
     """One agent's loop state, kept across sessions: formations held, counters. No zenoh."""
 
-    s: Settings
+    settings: Settings
     formations: dict[int, Formation] = field(default_factory=dict)
     rejected: dict[str, int] = field(default_factory=dict)
     commands: int = 0
@@ -144,11 +144,11 @@ class Agent:
         n = self.rejected.get(reason, 0) + 1
         self.rejected[reason] = n
         if n <= LOG_FIRST or n % 100 == 0:
-            log(self.s.id, f"rejected ({reason}): {detail}" + (f" [{n} so far]" if n > LOG_FIRST else ""))
+            log(self.settings.id, f"rejected ({reason}): {detail}" + (f" [{n} so far]" if n > LOG_FIRST else ""))
 
     def skip(self, step: int, why: str) -> None:
         self.skipped += 1
-        log(self.s.id, f"step {step}: {why}, step skipped")
+        log(self.settings.id, f"step {step}: {why}, step skipped")
 
     def take_formation(self, data: bytes, where: str) -> None:
         try:
@@ -156,11 +156,11 @@ class Agent:
         except ProtocolError as exc:
             self.reject(exc.reason, f"{where}: {exc}")
             return
-        if self.s.id >= f.size:
-            self.reject("formation", f"{where}: formation v{f.version} has {f.size} robots, not robot {self.s.id}")
+        if self.settings.id >= f.size:
+            self.reject("formation", f"{where}: formation v{f.version} has {f.size} robots, not robot {self.settings.id}")
             return
         if self.formations.get(f.version) != f:
-            log(self.s.id, f"formation v{f.version} ({f.name}, use_reference={f.use_reference})")
+            log(self.settings.id, f"formation v{f.version} ({f.name}, use_reference={f.use_reference})")
         self.formations[f.version] = f
         for old in sorted(self.formations)[:-FORMATIONS_KEPT]:
             del self.formations[old]
@@ -172,8 +172,8 @@ class Agent:
         except ProtocolError as exc:
             self.reject(exc.reason, f"observation: {exc}")
             return None
-        if obs.agent_id != self.s.id:
-            self.reject("id_mismatch", f"observation for agent {obs.agent_id} on agent {self.s.id}'s key")
+        if obs.agent_id != self.settings.id:
+            self.reject("id_mismatch", f"observation for agent {obs.agent_id} on agent {self.settings.id}'s key")
             return None
         return obs
 
@@ -188,31 +188,31 @@ class Agent:
         if f is None:
             self.skip(obs.step, "no formation yet")
             return None
-        if not covers(f, self.s.id, obs):
+        if not covers(f, self.settings.id, obs):
             self.reject("formation", f"step {obs.step}: formation v{f.version} does not cover "
                                      f"neighbours {[nb.id for nb in obs.neighbors]}")
             return None
-        config = self.s.config if f.use_reference == self.s.config.use_reference else \
-            self.s.config.replace(use_reference=f.use_reference)
+        config = self.settings.config if f.use_reference == self.settings.config.use_reference else \
+            self.settings.config.replace(use_reference=f.use_reference)
         try:
             view = view_of(obs, f)
         except ViewError as exc:
             self.skip(obs.step, f"unusable view: {exc}")
             return None
         try:
-            result = compute_control(view, self.s.controller, config)
+            result = compute_control(view, self.settings.controller, config)
         except CONTROLLER_FAULTS as exc:
-            if self.s.controller == "reference":
+            if self.settings.controller == "reference":
                 self.skip(obs.step, f"controller failed: {exc}")
                 return None
-            log(self.s.id, f"step {obs.step}: {self.s.controller} failed ({exc}); publishing the reference part")
+            log(self.settings.id, f"step {obs.step}: {self.settings.controller} failed ({exc}); publishing the reference part")
             try:
                 result = compute_control(view, "reference", config)
             except CONTROLLER_FAULTS as exc2:
                 self.skip(obs.step, f"reference failed too: {exc2}")
                 return None
         try:
-            data = encode(command_of(self.s.id, obs.step, result))
+            data = encode(command_of(self.settings.id, obs.step, result))
         except ProtocolError as exc:
             self.skip(obs.step, f"command not sendable: {exc}")
             return None
@@ -220,14 +220,14 @@ class Agent:
         return data
 
     def stats(self) -> dict:
-        return {"agent": self.s.id, "commands": self.commands, "skipped": self.skipped, "stale": self.stale,
+        return {"agent": self.settings.id, "commands": self.commands, "skipped": self.skipped, "stale": self.stale,
                 "rejected": self.rejected, "sessions": self.sessions}
 
 
 def serve(node: Node, agent: Agent, stop: StopSignal, reopen_after: float) -> str:
     """Answer observations on ``node`` until ``stop`` ("stop"), or until the world has been
     gone for ``reopen_after`` s ("reopen": the caller opens a fresh session)."""
-    s, keys = agent.s, Keys(agent.s.transport.namespace)
+    s, keys = agent.settings, Keys(agent.settings.transport.namespace)
     agent.sessions += 1
     realtime = s.stepping == "realtime"
     node.subscribe("obs", keys.obs(s.id), handler="ring" if realtime else "fifo", size=1 if realtime else 256)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import smoother
-from .config import CONTROLLERS, ControllerConfig
+from .config import CONTROLLERS, ConfigError, ControllerConfig
 from .model import Problem, build_problem, controlled_slice, drift_of, in_formation, noise_schedules
 from .view import ControlResult, ExpectedCorrection, LocalView, Neighbor, ViewError
 
@@ -55,7 +55,7 @@ def ut_params(n: int, config: ControllerConfig) -> tuple[float, float, float]:
     """(α, β_ut, κ) for state dimension n; c = α²(n + κ) must be positive."""
     kappa = config.kappa_for(n)
     if config.ut_alpha ** 2 * (n + kappa) <= 0:
-        raise ViewError(f"ut_kappa: α²(n + κ) must be > 0 for n = {n}, got κ = {kappa}")
+        raise ConfigError(f"ut_kappa: α²(n + κ) must be > 0 for n = {n}, got κ = {kappa}")
     return config.ut_alpha, config.ut_beta, kappa
 
 
@@ -96,7 +96,7 @@ def compute_control(view: LocalView, mode: str, config: ControllerConfig) -> Con
     """
     start = time.perf_counter()
     if mode not in CONTROLLERS:
-        raise ViewError(f"mode: expected one of {CONTROLLERS}, got {mode!r}")
+        raise ConfigError(f"mode: expected one of {CONTROLLERS}, got {mode!r}")
     if not view.neighbors:
         if mode != "reference":
             raise ViewError(f"neighbors: mode {mode!r} needs at least one observed neighbour")

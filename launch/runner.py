@@ -142,7 +142,7 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
         expected = set(by_token)
         up = False
         while interrupt.signum is None and node is not None:
-            alive, seen = watch.snapshot()
+            _alive, seen = watch.snapshot()
             if expected <= seen:
                 up = True
                 break

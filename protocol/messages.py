@@ -269,5 +269,3 @@ class Formation:
         """δ_ij, m."""
         return self.deltas[i][j]
 
-
-MESSAGE_TYPES = (Observation, Command, WorldState, Formation)

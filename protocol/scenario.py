@@ -149,11 +149,6 @@ class FaultsSpec:
     accel_limit: float = 0.0
     omega_limit: float = 0.0
 
-    @property
-    def any(self) -> bool:
-        return any(getattr(self, f) for f in ("obs_noise_pos", "obs_noise_heading", "drop_prob",
-                                               "delay_steps", "accel_limit", "omega_limit"))
-
 
 @dataclass(frozen=True)
 class NetworkSpec:
@@ -367,9 +362,6 @@ class _Table:
 
     def table(self, key: str) -> "_Table":
         return _Table(self.where(key), self.raw.get(key, {}))
-
-    def raw_table(self, key: str) -> Mapping[str, Any]:
-        return self.table(key).raw
 
     def tables(self, key: str) -> list["_Table"]:
         value = self.raw.get(key, [])
