@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from tests.test_world_process import ROOT, agent, free_port, procs, summary, world, write_scenario  # noqa: F401
 from world.record import read_record
@@ -136,6 +137,21 @@ def test_realtime_run_steps_on_the_wall_clock_with_the_newest_commands(procs, tm
         next(e["wall"] for e in rec.events if e["kind"] == "join" and e["agent"] == max(
             ev["agent"] for ev in rec.events if ev["kind"] == "join"))
     assert started >= 1.4  # 15 periods of 0.1 s on the wall clock
+    # agents' commands drive the robots (how many steps make their deadline depends on the
+    # machine's load: bounded in the slow stage, test_realtime_deadlines_hold_on_an_idle_machine)
+    assert not rec.fallback[1:-1].all()
+    assert {e["agent"] for e in rec.events if e["kind"] == "join"} == {0, 1}
+
+
+@pytest.mark.slow
+def test_realtime_deadlines_hold_on_an_idle_machine(procs, tmp_path):
+    port = free_port()
+    sc = write_scenario(tmp_path, port, duration=1.5, body='')
+    sc.write_text(sc.read_text().replace('name = "t"', 'name = "t"\nstepping = "realtime"'))
+    agent(procs, 0, sc), agent(procs, 1, sc)
+    w = world(procs, sc, tmp_path / "run", "--wait-agents", "60")
+    assert w.wait(90) == 0, procs.text("world")
+    rec = read_record(tmp_path / "run")
     # after the first period every robot runs on an agent's command, not the fallback
     assert rec.fallback[2:-1].sum() <= 2
     assert rec.metrics["deadline_misses"] <= 8

@@ -87,7 +87,8 @@ def test_agents_of_a_killed_world_idle_exit_cleanly_and_resume_with_a_restarted_
                     and len(rows(tmp_path / "run1")) >= 30, 60)
     w.kill()
     w.wait(10)
-    time.sleep(1.0)  # the agents notice
+    assert wait_for(lambda: all("world left" in procs.text(f"agent{i}") for i in range(2)), 20), \
+        "the agents notice the world leaving"
     before = [cpu_seconds(a.pid) for a in agents]
     time.sleep(4.0)
     cpu = [cpu_seconds(a.pid) - b for a, b in zip(agents, before)]
