@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 # The one list of controller modes ("mpc": the baseline of Fig. 8, agents/mpc.py, not a smoother).
+from protocol import paper  # noqa: E402  (the paper's section-5 values: the one place)
 from protocol.scenario import CONTROLLERS  # noqa: E402  (re-exported)
 
 BACKENDS = ("fast", "filterpy")
@@ -20,10 +21,6 @@ BACKENDS = ("fast", "filterpy")
 
 class ConfigError(ValueError):
     """A configuration value is wrong; the message names the field."""
-
-
-def _default_taus() -> tuple[float, ...]:
-    return tuple(float(t) for t in range(1, 11))
 
 
 @dataclass(frozen=True)
@@ -59,21 +56,21 @@ class ControllerConfig:
     backend         "fast" (compiled kernel) or "filterpy" (slow reference).
     """
 
-    lam: float = 100.0
-    sigma_theta: float = 0.1
-    sigma_v: float = 0.1
-    sigma_theta_nb: float = 0.1
-    sigma_v_nb: float = 0.1
-    q_r: float = 100.0
-    q_theta: float = 100.0
-    q_v: float = 100.0
-    dt: float = 0.1
-    horizon_T: float = 10.0
-    beta: float = 0.5
-    taus: tuple[float, ...] = field(default_factory=_default_taus)
-    eps_r: float = 0.1
-    eps_theta: float = math.radians(10.0)
-    eps_v: float = 0.1
+    lam: float = paper.LAM
+    sigma_theta: float = paper.SIGMA_THETA
+    sigma_v: float = paper.SIGMA_V
+    sigma_theta_nb: float = paper.SIGMA_THETA
+    sigma_v_nb: float = paper.SIGMA_V
+    q_r: float = paper.Q_R
+    q_theta: float = paper.Q_THETA
+    q_v: float = paper.Q_V
+    dt: float = paper.DT
+    horizon_T: float = paper.HORIZON_T
+    beta: float = paper.BETA
+    taus: tuple[float, ...] = paper.TAUS
+    eps_r: float = paper.EPS_R
+    eps_theta: float = paper.EPS_THETA
+    eps_v: float = paper.EPS_V
     ut_alpha: float = 1.0
     ut_beta: float = 0.0
     ut_kappa: float | None = None

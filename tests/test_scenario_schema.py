@@ -101,3 +101,55 @@ def test_the_launcher_starts_nothing_on_a_bad_value(tmp_path, monkeypatch, capsy
     assert launch_main.main([str(path), "--out", str(tmp_path / "run"), "--no-warmup"]) == 2
     assert where in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+# -- defaults: one source (the dataclasses); the parser and the module docstring agree with it
+def _documented_defaults() -> dict[tuple[str, str], str]:
+    """(table, key) -> the default text written in protocol.scenario's docstring."""
+    out, table = {}, ""
+    for line in S.__doc__.splitlines():
+        text = line.strip()
+        head = text.split("#")[0].strip()
+        if head.startswith("[") and head.endswith("]") and not head.startswith("[["):
+            table = head.strip("[]")
+        elif text.startswith("[["):
+            table = "events"
+        elif "=" in text and not text.startswith("#") and table != "events" and table != "controller":
+            key, _, rest = text.partition("=")
+            out[(table, key.strip())] = rest.split("#")[0].strip()
+    return out
+
+
+def _as_documented(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return f'"{value}"'
+    return repr(value)
+
+
+def test_the_parser_gives_the_dataclass_defaults_for_an_empty_file():
+    sc = S.parse_scenario("")
+    for table, cls in TABLES.items():
+        assert getattr(sc, table) == cls(), table
+    for name in TOP:
+        default = next(f for f in dataclasses.fields(S.Scenario) if f.name == name).default
+        assert getattr(sc, name) == default, name
+
+
+def test_the_docstring_documents_the_dataclass_defaults():
+    documented = _documented_defaults()
+    checked = 0
+    for table, cls in {"": S.Scenario, **TABLES}.items():
+        for f in dataclasses.fields(cls):
+            if (table, f.name) not in documented or f.default is dataclasses.MISSING:
+                continue
+            text = documented[(table, f.name)]
+            if text.startswith(("pi", "[")):
+                continue   # symbolic (pi/3) or a shape, not a value
+            assert text == _as_documented(f.default), f"{table or 'top'}.{f.name}: docstring {text}"
+            checked += 1
+    assert checked >= 20, checked
+    fields = {(t, f.name) for t, cls in {"": S.Scenario, **TABLES}.items() for f in dataclasses.fields(cls)}
+    fields |= {("", "controller")}   # the mode, kept beside the [controller] table
+    assert set(documented) <= fields, sorted(set(documented) - fields)

@@ -24,8 +24,7 @@ import numpy as np
 
 from .sensing import distances, neighbor_sets, wrap
 
-DEFAULTS = {"lam": 100.0, "sigma_theta": 0.1, "sigma_v": 0.1, "q_r": 100.0, "q_theta": 100.0,
-            "q_v": 100.0, "beta": 0.5, "eps_r": 0.1, "eps_theta": math.radians(10.0), "eps_v": 0.1}
+from protocol.paper import COST_PARAMETERS as DEFAULTS  # noqa: E402  (the paper's values, one place)
 
 
 def pairwise(states: np.ndarray) -> np.ndarray:
