@@ -176,7 +176,7 @@ def test_smoother_modes_need_a_neighbour(mode):
 
 
 def test_unknown_mode_is_rejected():
-    with pytest.raises(ViewError, match="mode"):
+    with pytest.raises(ConfigError, match="mode"):
         compute_control(random_view(np.random.default_rng(1), 1), "mpc-typo", CONFIG)
 
 

@@ -11,11 +11,22 @@ from world.record import RunWriter, read_record
 from world.stepping import Stepper
 
 
+class FakeClock:
+    """Simulated wall time: it advances only when the stepper waits on an empty link, so
+    real-time stepping is judged the same however loaded the machine is."""
+
+    def __init__(self):
+        self.now = 1000.0
+
+    def __call__(self):
+        return self.now
+
+
 class FakeLink:
     """Agents simulated in-process: `answer(obs) -> list of (key, payload)` per observation."""
 
-    def __init__(self, ns: str, n: int, answer):
-        self.ns, self.answer = ns, answer
+    def __init__(self, ns: str, n: int, answer, clock: FakeClock):
+        self.ns, self.answer, self.clock = ns, answer, clock
         self.queue = [("join", f"{ns}/alive/agent/{i}", None) for i in range(n)]
         self.formations: list[Formation] = []
 
@@ -33,15 +44,19 @@ class FakeLink:
         pass
 
     def poll(self, timeout):
-        return self.queue.pop(0) if self.queue else None
+        if self.queue:
+            return self.queue.pop(0)
+        self.clock.now += max(0.0, timeout)
+        return None
 
 
 def run(tmp_path, answer, body="", name="run", top=""):
     sc = parse_scenario('name = "u"\nseed = 2\nduration = 0.5\n' + top + '[robots]\ncount = 2\n'
                         '[world]\ncommand_timeout = 0.05\n' + body)
-    link = FakeLink(sc.network.namespace, sc.robots.count, answer)
+    clock = FakeClock()
+    link = FakeLink(sc.network.namespace, sc.robots.count, answer, clock)
     w = RunWriter(tmp_path / name, "x = 1\n")
-    st = Stepper(sc, link, w, wait_agents=1.0)
+    st = Stepper(sc, link, w, wait_agents=1.0, clock=clock)
     completed = st.run()
     w.metrics(st.metrics(completed))
     w.close()
@@ -98,9 +113,10 @@ def test_stop_when_formed_ends_the_run_at_the_first_formed_step(tmp_path):
             '[world]\ncommand_timeout = 0.05\n')
     sc_text = 'name = "u"\nseed = 2\nduration = 0.5\n' + body
     sc = parse_scenario(sc_text)
-    link = FakeLink(sc.network.namespace, 2, coast)
+    clock = FakeClock()
+    link = FakeLink(sc.network.namespace, 2, coast, clock)
     w = RunWriter(tmp_path / "f", "x = 1\n")
-    st = Stepper(sc, link, w, wait_agents=1.0)
+    st = Stepper(sc, link, w, wait_agents=1.0, clock=clock)
     assert st.run() is True
     w.metrics(st.metrics(True))
     w.close()
