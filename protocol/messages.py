@@ -324,5 +324,3 @@ class RecordLine:
             raise ProtocolError(f"record_line.body: expected a map, got {type(self.body).__name__}")
         _set(self, "body", _json_value("record_line.body", self.body))
 
-
-MESSAGE_TYPES = (Observation, Command, WorldState, Formation, RecordLine)
