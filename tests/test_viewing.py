@@ -164,7 +164,9 @@ def test_export_gives_the_same_messages_as_the_world(plain_run, tmp_path):
     assert _messages(out) == _messages(plain_run / "run.mcap")
 
 
-def test_export_rebuilds_a_readable_mcap_after_the_world_was_sigkilled(tmp_path):
+def _lonely_world(tmp_path: Path, signum: int) -> Path:
+    """A world without agents (every robot on the fallback) at 10 x real time, sent ``signum``
+    after 20 rows; returns its run directory."""
     run = tmp_path / "run"
     argv = [sys.executable, "-u", "-m", "world", "--scenario", str(_scenario(tmp_path)), "--out", str(run),
             "--listen", f"tcp/127.0.0.1:{free_port()}", "--wait-agents", "0.2", "--duration", "100",
@@ -173,10 +175,22 @@ def test_export_rebuilds_a_readable_mcap_after_the_world_was_sigkilled(tmp_path)
     try:
         assert wait_for(lambda: (run / "trajectory.jsonl").is_file()
                         and (run / "trajectory.jsonl").read_text().count("\n") >= 20, 60)
-        os.killpg(p.pid, signal.SIGKILL)
-        p.wait(10)
+        os.killpg(p.pid, signum)
+        p.wait(30)
     finally:
         kill_group(p)
+    return run
+
+
+def test_a_world_stopped_by_sigterm_closes_its_mcap_cleanly(tmp_path):
+    run = _lonely_world(tmp_path, signal.SIGTERM)
+    rows = len(read_record(run).t)
+    assert read_record(run).has_final
+    assert len(_messages(run / "run.mcap")["/tf"]) == rows * ROBOTS
+
+
+def test_export_rebuilds_a_readable_mcap_after_the_world_was_sigkilled(tmp_path):
+    run = _lonely_world(tmp_path, signal.SIGKILL)
     done = subprocess.run(launch_argv("export", str(run)), capture_output=True, text=True, cwd=REPO,
                           env=env(), timeout=120)
     assert done.returncode == 0, done.stderr
