@@ -475,3 +475,22 @@ def test_a_viewer_attaches_mid_run_through_the_secure_router(tmp_path):
                 except subprocess.TimeoutExpired:
                     pass
                 kill_group(p)
+
+
+def test_the_live_view_counts_bad_input_and_keeps_drawing():
+    import foxglove
+
+    from protocol.codec import encode
+    from protocol.messages import RecordLine
+    from viewing.live import LiveView
+
+    view = LiveView(foxglove.Context())
+    for junk in (b"\x00garbage", encode(RecordLine("step", 1, 0.2, {"step": 3, "t": 0.3}))):
+        line = view.decode_record(junk)
+        if line is not None:
+            view.record(line)
+    good = {"step": 4, "t": 0.4, "states": [[0.0, 0.0, 0.0, 1.0]] * 2, "commands": [[0.0] * 4] * 2,
+            "compute_ms": [0.1, 0.1], "fallback": [], "formation_version": 0}
+    view.record(view.decode_record(encode(RecordLine("step", 1, 0.2, good))))
+    assert view.rejected == {"malformed": 1, "field": 1}
+    assert view.channels.rows == 1 and view.last_step == 4

@@ -82,6 +82,7 @@ class LiveView:
         self.rejected: dict[str, int] = {}
         self.skipped = 0              # step rows not drawn because a newer one was queued
         self.ended = False            # the world of the current channels has left
+        self.world_up = False         # the world's liveliness token is there
         self.last_step: int | None = None     # the last row drawn
         self.last_record_step: int | None = None
         self._formations: dict[int, Any] = {}
@@ -154,6 +155,29 @@ class LiveView:
         if line.stream != "event":
             self.last_step = body["step"]
 
+    def handle(self, tag: str, item: Any, *, node: Any, keys: Any, url: str) -> None:
+        """A liveliness change of the world, a world state or a formation (put or reply)."""
+        from protocol.node import appeared, payload, reply_payload
+
+        if tag == "world":
+            if appeared(item) and not self.world_up:
+                self.world_up = True
+                if self.ended:   # a new run: its steps start again at 0
+                    self.new_run()
+                node.query_async("formation-reply", keys.formation)
+                say(f"world is up; streaming to {url}")
+            elif not appeared(item) and self.world_up:
+                self.world_up, self.ended = False, True
+                say(f"the world left after step {self.last_step}; waiting for the next run")
+        elif tag == "state":
+            self.world_state(payload(item))
+        elif tag == "formation":
+            self.formation(payload(item))
+        elif tag == "formation-reply":
+            data = reply_payload(item)
+            if data is not None:
+                self.formation(data)
+
     def world_state(self, data: bytes) -> None:
         """A row from the world state when record lines have stopped arriving."""
         from protocol.codec import decode
@@ -179,7 +203,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     import foxglove
 
     from protocol.keys import Keys
-    from protocol.node import Node, NodeError, StopSignal, Transport, appeared, exit_process, payload
+    from protocol.node import Node, NodeError, StopSignal, Transport, exit_process, payload
     from protocol.zconfig import ZConfigError
     from protocol.keys import KeyExprError
 
@@ -213,7 +237,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         server.stop()
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_ERROR
-    world_up = False
     with node:
         node.subscribe("record", keys.viewer_record, handler="ring", size=4096)
         node.subscribe("state", keys.world_state, handler="ring", size=64)
@@ -225,49 +248,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         pending = None   # a step row not drawn yet: replaced by a newer one while more is queued
         while not stop.is_set():
             ev = node.next(0.25 if pending is None else 0.0)
-            if ev is not None and ev[0] == "record":
-                line = view.decode_record(payload(ev[1]))
-                if line is not None and line.stream == "step":
-                    if pending is not None:
-                        view.skipped += 1
-                    pending = line
-                    continue
+            line = view.decode_record(payload(ev[1])) if ev is not None and ev[0] == "record" else None
+            if line is not None and line.stream == "step":
+                view.skipped += pending is not None
+                pending = line
+                continue
             if pending is not None:
                 view.record(pending)
                 pending = None
-            if ev is not None and ev[0] == "record":
-                if line is not None:
-                    view.record(line)
-                continue
-            if ev is None:
-                if not world_up and time.monotonic() >= next_note:
-                    say(f"still waiting for a world on {keys.alive_world} via {', '.join(transport.connect)} "
-                        "(start a run, or check --connect and --namespace)")
-                    next_note = time.monotonic() + WAIT_NOTE_S
-                continue
-            tag, item = ev
-            if tag == "world":
-                if appeared(item) and not world_up:
-                    world_up = True
-                    if view.ended:   # a new run: its steps start again at 0
-                        view.new_run()
-                    node.query_async("formation-reply", keys.formation)
-                    say(f"world is up; streaming to {url}")
-                elif not appeared(item) and world_up:
-                    world_up = False
-                    view.ended = True
-                    next_note = time.monotonic() + WAIT_NOTE_S
-                    say(f"the world left after step {view.last_step}; waiting for the next run")
-            elif tag == "state":
-                view.world_state(payload(item))
-            elif tag == "formation":
-                view.formation(payload(item))
-            elif tag == "formation-reply":
-                from protocol.node import reply_payload
-
-                data = reply_payload(item)
-                if data is not None:
-                    view.formation(data)
+            if line is not None:
+                view.record(line)
+            elif ev is not None and ev[0] != "record":
+                view.handle(*ev, node=node, keys=keys, url=url)
+            elif ev is None and not view.world_up and time.monotonic() >= next_note:
+                say(f"still waiting for a world on {keys.alive_world} via {', '.join(transport.connect)} "
+                    "(start a run, or check --connect and --namespace)")
+                next_note = time.monotonic() + WAIT_NOTE_S
     server.stop()
     if view.rejected:
         say(f"rejected {sum(view.rejected.values())} messages: {view.rejected}")
