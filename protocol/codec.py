@@ -10,7 +10,7 @@ are compact arrays:
 
     Observation.neighbors             [[id, [x, y], rel_heading, speed], ...]
     Command.neighbor_corrections      [[id, omega_corr, accel_corr], ...]
-    WorldState.states / Formation.deltas  lists of lists of floats
+    WorldState.states / Formation.deltas / Formation.points  lists of lists of floats
 
 ``decode`` rejects, always with ``ProtocolError`` (``.reason`` in brackets):
 payloads over ``MAX_PAYLOAD_BYTES`` (oversized), bytes that are not exactly
@@ -31,7 +31,7 @@ from .messages import (Command, Formation, NeighborCorrection, ObservedNeighbor,
                        ProtocolError, WorldState)
 
 SCHEMA_VERSION = 1
-MAX_PAYLOAD_BYTES = 256 * 1024  # a 64-robot Formation is ≈ 37 kB
+MAX_PAYLOAD_BYTES = 256 * 1024  # the largest valid message (a 128×128 deltas matrix) is ≈ 148 kB
 
 KINDS: dict[str, type] = {
     "observation": Observation,
@@ -69,6 +69,7 @@ def encode(message: Any) -> bytes:
         body["states"] = [list(s) for s in message.states]
     elif kind == "formation":
         body["deltas"] = [list(row) for row in message.deltas]
+        body["points"] = [list(p) for p in message.points]
     data = msgpack.packb(body, use_bin_type=True)
     if len(data) > MAX_PAYLOAD_BYTES:
         raise ProtocolError(f"{kind}: encoded size {len(data)} B exceeds {MAX_PAYLOAD_BYTES} B", "oversized")

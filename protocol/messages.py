@@ -10,7 +10,16 @@ Units: metres, seconds, radians; angles in observations are relative and
 wrapped to (−π, π] by the sender (the world); they are only checked finite here.
 
 Limits (documented, enforced): at most ``MAX_ROBOTS`` robots in a message,
-ids in ``[0, MAX_ROBOT_ID]``, names at most ``MAX_NAME_LEN`` characters.
+at most ``MAX_NEIGHBORS`` neighbours in an Observation (and corrections in a
+Command), a Formation's ``deltas`` matrix for at most ``MAX_MATRIX_ROBOTS``
+robots (larger formations travel as ``points``), ids in ``[0, MAX_ROBOT_ID]``,
+names at most ``MAX_NAME_LEN`` characters. Encoded sizes at these limits
+(msgpack, float64): WorldState of 1,024 robots ≈ 38 kB, Observation of 1,023
+neighbours ≈ 42 kB, Formation of 1,024 points ≈ 20 kB, a 128×128 deltas
+matrix ≈ 148 kB; all below ``protocol.codec.MAX_PAYLOAD_BYTES`` (checked by
+tests/test_swarm.py). How many neighbours an observation really holds is the
+scenario's ``sensing`` (k for knearest; ``sensing.max_neighbors`` caps
+complete and range sensing).
 """
 
 from __future__ import annotations
@@ -19,7 +28,9 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-MAX_ROBOTS = 64
+MAX_ROBOTS = 1024
+MAX_NEIGHBORS = MAX_ROBOTS - 1
+MAX_MATRIX_ROBOTS = 128  # a deltas matrix beyond this is ≥ 150 kB on the wire: use points
 MAX_ROBOT_ID = 1_000_000
 MAX_NAME_LEN = 128
 MAX_STEP = 2 ** 53  # steps and versions stay exact in a float64 and in JSON
@@ -73,8 +84,11 @@ def _seq(where: str, value: Any, max_len: int = MAX_ROBOTS, exact: int | None = 
 
 
 def _unique_ids(where: str, ids: list[int]) -> None:
-    if len(set(ids)) != len(ids):
-        raise ProtocolError(f"{where}: ids must be unique, got {ids}")
+    seen: set[int] = set()
+    for i in ids:
+        if i in seen:
+            raise ProtocolError(f"{where}: ids must be unique, id {i} appears more than once")
+        seen.add(i)
 
 
 def _set(obj: Any, name: str, value: Any) -> None:
@@ -130,7 +144,7 @@ class Observation:
         _set(self, "step", _int("observation.step", self.step))
         _set(self, "t", _float("observation.t", self.t))
         _set(self, "own_speed", _float("observation.own_speed", self.own_speed))
-        nbs = _seq("observation.neighbors", self.neighbors, MAX_ROBOTS - 1)
+        nbs = _seq("observation.neighbors", self.neighbors, MAX_NEIGHBORS)
         for nb in nbs:
             if not isinstance(nb, ObservedNeighbor):
                 raise ProtocolError("observation.neighbors: every entry must be an ObservedNeighbor")
@@ -188,7 +202,7 @@ class Command:
             _set(self, name, _float(f"command.{name}", getattr(self, name)))
         if self.compute_ms < 0:
             raise ProtocolError(f"command.compute_ms: must be >= 0, got {self.compute_ms}")
-        ncs = _seq("command.neighbor_corrections", self.neighbor_corrections, MAX_ROBOTS - 1)
+        ncs = _seq("command.neighbor_corrections", self.neighbor_corrections, MAX_NEIGHBORS)
         for nc in ncs:
             if not isinstance(nc, NeighborCorrection):
                 raise ProtocolError("command.neighbor_corrections: every entry must be a NeighborCorrection")
@@ -225,16 +239,22 @@ class Formation:
     """The formation in force, over robot ids 0..M−1 after slot assignment.
 
     version        increases by one at every change (starts at 0).
-    name           a label, e.g. "polygon" or "line".
+    name           a label, e.g. "polygon" or "lattice".
     deltas         M×M symmetric matrix, deltas[i][j] = δ_ij (m) for robots i
-                   and j, zero diagonal, positive off the diagonal.
+                   and j, zero diagonal, positive off the diagonal
+                   (M ≤ MAX_MATRIX_ROBOTS); empty when ``points`` is given.
     use_reference  False drops the reference law (Fig. 9).
+    points         M target positions (x, y), m, robot-indexed (robot i's
+                   slot), pairwise distinct: δ_ij = |q_i − q_j| (O(M) on the
+                   wire instead of O(M²)); empty when ``deltas`` is given.
+    Exactly one of ``deltas`` and ``points`` is non-empty.
     """
 
     version: int
     name: str
-    deltas: tuple[tuple[float, ...], ...]
+    deltas: tuple[tuple[float, ...], ...] = ()
     use_reference: bool = True
+    points: tuple[tuple[float, float], ...] = ()
 
     def __post_init__(self) -> None:
         _set(self, "version", _int("formation.version", self.version))
@@ -242,7 +262,7 @@ class Formation:
             raise ProtocolError(f"formation.name: expected a string, got {type(self.name).__name__}")
         if len(self.name) > MAX_NAME_LEN:
             raise ProtocolError(f"formation.name: at most {MAX_NAME_LEN} characters")
-        rows = _seq("formation.deltas", self.deltas)
+        rows = _seq("formation.deltas", self.deltas, MAX_MATRIX_ROBOTS)
         m = len(rows)
         deltas = tuple(
             tuple(_float(f"formation.deltas[{i}][{j}]", v)
@@ -257,16 +277,30 @@ class Formation:
                     raise ProtocolError(f"formation.deltas[{i}][{j}]: must be > 0, got {a}")
                 if abs(a - b) > 1e-9 * max(1.0, abs(a)):
                     raise ProtocolError(f"formation.deltas[{i}][{j}]: matrix must be symmetric ({a} != {b})")
+        points = tuple(
+            (_float(f"formation.points[{i}][0]", p[0]), _float(f"formation.points[{i}][1]", p[1]))
+            for i, p in enumerate(_seq(f"formation.points[{i}]", row, exact=2)
+                                  for i, row in enumerate(_seq("formation.points", self.points))))
+        if len(set(points)) != len(points):
+            first = next(i for i, p in enumerate(points) if points.index(p) != i)
+            raise ProtocolError(f"formation.points[{first}]: duplicates point {points.index(points[first])} "
+                                f"({points[first][0]}, {points[first][1]})")
+        if bool(deltas) == bool(points):
+            raise ProtocolError("formation.deltas: exactly one of deltas and points must be given")
         _set(self, "deltas", deltas)
+        _set(self, "points", points)
         _set(self, "use_reference", _bool("formation.use_reference", self.use_reference))
 
     @property
     def size(self) -> int:
         """M, the number of robots the formation covers."""
-        return len(self.deltas)
+        return len(self.points) or len(self.deltas)
 
     def delta(self, i: int, j: int) -> float:
         """δ_ij, m."""
+        if self.points:
+            (xi, yi), (xj, yj) = self.points[i], self.points[j]
+            return math.hypot(xi - xj, yi - yj)
         return self.deltas[i][j]
 
 

@@ -17,25 +17,38 @@ Format and defaults (every key optional except where marked)::
     stepping = "lockstep"      # lockstep | realtime
 
     [robots]
-    count = 5                  # >= 2 (at most protocol.messages.MAX_ROBOTS)
+    count = 5                  # 2..1024 (protocol.messages.MAX_ROBOTS)
     speed = 1.0                # common initial speed, m/s, > 0
     box = 10.0                 # positions uniform in [-box, box]^2, m
-    min_separation = 2.0       # redrawn until every pair is >= this, m
+    min_separation = 2.0       # no pair closer than this at the start, m
     heading_spread = pi/3      # headings uniform in [-spread, spread], rad
     initial = [[x, y, theta, v], ...]   # explicit start (count rows); overrides the draw
 
     [formation]                # also the value of each event's `formation`
-    shape = "polygon"          # polygon | line | explicit
+    shape = "polygon"          # polygon | line | explicit | lattice | points
     side = 5.0                 # polygon: side length, m
-    spacing = 5.0              # line: δ_ab = spacing·|a − b|, m
+    spacing = 5.0              # line: δ_ab = spacing·|a − b|; lattice: bond length, m
     deltas = [[...], ...]      # explicit: count×count symmetric matrix over vertices
-    slots = "assigned"         # assigned | by_id (CONTROL.md section 5)
+                               # (count <= protocol.messages.MAX_MATRIX_ROBOTS = 128)
+    lattice = "hex"            # lattice: hex (triangular, 6 neighbours) | square (4)
+    region = "disc"            # lattice: disc (centred at 0) | rect (centred at 0)
+    radius = 30.0              # lattice, disc: radius, m (default: the smallest disc
+                               # around 0 that holds count lattice sites)
+    size = [40.0, 30.0]        # lattice, rect: [width, height], m (default: the
+                               # smallest square around 0 that holds count sites)
+    points = [[x, y], ...]     # points: count distinct target positions, m; δ_ab = |q_a − q_b|
+    slots = "assigned"         # assigned | by_id (CONTROL.md section 5; world.formation)
     use_reference = true       # false drops the reference law (Fig. 9)
+    # a lattice keeps its `count` sites nearest the centre (world.formation.lattice_points);
+    # a region that holds fewer is an error naming formation.radius / formation.size
 
     [sensing]
     graph = "complete"         # complete | knearest | range
-    k = 2                      # knearest: neighbours per robot, 1..count-1
+    k = 2                      # knearest: neighbours per robot, 1..min(count-1, max_neighbors)
     radius = 10.0              # range: sensing radius, m
+    max_neighbors = 64         # at most this many neighbours in one observation, 1..1023:
+                               # complete sensing needs count-1 <= max_neighbors (else an
+                               # error naming it); range keeps the max_neighbors nearest
 
     [world]
     dt = 0.1                   # control period Δt, s
@@ -81,12 +94,16 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from .keys import KeyExprError, check_namespace
-from .messages import MAX_ROBOTS
+from .messages import MAX_MATRIX_ROBOTS, MAX_NEIGHBORS, MAX_ROBOTS
 from .zconfig import DEFAULT_ENDPOINT, DEFAULT_LEASE_MS, ZConfigError, check_endpoint
 
 CONTROLLERS = ("reference", "cuf", "infinite", "mpc")
 STEPPINGS = ("lockstep", "realtime")
-SHAPES = ("polygon", "line", "explicit")
+SHAPES = ("polygon", "line", "explicit", "lattice", "points")
+LATTICES = ("hex", "square")
+REGIONS = ("disc", "rect")
+DEFAULT_MAX_NEIGHBORS = 64
+MIN_POINT_GAP = 1e-6  # formation.points closer than this (m) are duplicates
 SLOTS = ("assigned", "by_id")
 GRAPHS = ("complete", "knearest", "range")
 DEFAULT_EPS = {"eps_r": 0.1, "eps_theta": math.radians(10.0), "eps_v": 0.1}
@@ -114,6 +131,11 @@ class FormationSpec:
     deltas: tuple[tuple[float, ...], ...] | None = None
     slots: str = "assigned"
     use_reference: bool = True
+    lattice: str = "hex"
+    region: str = "disc"
+    radius: float | None = None
+    size: tuple[float, float] | None = None
+    points: tuple[tuple[float, float], ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -121,6 +143,7 @@ class SensingSpec:
     graph: str = "complete"
     k: int = 2
     radius: float = 10.0
+    max_neighbors: int = DEFAULT_MAX_NEIGHBORS
 
 
 @dataclass(frozen=True)
@@ -270,14 +293,41 @@ def _robots(t: "_Table") -> RobotsSpec:
 
 
 def _formation(t: "_Table", count: int) -> FormationSpec:
-    t.only("shape", "side", "spacing", "deltas", "slots", "use_reference")
+    t.only("shape", "side", "spacing", "deltas", "slots", "use_reference", "lattice", "region", "radius",
+           "size", "points")
     shape = t.choice("shape", "polygon", SHAPES)
     side = t.number("side", 5.0, positive=True)
     spacing = t.number("spacing", 5.0, positive=True)
+    lattice = t.choice("lattice", "hex", LATTICES)
+    region = t.choice("region", "disc", REGIONS)
+    radius = t.number("radius", 1.0, positive=True) if "radius" in t.raw else None
+    size = None
+    if "size" in t.raw:
+        size = t.matrix("size", rows=1, cols=2, flat=True)[0]
+        for j, v in enumerate(size):
+            if v <= 0:
+                raise ScenarioError(f"{t.where('size')}[{j}]: must be > 0, got {v}")
+    for key in ("radius", "size"):
+        if key in t.raw and shape != "lattice":
+            raise ScenarioError(f"{t.where(key)}: only with shape = \"lattice\"")
+    if shape == "lattice":
+        if radius is not None and region != "disc":
+            raise ScenarioError(f"{t.where('radius')}: only with region = \"disc\" (rect takes size)")
+        if size is not None and region != "rect":
+            raise ScenarioError(f"{t.where('size')}: only with region = \"rect\" (disc takes radius)")
+        from_region = _lattice_capacity(lattice, spacing, region, radius, size)
+        if from_region is not None and from_region < count:
+            key = "radius" if region == "disc" else "size"
+            raise ScenarioError(f"{t.where(key)}: a {lattice} lattice of spacing {spacing} m holds only "
+                                f"{from_region} sites in this {region}, fewer than robots.count = {count}; "
+                                f"enlarge formation.{key} or omit it")
     deltas = None
     if shape == "explicit":
         if "deltas" not in t.raw:
             raise ScenarioError(f"{t.where('deltas')}: required when shape = \"explicit\"")
+        if count > MAX_MATRIX_ROBOTS:
+            raise ScenarioError(f"{t.where('deltas')}: an explicit matrix covers at most {MAX_MATRIX_ROBOTS} "
+                                f"robots, robots.count = {count}; use shape = \"points\"")
         deltas = t.matrix("deltas", rows=count, cols=count)
         for i in range(count):
             if deltas[i][i] != 0:
@@ -287,17 +337,84 @@ def _formation(t: "_Table", count: int) -> FormationSpec:
                     raise ScenarioError(f"{t.where('deltas')}[{i}][{j}]: must be > 0 and symmetric")
     elif "deltas" in t.raw:
         raise ScenarioError(f"{t.where('deltas')}: only with shape = \"explicit\"")
+    points = None
+    if shape == "points":
+        if "points" not in t.raw:
+            raise ScenarioError(f"{t.where('points')}: required when shape = \"points\"")
+        value = t.raw["points"]
+        if isinstance(value, list) and len(value) != count:
+            raise ScenarioError(f"{t.where('points')}: expected robots.count = {count} points [x, y], "
+                                f"got {len(value)}")
+        points = t.matrix("points", rows=count, cols=2)
+        dup = _duplicate_point(points, MIN_POINT_GAP)
+        if dup is not None:
+            i, j = dup
+            raise ScenarioError(f"{t.where('points')}[{j}]: duplicates point {i} {list(points[i])} (closer than "
+                                f"{MIN_POINT_GAP} m); every target point must be distinct")
+    elif "points" in t.raw:
+        raise ScenarioError(f"{t.where('points')}: only with shape = \"points\"")
     slots = t.choice("slots", "assigned", SLOTS)
     use_reference = t.boolean("use_reference", True)
-    return FormationSpec(shape, side, spacing, deltas, slots, use_reference)
+    return FormationSpec(shape, side, spacing, deltas, slots, use_reference, lattice, region, radius, size,
+                         points)
+
+
+def _duplicate_point(points, gap: float) -> tuple[int, int] | None:
+    """(i, j), i < j, of the first pair (by j) closer than ``gap``, or None (sweep along x)."""
+    order = sorted(range(len(points)), key=lambda i: points[i])
+    found = None
+    for a, i in enumerate(order):
+        for j in order[a + 1:]:
+            if points[j][0] - points[i][0] >= gap:
+                break
+            if math.hypot(points[j][0] - points[i][0], points[j][1] - points[i][1]) < gap:
+                pair = (min(i, j), max(i, j))
+                found = pair if found is None or pair[1] < found[1] else found
+    return found
+
+
+def _lattice_capacity(lattice: str, spacing: float, region: str, radius: float | None,
+                      size: tuple[float, float] | None) -> int | None:
+    """Sites of the lattice inside its region, or None for the default (as large as needed).
+
+    The same site rule as ``world.formation.lattice_points`` (a site on the
+    boundary, within 1e-9 relative, is inside); counted here, in pure Python,
+    so that a scenario is refused before anything starts.
+    """
+    if (radius if region == "disc" else size) is None:
+        return None
+    ext = radius if region == "disc" else max(size) / 2
+    area = math.pi * radius ** 2 if region == "disc" else size[0] * size[1]
+    cell = spacing ** 2 * (math.sqrt(3) / 2 if lattice == "hex" else 1.0)
+    if area / cell > 4 * MAX_ROBOTS:  # far more than any team; no need to count
+        return int(area / cell)
+    n = int(ext / spacing) + 2
+    tol = 1e-9 * max(1.0, ext)
+    count = 0
+    for j in range(-2 * n, 2 * n + 1):
+        for i in range(-2 * n, 2 * n + 1):
+            x, y = (i + 0.5 * j, j * math.sqrt(3) / 2) if lattice == "hex" else (i, j)
+            x, y = x * spacing, y * spacing
+            if region == "disc":
+                count += math.hypot(x, y) <= radius + tol
+            else:
+                count += abs(x) <= size[0] / 2 + tol and abs(y) <= size[1] / 2 + tol
+    return count
 
 
 def _sensing(t: "_Table", count: int) -> SensingSpec:
-    t.only("graph", "k", "radius")
+    t.only("graph", "k", "radius", "max_neighbors")
     graph = t.choice("graph", "complete", GRAPHS)
+    cap = t.integer("max_neighbors", DEFAULT_MAX_NEIGHBORS, lo=1, hi=MAX_NEIGHBORS)
     k = t.integer("k", min(2, count - 1), lo=1, hi=count - 1)
     radius = t.number("radius", 10.0, positive=True)
-    return SensingSpec(graph, k, radius)
+    if graph == "knearest" and k > cap:
+        raise ScenarioError(f"sensing.k: must be <= sensing.max_neighbors = {cap}, got {k}")
+    if graph == "complete" and count - 1 > cap:
+        raise ScenarioError(f"sensing.max_neighbors: complete sensing gives each of the {count} robots "
+                            f"{count - 1} neighbours, more than max_neighbors = {cap}; use graph = "
+                            f"\"knearest\" or \"range\", or raise sensing.max_neighbors (at most {MAX_NEIGHBORS})")
+    return SensingSpec(graph, k, radius, cap)
 
 
 def _world(t: "_Table") -> WorldSpec:
@@ -417,9 +534,13 @@ class _Table:
             raise ScenarioError(f"{self.where(key)}: must be >= 0, got {value}")
         return value
 
-    def matrix(self, key: str, rows: int, cols: int) -> tuple[tuple[float, ...], ...]:
+    def matrix(self, key: str, rows: int, cols: int, flat: bool = False) -> tuple[tuple[float, ...], ...]:
         value = self.raw.get(key)
         where = self.where(key)
+        if flat:  # a single row written as a plain list, e.g. size = [w, h]
+            if not isinstance(value, list) or len(value) != cols:
+                raise ScenarioError(f"{where}: expected {cols} numbers, got {value!r:.60}")
+            return (tuple(_num(f"{where}[{j}]", v) for j, v in enumerate(value)),)
         if not isinstance(value, list) or len(value) != rows:
             raise ScenarioError(f"{where}: expected {rows} rows, got {value!r:.60}")
         out = []

@@ -6,6 +6,7 @@ import msgpack
 import pytest
 
 from protocol.codec import MAX_PAYLOAD_BYTES, SCHEMA_VERSION, decode, encode
+from protocol.messages import MAX_NEIGHBORS
 from protocol.messages import (Command, Formation, NeighborCorrection, ObservedNeighbor, Observation,
                                ProtocolError, WorldState)
 
@@ -80,7 +81,7 @@ def test_wrong_sizes_in_observations_and_states_are_rejected():
     reject(raw(STATE, states=[[0.0, 1.0, 2.0]]), "field", ["world_state.states"])
     reject(raw(FORM, deltas=[[0.0, 5.0], [4.0, 0.0]]), "field", ["symmetric"])
     reject(raw(FORM, deltas=[[0.0, -5.0], [-5.0, 0.0]]), "field", ["formation.deltas[0][1]"])
-    reject(raw(OBS, neighbors=[[0, [1.0, 2.0], 0.0, 1.0]] * 70), "field", ["at most"])
+    reject(raw(OBS, neighbors=[[0, [1.0, 2.0], 0.0, 1.0]] * (MAX_NEIGHBORS + 1)), "field", ["at most"])
 
 
 @pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])

@@ -14,7 +14,7 @@ from protocol import scenario as S
 TABLES = {"robots": S.RobotsSpec, "formation": S.FormationSpec, "sensing": S.SensingSpec,
           "world": S.WorldSpec, "faults": S.FaultsSpec, "network": S.NetworkSpec}
 TOP = ("name", "seed", "duration", "stop_when_formed", "stepping")
-MATRICES = {"initial", "deltas"}  # need another field to be read; covered below
+MATRICES = {"initial", "deltas", "size", "points"}  # need another field to be read; covered below
 
 
 def _wrong_type(kind: str):
@@ -55,11 +55,15 @@ def _cases():
          "unknown"),
         ("[formation]\nshape = 'explicit'", "formation.deltas", "missing"),
         ("[formation]\nshape = 'explicit'\ndeltas = 'x'", "formation.deltas", "type"),
+        ("[formation]\nshape = 'lattice'\nregion = 'rect'\nsize = 'x'", "formation.size", "type"),
+        ("[formation]\nshape = 'lattice'\nregion = 'rect'\nsize = [5.0, -1.0]", "formation.size[1]", "range"),
+        ("[formation]\nshape = 'points'", "formation.points", "missing"),
+        ("[formation]\nshape = 'points'\npoints = [[0.0, 0.0], [1.0, 'a']]", "formation.points", "type"),
         ("[robots]\ncount = 2\ninitial = [[0.0, 0.0, 0.0, 'a'], [1.0, 1.0, 0.0, 1.0]]", "robots.initial[0][3]",
          "type"),
         ("[robots]\ncount = 2\ninitial = [[0.0, 0.0, 0.0, 1.0]]", "robots.initial", "range"),
         ("[sensing]\nk = 5", "sensing.k", "range"),
-        ("[robots]\ncount = 65", "robots.count", "range"),
+        ("[robots]\ncount = 1025", "robots.count", "range"),
         ("[faults]\ndrop_prob = 1.5", "faults.drop_prob", "range"),
         ("[network]\nlease_ms = 99", "network.lease_ms", "range"),
         ("[network]\nnamespace = 'a//b'", "namespace", "range"),

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
+BLOCK_MAX = 64  # up to this many robots, the whole-block draw (the records of earlier versions)
+
 
 def noise_rng(seed: int) -> np.random.Generator:
     """The world's dynamics noise stream: ``default_rng([seed, 1])``."""
@@ -58,24 +60,44 @@ def initial_states(scenario) -> np.ndarray:
     """(count, 4) array of [x, y, θ, v] at t = 0 for a ``protocol.scenario.Scenario``.
 
     Explicit ``robots.initial`` if given; else from ``default_rng(seed)``:
-    draw all positions uniform in [−box, box]² (one (count, 2) block) until
-    every pair is at least ``min_separation`` apart, then headings uniform in
+    up to BLOCK_MAX robots, draw all positions uniform in [−box, box]² (one
+    (count, 2) block) until every pair is at least ``min_separation`` apart;
+    above (a whole block is then almost never separated: 100 robots in a 50 m
+    box have ≈ 25 close pairs on average), place the robots one at a time,
+    each drawn uniform until it is ``min_separation`` from those placed
+    (random sequential addition); then headings uniform in
     [−heading_spread, heading_spread]; every speed is ``robots.speed``.
     """
     r = scenario.robots
     if r.initial is not None:
         return np.array(r.initial, dtype=float)
     rng = np.random.default_rng(scenario.seed)
+    p = _block_positions(rng, r) if r.count <= BLOCK_MAX else _sequential_positions(rng, r)
+    theta = rng.uniform(-r.heading_spread, r.heading_spread, size=r.count)
+    return np.column_stack([p, theta, np.full(r.count, r.speed)])
+
+
+def _block_positions(rng: np.random.Generator, r) -> np.ndarray:
     iu = np.triu_indices(r.count, 1)
     for _ in range(1_000_000):
         p = rng.uniform(-r.box, r.box, size=(r.count, 2))
         d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=-1)
         if np.all(d[iu] >= r.min_separation):
-            break
-    else:  # pragma: no cover - ruled out by the packing check of the scenario
-        raise RuntimeError("robots.min_separation: could not place the robots")
-    theta = rng.uniform(-r.heading_spread, r.heading_spread, size=r.count)
-    return np.column_stack([p, theta, np.full(r.count, r.speed)])
+            return p
+    raise RuntimeError("robots.min_separation: could not place the robots")  # pragma: no cover
+
+
+def _sequential_positions(rng: np.random.Generator, r) -> np.ndarray:
+    p = np.empty((r.count, 2))
+    for i in range(r.count):
+        for _ in range(1_000_000):
+            c = rng.uniform(-r.box, r.box, size=2)
+            if i == 0 or np.min(np.linalg.norm(p[:i] - c, axis=-1)) >= r.min_separation:
+                p[i] = c
+                break
+        else:  # pragma: no cover - ruled out by the packing check of the scenario
+            raise RuntimeError("robots.min_separation: could not place the robots")
+    return p
 
 
 def clip_commands(omega: np.ndarray, accel: np.ndarray, omega_limit: float, accel_limit: float

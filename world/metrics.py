@@ -1,6 +1,18 @@
 """Metrics of a run, computed from its record (arrays of ``world.record.read_record``).
 
     formation error   E(t_k) = Σ_{i<j} |r_ij − δ_ij|  over all pairs, m
+    neighbour error   E_nb(t_k) = (1/|P|) Σ_{(i,j)∈P} |r_ij − δ_ij|, m: the mean
+                      over the target shape's neighbour pairs P
+                      (``world.formation.target_pairs``: lattice bonds, polygon
+                      sides, line neighbours, Delaunay edges of points)
+    shape error       S(t_k) = min_{R,t} sqrt((1/R) Σ_i |p_i − (R q_i + t)|²), m: the
+                      RMS distance from each robot to its target q_i (slot) after
+                      the best rotation-or-reflection R and translation t, no
+                      scaling (orthogonal Procrustes by a 2×2 SVD in numpy, as
+                      scipy.linalg.orthogonal_procrustes; reflections are allowed
+                      because the distances the agents track cannot tell a shape
+                      from its mirror image, and the slot assignment searches both)
+    time to shape     first t_k with S ≤ ε_r (resp. E_nb ≤ ε_r: time to neighbours), or None
     min distance      min over steps and pairs of r_ij, m
     collisions        contact episodes: a pair counts once each time its
                       distance drops below ``radius`` (default 0.2 m) at a
@@ -22,7 +34,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from .sensing import distances, neighbor_sets, wrap
+from .sensing import neighbor_pairs, neighbor_sets, wrap
 
 DEFAULTS = {"lam": 100.0, "sigma_theta": 0.1, "sigma_v": 0.1, "q_r": 100.0, "q_theta": 100.0,
             "q_v": 100.0, "beta": 0.5, "eps_r": 0.1, "eps_theta": math.radians(10.0), "eps_v": 0.1}
@@ -34,48 +46,113 @@ def pairwise(states: np.ndarray) -> np.ndarray:
     return np.linalg.norm(p[:, :, None, :] - p[:, None, :, :], axis=-1)
 
 
+CHUNK = 2_000_000  # pair-rows per block in the all-pairs metrics (bounds memory at 1,000 robots)
+
+
+def _pair_blocks(k: int, pairs: int):
+    rows = max(1, CHUNK // max(pairs, 1))
+    return [(a, min(a + rows, k)) for a in range(0, k, rows)]
+
+
 def formation_error(states: np.ndarray, deltas: np.ndarray) -> np.ndarray:
-    """(K,) Σ_{i<j} |r_ij − δ_ij|."""
-    r = pairwise(states)
-    iu = np.triu_indices(states.shape[1], 1)
-    return np.sum(np.abs(r[:, iu[0], iu[1]] - deltas[:, iu[0], iu[1]]), axis=1)
+    """(K,) Σ_{i<j} |r_ij − δ_ij|; states (K, R, ≥2), deltas (K, R, R) or (R, R)."""
+    states = np.asarray(states, dtype=float)
+    k, n = states.shape[:2]
+    iu, ju = np.triu_indices(n, 1)
+    out = np.zeros(k)
+    for a, b in _pair_blocks(k, len(iu)):
+        p = states[a:b, :, :2]
+        r = np.linalg.norm(p[:, iu] - p[:, ju], axis=-1)
+        d = deltas[iu, ju][None] if deltas.ndim == 2 else deltas[a:b, iu, ju]
+        out[a:b] = np.sum(np.abs(r - d), axis=1)
+    return out
+
+
+def neighbor_error(states: np.ndarray, deltas: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """(K,) mean |r_ij − δ_ij| over the target neighbour pairs (E, 2); deltas (R, R) or (K, R, R)."""
+    states = np.asarray(states, dtype=float)
+    i, j = pairs[:, 0], pairs[:, 1]
+    p = states[:, :, :2]
+    r = np.linalg.norm(p[:, i] - p[:, j], axis=-1)
+    d = deltas[i, j][None] if deltas.ndim == 2 else deltas[:, i, j]
+    return np.mean(np.abs(r - d), axis=1)
+
+
+def shape_error(states: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """(K,) RMS distance to the targets (R, 2) after the best rotation/reflection and translation, m.
+
+    min over orthogonal R of |P − Q Rᵀ|² with centred P, Q: with the SVD
+    Qᵀ P = U Σ Vᵀ the minimiser is R = (U Vᵀ)ᵀ (orthogonal Procrustes); the
+    residual is evaluated explicitly (no cancellation at large coordinates).
+    """
+    p = np.asarray(states, dtype=float)[:, :, :2]
+    p = p - p.mean(axis=1, keepdims=True)
+    q = np.asarray(targets, dtype=float)
+    q = q - q.mean(axis=0)
+    u, _, vt = np.linalg.svd(np.einsum("ra,krb->kab", q, p))
+    rot = u @ vt                      # (K, 2, 2): q @ rot ≈ p
+    resid = p - np.einsum("ra,kab->krb", q, rot)
+    return np.sqrt(np.mean(np.sum(resid * resid, axis=-1), axis=1))
 
 
 def min_distance(states: np.ndarray) -> float:
     """Smallest pairwise distance over the run, m."""
-    r = pairwise(states)
-    iu = np.triu_indices(states.shape[1], 1)
-    return float(np.min(r[:, iu[0], iu[1]])) if len(iu[0]) and len(states) else math.inf
+    states = np.asarray(states, dtype=float)
+    k, n = states.shape[:2]
+    iu, ju = np.triu_indices(n, 1)
+    if not len(iu) or not k:
+        return math.inf
+    best = math.inf
+    for a, b in _pair_blocks(k, len(iu)):
+        p = states[a:b, :, :2]
+        best = min(best, float(np.min(np.linalg.norm(p[:, iu] - p[:, ju], axis=-1))))
+    return best
 
 
 def collisions(states: np.ndarray, radius: float = 0.2) -> int:
     """Number of contact episodes (pair distance falling below ``radius``)."""
-    r = pairwise(states)
-    iu = np.triu_indices(states.shape[1], 1)
-    close = r[:, iu[0], iu[1]] < radius
-    onsets = close[:1].sum() + np.sum(close[1:] & ~close[:-1])
-    return int(onsets)
+    states = np.asarray(states, dtype=float)
+    k, n = states.shape[:2]
+    iu, ju = np.triu_indices(n, 1)
+    onsets, prev = 0, None
+    for a, b in _pair_blocks(k, len(iu)):
+        p = states[a:b, :, :2]
+        close = np.linalg.norm(p[:, iu] - p[:, ju], axis=-1) < radius
+        first = close[:1] & ~prev if prev is not None else close[:1]
+        onsets += int(first.sum() + np.sum(close[1:] & ~close[:-1]))
+        prev = close[-1:]
+    return onsets
 
 
 def team_in_formation(state: np.ndarray, delta: np.ndarray, neighbors: list[list[int]],
                       eps: tuple[float, float, float]) -> bool:
     """Every robot's own view is in F (63) at one instant; state (R, 4), delta (R, R)."""
     eps_r, eps_th, eps_v = eps
-    d = distances(state)
-    for i, nbs in enumerate(neighbors):
-        for m in nbs:
-            if (abs(d[i, m] - delta[i, m]) > eps_r or abs(wrap(state[i, 2] - state[m, 2])) > eps_th
-                    or abs(state[i, 3] - state[m, 3]) > eps_v):
-                return False
-    return True
+    ii, mm = neighbor_pairs(neighbors)
+    if not len(ii):
+        return True
+    s = np.asarray(state, dtype=float)
+    d = np.linalg.norm(s[mm, :2] - s[ii, :2], axis=-1)
+    return bool(np.all(np.abs(d - delta[ii, mm]) <= eps_r)
+                and np.all(np.abs(wrap(s[ii, 2] - s[mm, 2])) <= eps_th)
+                and np.all(np.abs(s[ii, 3] - s[mm, 3]) <= eps_v))
 
 
 def formation_mask(states: np.ndarray, deltas: np.ndarray, eps: tuple[float, float, float],
-                   graph: Callable[[np.ndarray], list[list[int]]] | None = None) -> np.ndarray:
-    """(K,) team-in-F flags; ``graph(state) -> neighbour sets`` (complete by default)."""
-    graph = graph or (lambda s: neighbor_sets(s))
-    return np.array([team_in_formation(states[k], deltas[k], graph(states[k]), eps)
+                   graph=None) -> np.ndarray:
+    """(K,) team-in-F flags; graph as in ``accumulated_cost`` (complete by default)."""
+    graph = _graph_of(graph)
+    return np.array([team_in_formation(states[k], deltas[k], graph(k, states[k]), eps)
                      for k in range(len(states))], dtype=bool)
+
+
+def _graph_of(graph) -> Callable[[int, np.ndarray], list[list[int]]]:
+    """(row, state) -> neighbour sets, from None (complete), a callable of the state, or a list per row."""
+    if graph is None:
+        return lambda k, s: neighbor_sets(s)
+    if callable(graph):
+        return lambda k, s: graph(s)
+    return lambda k, s: graph[k]
 
 
 def time_to_formation(t: np.ndarray, mask: np.ndarray) -> float | None:
@@ -85,11 +162,14 @@ def time_to_formation(t: np.ndarray, mask: np.ndarray) -> float | None:
 
 
 def accumulated_cost(t: np.ndarray, states: np.ndarray, commands: np.ndarray, deltas: np.ndarray,
-                     params: Mapping[str, Any], dt: float, discounted: bool,
-                     graph: Callable[[np.ndarray], list[list[int]]] | None = None) -> np.ndarray:
-    """(R,) per-robot cost (13)/(17) over the rows that carry a command."""
+                     params: Mapping[str, Any], dt: float, discounted: bool, graph=None) -> np.ndarray:
+    """(R,) per-robot cost (13)/(17) over the rows that carry a command.
+
+    graph: None (complete), ``graph(state) -> neighbour sets``, or a list of
+    neighbour sets per row.
+    """
     p = {**DEFAULTS, **{k: v for k, v in params.items() if k in DEFAULTS}}
-    graph = graph or (lambda s: neighbor_sets(s))
+    graph = _graph_of(graph)
     r_w = p["lam"] * np.array([p["sigma_theta"] ** -2, p["sigma_v"] ** -2])
     n = states.shape[1]
     total = np.zeros(n)
@@ -97,13 +177,14 @@ def accumulated_cost(t: np.ndarray, states: np.ndarray, commands: np.ndarray, de
         u = commands[k, :, 2:4]
         if not np.all(np.isfinite(u)):
             continue
-        s, d = states[k], pairwise(states[k:k + 1])[0]
+        s = states[k]
+        ii, mm = neighbor_pairs(graph(k, s))
+        d = np.linalg.norm(s[ii, :2] - s[mm, :2], axis=-1)
+        terms = (p["q_r"] * (d - deltas[k, ii, mm]) ** 2 + p["q_theta"] * wrap(s[ii, 2] - s[mm, 2]) ** 2
+                 + p["q_v"] * (s[ii, 3] - s[mm, 3]) ** 2) if len(ii) else np.zeros(0)
+        kx = np.bincount(ii, weights=terms, minlength=n)
         w = math.exp(-p["beta"] * t[k]) if discounted else 1.0
-        for i, nbs in enumerate(graph(s)):
-            kx = sum(p["q_r"] * (d[i, m] - deltas[k, i, m]) ** 2
-                     + p["q_theta"] * wrap(s[i, 2] - s[m, 2]) ** 2
-                     + p["q_v"] * (s[i, 3] - s[m, 3]) ** 2 for m in nbs)
-            total[i] += w * dt * 0.5 * (kx + float(u[i] @ (r_w * u[i])))
+        total += w * dt * 0.5 * (kx + np.einsum("ij,j,ij->i", u, r_w, u))
     return total
 
 
@@ -114,29 +195,73 @@ def percentile(values: np.ndarray, q: float) -> float | None:
     return float(np.percentile(v, q)) if v.size else None
 
 
+def shape_targets(events: list[Mapping[str, Any]]) -> dict[int, tuple[np.ndarray | None, np.ndarray | None]]:
+    """{formation version: (robot-indexed targets (R, 2) or None, target pairs (E, 2) or None)} of a record."""
+    out = {}
+    for e in events:
+        if e.get("kind") == "formation":
+            pts, pairs = e.get("points"), e.get("pairs")
+            out[int(e["version"])] = (None if pts is None else np.array(pts, dtype=float).reshape(-1, 2),
+                                      None if pairs is None else np.array(pairs, dtype=np.int64).reshape(-1, 2))
+    return out
+
+
+def shape_series(states: np.ndarray, deltas: np.ndarray, versions: np.ndarray,
+                 targets: Mapping[int, tuple[np.ndarray | None, np.ndarray | None]]
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """(K,) neighbour error and (K,) shape error per row (NaN where the formation has no coordinates)."""
+    nb, sh = np.full(len(states), np.nan), np.full(len(states), np.nan)
+    for v in np.unique(versions):
+        rows = np.flatnonzero(versions == v)
+        pts, pairs = targets.get(int(v), (None, None))
+        if pairs is not None and len(pairs):
+            nb[rows] = neighbor_error(states[rows], deltas[rows[0]], pairs)
+        if pts is not None:
+            sh[rows] = shape_error(states[rows], pts)
+    return nb, sh
+
+
+def _first_below(t: np.ndarray, values: np.ndarray, limit: float) -> float | None:
+    idx = np.flatnonzero(values <= limit)
+    return float(t[idx[0]]) if len(idx) else None
+
+
+def _final(values: np.ndarray) -> float | None:
+    return float(values[-1]) if len(values) and np.isfinite(values[-1]) else None
+
+
 def run_metrics(rec, scenario, *, completed: bool, rejected: Mapping[str, int],
                 missed_steps: int, fallbacks: int, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """metrics.json of a run from its ``world.record.Record`` and scenario.
 
     Keys: time_to_formation (s or None), min_distance, collisions,
     completed_steps, formation_error_final, formation_error (per row),
-    completed, rejected (counts by reason), missed_steps, fallbacks,
-    compute_ms_median, compute_ms_p99, cost (per robot), cost_total.
+    neighbor_error / shape_error (per row, None without coordinates) with
+    their _final values, time_to_neighbors / time_to_shape (first t_k with the
+    error ≤ ε_r, or None), completed, rejected (counts by reason),
+    missed_steps, fallbacks, compute_ms_median, compute_ms_p99, cost (per
+    robot), cost_total.
     """
     sens = scenario.sensing
-    graph = lambda s: neighbor_sets(s, sens.graph, sens.k, sens.radius)  # noqa: E731
     have = np.all(np.isfinite(rec.deltas.reshape(len(rec.t), -1)), axis=1) if len(rec.t) else np.zeros(0, bool)
     states, deltas, t = rec.states[have], rec.deltas[have], rec.t[have]
+    graphs = [neighbor_sets(s, sens.graph, sens.k, sens.radius, sens.max_neighbors) for s in states]
     err = formation_error(states, deltas) if len(t) else np.zeros(0)
-    mask = formation_mask(states, deltas, scenario.eps(), graph) if len(t) else np.zeros(0, bool)
+    mask = formation_mask(states, deltas, scenario.eps(), graphs) if len(t) else np.zeros(0, bool)
     cost = accumulated_cost(t, states, rec.commands[have], deltas, scenario.controller_params,
-                            scenario.world.dt, scenario.controller == "infinite", graph)
+                            scenario.world.dt, scenario.controller == "infinite", graphs)
+    nb, sh = shape_series(states, deltas, rec.formation_version[have], shape_targets(rec.events))
+    eps_r = scenario.eps()[0]
     out = {
         "time_to_formation": time_to_formation(t, mask),
+        "time_to_neighbors": _first_below(t, nb, eps_r),
+        "time_to_shape": _first_below(t, sh, eps_r),
         "min_distance": min_distance(rec.states) if len(rec.t) else None,
         "collisions": collisions(rec.states, scenario.world.collision_radius) if len(rec.t) else 0,
         "completed_steps": rec.completed_steps,
         "formation_error_final": float(err[-1]) if len(err) else None,
+        "neighbor_error_final": _final(nb),
+        "shape_error_final": _final(sh),
         "completed": bool(completed),
         "rejected": dict(sorted(rejected.items())),
         "rejected_total": int(sum(rejected.values())),
@@ -148,6 +273,38 @@ def run_metrics(rec, scenario, *, completed: bool, rejected: Mapping[str, int],
         "cost_total": float(cost.sum()),
         "duration_simulated": float(rec.t[-1]) if len(rec.t) else 0.0,
         "formation_error": err.tolist(),
+        "neighbor_error": nb.tolist(),
+        "shape_error": sh.tolist(),
     }
     out.update(extra or {})
     return out
+
+
+class StepMetrics:
+    """The per-step metrics of the formation in force, for the record row of each step.
+
+    ``set_target(target)`` at every formation change (a ``world.formation.Target``);
+    ``row(states)`` -> {"formation_error", "neighbor_error", "shape_error"}
+    (None where undefined), the same functions as ``run_metrics``.
+    """
+
+    def __init__(self) -> None:
+        self._target = None
+        self._iu = None
+
+    def set_target(self, target) -> None:
+        self._target = target
+        n = len(target.perm)
+        iu, ju = np.triu_indices(n, 1)
+        self._iu = (iu, ju, target.deltas[iu, ju])
+
+    def row(self, states: np.ndarray) -> dict[str, float | None]:
+        tg = self._target
+        s = np.asarray(states, dtype=float)[None]
+        iu, ju, d = self._iu
+        p = s[0, :, :2]
+        out = {"formation_error": float(np.sum(np.abs(np.linalg.norm(p[iu] - p[ju], axis=-1) - d)))}
+        out["neighbor_error"] = (float(neighbor_error(s, tg.deltas, tg.pairs)[0])
+                                 if tg.pairs is not None and len(tg.pairs) else None)
+        out["shape_error"] = float(shape_error(s, tg.points)[0]) if tg.points is not None else None
+        return out

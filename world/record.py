@@ -9,12 +9,15 @@ Files (a crash loses at most the line in flight; the reader skips a torn last li
          "commands": [[ω_ref, a_ref, ω_corr, a_corr], ...],          applied over [t_k, t_k+1)
          "applied": [[ω, a], ...],                                   totals after actuator limits
          "compute_ms": [ms or null, ...], "fallback": [ids...],      robots on the fallback command
-         "formation_version": v}
+         "formation_version": v,
+         "metrics": {"formation_error", "neighbor_error", "shape_error"}}   of the state at t_k
+                                                                     (world.metrics.StepMetrics)
       and, when the run ends normally or on a signal, one last line with the
       state reached: {"step": K, "t": t_K, "states": ..., "final": true,
       "formation_version": v} (no commands: those columns read back as NaN).
     events.jsonl      one JSON object per event: {"wall": unix s, "step", "t", "kind", ...};
-      kinds: start, formation (version, name, use_reference, deltas, slots),
+      kinds: start, formation (version, name, use_reference, deltas (up to 128 robots),
+      points and pairs (robot-indexed targets and target-neighbour pairs, shapes with coordinates), slots),
       join, leave, timeout, fallback, rejected (reason, key, detail), deadline_miss, stop
     metrics.json      at the end (see ``world.metrics.run_metrics``)
 
@@ -82,10 +85,13 @@ class RunWriter:
         self._events = open(self.dir / "events.jsonl", "w", encoding="utf-8")
 
     def step(self, step: int, t: float, states: np.ndarray, commands: np.ndarray, applied: np.ndarray,
-             compute_ms: list[float | None], fallback: list[int], formation_version: int) -> None:
+             compute_ms: list[float | None], fallback: list[int], formation_version: int,
+             metrics: dict[str, float | None] | None = None) -> None:
         """One control step: state at t_k and what was applied over [t_k, t_k+1)."""
         line = {"step": step, "t": t, "states": states, "commands": commands, "applied": applied,
                 "compute_ms": compute_ms, "fallback": fallback, "formation_version": formation_version}
+        if metrics is not None:
+            line["metrics"] = metrics
         self._write(self._traj, line)
 
     def final(self, step: int, t: float, states: np.ndarray, formation_version: int) -> None:
@@ -121,7 +127,8 @@ class Record:
     ω_corr, a_corr] (NaN on the final row), applied (K, R, 2), compute_ms (K, R)
     (NaN for fallbacks), fallback (K, R) bool, formation_version (K,),
     deltas (K, R, R) in force at each row, formations {version: (R, R)},
-    events [dict], metrics dict or None, scenario_text, meta, has_final.
+    events [dict], metrics dict or None, scenario_text, meta, has_final,
+    step_metrics {name: (K,)} of the rows' "metrics" (NaN where absent).
     """
 
     run_dir: Path
@@ -140,6 +147,7 @@ class Record:
     scenario_text: str = ""
     meta: dict[str, Any] = field(default_factory=dict)
     has_final: bool = False
+    step_metrics: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def completed_steps(self) -> int:
@@ -172,8 +180,7 @@ def read_record(run_dir: str | Path) -> Record:
     metrics = json.loads((d / "metrics.json").read_text()) if (d / "metrics.json").exists() else None
     meta = json.loads((d / "meta.json").read_text()) if (d / "meta.json").exists() else {}
     scenario_text = (d / "scenario.toml").read_text() if (d / "scenario.toml").exists() else ""
-    formations = {int(e["version"]): np.array(e["deltas"], dtype=float)
-                  for e in events if e.get("kind") == "formation"}
+    formations = {int(e["version"]): _formation_deltas(e) for e in events if e.get("kind") == "formation"}
     k = len(rows)
     r = len(rows[0]["states"]) if rows else (len(next(iter(formations.values()))) if formations else 0)
     nan = math.nan
@@ -194,7 +201,19 @@ def read_record(run_dir: str | Path) -> Record:
         if int(v) in formations:
             deltas[i] = formations[int(v)]
     has_final = bool(rows and rows[-1].get("final"))
+    names = sorted({name for row in rows for name in row.get("metrics", {})})
+    step_metrics = {name: np.array([_num(row.get("metrics", {}).get(name)) for row in rows], dtype=float)
+                    for name in names}
     return Record(d, np.array([row["step"] for row in rows], dtype=np.int64),
                   np.array([row["t"] for row in rows], dtype=float), states, commands, applied,
                   compute, fallback, version, deltas, formations, events, metrics, scenario_text,
-                  meta, has_final)
+                  meta, has_final, step_metrics)
+
+
+def _formation_deltas(event: dict[str, Any]) -> np.ndarray:
+    """δ (R, R) of a formation event: its matrix, or |q_i − q_j| of its points (large teams)."""
+    if "deltas" in event:
+        return np.array(event["deltas"], dtype=float)
+    q = np.array(event["points"], dtype=float)
+    d = q[:, None, :] - q[None, :, :]
+    return np.hypot(d[..., 0], d[..., 1])

@@ -3,8 +3,14 @@
 Sensing graphs (``protocol.scenario.SensingSpec``):
     complete   every other robot (the paper's setting);
     knearest   the k nearest robots (ties by lower id);
-    range      every robot within ``radius`` metres.
+    range      every robot within ``radius`` metres, at most ``max_neighbors``
+               of them (the nearest, ties by lower id).
 The graph is directed (i may see j without j seeing i under knearest).
+knearest and range query a KD-tree (scipy.spatial.cKDTree, O(R log R) per
+step); the candidates' distances are then recomputed exactly as
+|p_m − p_i| (numpy) and ordered by (distance, id), and a row whose k-th and
+(k+1)-th candidates are tied within 1e-9 relative is resolved by the exact
+all-robots rule, so the sets equal the brute-force definition above.
 
 Observation of m by i (CONTROL.md section 6): rel_pos = Rot(−θ_i)(p_m − p_i),
 rel_heading = wrap(θ_m − θ_i), speed v_m, own speed v_i. Optional noise (a
@@ -18,6 +24,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 
 def wrap(a):
@@ -33,24 +40,59 @@ def distances(states: np.ndarray) -> np.ndarray:
     return np.linalg.norm(p[:, None, :] - p[None, :, :], axis=-1)
 
 
-def neighbor_sets(states: np.ndarray, graph: str = "complete", k: int = 2, radius: float = 10.0
-                  ) -> list[list[int]]:
-    """For each robot i, the sorted ids it observes."""
-    n = len(states)
+def neighbor_sets(states: np.ndarray, graph: str = "complete", k: int = 2, radius: float = 10.0,
+                  max_neighbors: int | None = None) -> list[list[int]]:
+    """For each robot i, the sorted ids it observes (max_neighbors caps range sensing)."""
+    s = np.asarray(states, dtype=float)
+    n = len(s)
     if graph == "complete":
-        return [[j for j in range(n) if j != i] for i in range(n)]
-    d = distances(states)
+        ids = list(range(n))
+        return [ids[:i] + ids[i + 1:] for i in range(n)]
+    if graph not in ("knearest", "range"):
+        raise ValueError(f"sensing.graph: unknown graph {graph!r}")
+    p = s[:, :2]
+    tree = cKDTree(p)
+    if graph == "knearest":
+        want = min(k, n - 1)
+        fetch = min(n, want + 2)
+        _, cand = tree.query(p, fetch)
+        cand = np.asarray(cand).reshape(n, fetch)
+        return [_nearest(p, i, cand[i], want, exact=fetch == n) for i in range(n)]
+    cap = n - 1 if max_neighbors is None else max_neighbors
+    balls = tree.query_ball_point(p, radius * (1 + 1e-9))
     out = []
     for i in range(n):
-        others = [j for j in range(n) if j != i]
-        if graph == "knearest":
-            chosen = sorted(others, key=lambda j: (d[i, j], j))[:k]
-        elif graph == "range":
-            chosen = [j for j in others if d[i, j] <= radius]
-        else:
-            raise ValueError(f"sensing.graph: unknown graph {graph!r}")
-        out.append(sorted(chosen))
+        cand = np.array([j for j in balls[i] if j != i], dtype=np.int64)
+        d = _dist(p, i, cand)
+        inside = cand[d <= radius]
+        out.append(sorted(inside.tolist()) if len(inside) <= cap else _nearest(p, i, inside, cap, exact=True))
     return out
+
+
+def _dist(p: np.ndarray, i: int, cand: np.ndarray) -> np.ndarray:
+    """|p_m − p_i| for the candidates, as ``distances`` computes them."""
+    return np.linalg.norm(p[cand] - p[i], axis=-1)
+
+
+def _nearest(p: np.ndarray, i: int, cand: np.ndarray, want: int, exact: bool) -> list[int]:
+    """The ``want`` nearest of the candidates by (distance, id), sorted by id; brute force on a boundary tie."""
+    cand = cand[cand != i]
+    d = _dist(p, i, cand)
+    order = np.lexsort((cand, d))
+    if not exact and len(order) > want:
+        a, b = d[order[want - 1]], d[order[want]]
+        if b - a <= 1e-9 * max(1.0, b):  # the set may continue beyond the fetched candidates
+            others = np.delete(np.arange(len(p)), i)
+            return _nearest(p, i, others, want, exact=True)
+    return sorted(cand[order[:want]].tolist())
+
+
+def neighbor_pairs(graph: list[list[int]]) -> tuple[np.ndarray, np.ndarray]:
+    """(observer ids, observed ids) of a sensing graph as two (E,) int arrays, by observer then id."""
+    sizes = [len(nbs) for nbs in graph]
+    ii = np.repeat(np.arange(len(graph), dtype=np.int64), sizes)
+    mm = np.fromiter((m for nbs in graph for m in nbs), dtype=np.int64, count=sum(sizes))
+    return ii, mm
 
 
 def observe(states: np.ndarray, i: int, neighbors: list[int], noise: np.ndarray | None = None
@@ -72,6 +114,32 @@ def observe(states: np.ndarray, i: int, neighbors: list[int], noise: np.ndarray 
             rx, ry, rh = rx + noise[i, m, 0], ry + noise[i, m, 1], rh + noise[i, m, 2]
         rows.append((int(m), float(rx), float(ry), wrap(rh), float(s[m, 3])))
     return float(vi), rows
+
+
+def observe_all(states: np.ndarray, graph: list[list[int]], noise: np.ndarray | None = None
+                ) -> list[tuple[float, list[tuple[int, float, float, float, float]]]]:
+    """``observe(states, i, graph[i], noise)`` for every robot i, vectorised over the pairs.
+
+    The same arithmetic in the same order (math.cos/sin of θ_i, float64
+    products and sums, ``wrap``), so the values equal ``observe``'s bit for bit.
+    """
+    s = np.asarray(states, dtype=float)
+    ii, mm = neighbor_pairs(graph)
+    c = np.array([math.cos(th) for th in s[:, 2].tolist()])
+    sn = np.array([math.sin(th) for th in s[:, 2].tolist()])
+    dx, dy = s[mm, 0] - s[ii, 0], s[mm, 1] - s[ii, 1]
+    rx, ry = c[ii] * dx + sn[ii] * dy, -sn[ii] * dx + c[ii] * dy
+    rh = s[mm, 2] - s[ii, 2]
+    if noise is not None:
+        rx, ry, rh = rx + noise[ii, mm, 0], ry + noise[ii, mm, 1], rh + noise[ii, mm, 2]
+    rh = np.atleast_1d(wrap(rh))
+    rows = list(zip(mm.tolist(), rx.tolist(), ry.tolist(), rh.tolist(), s[mm, 3].tolist()))
+    out, start = [], 0
+    speeds = s[:, 3].tolist()
+    for i, nbs in enumerate(graph):
+        out.append((speeds[i], rows[start:start + len(nbs)]))
+        start += len(nbs)
+    return out
 
 
 def observation_noise(rng: np.random.Generator, n: int, pos_std: float, heading_std: float

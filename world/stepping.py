@@ -47,7 +47,8 @@ import numpy as np
 
 from protocol.codec import decode, encode
 from protocol.keys import Keys
-from protocol.messages import Command, Formation, ObservedNeighbor, Observation, ProtocolError, WorldState
+from protocol.messages import (MAX_MATRIX_ROBOTS, Command, Formation, ObservedNeighbor, Observation, ProtocolError,
+                               WorldState)
 from protocol.scenario import FormationSpec, Scenario
 
 from . import dynamics, formation as formation_mod, metrics as metrics_mod, sensing
@@ -98,6 +99,7 @@ class Stepper:
         self.states = dynamics.initial_states(scenario)
         self.formation: Formation | None = None
         self.deltas = np.zeros((self.n, self.n))
+        self.step_metrics = metrics_mod.StepMetrics()
         self.time_to_formation: float | None = None
         # realtime: newest usable command per robot
         self._newest: dict[int, Command] = {}
@@ -126,14 +128,19 @@ class Stepper:
             self._event("rejected", reason=reason, key=key, detail=detail[:300])
 
     def _set_formation(self, spec: FormationSpec, version: int) -> None:
-        d, perm = formation_mod.formation_matrix(spec, self.states[:, :2])
+        target = formation_mod.formation_target(spec, self.states[:, :2])
+        perm, d = target.perm, target.deltas
         self.deltas = d
-        self.formation = Formation(version, spec.shape, tuple(tuple(float(x) for x in row) for row in d),
-                                   spec.use_reference)
+        self.step_metrics.set_target(target)
+        self.formation = formation_mod.formation_message(version, spec, target)
         self.link.publish_formation(encode(self.formation))
+        shape = {"deltas": d.tolist()} if self.n <= MAX_MATRIX_ROBOTS else {}  # else read back from points
+        if target.points is not None:
+            shape.update(points=target.points.tolist(), pairs=target.pairs.tolist())
         self._event("formation", version=version, name=spec.shape, use_reference=spec.use_reference,
-                    slots=spec.slots, assignment=perm.tolist(), deltas=d.tolist())
-        log(f"formation v{version}: {spec.shape}, slots {spec.slots} -> vertices {perm.tolist()}")
+                    slots=spec.slots, assignment=perm.tolist(), **shape)
+        log(f"formation v{version}: {spec.shape}, slots {spec.slots} -> vertices "
+            f"{perm.tolist() if self.n <= 16 else '(' + str(self.n) + ' slots)'}")
 
     def _handle(self, ev: tuple[str, str, Any], step: int | None, realtime: bool = False) -> int | None:
         """Process one link event; returns the agent id whose command was accepted."""
@@ -194,6 +201,10 @@ class Stepper:
         self._got[i] = cmd
         return i
 
+    def _graph(self, states: np.ndarray) -> list[list[int]]:
+        g = self.sc.sensing
+        return sensing.neighbor_sets(states, g.graph, g.k, g.radius, g.max_neighbors)
+
     # phases ------------------------------------------------------------
     def wait_for_agents(self) -> None:
         """Bounded wait (``wait_agents`` s) until every robot's agent is alive."""
@@ -210,20 +221,23 @@ class Stepper:
             if ev is not None:
                 self._handle(ev, None)
 
-    def _observations(self, k: int, t: float, history: deque) -> list[int]:
-        """Publish step k's observations; returns the robots whose observation was dropped."""
+    def _observations(self, k: int, t: float, history: deque, graph: list[list[int]]) -> list[int]:
+        """Publish step k's observations; returns the robots whose observation was dropped.
+
+        graph: the sensing graph of the current state (reused when observations are not delayed).
+        """
         f = self.sc.faults
         seen = history[0]  # the state delay_steps ago (or the oldest available)
         noise = sensing.observation_noise(self.faults, self.n, f.obs_noise_pos, f.obs_noise_heading)
         drop = (self.faults.random(self.n) < f.drop_prob) if f.drop_prob > 0 else np.zeros(self.n, bool)
-        graph = sensing.neighbor_sets(seen, self.sc.sensing.graph, self.sc.sensing.k, self.sc.sensing.radius)
+        if f.delay_steps > 0:
+            graph = self._graph(seen)
         version = self.formation.version
         dropped = []
-        for i in range(self.n):
+        for i, (own, rows) in enumerate(sensing.observe_all(seen, graph, noise)):
             if drop[i]:
                 dropped.append(i)
                 continue
-            own, rows = sensing.observe(seen, i, graph[i], noise)
             obs = Observation(i, k, t, own, tuple(ObservedNeighbor(m, (x, y), h, v) for m, x, y, h, v in rows),
                               version)
             self.link.publish_observation(i, encode(obs))
@@ -319,7 +333,7 @@ class Stepper:
             while events and events[0].t <= t + 1e-9:
                 ev = events.pop(0)
                 self._set_formation(ev.formation, self.formation.version + 1)
-            graph = sensing.neighbor_sets(self.states, sc.sensing.graph, sc.sensing.k, sc.sensing.radius)
+            graph = self._graph(self.states)  # once per step: the F test and the observations
             if metrics_mod.team_in_formation(self.states, self.deltas, graph, eps):
                 if self.time_to_formation is None:
                     self.time_to_formation = t
@@ -330,7 +344,7 @@ class Stepper:
                     break
             step_start = self.clock()
             history.append(self.states.copy())
-            dropped = self._observations(k, t, history)
+            dropped = self._observations(k, t, history, graph)
             if realtime:
                 deadline = t0_wall + (k + 1) * self.dt
                 if step_start > deadline:
@@ -371,7 +385,8 @@ class Stepper:
         f = self.sc.faults
         omega, accel = dynamics.clip_commands(total[:, 0], total[:, 1], f.omega_limit, f.accel_limit)
         applied = np.column_stack([omega, accel])
-        self.writer.step(k, t, self.states, cmds, applied, compute, fallback, self.formation.version)
+        self.writer.step(k, t, self.states, cmds, applied, compute, fallback, self.formation.version,
+                         metrics=self.step_metrics.row(self.states))
         w = self.sc.world
         self.states = dynamics.step(self.states, omega, accel, self.dt, w.substeps, w.sigma_theta,
                                     w.sigma_v, self.noise)
