@@ -27,17 +27,22 @@ before; ``points`` for lattice, points and larger polygons/lines, O(n) bytes).
               Above, with coordinates (every shape but explicit): π minimising
               the rigid matching cost  min_{R,t} Σ_i |p_i − (R q_π(i) + t)|²
               (R a rotation, or a rotation after a reflection: distances do not
-              see handedness), a heuristic in the pose: the centred targets are
-              rotated by ANGLES_SMALL (n ≤ SEEDS_SMALL_MAX) or ANGLES_LARGE
-              angles, each with and without a reflection; for each pose the
-              assignment is solved *exactly* by the Hungarian method
-              (scipy.optimize.linear_sum_assignment on squared distances,
-              O(n³)); the REFINE best poses are then refined by alternating the
-              best rigid motion for the assignment (2-D Procrustes, SVD) and
-              the Hungarian assignment for the motion, until the assignment
-              is unchanged (at most REFINE_ITERS rounds); the lowest cost wins
-              (ties: the first pose). Measured: ≈ 0.3 s at 100 robots,
-              ≈ 6 s at 1,000 (experiments.bench_world).
+              see handedness), a heuristic in the pose, exact in the
+              assignment for a given pose: the centred targets are rotated by
+              ANGLES_SMALL angles, each with and without a reflection; up to
+              SEEDS_SMALL_MAX robots the assignment of each pose is solved
+              exactly by the Hungarian method (scipy.optimize.
+              linear_sum_assignment on squared distances, O(n³)) and the REFINE
+              best poses are refined by alternating the best rigid motion for
+              the assignment (2-D Procrustes) and the Hungarian assignment for
+              the motion until it is unchanged (at most REFINE_ITERS rounds).
+              Above SEEDS_SMALL_MAX (a Hungarian solve is ≈ 0.5 s at 1,000),
+              ANGLES_LARGE × 2 poses are ranked by a proxy, Σ_j min_i
+              |p_i − R q_j|² (each target's nearest robot, a KD-tree query),
+              and only the REFINE_LARGE best get the Hungarian assignment and
+              at most REFINE_ITERS_LARGE refinement rounds. The lowest matching
+              cost wins (ties: the first pose). Measured by
+              ``python -m experiments.bench_world`` (slots row).
               Explicit matrices (no coordinates, n ≤ 128): the centred,
               scale-matched classical-MDS embedding of V in the same rotation
               search (72 × 2), the best by the stress, then pairwise swaps
@@ -72,11 +77,11 @@ from scipy.spatial import Delaunay, cKDTree
 from protocol.messages import MAX_MATRIX_ROBOTS, Formation
 
 EXACT_MAX = 8
-ANGLES_SMALL = 72
-ANGLES_LARGE = 12
+ANGLES_SMALL = 36        # poses (× 2 reflections) solved exactly, n ≤ SEEDS_SMALL_MAX
+ANGLES_LARGE = 72        # poses (× 2) ranked by the KD-tree proxy, n > SEEDS_SMALL_MAX
 SEEDS_SMALL_MAX = 256
-REFINE = 3
-REFINE_ITERS = 20
+REFINE, REFINE_ITERS = 3, 20              # best poses refined, rounds at most (n ≤ 256)
+REFINE_LARGE, REFINE_ITERS_LARGE = 2, 4   # (n > 256: each round is one O(n³) Hungarian solve)
 SITE_TOL = 1e-9  # relative: a lattice site on the region's boundary is inside
 
 
@@ -290,16 +295,26 @@ def _fit(p: np.ndarray, q: np.ndarray, flip: float) -> tuple[np.ndarray, np.ndar
 def _match_points(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     n = len(p)
     pc, qc = p - p.mean(axis=0), q - q.mean(axis=0)
-    angles = ANGLES_SMALL if n <= SEEDS_SMALL_MAX else ANGLES_LARGE
+    small = n <= SEEDS_SMALL_MAX
+    angles, refine, iters = (ANGLES_SMALL, REFINE, REFINE_ITERS) if small else (ANGLES_LARGE, REFINE_LARGE,
+                                                                               REFINE_ITERS_LARGE)
+    tree = None if small else cKDTree(pc)
     seeds = []
     for flip in (1.0, -1.0):
         for ang in np.linspace(0.0, 2.0 * np.pi, angles, endpoint=False):
-            cols = _hungarian(pc, qc @ _rotation(float(ang), flip).T)
-            seeds.append((matching_cost(pc, qc, cols), len(seeds), flip, cols))
+            r = _rotation(float(ang), flip)
+            if small:  # the exact assignment for this pose
+                cols = _hungarian(pc, qc @ r.T)
+                seeds.append((matching_cost(pc, qc, cols), len(seeds), flip, cols, r))
+            else:  # rank poses by the nearest-robot proxy Σ_j min_i |p_i − R q_j|² (KD-tree)
+                dist, _ = tree.query(qc @ r.T)
+                seeds.append((float(np.sum(dist ** 2)), len(seeds), flip, None, r))
     seeds.sort(key=lambda s: (s[0], s[1]))
     best_cost, best = math.inf, None
-    for cost, _, flip, cols in seeds[:REFINE]:
-        for _ in range(REFINE_ITERS):
+    for _, _, flip, cols, r in seeds[:refine]:
+        if cols is None:
+            cols = _hungarian(pc, qc @ r.T)
+        for _ in range(iters):
             r, t = _fit(pc, qc[cols], flip)
             new = _hungarian(pc, qc @ r.T + t)
             if np.array_equal(new, cols):

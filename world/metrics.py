@@ -1,6 +1,7 @@
 """Metrics of a run, computed from its record (arrays of ``world.record.read_record``).
 
-    formation error   E(t_k) = Σ_{i<j} |r_ij − δ_ij|  over all pairs, m
+    formation error   E(t_k) = Σ_{i<j} |r_ij − δ_ij|  over all pairs, m (r from
+                      scipy.spatial.distance.pdist, condensed i<j order)
     neighbour error   E_nb(t_k) = (1/|P|) Σ_{(i,j)∈P} |r_ij − δ_ij|, m: the mean
                       over the target shape's neighbour pairs P
                       (``world.formation.target_pairs``: lattice bonds, polygon
@@ -33,6 +34,7 @@ import math
 from typing import Any, Callable, Mapping
 
 import numpy as np
+from scipy.spatial.distance import pdist
 
 from .sensing import neighbor_pairs, neighbor_sets, wrap
 
@@ -46,25 +48,16 @@ def pairwise(states: np.ndarray) -> np.ndarray:
     return np.linalg.norm(p[:, :, None, :] - p[:, None, :, :], axis=-1)
 
 
-CHUNK = 2_000_000  # pair-rows per block in the all-pairs metrics (bounds memory at 1,000 robots)
-
-
-def _pair_blocks(k: int, pairs: int):
-    rows = max(1, CHUNK // max(pairs, 1))
-    return [(a, min(a + rows, k)) for a in range(0, k, rows)]
-
-
 def formation_error(states: np.ndarray, deltas: np.ndarray) -> np.ndarray:
     """(K,) Σ_{i<j} |r_ij − δ_ij|; states (K, R, ≥2), deltas (K, R, R) or (R, R)."""
     states = np.asarray(states, dtype=float)
     k, n = states.shape[:2]
     iu, ju = np.triu_indices(n, 1)
+    fixed = deltas[iu, ju] if deltas.ndim == 2 else None
     out = np.zeros(k)
-    for a, b in _pair_blocks(k, len(iu)):
-        p = states[a:b, :, :2]
-        r = np.linalg.norm(p[:, iu] - p[:, ju], axis=-1)
-        d = deltas[iu, ju][None] if deltas.ndim == 2 else deltas[a:b, iu, ju]
-        out[a:b] = np.sum(np.abs(r - d), axis=1)
+    for row in range(k):
+        d = fixed if fixed is not None else deltas[row, iu, ju]
+        out[row] = np.sum(np.abs(pdist(states[row, :, :2]) - d))
     return out
 
 
@@ -98,29 +91,19 @@ def shape_error(states: np.ndarray, targets: np.ndarray) -> np.ndarray:
 def min_distance(states: np.ndarray) -> float:
     """Smallest pairwise distance over the run, m."""
     states = np.asarray(states, dtype=float)
-    k, n = states.shape[:2]
-    iu, ju = np.triu_indices(n, 1)
-    if not len(iu) or not k:
+    if states.shape[1] < 2 or not len(states):
         return math.inf
-    best = math.inf
-    for a, b in _pair_blocks(k, len(iu)):
-        p = states[a:b, :, :2]
-        best = min(best, float(np.min(np.linalg.norm(p[:, iu] - p[:, ju], axis=-1))))
-    return best
+    return float(min(np.min(pdist(s[:, :2])) for s in states))
 
 
 def collisions(states: np.ndarray, radius: float = 0.2) -> int:
     """Number of contact episodes (pair distance falling below ``radius``)."""
     states = np.asarray(states, dtype=float)
-    k, n = states.shape[:2]
-    iu, ju = np.triu_indices(n, 1)
     onsets, prev = 0, None
-    for a, b in _pair_blocks(k, len(iu)):
-        p = states[a:b, :, :2]
-        close = np.linalg.norm(p[:, iu] - p[:, ju], axis=-1) < radius
-        first = close[:1] & ~prev if prev is not None else close[:1]
-        onsets += int(first.sum() + np.sum(close[1:] & ~close[:-1]))
-        prev = close[-1:]
+    for s in states:
+        close = pdist(s[:, :2]) < radius
+        onsets += int(np.sum(close if prev is None else close & ~prev))
+        prev = close
     return onsets
 
 
@@ -302,8 +285,7 @@ class StepMetrics:
         tg = self._target
         s = np.asarray(states, dtype=float)[None]
         iu, ju, d = self._iu
-        p = s[0, :, :2]
-        out = {"formation_error": float(np.sum(np.abs(np.linalg.norm(p[iu] - p[ju], axis=-1) - d)))}
+        out = {"formation_error": float(np.sum(np.abs(pdist(s[0, :, :2]) - d)))}
         out["neighbor_error"] = (float(neighbor_error(s, tg.deltas, tg.pairs)[0])
                                  if tg.pairs is not None and len(tg.pairs) else None)
         out["shape_error"] = float(shape_error(s, tg.points)[0]) if tg.points is not None else None

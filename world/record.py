@@ -45,6 +45,8 @@ def _clean(value: Any) -> Any:
     if isinstance(value, (list, tuple)):
         return [_clean(v) for v in value]
     if isinstance(value, np.ndarray):
+        if value.dtype.kind in "iub" or (value.dtype.kind == "f" and np.isfinite(value).all()):
+            return value.tolist()  # already JSON-safe Python values (the common, fast case)
         return _clean(value.tolist())
     if isinstance(value, (np.floating, float)):
         value = float(value)

@@ -53,11 +53,7 @@ def neighbor_sets(states: np.ndarray, graph: str = "complete", k: int = 2, radiu
     p = s[:, :2]
     tree = cKDTree(p)
     if graph == "knearest":
-        want = min(k, n - 1)
-        fetch = min(n, want + 2)
-        _, cand = tree.query(p, fetch)
-        cand = np.asarray(cand).reshape(n, fetch)
-        return [_nearest(p, i, cand[i], want, exact=fetch == n) for i in range(n)]
+        return _knearest(p, tree, min(k, n - 1))
     cap = n - 1 if max_neighbors is None else max_neighbors
     balls = tree.query_ball_point(p, radius * (1 + 1e-9))
     out = []
@@ -66,6 +62,31 @@ def neighbor_sets(states: np.ndarray, graph: str = "complete", k: int = 2, radiu
         d = _dist(p, i, cand)
         inside = cand[d <= radius]
         out.append(sorted(inside.tolist()) if len(inside) <= cap else _nearest(p, i, inside, cap, exact=True))
+    return out
+
+
+def _knearest(p: np.ndarray, tree: cKDTree, want: int) -> list[list[int]]:
+    """k-nearest sets, vectorised over the robots; rows with a boundary tie go to ``_nearest``."""
+    n = len(p)
+    fetch = min(n, want + 2)
+    _, cand = tree.query(p, fetch)
+    cand = np.asarray(cand, dtype=np.int64).reshape(n, fetch)
+    rows = np.arange(n)
+    d = np.linalg.norm(p[cand] - p[:, None, :], axis=-1)
+    d = np.where(cand == rows[:, None], -1.0, d)  # the robot itself sorts first
+    flat = np.lexsort((cand.ravel(), d.ravel(), np.repeat(rows, fetch)))
+    order = flat.reshape(n, fetch) - (rows * fetch)[:, None]
+    cand_s, d_s = np.take_along_axis(cand, order, 1), np.take_along_axis(d, order, 1)
+    has_self = cand_s[:, 0] == rows
+    chosen = np.sort(cand_s[:, 1:want + 1], axis=1)
+    out = chosen.tolist()
+    if fetch < n:
+        a, b = d_s[:, want], d_s[:, want + 1]
+        redo = (b - a <= 1e-9 * np.maximum(1.0, b)) | ~has_self
+    else:
+        redo = ~has_self
+    for i in np.flatnonzero(redo):
+        out[i] = _nearest(p, i, np.delete(np.arange(n), i), want, exact=True)
     return out
 
 

@@ -259,8 +259,11 @@ class Stepper:
             ev = self.link.poll(deadline - now)
             if ev is None:
                 continue
-            self._handle(ev, k)
-            pending = (pending & self.alive) - set(self._got)
+            accepted = self._handle(ev, k)
+            if accepted is not None:
+                pending.discard(accepted)
+            elif ev[0] == "leave":
+                pending &= self.alive
         reasons = {}
         for i in range(self.n):
             if i in self._got:
