@@ -303,5 +303,3 @@ class Formation:
             return math.hypot(xi - xj, yi - yj)
         return self.deltas[i][j]
 
-
-MESSAGE_TYPES = (Observation, Command, WorldState, Formation)
