@@ -2,10 +2,10 @@
 
 The world's own ``Stepper`` against an in-memory link whose agents are the
 agent process's pipeline without the transport: decode the Observation (the
-wire bytes the world published), take δ_im from the Formation message in
-force (``Formation.delta``), build the ``LocalView``, ``compute_control``
-(falling back to the reference part if the controller fails, as
-``agents/__main__`` does), encode the Command. Each agent still computes from
+wire bytes the world published), ``agents.wire.view_of`` with the Formation
+message in force, ``compute_control`` (falling back to the reference part if
+the controller fails, as ``agents/__main__`` does), ``agents.wire.command_of``,
+encode. Each agent still computes from
 its own observation only; they run one after another, so the wall time is the
 sum of the agents' compute. In lockstep the record is the one the distributed
 runtime writes for the same scenario and seed (the commands are the same
@@ -29,10 +29,11 @@ from pathlib import Path
 
 from agents.config import from_mapping
 from agents.controller import compute_control, warm_up
-from agents.view import LocalView, Neighbor, ViewError
+from agents.view import ViewError
+from agents.wire import command_of, view_of
 from launch import catalog
 from protocol.codec import decode, encode
-from protocol.messages import Command, Formation, NeighborCorrection, Observation
+from protocol.messages import Formation, Observation
 from protocol.scenario import dump_scenario
 from world.record import RunWriter
 from world.stepping import Stepper
@@ -67,17 +68,13 @@ class InProcessAgents:
         f = self.formation
         config = self.config if f.use_reference == self.config.use_reference else \
             self.config.replace(use_reference=f.use_reference)
-        view = LocalView(obs.own_speed, tuple(Neighbor(nb.id, nb.rel_pos, nb.rel_heading, nb.speed,
-                                                       f.delta(i, nb.id)) for nb in obs.neighbors))
+        view = view_of(obs, f)
         try:
-            cmd = compute_control(view, self.mode, config)
+            result = compute_control(view, self.mode, config)
         except (ViewError, FloatingPointError, ValueError, ArithmeticError):
             self.failures += 1
-            cmd = compute_control(view, "reference", config)
-        msg = Command(i, obs.step, cmd.omega, cmd.accel, cmd.omega_ref, cmd.accel_ref, cmd.omega_corr,
-                      cmd.accel_corr, tuple(NeighborCorrection(c.id, c.omega_corr, c.accel_corr)
-                                            for c in cmd.neighbors),
-                      max(0.0, cmd.compute_ms), bool(cmd.in_formation))
+            result = compute_control(view, "reference", config)
+        msg = command_of(i, obs.step, result)
         self.queue.append(("cmd", f"{self.ns}/agent/{i}/cmd", encode(msg)))
 
     def poll(self, timeout: float):

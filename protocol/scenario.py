@@ -32,9 +32,9 @@ Format and defaults (every key optional except where marked)::
                                # (count <= protocol.messages.MAX_MATRIX_ROBOTS = 128)
     lattice = "hex"            # lattice: hex (triangular, 6 neighbours) | square (4)
     region = "disc"            # lattice: disc (centred at 0) | rect (centred at 0)
-    radius = 30.0              # lattice, disc: radius, m (default: the smallest disc
+    # radius = 30.0            # lattice, disc: radius, m (no default: the smallest disc
                                # around 0 that holds count lattice sites)
-    size = [40.0, 30.0]        # lattice, rect: [width, height], m (default: the
+    size = [40.0, 30.0]        # lattice, rect: [width, height], m (no default: the
                                # smallest square around 0 that holds count sites)
     points = [[x, y], ...]     # points: count distinct target positions, m; δ_ab = |q_a − q_b|
     slots = "assigned"         # assigned | by_id (CONTROL.md section 5; world.formation)
