@@ -20,6 +20,7 @@ baseline of the runtime's overhead. Writes an ordinary run directory
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import contextlib
 import io
 import json
@@ -121,11 +122,16 @@ def main(argv=None) -> int:
     p.add_argument("--controller", choices=catalog.CONTROLLERS, help="override the scenario's controller")
     p.add_argument("--seed", type=int, help="override the scenario's seed")
     p.add_argument("--duration", type=float, help="override the duration, s")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a [controller] value (agents.config field), e.g. lam=1; repeatable")
     p.add_argument("--out", help="run directory (default runs/<scenario>-<controller>-seed<N>-inprocess)")
     p.add_argument("--progress", action="store_true", help="a progress bar on stderr")
     args = p.parse_args(argv)
     try:
-        plan = catalog.plan(args.scenario, seed=args.seed, duration=args.duration, controller=args.controller)
+        plan = catalog.with_params(catalog.plan(args.scenario, seed=args.seed, duration=args.duration,
+                                                controller=args.controller), args.param)
+        plan = dataclasses.replace(plan, scenario=dataclasses.replace(
+            plan.scenario, controller_params=dict(plan.controller_table)))  # recorded as run
     except catalog.ScenarioError as exc:
         print(f"inprocess: error: {exc}", file=sys.stderr)
         return 2
