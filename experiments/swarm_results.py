@@ -1,0 +1,113 @@
+"""``python -m experiments.swarm_results RUN_DIR ...``: the table and figure of large-team runs.
+
+For each run directory (``python -m launch`` or ``python -m experiments.inprocess``):
+controller (with λ), seed, steps, the final all-pairs formation error, the
+final neighbour-pair error and shape error (``world.metrics``), the times at
+which they first fall to ε_r, the smallest distance, collisions and fallbacks.
+Prints a Markdown table; ``--figure PATH`` writes the neighbour-pair and shape
+errors against time, one line per run (coloured by controller).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tomllib
+from pathlib import Path
+
+
+def row(run_dir: Path) -> dict:
+    """The table row of one run directory."""
+    m = json.loads((run_dir / "metrics.json").read_text())
+    sc = tomllib.loads((run_dir / "scenario.toml").read_text())
+    ctl = sc.get("controller", {})
+    label = ctl.get("mode", "?") + (f" λ={ctl['lam']:g}" if ctl.get("mode") not in ("reference", None)
+                                    and "lam" in ctl else "")
+    return {"run": run_dir.name, "controller": label, "seed": m.get("seed"), "steps": m.get("completed_steps"),
+            "formation_error_final": m.get("formation_error_final"),
+            "neighbor_error_final": m.get("neighbor_error_final"), "shape_error_final": m.get("shape_error_final"),
+            "time_to_neighbors": m.get("time_to_neighbors"), "time_to_shape": m.get("time_to_shape"),
+            "time_to_formation": m.get("time_to_formation"), "min_distance": m.get("min_distance"),
+            "collisions": m.get("collisions"), "fallbacks": m.get("fallbacks"),
+            "compute_ms_median": m.get("compute_ms_median"),
+            "t": [i * 0.1 for i in range(len(m.get("shape_error", [])))],
+            "neighbor_error": m.get("neighbor_error", []), "shape_error": m.get("shape_error", [])}
+
+
+def _fmt(v, digits: int = 2) -> str:
+    if v is None:
+        return "—"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}"
+    return str(v)
+
+
+def table(rows: list[dict]) -> str:
+    """Markdown table of the rows."""
+    head = ("| controller | seed | steps | all-pairs error (m) | neighbour-pair error (m) | shape error (m) "
+            "| t neighbours ≤ ε_r (s) | t shape ≤ ε_r (s) | t in F (s) | min distance (m) | collisions "
+            "| fallbacks | compute median (ms) |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for r in sorted(rows, key=lambda r: (r["controller"], r["seed"] or 0)):
+        lines.append("| " + " | ".join([r["controller"], _fmt(r["seed"]), _fmt(r["steps"]),
+                                        _fmt(r["formation_error_final"], 0), _fmt(r["neighbor_error_final"]),
+                                        _fmt(r["shape_error_final"]), _fmt(r["time_to_neighbors"], 1),
+                                        _fmt(r["time_to_shape"], 1), _fmt(r["time_to_formation"], 1),
+                                        _fmt(r["min_distance"]), _fmt(r["collisions"]), _fmt(r["fallbacks"]),
+                                        _fmt(r["compute_ms_median"])]) + " |")
+    return "\n".join(lines)
+
+
+def figure(rows: list[dict], path: Path) -> None:
+    """Neighbour-pair and shape error against time, one line per run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colours = {}
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    for r in sorted(rows, key=lambda r: (r["controller"], r["seed"] or 0)):
+        first = r["controller"] not in colours
+        c = colours.setdefault(r["controller"], f"C{len(colours)}")
+        for ax, key in zip(axes, ("neighbor_error", "shape_error")):
+            vals = [float("nan") if v is None else v for v in r[key]]
+            ax.plot(r["t"][:len(vals)], vals, color=c, lw=1, label=r["controller"] if first else None)
+    axes[0].set_title("mean |r − δ| over the lattice bonds")
+    axes[1].set_title("RMS distance to the lattice after the best rigid motion")
+    for ax in axes:
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("m")
+        ax.set_yscale("log")
+        ax.grid(True, which="both", lw=0.3)
+    axes[0].legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m experiments.swarm_results", description=__doc__.split("\n\n")[0])
+    p.add_argument("runs", nargs="+", help="run directories")
+    p.add_argument("--figure", help="write the error-against-time figure here (PNG)")
+    args = p.parse_args(argv)
+    rows = []
+    for d in args.runs:
+        path = Path(d)
+        if not (path / "metrics.json").exists():
+            print(f"swarm_results: {d}: no metrics.json (run not finished?), skipped", file=sys.stderr)
+            continue
+        rows.append(row(path))
+    if not rows:
+        print("swarm_results: no finished run; give run directories with metrics.json", file=sys.stderr)
+        return 2
+    print(table(rows))
+    if args.figure:
+        figure(rows, Path(args.figure))
+        print(f"figure: {args.figure}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
