@@ -50,7 +50,17 @@ class ProtocolError(ValueError):
 
 # Validation helpers ------------------------------------------------------
 
+def _finite(*values: Any) -> bool:
+    """Every value is a finite float: the common case, checked without formatting a field name."""
+    for v in values:
+        if type(v) is not float or v - v != 0.0:  # inf - inf and nan - nan are nan
+            return False
+    return True
+
+
 def _int(where: str, value: Any, lo: int = 0, hi: int = MAX_STEP) -> int:
+    if type(value) is int and lo <= value <= hi:  # the common case first (bool is not int here)
+        return value
     if isinstance(value, bool) or not isinstance(value, int):
         raise ProtocolError(f"{where}: expected an integer, got {type(value).__name__}")
     if not lo <= value <= hi:
@@ -59,6 +69,8 @@ def _int(where: str, value: Any, lo: int = 0, hi: int = MAX_STEP) -> int:
 
 
 def _float(where: str, value: Any) -> float:
+    if type(value) is float and value - value == 0.0:  # finite float: the common case first
+        return value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ProtocolError(f"{where}: expected a number, got {type(value).__name__}")
     value = float(value)
@@ -113,6 +125,11 @@ class ObservedNeighbor:
     speed: float
 
     def __post_init__(self) -> None:
+        i, pos = self.id, self.rel_pos
+        if (type(i) is int and 0 <= i <= MAX_ROBOT_ID and type(pos) in (tuple, list) and len(pos) == 2
+                and _finite(pos[0], pos[1], self.rel_heading, self.speed)):
+            _set(self, "rel_pos", (pos[0], pos[1]))  # valid as given (the world's and the decoder's case)
+            return
         _set(self, "id", _int("neighbors.id", self.id, 0, MAX_ROBOT_ID))
         where = f"neighbors[id={self.id}]"
         pos = _seq(f"{where}.rel_pos", self.rel_pos, exact=2)
@@ -171,6 +188,10 @@ class NeighborCorrection:
         _set(self, "accel_corr", _float(f"{where}.accel_corr", self.accel_corr))
 
 
+_COMMAND_FLOATS = tuple((name, f"command.{name}") for name in
+                        ("omega", "accel", "omega_ref", "accel_ref", "omega_corr", "accel_corr", "compute_ms"))
+
+
 @dataclass(frozen=True)
 class Command:
     """Agent ``agent_id``'s answer to its observation of step ``step``.
@@ -198,8 +219,8 @@ class Command:
     def __post_init__(self) -> None:
         _set(self, "agent_id", _int("command.agent_id", self.agent_id, 0, MAX_ROBOT_ID))
         _set(self, "step", _int("command.step", self.step))
-        for name in ("omega", "accel", "omega_ref", "accel_ref", "omega_corr", "accel_corr", "compute_ms"):
-            _set(self, name, _float(f"command.{name}", getattr(self, name)))
+        for name, where in _COMMAND_FLOATS:
+            _set(self, name, _float(where, getattr(self, name)))
         if self.compute_ms < 0:
             raise ProtocolError(f"command.compute_ms: must be >= 0, got {self.compute_ms}")
         ncs = _seq("command.neighbor_corrections", self.neighbor_corrections, MAX_NEIGHBORS)
@@ -227,6 +248,7 @@ class WorldState:
         _unique_ids("world_state.ids", list(ids))
         rows = _seq("world_state.states", self.states, exact=len(ids))
         states = tuple(
+            tuple(row) if type(row) in (tuple, list) and len(row) == 4 and _finite(*row) else
             tuple(_float(f"world_state.states[{r}][{c}]", v)
                   for c, v in enumerate(_seq(f"world_state.states[{r}]", row, exact=4)))
             for r, row in enumerate(rows))
