@@ -289,3 +289,28 @@ def test_the_world_bench_prints_per_step_figures(capsys):
     row = out["sizes"]["12"]
     assert out["baseline_5_robots_step_s"] > 0
     assert {"step", "slots", "sensing", "observations", "metrics", "integration", "record"} <= set(row)
+
+
+@pytest.mark.slow  # 7 processes: ≈ 15 s idle, 50 s on the loaded 2-core machine
+def test_the_in_process_runner_writes_the_record_of_the_distributed_runtime(tmp_path):
+    import subprocess
+    import sys
+
+    from experiments import inprocess
+    from launch import catalog
+
+    from .launch_support import REPO, env
+
+    scenario = tmp_path / "lattice.toml"
+    scenario.write_text('name = "lattice-6"\nseed = 4\nduration = 1.0\n[robots]\ncount = 6\nbox = 8.0\n'
+                        '[formation]\nshape = "lattice"\n[sensing]\ngraph = "knearest"\nk = 3\n')
+    done = subprocess.run([sys.executable, "-m", "launch", str(scenario), "--controller", "reference",
+                           "--out", str(tmp_path / "runtime"), "--quiet", "--no-warmup"],
+                          capture_output=True, text=True, cwd=REPO, env=env(), timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    plan = catalog.plan(str(scenario), controller="reference")
+    inprocess.run_episode(plan, tmp_path / "inprocess")
+    a, b = read_record(tmp_path / "runtime"), read_record(tmp_path / "inprocess")
+    assert a.completed_steps == b.completed_steps == 10
+    assert np.array_equal(a.states, b.states) and np.array_equal(a.applied[:-1], b.applied[:-1])
+    assert a.metrics["shape_error"] == b.metrics["shape_error"]
