@@ -599,6 +599,9 @@ def write_results(r: Reproduction, wall_s: float) -> Path:
     if "fig9_trajectories_lam1" in r.figures:
         add("\nλ = 1:\n\n" + _img(r, "fig9_trajectories_lam1") + "\n" + _img(r, "fig9_formation_error_lam1"))
     add("")
+    swarm = r.out / "tables" / "swarm-100.md"  # python -m experiments.swarm_results --section (issue 11)
+    if swarm.exists():
+        add(swarm.read_text(encoding="utf-8"))
     add("## Tables and data\n")
     add("`tables/` holds every batch as Markdown, CSV (one row per episode) and JSON; `analysis/` the JSON "
         "of Fig. 3, the path-integral check and the MPC comparison. Run directories (records) are "

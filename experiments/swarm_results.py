@@ -59,6 +59,43 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+SECTION = """## swarm-100: 100 robots, hexagonal lattice, k-nearest sensing (issue 11)
+
+Not in the paper. `launch/scenarios/swarm-100.toml`: 100 robots start uniform in [−25, 25]² m
+(≥ 2 m apart), headings ±60°, 1 m/s; the target is the 100 sites of a hexagonal lattice of
+bond 5 m nearest its centre; each agent observes its 6 nearest robots and keeps, for those, the
+lattice distances of the slots assigned once at the start (Hungarian assignment over a pose
+search, `world/formation.py`); 40 s, lockstep, the paper's parameters otherwise (λ as in each row).
+Metrics (`world/metrics.py`): the all-pairs error Σ|r − δ| over the 4,950 pairs (which no agent
+sees), the mean |r − δ| over the 261 lattice bonds (neighbour-pair error), and the RMS distance to
+the lattice after the best rotation/reflection and translation (shape error); the times are the
+first at which each falls to ε_r = 0.1 m. {runner}
+
+{table}
+
+{verdict}
+
+![swarm-100 errors](figures/swarm-100-errors.png)
+"""
+
+
+def verdict(rows: list[dict]) -> str:
+    """One sentence per controller: median final errors over its seeds (from the data)."""
+    import statistics
+
+    out = []
+    for ctl in sorted({r["controller"] for r in rows}):
+        rs = [r for r in rows if r["controller"] == ctl]
+        nb = [r["neighbor_error_final"] for r in rs if r["neighbor_error_final"] is not None]
+        sh = [r["shape_error_final"] for r in rs if r["shape_error_final"] is not None]
+        reached = sum(1 for r in rs if r["time_to_neighbors"] is not None)
+        out.append(f"- **{ctl}** ({len(rs)} seed{'s' if len(rs) != 1 else ''}): final neighbour-pair error "
+                   f"median {statistics.median(nb):.2f} m (range {min(nb):.2f}-{max(nb):.2f}), shape error median "
+                   f"{statistics.median(sh):.2f} m; bonds within ε_r in {reached}/{len(rs)}; "
+                   f"collisions {sum(r['collisions'] or 0 for r in rs)}, fallbacks {sum(r['fallbacks'] or 0 for r in rs)}.")
+    return "\n".join(out)
+
+
 def figure(rows: list[dict], path: Path) -> None:
     """Neighbour-pair and shape error against time, one line per run."""
     import matplotlib
@@ -91,6 +128,9 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m experiments.swarm_results", description=__doc__.split("\n\n")[0])
     p.add_argument("runs", nargs="+", help="run directories")
     p.add_argument("--figure", help="write the error-against-time figure here (PNG)")
+    p.add_argument("--section", help="write the RESULTS.md section here (Markdown; experiments.reproduce "
+                                     "includes results/tables/swarm-100.md when present)")
+    p.add_argument("--runner", default="", help="a sentence on how the runs were made (into the section)")
     args = p.parse_args(argv)
     rows = []
     for d in args.runs:
@@ -103,6 +143,9 @@ def main(argv=None) -> int:
         print("swarm_results: no finished run; give run directories with metrics.json", file=sys.stderr)
         return 2
     print(table(rows))
+    if args.section:
+        Path(args.section).write_text(SECTION.format(runner=args.runner, table=table(rows), verdict=verdict(rows)),
+                                      encoding="utf-8")
     if args.figure:
         figure(rows, Path(args.figure))
         print(f"figure: {args.figure}", file=sys.stderr)
