@@ -7,6 +7,10 @@ checking the commands is, as it is the world's). The scenario is a hexagonal
 lattice (spacing 5 m) with k-nearest sensing (k = 6), the robots placed
 uniformly in a box of the lattice's size (``robots.box`` = 2.5·√N m).
 
+Times are CPU seconds of this process (``time.process_time``), not wall
+time: on a shared machine the wall time of in-process work mostly measures
+the other tenants, the CPU time does not (run with OPENBLAS_NUM_THREADS=1 so
+that no BLAS thread pool adds its spinning).
 Printed, for each team size (medians over the steps):
     step        the full period of the loop, between consecutive world-state
                 publications: sensing graph (once per step), the F (63) test,
@@ -79,7 +83,7 @@ class InstantLink:
         self.queue.append(("cmd", self.keys[i], self.cmds[self.step][i]))
 
     def publish_state(self, payload: bytes) -> None:
-        self.state_times.append(time.perf_counter())
+        self.state_times.append(time.process_time())
         self.step += 1
 
     def poll(self, timeout: float):
@@ -90,7 +94,7 @@ class InstantLink:
 
 
 def stepper_per_step(sc: Scenario, steps: int) -> np.ndarray:
-    """(steps − 1,) wall seconds per step of the world's loop (between world-state publications)."""
+    """(steps − 1,) CPU seconds per step of the world's loop (between world-state publications)."""
     link = InstantLink(sc, steps)
     with tempfile.TemporaryDirectory(prefix="bench-world-") as tmp, \
             contextlib.redirect_stderr(io.StringIO()):  # the world's log lines
@@ -104,9 +108,9 @@ def stepper_per_step(sc: Scenario, steps: int) -> np.ndarray:
 def _median(fn, reps: int) -> float:
     out = []
     for _ in range(reps):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn()
-        out.append(time.perf_counter() - t0)
+        out.append(time.process_time() - t0)
     return float(np.median(out))
 
 
@@ -189,7 +193,7 @@ def main(argv=None) -> int:
                           "sizes": {str(n): r for n, r in results.items()}}, indent=2))
         return 0
     names = list(next(iter(results.values())))
-    print(f"world per-step cost, in process (medians; baseline: 5 robots, pentagon, {base * 1e3:.3f} ms/step)")
+    print(f"world per-step CPU cost, in process (medians; baseline: 5 robots, pentagon, {base * 1e3:.3f} ms/step)")
     print(f"{'':16}" + "".join(f"{n:>12} robots" for n in results) + "   ratio to baseline")
     for name in names:
         vals = [results[n][name] for n in results]
