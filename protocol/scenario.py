@@ -66,6 +66,25 @@ Format and defaults (every key optional except where marked)::
     [controller]               # agents.config fields by name; kept raw here,
     lam = 100                  # validated by agents.config.from_mapping
 
+    [backend]                  # what the world drives (see "The ROS 2 backend" below)
+    kind = "sim"               # sim (default: the integrator) | ros2 (robots over rmw_zenoh)
+    router = "tcp/127.0.0.1:7447"   # ros2: the robots' router (rmw_zenohd); the world is its client
+    domain = 0                 # ros2: ROS_DOMAIN_ID, 0..232
+    namespaces = ["tb3_0", ...]     # ros2: one per robot in robot-id order (count = robots.count)
+    pose = "odom"              # odom: nav_msgs/msg/Odometry on <ns>/odom | pose: PoseStamped on <ns>/pose
+    offsets = [[x, y, θ], ...] # odom only: each robot's odom origin in the common frame (default zeros)
+    cmd = "twist"              # twist | twist_stamped: geometry_msgs/msg/Twist(Stamped) on <ns>/cmd_vel
+    max_speed = 0.22           # m/s: commanded v clipped to [0, max_speed], > 0
+    max_omega = 2.84           # rad/s: |ω| clipped, > 0
+    pose_timeout = 0.5         # s: an older pose leaves its robot unobserved (and stopped), > 0
+
+The ROS 2 backend (``kind = "ros2"``) steps in real time (``stepping`` must be
+"realtime"), measures the robots instead of integrating them, so the
+``[world]`` noise fields (``sigma_theta``, ``sigma_v``, ``substeps``) are
+ignored; ``dt`` is its control period. ``[faults]`` still apply to the
+observations. ``robots.initial``/``box`` only matter to the simulated robots
+that ``python -m launch ... --ros2-sim`` starts (their start poses).
+
 Randomness (numpy ``default_rng``): initial conditions from
 ``default_rng(seed)`` (positions, then headings, redrawing positions until
 separated), the world's noise from ``default_rng([seed, 1])`` (dynamics) and
@@ -82,6 +101,7 @@ from typing import Any, Mapping
 
 from .keys import KeyExprError, check_namespace
 from .messages import MAX_ROBOTS
+from .ros2 import check_namespace as ros_namespace
 from .zconfig import DEFAULT_ENDPOINT, DEFAULT_LEASE_MS, ZConfigError, check_endpoint
 
 CONTROLLERS = ("reference", "cuf", "infinite", "mpc")
@@ -89,6 +109,9 @@ STEPPINGS = ("lockstep", "realtime")
 SHAPES = ("polygon", "line", "explicit")
 SLOTS = ("assigned", "by_id")
 GRAPHS = ("complete", "knearest", "range")
+BACKENDS = ("sim", "ros2")
+POSE_SOURCES = ("odom", "pose")
+CMD_KINDS = ("twist", "twist_stamped")
 DEFAULT_EPS = {"eps_r": 0.1, "eps_theta": math.radians(10.0), "eps_v": 0.1}
 
 
@@ -180,6 +203,7 @@ class Scenario:
     faults: FaultsSpec = field(default_factory=FaultsSpec)
     network: NetworkSpec = field(default_factory=NetworkSpec)
     controller_params: Mapping[str, Any] = field(default_factory=dict)
+    backend: "BackendSpec" = field(default_factory=lambda: BackendSpec())
 
     @property
     def steps(self) -> int:
@@ -220,7 +244,7 @@ def from_dict(raw: Mapping[str, Any]) -> Scenario:
     """Validate a scenario from its parsed table."""
     r = _Table("", raw)
     r.only("name", "seed", "duration", "controller", "stop_when_formed", "stepping", "robots",
-           "formation", "sensing", "world", "events", "faults", "network", "controller")
+           "formation", "sensing", "world", "events", "faults", "network", "controller", "backend")
     name = r.string("name", "scenario")
     seed = r.integer("seed", 0, lo=0)
     duration = r.number("duration", 60.0, positive=True)
@@ -249,8 +273,9 @@ def from_dict(raw: Mapping[str, Any]) -> Scenario:
             _Table("controller", controller_params).number(key, 0.0, positive=True)
     if round(duration / world.dt) < 1:
         raise ScenarioError(f"duration: {duration} s is shorter than one step of world.dt = {world.dt} s")
+    backend = _backend(r.table("backend"), robots.count, stepping)
     return Scenario(name, seed, duration, controller, stop, stepping, robots, formation, sensing,
-                    world, events, faults, network, controller_params)
+                    world, events, faults, network, controller_params, backend)
 
 
 def _robots(t: "_Table") -> RobotsSpec:
@@ -347,6 +372,59 @@ def _network(t: "_Table") -> NetworkSpec:
         raise ScenarioError(str(exc) if "network." in str(exc) else f"network.{exc}") from None
     lease = t.integer("lease_ms", DEFAULT_LEASE_MS, lo=100, hi=3_600_000)
     return NetworkSpec(ns, endpoint, lease)
+
+
+# The world backend ([backend]) ----------------------------------------------
+
+@dataclass(frozen=True)
+class BackendSpec:
+    """``[backend]``: the simulator, or ROS 2 robots over rmw_zenoh (module docstring)."""
+
+    kind: str = "sim"
+    router: str = DEFAULT_ENDPOINT
+    domain: int = 0
+    namespaces: tuple[str, ...] = ()
+    pose: str = "odom"
+    offsets: tuple[tuple[float, float, float], ...] | None = None
+    cmd: str = "twist"
+    max_speed: float = 0.22
+    max_omega: float = 2.84
+    pose_timeout: float = 0.5
+
+
+def _backend(t: "_Table", count: int, stepping: str) -> BackendSpec:
+    t.only(*(f.name for f in BackendSpec.__dataclass_fields__.values()))
+    kind = t.choice("kind", "sim", BACKENDS)
+    try:
+        router = check_endpoint("backend.router", t.string("router", DEFAULT_ENDPOINT))
+    except ZConfigError as exc:
+        raise ScenarioError(str(exc)) from None
+    spec = dict(kind=kind, router=router, domain=t.integer("domain", 0, lo=0, hi=232),
+                pose=t.choice("pose", "odom", POSE_SOURCES), cmd=t.choice("cmd", "twist", CMD_KINDS),
+                max_speed=t.number("max_speed", 0.22, positive=True),
+                max_omega=t.number("max_omega", 2.84, positive=True),
+                pose_timeout=t.number("pose_timeout", 0.5, positive=True))
+    names = t.raw.get("namespaces", [])
+    if not isinstance(names, list):
+        raise ScenarioError(f"{t.where('namespaces')}: expected a list of strings, got {names!r:.60}")
+    try:
+        spec["namespaces"] = tuple(ros_namespace(f"{t.where('namespaces')}[{i}]", ns) for i, ns in enumerate(names))
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
+    if "offsets" in t.raw:
+        if spec["pose"] != "odom":
+            raise ScenarioError(f"{t.where('offsets')}: only with pose = \"odom\" (poses are in the common frame)")
+        spec["offsets"] = t.matrix("offsets", rows=count, cols=3)
+    if kind == "ros2":
+        if len(spec["namespaces"]) != count:
+            raise ScenarioError(f"{t.where('namespaces')}: {len(spec['namespaces'])} namespaces for "
+                                f"robots.count = {count}; give one per robot, in robot-id order")
+        if len(set(spec["namespaces"])) != count:
+            raise ScenarioError(f"{t.where('namespaces')}: must be distinct, got {list(spec['namespaces'])}")
+        if stepping != "realtime":
+            raise ScenarioError(f'stepping: must be "realtime" with backend.kind = "ros2" (robots do not '
+                                f'wait), got {stepping!r}')
+    return BackendSpec(**spec)
 
 
 class _Table:
@@ -456,6 +534,8 @@ def dump_scenario(s: Scenario) -> str:
         lines.append("")
     for ev in s.events:
         lines += ["[[events]]", f"t = {_toml(ev.t)}", f"formation = {_toml(_formation_dict(ev.formation))}", ""]
+    if s.backend != BackendSpec():
+        lines += ["[backend]"] + [f"{k} = {_toml(v)}" for k, v in vars(s.backend).items() if v is not None] + [""]
     return "\n".join(lines)
 
 

@@ -12,9 +12,9 @@ import pytest
 from protocol import scenario as S
 
 TABLES = {"robots": S.RobotsSpec, "formation": S.FormationSpec, "sensing": S.SensingSpec,
-          "world": S.WorldSpec, "faults": S.FaultsSpec, "network": S.NetworkSpec}
+          "world": S.WorldSpec, "faults": S.FaultsSpec, "network": S.NetworkSpec, "backend": S.BackendSpec}
 TOP = ("name", "seed", "duration", "stop_when_formed", "stepping")
-MATRICES = {"initial", "deltas"}  # need another field to be read; covered below
+MATRICES = {"initial", "deltas", "namespaces", "offsets"}  # need another field to be read; covered below
 
 
 def _wrong_type(kind: str):
@@ -65,6 +65,9 @@ def _cases():
         ("[network]\nnamespace = 'a//b'", "namespace", "range"),
         ("[controller]\neps_r = 'x'", "controller.eps_r", "type"),
         ("robots = 3", "robots", "type"),
+        ("[backend]\nnamespaces = 'tb3_0'", "backend.namespaces", "type"),
+        ("[backend]\nnamespaces = ['tb3-0']", "backend.namespaces[0]", "range"),
+        ("[robots]\ncount = 2\n[backend]\noffsets = [[0.0, 0.0]]", "backend.offsets", "range"),
     ]
     return cases
 

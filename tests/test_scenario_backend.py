@@ -1,0 +1,61 @@
+"""The scenario's [backend] table: sim by default, ros2 validated (errors name the field)."""
+
+from __future__ import annotations
+
+import pytest
+
+from protocol.scenario import ScenarioError, dump_scenario, parse_scenario
+
+ROS2 = """stepping = "realtime"
+[robots]
+count = 2
+[backend]
+kind = "ros2"
+router = "tcp/10.0.0.5:7447"
+domain = 3
+namespaces = ["tb3_0", "/tb3_1"]
+offsets = [[0.0, 0.0, 0.0], [1.0, -1.0, 1.5]]
+cmd = "twist_stamped"
+max_speed = 0.5
+"""
+
+
+def test_the_backend_is_the_simulator_by_default_and_is_not_written_back():
+    s = parse_scenario("")
+    assert s.backend.kind == "sim" and "[backend]" not in dump_scenario(s)
+
+
+def test_a_ros2_backend_loads_and_writes_back_equal():
+    s = parse_scenario(ROS2)
+    b = s.backend
+    assert (b.kind, b.router, b.domain, b.namespaces, b.cmd, b.max_speed) == (
+        "ros2", "tcp/10.0.0.5:7447", 3, ("tb3_0", "tb3_1"), "twist_stamped", 0.5)
+    assert b.offsets[1] == (1.0, -1.0, 1.5) and (b.pose, b.max_omega, b.pose_timeout) == ("odom", 2.84, 0.5)
+    assert parse_scenario(dump_scenario(s)) == s
+
+
+@pytest.mark.parametrize("change, field", [
+    (("namespaces = [\"tb3_0\", \"/tb3_1\"]", "namespaces = [\"tb3_0\"]"), "backend.namespaces: 1 namespaces for robots.count = 2"),
+    (("namespaces = [\"tb3_0\", \"/tb3_1\"]", "namespaces = [\"tb3_0\", \"tb3_0\"]"), "backend.namespaces: must be distinct"),
+    (("cmd = \"twist_stamped\"", "cmd = \"twist_unstamped\""), "backend.cmd"),
+    (("domain = 3", "pose = \"gps\""), "backend.pose"),
+    (("max_speed = 0.5", "max_speed = 0.0"), "backend.max_speed: must be > 0"),
+    (("max_speed = 0.5", "max_omega = -2.0"), "backend.max_omega: must be > 0"),
+    (("max_speed = 0.5", "pose_timeout = 0"), "backend.pose_timeout: must be > 0"),
+    (("domain = 3", "domain = 300"), "backend.domain: must be <= 232"),
+    (("stepping = \"realtime\"", "stepping = \"lockstep\""), "stepping: must be \"realtime\" with backend.kind = \"ros2\""),
+    (("domain = 3", "pose = \"pose\""), "backend.offsets: only with pose = \"odom\""),
+    (("router = \"tcp/10.0.0.5:7447\"", "router = \"10.0.0.5\""), "backend.router"),
+])
+def test_a_bad_ros2_backend_names_the_field(change, field):
+    old, new = change
+    assert old in ROS2
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(ROS2.replace(old, new))
+    assert field in str(info.value)
+
+
+def test_a_lockstep_override_of_a_ros2_scenario_is_refused():
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(ROS2).with_overrides(stepping="lockstep")
+    assert "stepping" in str(info.value)
