@@ -15,8 +15,9 @@ a robot driven by a command older than the current step counts as a stale
 command (metrics: stale_commands, command_age_steps_mean / _max).
 
 **Fallback command** (a robot with no usable command: agent not alive, timed
-out, observation dropped by a fault, or command too old): ω = 0, a = 0, i.e. the
-robot coasts straight at constant speed (plus the world's noise). It is logged
+out, observation dropped by a fault, command too old, or no measurement of the
+robot): the plant's (``world.plant``): a simulated robot coasts (ω = 0, a = 0,
+straight on at constant speed plus the world's noise), a ROS 2 robot stops. It is logged
 as a ``fallback`` event with the reason and counted; an agent that (re)joins is
 waited for again from the next step.
 
@@ -27,6 +28,11 @@ and bad_key (not {ns}/agent/{i}/cmd), unknown_agent (id not in 0..R−1),
 id_mismatch (payload agent_id ≠ key id), stale_step (lockstep: not the
 current step; real-time: not newer than the one held), future_step,
 duplicate (a second command for the same step).
+
+The plant (``world.plant``: the simulated unicycles by default, or ROS 2 robots)
+is measured after each actuation; a robot it reports ``unseen`` gets no
+observation, is no one's neighbour, and is sent the plant's fallback (reason
+"unseen"); events ``unseen`` / ``seen_again`` mark the changes.
 
 Determinism: the noise streams draw fixed-size blocks every step whatever
 arrives (``world.dynamics``), commands are applied by robot id, and the
@@ -51,9 +57,10 @@ from protocol.messages import Command, Formation, ObservedNeighbor, Observation,
 from protocol.scenario import FormationSpec, Scenario
 
 from . import dynamics, formation as formation_mod, metrics as metrics_mod, sensing
+from .plant import COAST, SimPlant
 from .record import RunWriter, read_record
 
-FALLBACK = (0.0, 0.0)  # (ω, a) of a robot without a usable command: coast
+FALLBACK = COAST      # (ω, a) of a simulated robot without a usable command
 LOG_FIRST = 20         # log lines per rejection reason before rate-limiting
 EVENTS_FIRST = 200     # rejected events written per reason (all are counted)
 
@@ -79,7 +86,7 @@ class Stepper:
     """One run of the world (construct, then ``run()``; ``stop()`` from a signal handler)."""
 
     def __init__(self, scenario: Scenario, link: Any, writer: RunWriter, *, wait_agents: float = 60.0,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic, plant: Any = None):
         self.sc = scenario
         self.link = link
         self.writer = writer
@@ -93,9 +100,9 @@ class Stepper:
         self._stop_at: float | None = None
         self._step: int | None = None
         self._t: float | None = None
-        self.noise = dynamics.noise_rng(scenario.seed)
         self.faults = dynamics.fault_rng(scenario.seed)
-        self.states = dynamics.initial_states(scenario)
+        self.plant = plant if plant is not None else SimPlant(scenario)
+        self.states, self.unseen = self.plant.measure()
         self.formation: Formation | None = None
         self.deltas = np.zeros((self.n, self.n))
         self.time_to_formation: float | None = None
@@ -217,10 +224,12 @@ class Stepper:
         noise = sensing.observation_noise(self.faults, self.n, f.obs_noise_pos, f.obs_noise_heading)
         drop = (self.faults.random(self.n) < f.drop_prob) if f.drop_prob > 0 else np.zeros(self.n, bool)
         graph = sensing.neighbor_sets(seen, self.sc.sensing.graph, self.sc.sensing.k, self.sc.sensing.radius)
+        if self.unseen:
+            graph = [[m for m in g if m not in self.unseen] for g in graph]
         version = self.formation.version
         dropped = []
         for i in range(self.n):
-            if drop[i]:
+            if drop[i] or i in self.unseen:
                 dropped.append(i)
                 continue
             own, rows = sensing.observe(seen, i, graph[i], noise)
@@ -340,6 +349,7 @@ class Stepper:
                 reasons = self._collect_realtime(k, deadline, dropped)
             else:
                 reasons = self._collect_lockstep(k, dropped)
+            reasons.update({i: "unseen" for i in self.unseen})
             self._integrate(k, t, reasons)
             self.stats.wall_per_step_ms.append((self.clock() - step_start) * 1e3)
             k += 1
@@ -357,7 +367,6 @@ class Stepper:
         for i in range(self.n):  # robot-id order
             c = self._got.get(i) if i not in reasons else None
             if c is None:
-                total[i] = FALLBACK
                 continue
             cmds[i] = (c.omega_ref, c.accel_ref, c.omega_corr, c.accel_corr)
             total[i] = (c.omega, c.accel)
@@ -367,14 +376,15 @@ class Stepper:
             self.stats.fallbacks += len(fallback)
             self.stats.missed_steps += len(fallback)
             self._event("fallback", agents=fallback, reasons={str(i): reasons[i] for i in fallback},
-                        command=list(FALLBACK))
-        f = self.sc.faults
-        omega, accel = dynamics.clip_commands(total[:, 0], total[:, 1], f.omega_limit, f.accel_limit)
-        applied = np.column_stack([omega, accel])
+                        command=self.plant.fallback)
+        applied = self.plant.actuate(total[:, 0], total[:, 1], fallback)
         self.writer.step(k, t, self.states, cmds, applied, compute, fallback, self.formation.version)
-        w = self.sc.world
-        self.states = dynamics.step(self.states, omega, accel, self.dt, w.substeps, w.sigma_theta,
-                                    w.sigma_v, self.noise)
+        unseen = self.unseen
+        self.states, self.unseen = self.plant.measure()
+        for kind, ids in (("unseen", sorted(self.unseen - unseen)), ("seen_again", sorted(unseen - self.unseen))):
+            if ids:
+                self._event(kind, robots=ids)
+                log(f"step {k}: robots {ids} " + ("have no fresh measurement" if kind == "unseen" else "measured again"))
 
     def metrics(self, completed: bool) -> dict[str, Any]:
         """metrics.json content, computed from the record as written."""
@@ -391,7 +401,8 @@ class Stepper:
             "command_age_steps_mean": float(np.mean(s.command_ages)) if s.command_ages else None,
             "command_age_steps_max": int(max(s.command_ages)) if s.command_ages else None,
         }
-        return metrics_mod.run_metrics(rec, self.sc, completed=completed, rejected=s.rejected,
+        extra.update(self.plant.summary())
+        return metrics_mod.run_metrics(rec, self.sc, completed=completed, rejected={**s.rejected, **self.plant.rejected},
                                        missed_steps=s.missed_steps if self.sc.stepping == "lockstep"
                                        else s.deadline_misses,
                                        fallbacks=s.fallbacks, extra=extra)
