@@ -1,6 +1,7 @@
 """``python -m launch``: run a scenario as separate world and agent processes.
 
     python -m launch SCENARIO [options]     run (SCENARIO: a path or a shipped name)
+    python -m launch pentagon-ros2 --ros2-sim   drive simulated ROS 2 robots over rmw_zenoh
     python -m launch plot RUN_DIR           PNG figures of a recorded run
     python -m launch router [--listen EP]   a router-mode Zenoh session (multi-machine)
     python -m launch batch SCENARIO --seeds N   seeded episodes per controller, and a table
@@ -75,6 +76,10 @@ def _run_parser() -> argparse.ArgumentParser:
                         "for the run into RUN_DIR/secure/ unless --certs is given")
     p.add_argument("--certs", type=Path, metavar="DIR",
                    help="with --secure: take ca.pem, <name>.pem, <name>-key.pem from DIR")
+    p.add_argument("--ros2-sim", action="store_true",
+                   help="with a [backend] kind = \"ros2\" scenario: start a router standing in for rmw_zenohd "
+                        "and one simulated ROS 2 robot (python -m world.ros2sim) per namespace; the world "
+                        "drives them (the hardware path without hardware)")
     p.add_argument("--no-warmup", action="store_true",
                    help="do not compile the controller kernels in the launcher first")
     p.add_argument("--quiet", action="store_true", help="do not echo the world's output")
@@ -171,6 +176,15 @@ def run(argv: Sequence[str]) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
 
+    if args.ros2_sim:
+        backend = plan.scenario.backend
+        problem = ("needs a scenario with [backend] kind = \"ros2\"" if backend.kind != "ros2"
+                   else "not with --only or --secure" if args.only or args.secure
+                   else "with pose = \"odom\" needs backend.offsets (the robots' start poses)"
+                   if backend.pose == "odom" and backend.offsets is None else None)
+        if problem:
+            print(f"error: --ros2-sim: {problem}", file=sys.stderr)
+            return EXIT_USAGE
     run_dir = args.out or default_run_dir(plan)
     if args.client and not args.connect:
         print("error: --client: needs --connect (the router)", file=sys.stderr)
@@ -231,7 +245,7 @@ def run(argv: Sequence[str]) -> int:
                           secure=Path(certs) if args.secure else None, client=args.client,
                           params=list(args.param),
                           alive_timeout=args.alive_timeout, quiet=args.quiet, interrupt=interrupt,
-                          verbose=args.verbose and not args.quiet)
+                          verbose=args.verbose and not args.quiet, ros2_sim=args.ros2_sim)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import Sequence
 
-from protocol.zconfig import tls_identity
+from protocol.zconfig import free_port, tls_identity
 
 from . import catalog, processes
 from .report import EXIT_INCOMPLETE, EXIT_NOT_UP, EXIT_OK, read_metrics, summary_table
@@ -39,13 +39,38 @@ def router_argv(plan: catalog.Plan, listen: str, secure: Path) -> list[str]:
                                    "--namespace", plan.namespace, "--robots", str(plan.robots))
 
 
+def ros2_sim_argvs(plan: catalog.Plan, router: str, run_dir: Path) -> list[list[str]]:
+    """``python -m world.ros2sim`` for every robot of a ros2 scenario (``--ros2-sim``).
+
+    Start poses: with ``pose = "odom"`` the robots' odom origins (``backend.offsets``,
+    required: an odom robot's origin is where it starts); with ``pose = "pose"``
+    the scenario's initial states (``robots.initial`` or the seeded draw).
+    Each robot logs the commands it receives to ``RUN_DIR/robots/<ns>.jsonl``.
+    """
+    from world.dynamics import initial_states
+
+    sc, b = plan.scenario, plan.scenario.backend
+    starts = b.offsets if b.pose == "odom" else [row[:3] for row in initial_states(sc)]
+    w = sc.world
+    (run_dir / "robots").mkdir(parents=True, exist_ok=True)
+    return [processes.python_module(
+        "world.ros2sim", "--router", router, "--namespace", ns, "--pose", b.pose, "--cmd", b.cmd,
+        "--domain", str(b.domain), "--seed", str(sc.seed * 1000 + i), "--x", repr(float(x)), "--y", repr(float(y)),
+        "--theta", repr(float(th)), "--sigma-theta", repr(w.sigma_theta), "--sigma-v", repr(w.sigma_v),
+        "--log", str(run_dir / "robots" / f"{ns.replace('/', '_')}.jsonl"))
+        for i, (ns, (x, y, th)) in enumerate(zip(b.namespaces, starts))]
+
+
 def world_argv(plan: catalog.Plan, run_dir: Path, listen: str, connect: Sequence[str],
-               wait_agents: float, secure: Path | None = None, client: bool = False) -> list[str]:
+               wait_agents: float, secure: Path | None = None, client: bool = False,
+               router: str | None = None) -> list[str]:
     argv = processes.python_module(
         "world", "--scenario", str(plan.path), "--seed", str(plan.seed), "--out", str(run_dir),
         "--duration", repr(plan.duration), "--stepping", plan.stepping, "--listen", listen,
         "--namespace", plan.namespace, "--wait-agents", repr(wait_agents),
         "--controller", plan.controller)
+    if router is not None:
+        argv += ["--router", router]
     return argv + _transport_args(connect, secure, client)
 
 
@@ -95,11 +120,14 @@ def _tail_block(child: Child) -> str:
 def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: str,
             connect: Sequence[str], start_world: bool, world_connect: Sequence[str],
             alive_timeout: float, quiet: bool, interrupt, params: Sequence[str] = (),
-            verbose: bool = False, secure: Path | None = None, client: bool = False) -> int:
+            verbose: bool = False, secure: Path | None = None, client: bool = False,
+            ros2_sim: bool = False) -> int:
     """Run and return the launcher's exit status (see ``launch.__main__``).
 
     ``secure``: a certificate directory (``launch.secure``): a router child listens on
     ``listen`` with mutual TLS and access control; everyone else is its client.
+    ``ros2_sim``: a router on a free loopback port stands in for ``rmw_zenohd`` and one
+    ``world.ros2sim`` per robot is its client; the world drives them (stopped after it).
     """
 
     world: Child | None = None
@@ -109,7 +137,24 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
     failure: str | None = None
     started = time.monotonic()
     router: Child | None = None
+    ros_router: Child | None = None
+    robots: list[Child] = []
+    ros_ep: str | None = None
     try:
+        if ros2_sim:
+            ros_ep = f"tcp/127.0.0.1:{free_port()}"
+            ros_router = processes.spawn("ros2 router", processes.python_module("launch", "router", "--listen", ros_ep),
+                                         echo=verbose, keep_all=True)
+            up_by = time.monotonic() + 15
+            while not any("listening" in line for line in ros_router.lines) and ros_router.running() \
+                    and time.monotonic() < up_by and interrupt.signum is None:
+                time.sleep(POLL)
+            if not any("listening" in line for line in ros_router.lines):
+                failure = f"ros2 router {_describe_exit(ros_router)} before listening:{_tail_block(ros_router)}"
+                raise _NotUp
+            for ns, argv in zip(plan.scenario.backend.namespaces, ros2_sim_argvs(plan, ros_ep, run_dir)):
+                robots.append(processes.spawn(f"robot {ns}", argv, echo=verbose, keep_all=True))
+            _say(f"ros2 sim: router on {ros_ep}, robots {', '.join(plan.scenario.backend.namespaces)}")
         if secure is not None:
             router = processes.spawn("router", router_argv(plan, listen, secure), echo=verbose, keep_all=True)
             up_by = time.monotonic() + 15
@@ -121,7 +166,7 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
                 raise _NotUp
         if start_world:
             world = processes.spawn("world", world_argv(plan, run_dir, listen, world_connect,
-                                                        alive_timeout, secure, client),
+                                                        alive_timeout, secure, client, ros_ep),
                                     echo=not quiet, keep_all=True)
         for i in ids:
             agents.append(processes.spawn(f"agent {i}", agent_argv(plan, i, connect, params, secure, client),
@@ -226,11 +271,16 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
             except Exception:
                 pass
         statuses = processes.stop(([world] if world else []) + agents, signum=signal.SIGTERM, grace=AGENT_GRACE)
+        if robots:  # after the world: its final zero command reaches them
+            processes.stop(robots, signum=signal.SIGTERM, grace=AGENT_GRACE)
+        if ros_router is not None:
+            processes.stop([ros_router], signum=signal.SIGTERM, grace=AGENT_GRACE)
         if router is not None:  # last: the others close their sessions through it
             processes.stop([router], signum=signal.SIGTERM, grace=AGENT_GRACE)
 
     if run_dir.is_dir():
-        for c in ([router] if router else []) + ([world] if world else []) + agents:
+        for c in ([router] if router else []) + ([ros_router] if ros_router else []) + robots \
+                + ([world] if world else []) + agents:
             processes.write_log(c, run_dir / "logs" / (c.name.replace(" ", "-") + ".log"))
 
     if interrupt.signum is not None:

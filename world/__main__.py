@@ -5,6 +5,11 @@
                     [--listen EP] [--connect EP ...] [--namespace NS]
                     [--wait-agents SECONDS] [--lease-ms MS] [--client] [--secure CERT_DIR]
 
+With ``[backend] kind = "ros2"`` it drives ROS 2 robots over rmw_zenoh instead of
+integrating (``world.ros2plant``: its own Zenoh client session of the robots'
+router ``backend.router`` / ``--router``); every robot is sent a zero velocity
+on every way out (end, signal, error).
+
 Listens on ``--listen`` (default: the scenario's network.endpoint,
 tcp/127.0.0.1:7447); agents connect there. With ``--client`` or ``--secure`` it is
 instead a Zenoh client of the router at ``--connect`` (``--secure``: mutual TLS
@@ -58,6 +63,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--connect", action="append", default=[], metavar="EP",
                    help="endpoint to connect to (e.g. a router); repeatable")
     p.add_argument("--namespace", help="key-expression namespace (override)")
+    p.add_argument("--router", metavar="EP", help="the robots' router (override backend.router; ros2 backend)")
     p.add_argument("--wait-agents", type=float, default=60.0, metavar="SECONDS",
                    help="max wall time to wait for all agents before step 0 (default 60)")
     p.add_argument("--lease-ms", type=int, help="zenoh link lease, ms (default: scenario network.lease_ms)")
@@ -97,6 +103,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.lease_ms is not None:
             net = replace(net, lease_ms=args.lease_ms)
         changes["network"] = net
+        if args.router is not None:
+            changes["backend"] = replace(sc.backend, router=check_endpoint("--router", args.router))
         sc = sc.with_overrides(**changes)
         for ep in args.connect:
             check_endpoint("--connect", ep)
@@ -121,6 +129,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from protocol.keys import Keys
     from .record import RunWriter
+    from .plant import open_plant
+    from .ros2plant import PlantError
     from .server import WorldLink
     from .stepping import Stepper, log
 
@@ -144,9 +154,9 @@ def main(argv: list[str] | None = None) -> int:
             log(f"error: cannot open a zenoh session listening on {sc.network.endpoint}: {exc}")
             writer.event("error", detail=str(exc))
             return EXIT_ERROR
-        with session:
+        with session, open_plant(sc, args.wait_agents, lambda: bool(interrupted)) as plant:
             link = WorldLink(session, Keys(sc.network.namespace), sc.robots.count)
-            stepper = Stepper(sc, link, writer, wait_agents=args.wait_agents)
+            stepper = Stepper(sc, link, writer, wait_agents=args.wait_agents, plant=plant)
             if interrupted:
                 stepper.stop()
             log(f"listening on {sc.network.endpoint}, namespace {sc.network.namespace!r}, "
@@ -154,6 +164,10 @@ def main(argv: list[str] | None = None) -> int:
             completed = stepper.run() and not interrupted
             m = stepper.metrics(completed)
             writer.metrics(m)
+    except PlantError as exc:
+        log(f"error: {exc}")
+        writer.event("error", detail=str(exc))
+        return EXIT_ERROR
     finally:
         writer.close()
     summary = {k: m.get(k) for k in SUMMARY_KEYS}

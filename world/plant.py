@@ -58,3 +58,15 @@ class SimPlant:
 
     def summary(self) -> dict[str, Any]:
         return {}
+
+
+def open_plant(scenario, wait: float = 60.0, should_stop=lambda: False):
+    """A context manager yielding the scenario's plant: ``SimPlant``, or the ROS 2 plant
+    (``world.ros2plant.ros2_plant``: its own session; zero to every robot on the way out)."""
+    import contextlib
+
+    if scenario.backend.kind == "ros2":
+        from .ros2plant import ros2_plant
+
+        return ros2_plant(scenario, wait, should_stop)
+    return contextlib.nullcontext(SimPlant(scenario))

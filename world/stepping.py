@@ -312,6 +312,7 @@ class Stepper:
         self.link.announce()
         self._step = None
         self.wait_for_agents()
+        self.states, self.unseen = self.plant.measure()  # a real plant has moved during the wait
         events = sorted(sc.events, key=lambda e: e.t)
         history: deque = deque(maxlen=sc.faults.delay_steps + 1)
         eps = sc.eps()
