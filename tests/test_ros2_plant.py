@@ -157,3 +157,15 @@ def test_the_heading_is_unwrapped_across_pi(codec):
     node.queue = [sample(codec, 0, 2, "odom", 0, 0, -math.pi + 0.1)]
     states, _ = plant.measure()
     assert states[0, 2] == pytest.approx(math.pi + 0.1)
+
+
+def test_a_command_that_arrives_is_sent_at_once_and_not_again_at_the_steps_end(codec):
+    plant, node, _ = make(codec)
+    node.queue = [sample(codec, 0, 1, "odom", 0, 0, 0, speed=0.1), sample(codec, 1, 1, "odom", 1, 0, 0, speed=0.1)]
+    plant.measure()
+    plant.ready(0, 0.4, 0.5)
+    plant.ready(0, 0.9, 0.9)  # once per step
+    assert [c for _, c in sent_commands(codec, node)] == [(pytest.approx(0.15), 0.4)]
+    applied = plant.actuate(np.array([0.4, 0.2]), np.array([0.5, 0.0]), idle=[])
+    assert [c for _, c in sent_commands(codec, node)][1:] == [(pytest.approx(0.1), 0.2)]
+    np.testing.assert_allclose(applied[0], [0.4, 0.5])

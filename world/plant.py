@@ -11,6 +11,8 @@ metrics); only these three calls differ:
     actuate(omega, accel, idle)     -> applied (R, 2) [ω, a]
         apply the agents' totals (R,) over [t_k, t_k+1); robots in ``idle``
         (no usable command, or unseen) get the plant's fallback.
+    ready(i, omega, accel)          real time: robot i's command for the current step has
+        arrived (a real plant may send it at once instead of at the step's end).
     fallback                        what an idle robot gets, for the record's events.
     rejected                        {reason: count} of the plant's own rejected input.
     summary()                       extra metrics.
@@ -55,6 +57,9 @@ class SimPlant:
         self.states = dynamics.step(self.states, omega, accel, w.dt, w.substeps, w.sigma_theta,
                                     w.sigma_v, self._noise)
         return np.column_stack([omega, accel])
+
+    def ready(self, i: int, omega: float, accel: float) -> None:
+        """Nothing: the simulator applies every command at the step's end (zero-order hold)."""
 
     def summary(self) -> dict[str, Any]:
         return {}

@@ -17,7 +17,11 @@ twist.linear.x, or for PoseStamped the finite difference of positions over at
 least ``SPEED_WINDOW`` s, projected on the heading. A robot whose newest pose
 arrived more than ``pose_timeout`` s ago (backend clock) is *unseen*.
 
-actuate(): a unicycle command (ω, a) becomes the velocity command
+ready(i, ω, a): robot i's command for the current step has arrived: its
+velocity command is sent at once (the model's zero-order hold starts at t_k,
+so the earlier the closer; the simulator applies it at the step's end).
+actuate() at the step's end sends the rest: idle robots' zeros, and the
+commands that were not sent early. A unicycle command (ω, a) becomes
     v = clip(v_measured + a Δt, 0, max_speed),   ω = clip(ω, −max_omega, max_omega)
 (the paper's model (1)-(3) integrates a over Δt; the robots take velocities).
 Idle robots (no usable command, agent gone or late, or unseen) get v = 0,
@@ -93,13 +97,15 @@ class Ros2Plant:
         self._offsets = np.array(backend.offsets if backend.offsets else np.zeros((self.n, 3)), dtype=float)
         self._tracks = [_Track() for _ in range(self.n)]
         self._used_arrival: list[float | None] = [None] * self.n
+        self._early: dict[int, tuple[float, float, float]] = {}   # robot -> (v, ω, v measured) sent this step
         self._unseen: frozenset[int] = frozenset(range(self.n))
         self.rejected: dict[str, int] = {}
         self.superseded = 0
         self.halted = False
         self.latency_ms: list[float] = []      # pose arrival -> velocity command out, per robot-step
+        self.age_ms: list[float] = []          # pose arrival -> the measure that used it, per robot-step
         self.measure_ms: list[float] = []      # drain + parse + state, per step
-        self.actuate_ms: list[float] = []      # encode + put of every robot's command, per step
+        self.send_ms: list[float] = []         # clip + encode + put of one robot's command
         self.sent = 0
 
     # input -------------------------------------------------------------------
@@ -160,6 +166,8 @@ class Ros2Plant:
                            if tr.arrival is None or now - tr.arrival > self.spec.pose_timeout)
         self._unseen = unseen
         self._used_arrival = [tr.arrival for tr in self._tracks]
+        self._early = {}
+        self.age_ms += [(now - tr.arrival) * 1e3 for i, tr in enumerate(self._tracks) if i not in unseen]
         self.measure_ms.append((self.clock() - start) * 1e3)
         return np.array([tr.state for tr in self._tracks]), unseen
 
@@ -178,27 +186,38 @@ class Ros2Plant:
         self._pubs[i].put(payload)
         self.sent += 1
 
+    def _drive(self, i: int, omega: float, accel: float) -> tuple[float, float, float]:
+        """Send robot i its clipped velocity command; returns (v, ω, v measured)."""
+        start = self.clock()
+        v_meas, sp = float(self._tracks[i].state[3]), self.spec
+        v = min(max(v_meas + float(accel) * self.dt, 0.0), sp.max_speed)
+        w = min(max(float(omega), -sp.max_omega), sp.max_omega)
+        self._send(i, v, w)
+        end = self.clock()
+        self.send_ms.append((end - start) * 1e3)
+        if self._used_arrival[i] is not None:
+            self.latency_ms.append((end - self._used_arrival[i]) * 1e3)
+        return v, w, v_meas
+
+    def ready(self, i: int, omega: float, accel: float) -> None:
+        """Robot i's command for this step arrived: send it now (once per step)."""
+        if not self.halted and i not in self._early and i not in self._unseen:
+            self._early[i] = self._drive(i, omega, accel)
+
     def actuate(self, omega: np.ndarray, accel: np.ndarray, idle: list[int]) -> np.ndarray:
         """Velocity commands from the agents' (ω, a); idle and unseen robots stop. Returns (R, 2) applied."""
         applied = np.zeros((self.n, 2))
         if self.halted:
             return applied
-        start = self.clock()
         stop = set(idle) | self._unseen
-        sp = self.spec
         for i in range(self.n):
-            v_meas = float(self._tracks[i].state[3])
             if i in stop:
+                v_meas = float(self._tracks[i].state[3])
+                self._send(i, 0.0, 0.0)
                 v, w = 0.0, 0.0
             else:
-                v = min(max(v_meas + float(accel[i]) * self.dt, 0.0), sp.max_speed)
-                w = min(max(float(omega[i]), -sp.max_omega), sp.max_omega)
-            self._send(i, v, w)
+                v, w, v_meas = self._early.get(i) or self._drive(i, omega[i], accel[i])
             applied[i] = (w, (v - v_meas) / self.dt)
-            arrival = self._used_arrival[i]
-            if i not in stop and arrival is not None:
-                self.latency_ms.append((self.clock() - arrival) * 1e3)
-        self.actuate_ms.append((self.clock() - start) * 1e3)
         return applied
 
     def halt(self) -> None:
@@ -221,7 +240,8 @@ class Ros2Plant:
 
         return {"backend": "ros2", "ros2_commands_sent": self.sent, "ros2_superseded": self.superseded,
                 "ros2_pose_to_cmd_ms_median": med(self.latency_ms), "ros2_pose_to_cmd_ms_p99": p99(self.latency_ms),
-                "ros2_measure_ms_median": med(self.measure_ms), "ros2_actuate_ms_median": med(self.actuate_ms)}
+                "ros2_pose_age_ms_median": med(self.age_ms), "ros2_measure_ms_median": med(self.measure_ms),
+                "ros2_send_ms_median": med(self.send_ms)}
 
 
 @contextlib.contextmanager

@@ -281,7 +281,9 @@ class Stepper:
                 break
             ev = self.link.poll(deadline - now)
             if ev is not None:
-                self._handle(ev, k, realtime=True)
+                i = self._handle(ev, k, realtime=True)
+                if i is not None and self._newest[i].step == k and i not in self.unseen:
+                    self.plant.ready(i, self._newest[i].omega, self._newest[i].accel)  # ROS 2: sent now
         max_age = int(math.floor(self.sc.world.max_command_age / self.dt + 1e-9))
         self._got, reasons, missed = {}, {}, []
         for i in range(self.n):
