@@ -106,6 +106,8 @@ class Ros2Plant:
         self.age_ms: list[float] = []          # pose arrival -> the measure that used it, per robot-step
         self.measure_ms: list[float] = []      # drain + parse + state, per step
         self.send_ms: list[float] = []         # clip + encode + put of one robot's command
+        self.step_ms: list[float] = []         # the step's measure -> velocity command out, per robot-step
+        self._measured_at = 0.0
         self.sent = 0
 
     # input -------------------------------------------------------------------
@@ -167,6 +169,7 @@ class Ros2Plant:
         self._unseen = unseen
         self._used_arrival = [tr.arrival for tr in self._tracks]
         self._early = {}
+        self._measured_at = now
         self.age_ms += [(now - tr.arrival) * 1e3 for i, tr in enumerate(self._tracks) if i not in unseen]
         self.measure_ms.append((self.clock() - start) * 1e3)
         return np.array([tr.state for tr in self._tracks]), unseen
@@ -197,6 +200,7 @@ class Ros2Plant:
         self.send_ms.append((end - start) * 1e3)
         if self._used_arrival[i] is not None:
             self.latency_ms.append((end - self._used_arrival[i]) * 1e3)
+            self.step_ms.append((end - self._measured_at) * 1e3)
         return v, w, v_meas
 
     def ready(self, i: int, omega: float, accel: float) -> None:
@@ -240,7 +244,8 @@ class Ros2Plant:
 
         return {"backend": "ros2", "ros2_commands_sent": self.sent, "ros2_superseded": self.superseded,
                 "ros2_pose_to_cmd_ms_median": med(self.latency_ms), "ros2_pose_to_cmd_ms_p99": p99(self.latency_ms),
-                "ros2_pose_age_ms_median": med(self.age_ms), "ros2_measure_ms_median": med(self.measure_ms),
+                "ros2_pose_age_ms_median": med(self.age_ms), "ros2_step_to_cmd_ms_median": med(self.step_ms),
+                "ros2_step_to_cmd_ms_p99": p99(self.step_ms), "ros2_measure_ms_median": med(self.measure_ms),
                 "ros2_send_ms_median": med(self.send_ms)}
 
 
