@@ -1,26 +1,25 @@
 """One ROS 2 node on Zenoh as rmw_zenoh makes it: a client session of the robots' router.
 
-Thin transport only (the format is ``protocol.ros2``): ``RosNode`` opens its
-own Zenoh session in client mode (``rmw_zenohd`` disables peer brokering, so a
+Thin transport only (the format is ``protocol.ros2``; zenoh itself is in
+``protocol.node``): ``RosNode`` opens its own Zenoh session in client mode (``rmw_zenohd`` disables peer brokering, so a
 plain Zenoh program must be a client of it, with an explicit endpoint,
 multicast scouting off), declares the node's liveliness token, and for every
 publisher / subscription its ``MP`` / ``MS`` token. Publishers put CDR with the
-33-byte attachment (sequence number, source time, GID); subscriptions are Zenoh
-callbacks that only stamp the arrival time and queue the bytes (no Zenoh call,
-no blocking inside a callback); ``drain()`` takes what has arrived.
-
-To be ported onto ``protocol.node.Node`` (issue 8) when it lands: the shape is
-already one ``with`` block per process.
+33-byte attachment (sequence number, source time, GID); subscriptions reach
+the node's inbox, whose reader thread stamps each sample's arrival (the pose's
+age, and staleness, are measured from it); ``drain()`` takes what has arrived.
 """
 
 from __future__ import annotations
 
 import collections
+import threading
 import time
 from typing import Any, Callable
 
 from protocol import ros2
-from protocol.zconfig import build_config
+from protocol.node import Node, Transport, payload
+from protocol.zconfig import DEFAULT_LEASE_MS
 
 INBOX = 8192  # samples queued between two drains at most (the oldest are dropped first)
 
@@ -42,71 +41,72 @@ class RosNode:
 
     router     the robots' router endpoint (``tcp/HOST:7447``).
     namespace  the node's ROS namespace without the leading slash ("" for none).
+    One ``protocol.node.Node`` (its own session, a client of the router); a reader
+    thread takes its inbox as it fills and stamps each sample's arrival.
     """
 
-    def __init__(self, router: str, domain: int, namespace: str, name: str, lease_ms: int | None = None):
+    def __init__(self, router: str, domain: int, namespace: str, name: str, lease_ms: int = DEFAULT_LEASE_MS,
+                 clock: Callable[[], float] = time.monotonic):
         self.router, self.domain, self.namespace, self.name = router, int(domain), namespace, name
-        self.lease_ms = lease_ms
-        self._session: Any = None
-        self._declared: list[Any] = []
+        self._node = Node(Transport(mode="client", connect=(router,), lease_ms=lease_ms), f"ros2 {name}")
+        self._clock = clock
         # append/popleft are thread-safe; bounded: only the newest samples matter
         self._inbox: collections.deque = collections.deque(maxlen=INBOX)
+        self._arrived = threading.Event()
+        self._reader: threading.Thread | None = None
+        self._closing = threading.Event()
         self._eid = 0
         self.zid = ""
 
     def __enter__(self) -> "RosNode":
-        import zenoh
-
-        conf = build_config("client", connect=[self.router], lease_ms=self.lease_ms)
-        self._session = zenoh.open(conf)
-        self.zid = str(self._session.zid())
-        self._token(ros2.node_token(self.domain, self.zid, 0, self.namespace, self.name))
+        self._node.open()
+        self.zid = str(self._node.session.zid())
+        self._node.token(ros2.node_token(self.domain, self.zid, 0, self.namespace, self.name))
+        self._reader = threading.Thread(target=self._read, daemon=True, name=f"ros2-{self.name}-reader")
+        self._reader.start()
         return self
 
     def __exit__(self, *exc: Any) -> None:
-        for entity in reversed(self._declared):
-            try:
-                entity.undeclare()
-            except Exception:  # the session may be closing already
-                pass
-        self._declared.clear()
-        if self._session is not None:
-            self._session.close()
-            self._session = None
+        self._closing.set()
+        self._node.close()
+        if self._reader is not None:
+            self._reader.join(2.0)
 
-    def _token(self, key: str) -> None:
-        self._declared.append(self._session.liveliness().declare_token(key))
+    @property
+    def clean(self) -> bool:
+        """False when a pump thread was left inside zenoh (see ``protocol.node.exit_process``)."""
+        return self._node.clean
+
+    def _read(self) -> None:
+        while not self._closing.is_set():
+            event = self._node.next(0.2)
+            if event is None:
+                continue
+            (tag, sample), arrival = event, self._clock()
+            att = sample.attachment
+            self._inbox.append((tag, payload(sample), None if att is None else att.to_bytes(), arrival))
+            self._arrived.set()
 
     def _endpoint(self, kind: str, topic: ros2.Topic, qos: str) -> str:
         self._eid += 1
         key = ros2.endpoint_token(self.domain, self.zid, 0, self._eid, kind, self.namespace, self.name, topic, qos)
-        self._token(key)
+        self._node.token(key)
         return key
 
     def publisher(self, topic: ros2.Topic, qos: str = ros2.QOS_DEFAULT) -> RosPublisher:
         """A publisher on ``topic`` (reliable: congestion control BLOCK, express)."""
-        import zenoh
-
         token = self._endpoint("MP", topic, qos)
-        pub = self._session.declare_publisher(topic.key(self.domain), express=True,
-                                              congestion_control=zenoh.CongestionControl.BLOCK)
-        self._declared.append(pub)
-        return RosPublisher(pub, ros2.gid_of(token))
+        return RosPublisher(self._node.publisher(topic.key(self.domain), express=True, block=True),
+                            ros2.gid_of(token))
 
-    def subscribe(self, topic: ros2.Topic, tag: Any, qos: str = ros2.QOS_DEFAULT,
-                  clock: Callable[[], float] = time.monotonic) -> None:
+    def subscribe(self, topic: ros2.Topic, tag: Any, qos: str = ros2.QOS_DEFAULT) -> None:
         """Queue every sample on ``topic`` as ``(tag, payload, attachment | None, arrival)``."""
         self._endpoint("MS", topic, qos)
-        inbox = self._inbox
-
-        def on_sample(sample: Any) -> None:
-            att = sample.attachment
-            inbox.append((tag, sample.payload.to_bytes(), None if att is None else att.to_bytes(), clock()))
-
-        self._declared.append(self._session.declare_subscriber(topic.key(self.domain), on_sample))
+        self._node.subscribe(tag, topic.key(self.domain), handler="ring", size=256)
 
     def drain(self) -> list[tuple[Any, bytes, bytes | None, float]]:
         """Everything that arrived since the last call, oldest first."""
+        self._arrived.clear()
         out = []
         while True:
             try:
@@ -115,8 +115,5 @@ class RosNode:
                 return out
 
     def wait(self, timeout: float) -> bool:
-        """Sleep up to ``timeout`` s or until a sample is queued; True if one is."""
-        deadline = time.monotonic() + timeout
-        while not self._inbox and time.monotonic() < deadline:
-            time.sleep(0.002)
-        return bool(self._inbox)
+        """Until a sample is queued or ``timeout`` s have passed; True if one is."""
+        return bool(self._inbox) or self._arrived.wait(timeout)

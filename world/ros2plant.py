@@ -254,9 +254,15 @@ def ros2_plant(scenario, wait: float, should_stop: Callable[[], bool]) -> Iterat
     """Open the robots' session, wait for every pose, yield the plant; zero to every robot on the way out."""
     from .ros2link import RosNode
 
+    from protocol.node import NodeError
+
     spec = scenario.backend
     codec = ros2.Codec()
-    with RosNode(spec.router, spec.domain, "", NODE_NAME, lease_ms=scenario.network.lease_ms) as node:
+    try:
+        node = RosNode(spec.router, spec.domain, "", NODE_NAME, lease_ms=scenario.network.lease_ms).__enter__()
+    except NodeError as exc:
+        raise PlantError(f"cannot reach the robots' router at {spec.router} (backend.router): {exc}") from None
+    with node:
         plant = Ros2Plant(spec, scenario.world.dt, node, codec)
         try:
             log(f"client of {spec.router}, domain {spec.domain}, {len(spec.namespaces)} robots "

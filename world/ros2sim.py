@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import signal
 import sys
 import threading
@@ -185,6 +186,9 @@ def main(argv: list[str] | None = None) -> int:
             log_file.close()
     print(f"{tag}: stopped; last command v = {robot.cmd[0]:g}, ω = {robot.cmd[1]:g}; rejected {rejected or 0}",
           file=sys.stderr, flush=True)
+    if not node.clean:  # a pump thread left inside zenoh would abort the interpreter's exit
+        sys.stderr.flush()
+        os._exit(0)
     return 0
 
 
