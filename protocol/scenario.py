@@ -78,7 +78,7 @@ Format and defaults (every key optional except where marked)::
     max_omega = 2.84           # rad/s: |ω| clipped, > 0
     pose_timeout = 0.5         # s: an older pose leaves its robot unobserved (and stopped), > 0
 
-The ROS 2 backend (``kind = "ros2"``) steps in real time (``stepping`` must be
+The ROS 2 backend (kind "ros2") steps in real time (``stepping`` must be
 "realtime"), measures the robots instead of integrating them, so the
 ``[world]`` noise fields (``sigma_theta``, ``sigma_v``, ``substeps``) are
 ignored; ``dt`` is its control period. ``[faults]`` still apply to the

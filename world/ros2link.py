@@ -59,6 +59,10 @@ class RosNode:
         self.zid = ""
 
     def __enter__(self) -> "RosNode":
+        return self if self._reader is not None else self.open()
+
+    def open(self) -> "RosNode":
+        """Open the session and declare the node's token (``with`` does it too); NodeError when it cannot."""
         self._node.open()
         self.zid = str(self._node.session.zid())
         self._node.token(ros2.node_token(self.domain, self.zid, 0, self.namespace, self.name))

@@ -259,7 +259,7 @@ def ros2_plant(scenario, wait: float, should_stop: Callable[[], bool]) -> Iterat
     spec = scenario.backend
     codec = ros2.Codec()
     try:
-        node = RosNode(spec.router, spec.domain, "", NODE_NAME, lease_ms=scenario.network.lease_ms).__enter__()
+        node = RosNode(spec.router, spec.domain, "", NODE_NAME, lease_ms=scenario.network.lease_ms).open()
     except NodeError as exc:
         raise PlantError(f"cannot reach the robots' router at {spec.router} (backend.router): {exc}") from None
     with node:

@@ -138,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     rejected: dict[str, int] = {}
     tag = f"ros2sim {args.namespace}"
     try:
-        node = RosNode(args.router, args.domain, args.namespace, "ros2sim").__enter__()
+        node = RosNode(args.router, args.domain, args.namespace, "ros2sim").open()
     except Exception as exc:
         print(f"{tag}: error: cannot reach the router at {args.router}: {exc}", file=sys.stderr)
         return 1
