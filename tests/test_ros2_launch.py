@@ -104,15 +104,51 @@ def test_pentagon_commands_never_exceed_the_limits(pentagon):
     assert max(c["v"] for c in cmds) > 0.05  # they were driven
 
 
+def graph(launch_log) -> list[str]:
+    """The ROS 2 graph's liveliness tokens on the robots' router (what ``ros2 node list`` reads)."""
+    import re
+
+    from protocol.node import Node, Transport, key
+
+    router = re.search(r"ros2 sim: router on (\S+),", launch_log.read_text()).group(1)
+    keys = []
+    with Node(Transport(mode="client", connect=(router,)), "graph") as node:
+        node.watch_liveliness("lv", "@ros2_lv/**", history=True)
+        while (event := node.next(1.0)) is not None:
+            keys.append(key(event[1]))
+    return keys
+
+
+def garbage(launch_log, count: int = 10) -> None:
+    """Put malformed Odometry on robot r0's pose key through the robots' router: bad CDR with
+    a good attachment, and good CDR without one (a session of this test process, closed here)."""
+    import re
+
+    from protocol import ros2
+    from world.ros2link import RosNode
+
+    router = re.search(r"ros2 sim: router on (\S+),", launch_log.read_text()).group(1)
+    codec = ros2.Codec()
+    topic = codec.topic("r0", "odom", ros2.ODOMETRY)
+    good = codec.encode_pose("odom", 0.0, 0.0, 0.0, 0.0, 0.0, 1)
+    with RosNode(router, 0, "", "intruder") as node:
+        pub = node.publisher(topic)
+        raw = node._node.publisher(topic.key(0))  # no attachment
+        for k in range(count):
+            pub.put(b"\x00\x01\x00\x00" + bytes(k % 7))
+            raw.put(good)
+            time.sleep(0.05)
+
+
 @pytest.fixture(scope="module")
 def faults(tmp_path_factory):
-    """Run the timeline; returns (exit code, run dir, {moment: monotonic time}, launch log)."""
+    """Run the timeline; returns (exit code, run dir, {moment: monotonic time, "graph": tokens}, launch log)."""
     d = tmp_path_factory.mktemp("faults")
     scenario = d / "faults.toml"
     scenario.write_text(FAULTS)
     run = d / "run"
     p = start(launch_argv(str(scenario), "--ros2-sim", "--out", str(run), "--quiet"), d / "launch.log")
-    at: dict[str, float] = {}
+    at: dict = {}  # moment -> monotonic time; "graph" -> the tokens seen
     code = None
     try:
         def driven(ns, after=0.0):
@@ -134,6 +170,8 @@ def faults(tmp_path_factory):
         at["kill"] = time.monotonic()
         os.kill(agent2[0], signal.SIGKILL)
         assert wait_for(lambda: sum(c["t"] > at["kill"] + 1.0 for c in commands(run, "r2")) >= 5, 15)
+        at["graph"] = graph(d / "launch.log")
+        garbage(d / "launch.log")
         at["sigint"] = time.monotonic()
         p.send_signal(signal.SIGINT)
         code = p.wait(60)
@@ -180,3 +218,24 @@ def test_odometry_in_the_common_frame_and_twist_stamped_commands_within_limits(f
     cmds = [c for ns in ("r0", "r1", "r2") for c in commands(run, ns)]
     assert all(0.0 <= c["v"] <= 0.3 and abs(c["omega"]) <= 1.0 for c in cmds)
     assert any(abs(c["omega"]) == 1.0 for c in cmds)  # the limit was reached, and held
+
+
+def test_malformed_robot_messages_are_rejected_and_counted_without_stopping_the_run(faults):
+    code, run, _, log = faults
+    rejected = json.loads((run / "metrics.json").read_text())["rejected"]
+    assert rejected.get("ros2_cdr", 0) >= 5 and rejected.get("ros2_attachment", 0) >= 5, rejected
+    assert code == 128 + signal.SIGINT, log
+
+
+def test_the_world_and_the_robots_show_in_the_ros2_graph(faults):
+    _, _, at, _ = faults
+    tokens = at["graph"]
+    world = [t for t in tokens if t.endswith("/0/0/NN/%/%/formation_world")]
+    assert len(world) == 1, tokens
+    zid = world[0].split("/")[2]
+    mine = [t for t in tokens if t.split("/")[2] == zid]
+    assert any("/MP/%/%/formation_world/%r1%cmd_vel/geometry_msgs::msg::dds_::TwistStamped_/RIHS01_5f0fcd4f" in t
+               for t in mine), mine
+    assert any("/MS/%/%/formation_world/%r1%odom/nav_msgs::msg::dds_::Odometry_/RIHS01_3cc97dc7" in t for t in mine)
+    assert sum(t.endswith("/NN/%/%r0/ros2sim") or t.endswith("/NN/%/%r1/ros2sim") or t.endswith("/NN/%/%r2/ros2sim")
+               for t in tokens) == 3

@@ -261,7 +261,9 @@ def ros2_plant(scenario, wait: float, should_stop: Callable[[], bool]) -> Iterat
     try:
         node = RosNode(spec.router, spec.domain, "", NODE_NAME, lease_ms=scenario.network.lease_ms).open()
     except NodeError as exc:
-        raise PlantError(f"cannot reach the robots' router at {spec.router} (backend.router): {exc}") from None
+        raise PlantError(f"cannot reach the robots' router at {spec.router} (backend.router): {exc}; start "
+                         "rmw_zenohd there (ros2 run rmw_zenoh_cpp rmw_zenohd), or simulate the robots with "
+                         "python -m launch SCENARIO --ros2-sim") from None
     with node:
         plant = Ros2Plant(spec, scenario.world.dt, node, codec)
         try:
