@@ -59,3 +59,28 @@ def test_a_lockstep_override_of_a_ros2_scenario_is_refused():
     with pytest.raises(ScenarioError) as info:
         parse_scenario(ROS2).with_overrides(stepping="lockstep")
     assert "stepping" in str(info.value)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["pentagon-cuf", "--ros2-sim"], "--ros2-sim: needs a scenario with [backend] kind = \"ros2\""),
+    (["pentagon-ros2", "--stepping", "lockstep"], "stepping: must be \"realtime\""),
+])
+def test_the_launcher_starts_nothing_for_a_bad_ros2_request(tmp_path, monkeypatch, capsys, argv, message):
+    from launch import __main__ as launch_main, processes
+
+    def no_spawn(*_a, **_k):
+        raise AssertionError("a process was started")
+
+    monkeypatch.setattr(processes, "spawn", no_spawn)
+    assert launch_main.main(argv + ["--out", str(tmp_path / "run"), "--no-warmup"]) == 2
+    assert message in capsys.readouterr().err and not (tmp_path / "run").exists()
+
+
+def test_ros2_sim_with_odometry_needs_the_start_poses(tmp_path, monkeypatch, capsys):
+    from launch import __main__ as launch_main, processes
+
+    monkeypatch.setattr(processes, "spawn", lambda *_a, **_k: (_ for _ in ()).throw(AssertionError("started")))
+    path = tmp_path / "odom.toml"
+    path.write_text(ROS2.replace("offsets = [[0.0, 0.0, 0.0], [1.0, -1.0, 1.5]]\n", ""))
+    assert launch_main.main([str(path), "--ros2-sim", "--out", str(tmp_path / "run"), "--no-warmup"]) == 2
+    assert "backend.offsets" in capsys.readouterr().err
