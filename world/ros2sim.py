@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import signal
 import sys
 import threading
@@ -105,91 +104,97 @@ class Unicycle:
         return np.array([x, y, th, v, w])
 
 
+class CommandLog:
+    """``--log FILE``: one JSON line per received command and per pause/resume (or nothing)."""
+
+    def __init__(self, path: str | None) -> None:
+        self._f = open(path, "a", encoding="utf-8") if path else None
+
+    def __call__(self, **row) -> None:
+        if self._f is not None:
+            self._f.write(json.dumps(row) + "\n")
+            self._f.flush()
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
+
+
+def run(args: argparse.Namespace, node, codec, robot: Unicycle, stop, paused: threading.Event,
+        note: CommandLog, tag: str) -> dict[str, int]:
+    """Take commands, integrate, publish the pose at ``args.rate`` until ``stop``; returns rejections."""
+    from protocol import ros2
+
+    pose_type, pose_topic = ros2.POSE_TYPES[args.pose]
+    cmd_type, cmd_topic = ros2.CMD_TYPES[args.cmd]
+    node.subscribe(codec.topic(args.namespace, cmd_topic, cmd_type), "cmd")
+    pub = node.publisher(codec.topic(args.namespace, pose_topic, pose_type))
+    print(f"{tag}: up as node /{args.namespace}/ros2sim (zid {node.zid}), {args.pose} at {args.rate:g} Hz, "
+          f"{args.cmd} in; start ({args.x:g}, {args.y:g}, {args.theta:g})", file=sys.stderr, flush=True)
+    rejected: dict[str, int] = {}
+    period, origin = 1.0 / args.rate, (args.x, args.y, args.theta)
+    next_t = last = time.monotonic()
+    was_paused = False
+    while not stop.is_set():
+        for _, payload, attachment, arrival in node.drain():
+            try:
+                ros2.Attachment.decode(attachment)
+                v, w = codec.decode_cmd(args.cmd, payload)
+            except ros2.Ros2Error as exc:
+                rejected[exc.reason] = rejected.get(exc.reason, 0) + 1
+                print(f"{tag}: rejected ({exc.reason}): {exc}", file=sys.stderr, flush=True)
+                continue
+            robot.command(v, w)
+            note(t=arrival, v=v, omega=w)
+        now = time.monotonic()
+        x, y, th, v, w = robot.advance(min(now - last, 0.2) if now > last else period)
+        last = now
+        if paused.is_set() != was_paused:
+            was_paused = paused.is_set()
+            note(t=time.monotonic(), paused=was_paused)
+            print(f"{tag}: {'stopped' if was_paused else 'resumed'} publishing poses", file=sys.stderr, flush=True)
+        if not was_paused:
+            if args.pose == "odom":  # odom frame: origin at the start pose
+                c, s = math.cos(origin[2]), math.sin(origin[2])
+                dx, dy = x - origin[0], y - origin[1]
+                px, py, yaw, frame = c * dx + s * dy, -s * dx + c * dy, th - origin[2], "odom"
+            else:
+                px, py, yaw, frame = x, y, th, "map"
+            pub.put(codec.encode_pose(args.pose, px, py, yaw, v, w, time.time_ns(), frame))
+        next_t += period
+        time.sleep(max(0.0, next_t - time.monotonic()))
+        if time.monotonic() - next_t > 1.0:
+            next_t = time.monotonic()  # fell behind (machine load): do not burst
+    return rejected
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     from protocol import ros2
+    from protocol.node import NodeError, StopSignal, exit_process
 
     from .ros2link import RosNode
 
-    stop = threading.Event()
-    paused = threading.Event()
-    log_file = open(args.log, "a", encoding="utf-8") if args.log else None
-
-    def note(**row) -> None:
-        if log_file is not None:
-            log_file.write(json.dumps(row) + "\n")
-            log_file.flush()
-
-    def on_signal(signum, _frame) -> None:
-        if signum == signal.SIGUSR1:
-            paused.set()
-        elif signum == signal.SIGUSR2:
-            paused.clear()
-        else:
-            stop.set()
-
-    for s in (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1, signal.SIGUSR2):
-        signal.signal(s, on_signal)
+    stop, paused = StopSignal(), threading.Event()
+    signal.signal(signal.SIGUSR1, lambda *_: paused.set())
+    signal.signal(signal.SIGUSR2, lambda *_: paused.clear())
+    tag = f"ros2sim {args.namespace}"
     codec = ros2.Codec()
     robot = Unicycle(args.x, args.y, args.theta, args.sigma_theta, args.sigma_v, args.seed)
-    origin = (args.x, args.y, args.theta)
-    pose_type, pose_topic = ros2.POSE_TYPES[args.pose]
-    cmd_type, cmd_topic = ros2.CMD_TYPES[args.cmd]
-    rejected: dict[str, int] = {}
-    tag = f"ros2sim {args.namespace}"
     try:
         node = RosNode(args.router, args.domain, args.namespace, "ros2sim").open()
-    except Exception as exc:
+    except NodeError as exc:
         print(f"{tag}: error: cannot reach the router at {args.router}: {exc}", file=sys.stderr)
         return 1
+    note = CommandLog(args.log)
     try:
-        node.subscribe(codec.topic(args.namespace, cmd_topic, cmd_type), "cmd")
-        pub = node.publisher(codec.topic(args.namespace, pose_topic, pose_type))
-        print(f"{tag}: up as node /{args.namespace}/ros2sim (zid {node.zid}), {args.pose} at {args.rate:g} Hz, "
-              f"{args.cmd} in; start ({args.x:g}, {args.y:g}, {args.theta:g})", file=sys.stderr, flush=True)
-        period = 1.0 / args.rate
-        next_t, was_paused = time.monotonic(), False
-        last = next_t
-        while not stop.is_set():
-            for _, payload, attachment, arrival in node.drain():
-                try:
-                    ros2.Attachment.decode(attachment)
-                    v, w = codec.decode_cmd(args.cmd, payload)
-                except ros2.Ros2Error as exc:
-                    rejected[exc.reason] = rejected.get(exc.reason, 0) + 1
-                    print(f"{tag}: rejected ({exc.reason}): {exc}", file=sys.stderr, flush=True)
-                    continue
-                robot.command(v, w)
-                note(t=arrival, v=v, omega=w)
-            now = time.monotonic()
-            x, y, th, v, w = robot.advance(min(now - last, 0.2) if now > last else period)
-            last = now
-            if paused.is_set() != was_paused:
-                was_paused = paused.is_set()
-                note(t=time.monotonic(), paused=was_paused)
-                print(f"{tag}: {'stopped' if was_paused else 'resumed'} publishing poses", file=sys.stderr, flush=True)
-            if not was_paused:
-                if args.pose == "odom":  # odom frame: origin at the start pose
-                    c, s = math.cos(origin[2]), math.sin(origin[2])
-                    dx, dy = x - origin[0], y - origin[1]
-                    px, py, yaw, frame = c * dx + s * dy, -s * dx + c * dy, th - origin[2], "odom"
-                else:
-                    px, py, yaw, frame = x, y, th, "map"
-                pub.put(codec.encode_pose(args.pose, px, py, yaw, v, w, time.time_ns(), frame))
-            next_t += period
-            time.sleep(max(0.0, next_t - time.monotonic()))
-            if time.monotonic() - next_t > 1.0:
-                next_t = time.monotonic()  # fell behind (machine load): do not burst
+        with node:
+            rejected = run(args, node, codec, robot, stop, paused, note, tag)
     finally:
-        node.__exit__(None, None, None)
-        if log_file is not None:
-            log_file.close()
+        note.close()
     print(f"{tag}: stopped; last command v = {robot.cmd[0]:g}, ω = {robot.cmd[1]:g}; rejected {rejected or 0}",
           file=sys.stderr, flush=True)
-    if not node.clean:  # a pump thread left inside zenoh would abort the interpreter's exit
-        sys.stderr.flush()
-        os._exit(0)
-    return 0
+    return exit_process(0, [node])
 
 
 if __name__ == "__main__":
