@@ -101,7 +101,7 @@ from typing import Any, Mapping
 
 from .keys import KeyExprError, check_namespace
 from .messages import MAX_ROBOTS
-from .ros2 import check_namespace as ros_namespace
+from .ros2 import CMD_TYPES, POSE_TYPES, check_namespace as ros_namespace
 from .zconfig import DEFAULT_ENDPOINT, DEFAULT_LEASE_MS, ZConfigError, check_endpoint
 
 CONTROLLERS = ("reference", "cuf", "infinite", "mpc")
@@ -110,8 +110,8 @@ SHAPES = ("polygon", "line", "explicit")
 SLOTS = ("assigned", "by_id")
 GRAPHS = ("complete", "knearest", "range")
 BACKENDS = ("sim", "ros2")
-POSE_SOURCES = ("odom", "pose")
-CMD_KINDS = ("twist", "twist_stamped")
+POSE_SOURCES = tuple(POSE_TYPES)   # odom, pose (protocol.ros2: the message type and topic of each)
+CMD_KINDS = tuple(CMD_TYPES)       # twist, twist_stamped
 DEFAULT_EPS = {"eps_r": 0.1, "eps_theta": math.radians(10.0), "eps_v": 0.1}
 
 
