@@ -39,6 +39,8 @@ def summary_table(metrics: dict, plan=None) -> str:
     ]
     if metrics.get("wall_per_step_ms_median") is not None:
         rows.append(("wall per step (median)", _fmt(metrics["wall_per_step_ms_median"], "ms", 2)))
+    if metrics.get("ros2_pose_to_cmd_ms_median") is not None:  # the ROS 2 backend (world.ros2plant)
+        rows.append(("pose -> cmd_vel (median)", _fmt(metrics["ros2_pose_to_cmd_ms_median"], "ms", 2)))
     rejected = metrics.get("rejected")
     if isinstance(rejected, dict):
         rows.append(("rejected messages", str(sum(v for v in rejected.values() if isinstance(v, int)))))
