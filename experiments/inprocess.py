@@ -24,6 +24,7 @@ import dataclasses
 import contextlib
 import io
 import json
+import signal
 import sys
 import time
 from pathlib import Path
@@ -102,9 +103,14 @@ def run_episode(plan: catalog.Plan, out: Path, quiet: bool = True) -> dict:
     writer = RunWriter(out, dump_scenario(sc), {"seed": sc.seed, "runner": "experiments.inprocess"})
     start = time.perf_counter()
     try:
-        with contextlib.redirect_stderr(io.StringIO()) if quiet else contextlib.nullcontext():
-            stepper = Stepper(sc, link, writer, wait_agents=1.0)
-            completed = stepper.run()
+        stepper = Stepper(sc, link, writer, wait_agents=1.0)
+        previous = {sig: signal.signal(sig, lambda *_: stepper.stop()) for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:  # a signal ends the episode after the step in flight, metrics written (completed = false)
+            with contextlib.redirect_stderr(io.StringIO()) if quiet else contextlib.nullcontext():
+                completed = stepper.run()
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
         m = stepper.metrics(completed)
         m["wall_s"] = time.perf_counter() - start
         m["controller_failures"] = link.failures

@@ -1,6 +1,7 @@
 """``python -m experiments.swarm_results RUN_DIR ...``: the table and figure of large-team runs.
 
-For each run directory (``python -m launch`` or ``python -m experiments.inprocess``):
+For each run directory (``python -m launch`` or ``python -m experiments.inprocess``; a run
+stopped without metrics.json is measured from its record and marked "stopped at t"):
 controller (with λ), seed, steps, the final all-pairs formation error, the
 final neighbour-pair error and shape error (``world.metrics``), the times at
 which they first fall to ε_r, the smallest distance, collisions and fallbacks.
@@ -17,13 +18,30 @@ import tomllib
 from pathlib import Path
 
 
+def _metrics(run_dir: Path) -> dict:
+    """metrics.json, or, for a run stopped without one, the same metrics computed from its record."""
+    if (run_dir / "metrics.json").exists():
+        return json.loads((run_dir / "metrics.json").read_text())
+    from protocol.scenario import parse_scenario
+    from world.metrics import run_metrics
+    from world.record import read_record
+
+    rec = read_record(run_dir)
+    sc = parse_scenario((run_dir / "scenario.toml").read_text())
+    m = run_metrics(rec, sc, completed=False, rejected={}, missed_steps=0, fallbacks=int(rec.fallback.sum()))
+    m.update(seed=sc.seed, partial=True)
+    return m
+
+
 def row(run_dir: Path) -> dict:
     """The table row of one run directory."""
-    m = json.loads((run_dir / "metrics.json").read_text())
+    m = _metrics(run_dir)
     sc = tomllib.loads((run_dir / "scenario.toml").read_text())
     ctl = sc.get("controller", {})
     label = ctl.get("mode", "?") + (f" λ={ctl['lam']:g}" if ctl.get("mode") not in ("reference", None)
                                     and "lam" in ctl else "")
+    if m.get("partial"):
+        label += f" (stopped at {m['duration_simulated']:.1f} s)"
     return {"run": run_dir.name, "controller": label, "seed": m.get("seed"), "steps": m.get("completed_steps"),
             "formation_error_final": m.get("formation_error_final"),
             "neighbor_error_final": m.get("neighbor_error_final"), "shape_error_final": m.get("shape_error_final"),
@@ -43,16 +61,25 @@ def _fmt(v, digits: int = 2) -> str:
     return str(v)
 
 
-def table(rows: list[dict]) -> str:
-    """Markdown table of the rows."""
-    head = ("| controller | seed | steps | all-pairs error (m) | neighbour-pair error (m) | shape error (m) "
+def _at(r: dict, key: str, when: float):
+    k = int(round(when / 0.1))
+    vals = r[key]
+    return vals[k] if k < len(vals) and vals[k] is not None else None
+
+
+def table(rows: list[dict], at: float = 20.0) -> str:
+    """Markdown table of the rows (errors at the end and at t = ``at`` s)."""
+    head = (f"| controller | seed | steps | all-pairs error (m) | neighbour-pair error at {at:g} s / end (m) "
+            f"| shape error at {at:g} s / end (m) "
             "| t neighbours ≤ ε_r (s) | t shape ≤ ε_r (s) | t in F (s) | min distance (m) | collisions "
             "| fallbacks | compute median (ms) |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in sorted(rows, key=lambda r: (r["controller"], r["seed"] or 0)):
         lines.append("| " + " | ".join([r["controller"], _fmt(r["seed"]), _fmt(r["steps"]),
-                                        _fmt(r["formation_error_final"], 0), _fmt(r["neighbor_error_final"]),
-                                        _fmt(r["shape_error_final"]), _fmt(r["time_to_neighbors"], 1),
+                                        _fmt(r["formation_error_final"], 0),
+                                        _fmt(_at(r, "neighbor_error", at)) + " / " + _fmt(r["neighbor_error_final"]),
+                                        _fmt(_at(r, "shape_error", at)) + " / " + _fmt(r["shape_error_final"]),
+                                        _fmt(r["time_to_neighbors"], 1),
                                         _fmt(r["time_to_shape"], 1), _fmt(r["time_to_formation"], 1),
                                         _fmt(r["min_distance"]), _fmt(r["collisions"]), _fmt(r["fallbacks"]),
                                         _fmt(r["compute_ms_median"])]) + " |")
@@ -79,8 +106,8 @@ first at which each falls to ε_r = 0.1 m. {runner}
 """
 
 
-def verdict(rows: list[dict]) -> str:
-    """One sentence per controller: median final errors over its seeds (from the data)."""
+def verdict(rows: list[dict], at: float = 20.0) -> str:
+    """One sentence per controller: median errors over its seeds at ``at`` s and at the end (from the data)."""
     import statistics
 
     out = []
@@ -89,7 +116,9 @@ def verdict(rows: list[dict]) -> str:
         nb = [r["neighbor_error_final"] for r in rs if r["neighbor_error_final"] is not None]
         sh = [r["shape_error_final"] for r in rs if r["shape_error_final"] is not None]
         reached = sum(1 for r in rs if r["time_to_neighbors"] is not None)
-        out.append(f"- **{ctl}** ({len(rs)} seed{'s' if len(rs) != 1 else ''}): final neighbour-pair error "
+        mid = [v for v in (_at(r, "neighbor_error", at) for r in rs) if v is not None]
+        mid_text = f"at {at:g} s median {statistics.median(mid):.2f} m, " if mid else ""
+        out.append(f"- **{ctl}** ({len(rs)} seed{'s' if len(rs) != 1 else ''}): neighbour-pair error {mid_text}final "
                    f"median {statistics.median(nb):.2f} m (range {min(nb):.2f}-{max(nb):.2f}), shape error median "
                    f"{statistics.median(sh):.2f} m; bonds within ε_r in {reached}/{len(rs)}; "
                    f"collisions {sum(r['collisions'] or 0 for r in rs)}, fallbacks {sum(r['fallbacks'] or 0 for r in rs)}.")
@@ -130,21 +159,24 @@ def main(argv=None) -> int:
     p.add_argument("--figure", help="write the error-against-time figure here (PNG)")
     p.add_argument("--section", help="write the RESULTS.md section here (Markdown; experiments.reproduce "
                                      "includes results/tables/swarm-100.md when present)")
+    p.add_argument("--at", type=float, default=20.0, help="also give the errors at this time, s (default 20)")
     p.add_argument("--runner", default="", help="a sentence on how the runs were made (into the section)")
     args = p.parse_args(argv)
     rows = []
     for d in args.runs:
         path = Path(d)
-        if not (path / "metrics.json").exists():
-            print(f"swarm_results: {d}: no metrics.json (run not finished?), skipped", file=sys.stderr)
+        if not (path / "trajectory.jsonl").exists():
+            print(f"swarm_results: {d}: not a run directory (no trajectory.jsonl), skipped", file=sys.stderr)
             continue
         rows.append(row(path))
     if not rows:
-        print("swarm_results: no finished run; give run directories with metrics.json", file=sys.stderr)
+        print("swarm_results: no run; give run directories (python -m experiments.inprocess / launch)",
+              file=sys.stderr)
         return 2
-    print(table(rows))
+    print(table(rows, args.at))
     if args.section:
-        Path(args.section).write_text(SECTION.format(runner=args.runner, table=table(rows), verdict=verdict(rows)),
+        Path(args.section).write_text(SECTION.format(runner=args.runner, table=table(rows, args.at),
+                                                     verdict=verdict(rows, args.at)),
                                       encoding="utf-8")
     if args.figure:
         figure(rows, Path(args.figure))
