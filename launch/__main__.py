@@ -75,6 +75,9 @@ def _run_parser() -> argparse.ArgumentParser:
                         "for the run into RUN_DIR/secure/ unless --certs is given")
     p.add_argument("--certs", type=Path, metavar="DIR",
                    help="with --secure: take ca.pem, <name>.pem, <name>-key.pem from DIR")
+    p.add_argument("--respawn", type=int, default=0, metavar="N",
+                   help="restart an agent that exits during the run up to N times (default 0); "
+                        "restarts go to RUN_DIR/launch_events.jsonl and metrics.json")
     p.add_argument("--no-warmup", action="store_true",
                    help="do not compile the controller kernels in the launcher first")
     p.add_argument("--quiet", action="store_true", help="do not echo the world's output")
@@ -167,6 +170,8 @@ def run(argv: Sequence[str]) -> int:
             raise ScenarioError(f"--port: expected 1..65535, got {args.port}")
         if args.alive_timeout <= 0:
             raise ScenarioError(f"--alive-timeout: expected > 0, got {args.alive_timeout}")
+        if args.respawn < 0:
+            raise ScenarioError(f"--respawn: expected >= 0, got {args.respawn}")
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -229,7 +234,7 @@ def run(argv: Sequence[str]) -> int:
                           start_world=args.only != "agents",
                           world_connect=connect if args.secure else list(args.connect),
                           secure=Path(certs) if args.secure else None, client=args.client,
-                          params=list(args.param),
+                          params=list(args.param), respawn=args.respawn,
                           alive_timeout=args.alive_timeout, quiet=args.quiet, interrupt=interrupt,
                           verbose=args.verbose and not args.quiet)
 

@@ -9,6 +9,20 @@ with a Python ``preexec_fn``: see ``shared/design/ZENOH_NOTES.md``.
 Children's stdout and stderr are drained by one thread each (a full pipe would
 block the child) into a bounded tail kept for error messages, optionally echoed
 with a ``[name]`` prefix, and optionally copied to a log file.
+
+**No orphans.** A launcher killed with SIGKILL cannot stop its children, so each
+Python child asks the kernel to do it: ``prctl(PR_SET_PDEATHSIG, SIGTERM)``
+(Linux ``prctl(2)``; inherited across ``exec``, not across ``fork``) is called by
+a two-line bootstrap that runs first in the new interpreter (``python -c BOOT
+module args``, then ``runpy`` runs the module as ``python -m`` would). It is
+not a ``preexec_fn``, so it is as safe from a launcher with an open Zenoh
+session as a plain ``exec``. The bootstrap also checks that its parent is
+still the launcher (a launcher that died between ``fork`` and ``prctl`` would
+otherwise leave it orphaned). SIGTERM, not SIGKILL: the world finishes the step
+in flight, writes ``metrics.json`` (completed = false) and closes its record
+and session; an agent leaves its loop. The signal is sent when the *thread*
+that started the child ends: start children from a thread that lives as long
+as they should (the launcher's main thread).
 """
 
 from __future__ import annotations
@@ -107,20 +121,56 @@ def child_env(env: dict[str, str] | None = None) -> dict[str, str]:
     return out
 
 
+# Runs first in a Python child (``python -c BOOT module args``): die with the launcher
+# (PR_SET_PDEATHSIG = 1, prctl(2)), unless the launcher is already gone, then run the
+# module as ``python -m module args`` would.
+_BOOT = ("import os,runpy,signal,sys\n"
+         "if sys.platform.startswith('linux'):\n"
+         " import ctypes; ctypes.CDLL(None, use_errno=True).prctl(1, {signum}, 0, 0, 0)\n"
+         "if os.getppid() != {parent}: os.kill(os.getpid(), {signum})\n"
+         "m = sys.argv[1]; sys.argv = [m] + sys.argv[2:]\n"
+         "runpy.run_module(m, run_name='__main__', alter_sys=True)")
+
+
+def die_with_parent(argv: Sequence[str], signum: int = signal.SIGTERM) -> list[str]:
+    """``argv`` of ``python -u -m module ...`` rewritten so the child gets ``signum`` when
+    this process dies (see the module docstring); any other argv is returned unchanged."""
+    argv = list(argv)
+    if len(argv) >= 4 and argv[0] == sys.executable and argv[1:3] == ["-u", "-m"]:
+        return [argv[0], "-u", "-c", _BOOT.format(signum=int(signum), parent=os.getpid()), *argv[3:]]
+    return argv
+
+
 def spawn(name: str, argv: Sequence[str], *, echo: bool = True, keep_all: bool = False,
-          env: dict[str, str] | None = None, cwd: str | os.PathLike | None = None) -> Child:
+          env: dict[str, str] | None = None, cwd: str | os.PathLike | None = None,
+          death_signal: int | None = signal.SIGTERM) -> Child:
     """Start ``argv`` in its own process group, draining its output.
 
-    echo      copy each output line to the launcher's stderr as ``[name] line``.
-    keep_all  keep every line (not only the tail), e.g. to write a log file.
+    echo          copy each output line to the launcher's stderr as ``[name] line``.
+    keep_all      keep every line (not only the tail), e.g. to write a log file.
+    death_signal  what a ``python_module`` child gets when this process dies (None: nothing).
     """
-    popen = subprocess.Popen(
-        list(argv), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        start_new_session=True, env=child_env(env), cwd=cwd, close_fds=True,
-    )
+    run = die_with_parent(argv, death_signal) if death_signal is not None else list(argv)
+    # The child also holds the read ends of its own output pipes: once the launcher is
+    # gone its last log lines and summary neither raise BrokenPipeError nor kill it
+    # with SIGPIPE while it finishes (they fill at most the 64 KiB pipe buffer).
+    out_r, out_w = os.pipe()
+    err_r, err_w = os.pipe()
+    try:
+        popen = subprocess.Popen(
+            run, stdin=subprocess.DEVNULL, stdout=out_w, stderr=err_w, pass_fds=(out_r, err_r),
+            start_new_session=True, env=child_env(env), cwd=cwd, close_fds=True,
+        )
+    except BaseException:
+        for fd in (out_r, err_r):
+            os.close(fd)
+        raise
+    finally:
+        os.close(out_w)
+        os.close(err_w)
     child = Child(name=name, argv=list(argv), popen=popen)
     out = sys.stderr if echo else None
-    for stream in (popen.stdout, popen.stderr):
+    for stream in (os.fdopen(out_r, "rb"), os.fdopen(err_r, "rb")):
         t = threading.Thread(target=_drain, args=(stream, child, out, keep_all),
                              name=f"drain-{name}", daemon=True)
         t.start()

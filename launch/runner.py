@@ -5,12 +5,25 @@ the launcher opens its own (client) session, and the launcher never forks
 after that. Children live in their own process groups; the launcher forwards
 SIGINT/SIGTERM to them in order (world first, so it finishes the step in
 flight and writes its metrics, then the agents) and SIGKILLs whoever outlives
-the grace period, so no process is left behind.
+the grace period, so no process is left behind. A launcher killed with SIGKILL
+cannot do that: its children die with it (``launch.processes``, PR_SET_PDEATHSIG):
+the world on SIGTERM (it finishes the step in flight and closes its record), the
+agents on SIGKILL (nothing of theirs needs closing, and a hundred interpreters
+tearing down numba would not fit in the 2 s budget of two cores).
+
+Respawn (``respawn`` > 0, like ROS 2 launch's ``respawn``): an agent that exits
+while the run goes on is started again, up to ``respawn`` times per agent, with
+the same command line; the world sees its token leave and come back (join/leave
+in ``events.jsonl``) and applies its fallback command meanwhile. Each restart is
+a line in ``RUN_DIR/launch_events.jsonl`` (``{"wall", "kind": "respawn" |
+"gave_up", "agent", "exit", "restart"}``) and the totals go into ``metrics.json``
+as ``restarts`` and ``restarts_by_agent`` once the world has written it.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sys
 import time
@@ -28,6 +41,8 @@ POLL = 0.05          # s between checks of children and signals
 WORLD_GRACE = 15.0   # s the world gets after SIGINT to finish its step and write its metrics
 AGENT_GRACE = 5.0    # s an agent gets after SIGTERM before SIGKILL
 WORLD_REJOIN_GRACE = 5.0  # --only agents through a router: s the world's token may be away once the router is back
+WORLD_DEATH_SIGNAL = signal.SIGTERM   # what the world gets when the launcher dies (finishes its step)
+AGENT_DEATH_SIGNAL = signal.SIGKILL   # ... and an agent
 
 
 def _say(msg: str) -> None:
@@ -95,15 +110,19 @@ def _tail_block(child: Child) -> str:
 def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: str,
             connect: Sequence[str], start_world: bool, world_connect: Sequence[str],
             alive_timeout: float, quiet: bool, interrupt, params: Sequence[str] = (),
-            verbose: bool = False, secure: Path | None = None, client: bool = False) -> int:
+            verbose: bool = False, secure: Path | None = None, client: bool = False,
+            respawn: int = 0) -> int:
     """Run and return the launcher's exit status (see ``launch.__main__``).
 
     ``secure``: a certificate directory (``launch.secure``): a router child listens on
     ``listen`` with mutual TLS and access control; everyone else is its client.
+    ``respawn``: how many times an agent that exits during the run is started again.
     """
 
     world: Child | None = None
-    agents: list[Child] = []
+    agents: list[Child] = []       # the current process of each of ``ids``
+    retired: list[Child] = []      # agents' earlier lives (respawn)
+    restarts: dict[int, int] = {}  # agent id -> restarts so far
     session = watch = None
     status = EXIT_INCOMPLETE
     failure: str | None = None
@@ -122,10 +141,14 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
         if start_world:
             world = processes.spawn("world", world_argv(plan, run_dir, listen, world_connect,
                                                         alive_timeout, secure, client),
-                                    echo=not quiet, keep_all=True)
+                                    echo=not quiet, keep_all=True, death_signal=WORLD_DEATH_SIGNAL)
+
+        def start_agent(i: int) -> Child:
+            return processes.spawn(f"agent {i}", agent_argv(plan, i, connect, params, secure, client),
+                                   echo=verbose, keep_all=True, death_signal=AGENT_DEATH_SIGNAL)
+
         for i in ids:
-            agents.append(processes.spawn(f"agent {i}", agent_argv(plan, i, connect, params, secure, client),
-                                          echo=verbose, keep_all=True))
+            agents.append(start_agent(i))
         children = ([world] if world else []) + agents
         by_token = {("world" if c is world else f"agent/{c.name.split()[-1]}"): c for c in children}
         _say(f"started {', '.join(f'{c.name} (pid {c.pid})' for c in children)}"
@@ -198,11 +221,24 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
                         break
                 else:
                     gone_since = None
-            for c in agents:
-                if c.poll() is not None and c.name not in reported_dead:
-                    reported_dead.add(c.name)
+            for n, c in enumerate(agents):
+                if c.poll() is None or c.name in reported_dead:
+                    continue
+                i = ids[n]
+                if restarts.get(i, 0) < respawn and interrupt.signum is None \
+                        and not (world is not None and world.poll() is not None):
+                    restarts[i] = restarts.get(i, 0) + 1
                     _say(f"warning: {c.name} {_describe_exit(c)} during the run; "
-                         "the world applies the fallback command for it")
+                         f"restarting it ({restarts[i]} of {respawn})")
+                    _launch_event(run_dir, "respawn", agent=i, exit=c.poll(), restart=restarts[i])
+                    retired.append(c)
+                    agents[n] = start_agent(i)
+                    continue
+                reported_dead.add(c.name)
+                if respawn:
+                    _launch_event(run_dir, "gave_up", agent=i, exit=c.poll(), restart=restarts.get(i, 0))
+                _say(f"warning: {c.name} {_describe_exit(c)} during the run; "
+                     "the world applies the fallback command for it")
             time.sleep(POLL)
 
         if failure is not None:
@@ -225,13 +261,20 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
                 session.close()
             except Exception:
                 pass
-        statuses = processes.stop(([world] if world else []) + agents, signum=signal.SIGTERM, grace=AGENT_GRACE)
+        statuses = processes.stop(([world] if world else []) + retired + agents, signum=signal.SIGTERM,
+                                  grace=AGENT_GRACE)
         if router is not None:  # last: the others close their sessions through it
             processes.stop([router], signum=signal.SIGTERM, grace=AGENT_GRACE)
 
     if run_dir.is_dir():
         for c in ([router] if router else []) + ([world] if world else []) + agents:
             processes.write_log(c, run_dir / "logs" / (c.name.replace(" ", "-") + ".log"))
+        lives: dict[str, int] = {}
+        for c in retired:
+            lives[c.name] = lives.get(c.name, 0) + 1
+            processes.write_log(c, run_dir / "logs" / f"{c.name.replace(' ', '-')}.life{lives[c.name]}.log")
+        if respawn and world is not None:
+            _add_restarts(run_dir, restarts)
 
     if interrupt.signum is not None:
         status = 128 + interrupt.signum
@@ -258,6 +301,25 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
         print(f"run directory: {run_dir}")
         print(f"next: python -m launch plot {run_dir}")
     return status
+
+
+def _launch_event(run_dir: Path, kind: str, **data) -> None:
+    """One line of ``RUN_DIR/launch_events.jsonl`` (the launcher's own events)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with open(run_dir / "launch_events.jsonl", "a", encoding="utf-8") as fh:
+        fh.write(json.dumps({"wall": time.time(), "kind": kind, **data}) + "\n")
+
+
+def _add_restarts(run_dir: Path, restarts: dict[int, int]) -> None:
+    """Merge the restart counts into the world's ``metrics.json`` (atomically), if it exists."""
+    metrics = read_metrics(run_dir)
+    if metrics is None:
+        return
+    metrics["restarts"] = sum(restarts.values())
+    metrics["restarts_by_agent"] = {str(i): n for i, n in sorted(restarts.items())}
+    tmp = run_dir / "metrics.json.launch-tmp"
+    tmp.write_text(json.dumps(metrics, indent=2), encoding="utf-8")
+    os.replace(tmp, run_dir / "metrics.json")
 
 
 def _summary_line(world: Child) -> dict | None:
