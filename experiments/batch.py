@@ -2,6 +2,7 @@
 
     python -m launch batch SCENARIO --seeds N [--controllers reference,cuf,infinite]
                            [--out DIR] [--jobs J] [--duration S] [--param NAME=VALUE ...]
+                           [--executor local|dask] [--scheduler tcp://HOST:8786] [--workers N]
 
 Every episode is one ``python -m launch SCENARIO --seed s --controller c`` in a
 subprocess (world and agents as their own processes over Zenoh), recorded in
@@ -18,6 +19,22 @@ start-up of each episode: one smoother episode already keeps both cores busy
 with five agents), while the agents' compute p99 doubled (11 → 21 ms). So 1 by
 default, keeping the compute column honest; 2 is fine for short or reference
 runs (``reproduce --quick`` uses 2).
+
+Executors (``--executor``): ``local`` (default) runs the episodes from a thread
+pool of ``--jobs`` threads here. ``dask`` submits each episode as one task to
+Dask distributed (``dask.distributed``): an embedded ``LocalCluster`` of
+``--workers`` worker processes (default ``--jobs``; one thread each, so one
+episode per worker at a time), or, with ``--scheduler tcp://HOST:8786``, the
+workers of a running cluster. A task is a whole episode as above (its own
+``python -m launch`` subprocess on the worker's machine, its own free port and
+its own namespace ``batch/<controller>/s<seed>``), so a worker needs N + 1 cores
+for an N-robot episode (the world and N agents, each single-threaded): give
+each machine one single-threaded worker per N + 1 cores. The workers must see
+this repository and ``DIR`` at the same paths (a shared file system). Results
+come back to this process, which writes the tables; resumability and the
+progress bar are as with ``local``, and lockstep makes the metrics the same as
+the sequential runner's (tested). A scheduler that does not answer within
+``SCHEDULER_TIMEOUT`` s is an error before anything is written.
 
 Outputs in DIR: ``batch.md`` (the table), ``batch.csv`` (one row per episode)
 and ``batch.json`` (both). Columns per controller:
@@ -56,6 +73,8 @@ from launch.catalog import ScenarioError
 
 SUCCESS_WITHIN = 60.0     # s: "F reached within 60 s" (paper, Figs. 4-7)
 EPISODE_TIMEOUT = 1800.0  # s of wall time one episode may take before it is killed
+EXECUTORS = ("local", "dask")
+SCHEDULER_TIMEOUT = 8.0   # s to reach a --scheduler before giving up (the issue allows 10)
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -71,7 +90,8 @@ class Episode:
 
     def command(self) -> list[str]:
         cmd = [sys.executable, "-m", "launch", self.scenario, "--seed", str(self.seed),
-               "--controller", self.controller, "--out", str(self.run_dir), "--quiet"]
+               "--controller", self.controller, "--out", str(self.run_dir), "--quiet",
+               "--namespace", f"batch/{self.controller}/s{self.seed}"]
         if self.duration is not None:
             cmd += ["--duration", repr(float(self.duration))]
         for p in self.params:
@@ -211,11 +231,66 @@ def write_outputs(out: Path, meta: dict, rows: list[dict], summary: list[dict]) 
         + markdown_table(summary) + "\n", encoding="utf-8")
 
 
+# ----------------------------------------------------------------- executors
+def _local_results(episodes: Sequence[Episode], jobs: int):
+    """(episode, metrics, note) as episodes finish, from a pool of ``jobs`` threads here."""
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        futures = [pool.submit(run_episode, ep) for ep in episodes]
+        for fut in as_completed(futures):
+            yield fut.result()
+
+
+def dask_client(scheduler: str | None, workers: int):
+    """A ``dask.distributed.Client``: of the cluster at ``scheduler``, or of an embedded
+    ``LocalCluster`` of ``workers`` single-threaded worker processes. Raises ScenarioError
+    naming ``--scheduler`` when it cannot be reached within SCHEDULER_TIMEOUT s."""
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        if "://" not in scheduler:
+            raise ScenarioError(f"--scheduler: expected an address like tcp://HOST:8786, got {scheduler!r}")
+        try:
+            return Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT}s")
+        except (OSError, TimeoutError) as exc:
+            raise ScenarioError(
+                f"--scheduler: cannot reach the Dask scheduler at {scheduler} within "
+                f"{SCHEDULER_TIMEOUT:g} s ({type(exc).__name__}); start one with "
+                "'dask scheduler' and workers with 'dask worker --nthreads 1 ADDRESS', "
+                "or leave --scheduler out for an embedded cluster") from None
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                           dashboard_address=None)
+    return Client(cluster)
+
+
+def _dask_results(client, episodes: Sequence[Episode]):
+    """(episode, metrics, note) as the cluster finishes them; one task per episode."""
+    from dask.distributed import as_completed as dask_completed
+
+    futures = {client.submit(run_episode, ep, pure=False,
+                             key=f"episode-{ep.controller}-seed{ep.seed}-{n}"): ep
+               for n, ep in enumerate(episodes)}
+    for fut in dask_completed(list(futures)):
+        try:
+            yield fut.result()
+        except Exception as exc:  # a worker died under the task, or the task raised
+            yield futures[fut], None, f"dask task failed: {type(exc).__name__}: {exc}"
+
+
+def _chain(first, second):
+    yield from first
+    yield from second
+
+
 # ----------------------------------------------------------------- driver
 def run_batch(scenario: str, seeds: int | Sequence[int], controllers: Sequence[str], out: Path,
               jobs: int = 1, params: Sequence[str] = (), duration: float | None = None,
-              progress: bool = True, log=None) -> dict:
-    """Run (or resume) the batch and write its tables; returns {"summary", "episodes", "meta"}."""
+              progress: bool = True, log=None, executor: str = "local",
+              scheduler: str | None = None, workers: int | None = None) -> dict:
+    """Run (or resume) the batch and write its tables; returns {"summary", "episodes", "meta"}.
+
+    executor   "local" (a pool of ``jobs`` threads) or "dask" (``scheduler``'s cluster, or a
+               LocalCluster of ``workers`` processes, default ``jobs``); see the module docstring.
+    """
     plan = catalog.plan(scenario)                 # validates the scenario (and names the field)
     catalog.with_params(plan, list(params))       # ... and the parameters, before anything runs
     for c in controllers:
@@ -226,6 +301,14 @@ def run_batch(scenario: str, seeds: int | Sequence[int], controllers: Sequence[s
         raise ScenarioError("--seeds: expected at least 1")
     if jobs < 1:
         raise ScenarioError(f"--jobs: expected >= 1, got {jobs}")
+    if executor not in EXECUTORS:
+        raise ScenarioError(f"--executor: {executor!r} is not one of {EXECUTORS}")
+    if executor != "dask" and (scheduler is not None or workers is not None):
+        raise ScenarioError("--scheduler/--workers: only with --executor dask")
+    if workers is not None and workers < 1:
+        raise ScenarioError(f"--workers: expected >= 1, got {workers}")
+    # Reach the cluster before anything is compiled or written (nothing half-written).
+    client = dask_client(scheduler, workers or jobs) if executor == "dask" else None
     out = Path(out)
     episodes = [Episode(scenario, c, s, out / c / f"seed{s}", tuple(params), duration)
                 for c in controllers for s in seed_list]
@@ -244,10 +327,14 @@ def run_batch(scenario: str, seeds: int | Sequence[int], controllers: Sequence[s
         from tqdm import tqdm
         bar = tqdm(total=len(episodes), desc=f"batch {plan.name}", unit="ep", file=sys.stderr)
     t0 = time.perf_counter()
-    with ThreadPoolExecutor(max_workers=jobs) as pool:
-        futures = [pool.submit(run_episode, ep) for ep in episodes]
-        for fut in as_completed(futures):
-            ep, m, note = fut.result()
+    try:
+        if client is None:
+            done = _local_results(episodes, jobs)
+        else:   # finished episodes are read here, not shipped to the cluster
+            cached = [(ep, finished(ep.run_dir)) for ep in episodes]
+            done = _chain([(ep, m, "cached") for ep, m in cached if m is not None],
+                          _dask_results(client, [ep for ep, m in cached if m is None]))
+        for ep, m, note in done:
             with lock:
                 if m is None:
                     failures.append(f"{ep.controller} seed {ep.seed}: {note}")
@@ -258,12 +345,18 @@ def run_batch(scenario: str, seeds: int | Sequence[int], controllers: Sequence[s
                     bar.update(1)
                 if log is not None:
                     log(f"{ep.controller} seed {ep.seed}: {note}")
-    if bar is not None:
-        bar.close()
+    finally:
+        if bar is not None:
+            bar.close()
+        if client is not None:
+            cluster = client.cluster
+            client.close()
+            if cluster is not None and scheduler is None:
+                cluster.close()
     rows = [episode_row(ep, results[ep], plan.scenario.world.dt) for ep in episodes if ep in results]
     summary = summarise(rows, list(dict.fromkeys(controllers)))
     meta = {"scenario": plan.name, "seeds": seed_list, "controllers": list(controllers),
-            "params": list(params), "duration": duration, "jobs": jobs,
+            "params": list(params), "duration": duration, "jobs": jobs, "executor": executor,
             "wall_s": time.perf_counter() - t0, "failures": failures}
     write_outputs(out, meta, rows, summary)
     return {"meta": meta, "summary": summary, "episodes": rows}
@@ -283,6 +376,15 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, default=1, metavar="J",
                    help="episodes at once (default 1: one smoother episode already uses both cores)")
     p.add_argument("--duration", type=float, metavar="S", help="override the simulated duration")
+    p.add_argument("--executor", choices=EXECUTORS, default="local",
+                   help="local: a thread pool of --jobs here (default); dask: Dask distributed, "
+                        "an embedded LocalCluster or the cluster at --scheduler")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="with --executor dask: a running scheduler, e.g. tcp://HOST:8786 "
+                        "(each worker: --nthreads 1, N+1 cores per N-robot episode)")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="with --executor dask and no --scheduler: LocalCluster worker processes "
+                        "(default --jobs)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="controller parameter for every episode (as python -m launch); repeatable")
     return p
@@ -295,7 +397,8 @@ def main(argv: Sequence[str]) -> int:
         name = catalog.plan(args.scenario).name
         out = args.out or Path("runs") / f"batch-{name}"
         res = run_batch(args.scenario, args.seeds, controllers, out, jobs=args.jobs,
-                        params=args.param, duration=args.duration)
+                        params=args.param, duration=args.duration, executor=args.executor,
+                        scheduler=args.scheduler, workers=args.workers)
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -75,6 +75,9 @@ def _run_parser() -> argparse.ArgumentParser:
                         "for the run into RUN_DIR/secure/ unless --certs is given")
     p.add_argument("--certs", type=Path, metavar="DIR",
                    help="with --secure: take ca.pem, <name>.pem, <name>-key.pem from DIR")
+    p.add_argument("--namespace", metavar="NS",
+                   help="key-expression namespace of the run (default: the scenario's "
+                        "network.namespace); e.g. one per episode of a sweep")
     p.add_argument("--respawn", type=int, default=0, metavar="N",
                    help="restart an agent that exits during the run up to N times (default 0); "
                         "restarts go to RUN_DIR/launch_events.jsonl and metrics.json")
@@ -172,6 +175,14 @@ def run(argv: Sequence[str]) -> int:
             raise ScenarioError(f"--alive-timeout: expected > 0, got {args.alive_timeout}")
         if args.respawn < 0:
             raise ScenarioError(f"--respawn: expected >= 0, got {args.respawn}")
+        if args.namespace is not None:
+            from dataclasses import replace
+
+            from protocol.keys import KeyExprError, check_namespace
+            try:
+                plan = replace(plan, namespace=check_namespace(args.namespace))
+            except KeyExprError as exc:
+                raise ScenarioError(f"--namespace: {exc}") from None
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
