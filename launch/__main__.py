@@ -82,7 +82,10 @@ def _run_parser() -> argparse.ArgumentParser:
                    help="restart an agent that exits during the run up to N times (default 0); "
                         "restarts go to RUN_DIR/launch_events.jsonl and metrics.json")
     p.add_argument("--no-warmup", action="store_true",
-                   help="do not compile the controller kernels in the launcher first")
+                   help="with --no-zygote: do not compile the controller kernels in the launcher first")
+    p.add_argument("--no-zygote", action="store_true",
+                   help="start each agent with its own exec (default: fork them from one template "
+                        "process that imports and warms the controller once, launch.zygote)")
     p.add_argument("--quiet", action="store_true", help="do not echo the world's output")
     p.add_argument("--verbose", action="store_true",
                    help="echo the agents' output too (it is always copied to RUN_DIR/logs/)")
@@ -224,7 +227,7 @@ def run(argv: Sequence[str]) -> int:
         # Where the agents (and the launcher's watcher) connect.
         connect = list(args.connect) if args.connect else [listen.replace("0.0.0.0", "127.0.0.1")]
 
-    if not args.no_warmup and ids and plan.controller != "reference":
+    if args.no_zygote and not args.no_warmup and ids and plan.controller != "reference":
         from agents.config import from_mapping
         from agents.controller import warm_up
         _say(f"warming the {plan.controller} controller kernels ...")
@@ -245,7 +248,7 @@ def run(argv: Sequence[str]) -> int:
                           start_world=args.only != "agents",
                           world_connect=connect if args.secure else list(args.connect),
                           secure=Path(certs) if args.secure else None, client=args.client,
-                          params=list(args.param), respawn=args.respawn,
+                          params=list(args.param), respawn=args.respawn, zygote=not args.no_zygote,
                           alive_timeout=args.alive_timeout, quiet=args.quiet, interrupt=interrupt,
                           verbose=args.verbose and not args.quiet)
 

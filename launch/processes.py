@@ -143,12 +143,13 @@ def die_with_parent(argv: Sequence[str], signum: int = signal.SIGTERM) -> list[s
 
 def spawn(name: str, argv: Sequence[str], *, echo: bool = True, keep_all: bool = False,
           env: dict[str, str] | None = None, cwd: str | os.PathLike | None = None,
-          death_signal: int | None = signal.SIGTERM) -> Child:
+          death_signal: int | None = signal.SIGTERM, pass_fds: Sequence[int] = ()) -> Child:
     """Start ``argv`` in its own process group, draining its output.
 
     echo          copy each output line to the launcher's stderr as ``[name] line``.
     keep_all      keep every line (not only the tail), e.g. to write a log file.
     death_signal  what a ``python_module`` child gets when this process dies (None: nothing).
+    pass_fds      further file descriptors the child inherits.
     """
     run = die_with_parent(argv, death_signal) if death_signal is not None else list(argv)
     # The child also holds the read ends of its own output pipes: once the launcher is
@@ -158,7 +159,8 @@ def spawn(name: str, argv: Sequence[str], *, echo: bool = True, keep_all: bool =
     err_r, err_w = os.pipe()
     try:
         popen = subprocess.Popen(
-            run, stdin=subprocess.DEVNULL, stdout=out_w, stderr=err_w, pass_fds=(out_r, err_r),
+            run, stdin=subprocess.DEVNULL, stdout=out_w, stderr=err_w,
+            pass_fds=(out_r, err_r, *pass_fds),
             start_new_session=True, env=child_env(env), cwd=cwd, close_fds=True,
         )
     except BaseException:
@@ -168,6 +170,14 @@ def spawn(name: str, argv: Sequence[str], *, echo: bool = True, keep_all: bool =
     finally:
         os.close(out_w)
         os.close(err_w)
+    return adopt(name, argv, popen, out_r, err_r, echo=echo, keep_all=keep_all)
+
+
+def adopt(name: str, argv: Sequence[str], popen, out_r: int, err_r: int, *, echo: bool = True,
+          keep_all: bool = False) -> Child:
+    """A ``Child`` for a started process (``popen``: a ``subprocess.Popen`` or anything with
+    its ``pid``, ``poll()`` and ``wait(timeout)``) whose stdout/stderr are the pipes read at
+    ``out_r``/``err_r``, drained from here on (see ``spawn``)."""
     child = Child(name=name, argv=list(argv), popen=popen)
     out = sys.stderr if echo else None
     for stream in (os.fdopen(out_r, "rb"), os.fdopen(err_r, "rb")):

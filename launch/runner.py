@@ -36,6 +36,7 @@ from . import catalog, processes
 from .report import EXIT_INCOMPLETE, EXIT_NOT_UP, EXIT_OK, read_metrics, summary_table
 from .watch import AliveWatch, open_session
 from .processes import Child
+from .zygote import Zygote
 
 POLL = 0.05          # s between checks of children and signals
 WORLD_GRACE = 15.0   # s the world gets after SIGINT to finish its step and write its metrics
@@ -111,12 +112,14 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
             connect: Sequence[str], start_world: bool, world_connect: Sequence[str],
             alive_timeout: float, quiet: bool, interrupt, params: Sequence[str] = (),
             verbose: bool = False, secure: Path | None = None, client: bool = False,
-            respawn: int = 0) -> int:
+            respawn: int = 0, zygote: bool = True) -> int:
     """Run and return the launcher's exit status (see ``launch.__main__``).
 
     ``secure``: a certificate directory (``launch.secure``): a router child listens on
     ``listen`` with mutual TLS and access control; everyone else is its client.
     ``respawn``: how many times an agent that exits during the run is started again.
+    ``zygote``: fork the agents from a template process (``launch.zygote``) instead of
+    starting each with its own ``exec`` (falls back to ``exec`` if the zygote fails).
     """
 
     world: Child | None = None
@@ -128,6 +131,7 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
     failure: str | None = None
     started = time.monotonic()
     router: Child | None = None
+    zyg: Zygote | None = None
     try:
         if secure is not None:
             router = processes.spawn("router", router_argv(plan, listen, secure), echo=verbose, keep_all=True)
@@ -143,9 +147,24 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
                                                         alive_timeout, secure, client),
                                     echo=not quiet, keep_all=True, death_signal=WORLD_DEATH_SIGNAL)
 
+        if ids and zygote:
+            zyg = Zygote(plan.controller, str(plan.path), params, echo=verbose)
+            if not zyg.wait_ready(alive_timeout, lambda: interrupt.signum is not None):
+                if zyg.error is not None:
+                    failure = f"the controller warm-up failed in the zygote: {zyg.error}"
+                    raise _NotUp
+                if interrupt.signum is None:
+                    _say(f"warning: the zygote did not come up ({_describe_exit(zyg.child)}):"
+                         f"{_tail_block(zyg.child)}\n  starting each agent with its own exec")
+                zyg.close(1.0)
+                zyg = None
+
         def start_agent(i: int) -> Child:
-            return processes.spawn(f"agent {i}", agent_argv(plan, i, connect, params, secure, client),
-                                   echo=verbose, keep_all=True, death_signal=AGENT_DEATH_SIGNAL)
+            argv = agent_argv(plan, i, connect, params, secure, client)
+            if zyg is not None:
+                return zyg.spawn(f"agent {i}", argv, echo=verbose, keep_all=True)
+            return processes.spawn(f"agent {i}", argv, echo=verbose, keep_all=True,
+                                   death_signal=AGENT_DEATH_SIGNAL)
 
         for i in ids:
             agents.append(start_agent(i))
@@ -263,6 +282,8 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
                 pass
         statuses = processes.stop(([world] if world else []) + retired + agents, signum=signal.SIGTERM,
                                   grace=AGENT_GRACE)
+        if zyg is not None:
+            zyg.close()
         if router is not None:  # last: the others close their sessions through it
             processes.stop([router], signum=signal.SIGTERM, grace=AGENT_GRACE)
 
