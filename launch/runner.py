@@ -158,6 +158,9 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
                          f"{_tail_block(zyg.child)}\n  starting each agent with its own exec")
                 zyg.close(1.0)
                 zyg = None
+            else:
+                _say(f"zygote ready after {time.monotonic() - started:.1f} s "
+                     f"(imports and warm-up {zyg.ready:.1f} s); forking {len(ids)} agents")
 
         def start_agent(i: int) -> Child:
             argv = agent_argv(plan, i, connect, params, secure, client)
