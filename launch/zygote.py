@@ -54,9 +54,11 @@ from .processes import Child
 PR_SET_PDEATHSIG = 1   # prctl(2)
 CMDLINE_RESERVE = 4096  # bytes of argument area reserved for the agents' command lines
 # What the agent imports lazily, imported here once before any fork.
+# (agents.__main__ imports most at module level; a name that does not exist is skipped.)
 PRELOAD = ("zenoh", "numpy", "msgpack", "agents.__main__", "agents.controller", "agents.config",
-           "agents.view", "agents.model", "agents.smoother", "agents.reference", "protocol.codec",
-           "protocol.messages", "protocol.keys", "protocol.scenario", "protocol.zconfig", "queue", "json")
+           "agents.view", "agents.wire", "agents.model", "agents.smoother", "agents.reference",
+           "protocol.node", "protocol.codec", "protocol.messages", "protocol.keys", "protocol.scenario",
+           "protocol.zconfig")
 
 
 # ================================================================ zygote side
@@ -143,7 +145,11 @@ def serve(fd: int, mode: str, scenario: str | None, params: Sequence[str]) -> in
     try:
         import importlib
         for name in PRELOAD:
-            importlib.import_module(name)
+            try:
+                importlib.import_module(name)
+            except ModuleNotFoundError as exc:
+                if exc.name != name:   # the module exists but an import inside it failed
+                    raise
         from agents.config import from_mapping
         from agents.controller import warm_up
         from . import catalog
