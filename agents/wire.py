@@ -33,9 +33,9 @@ def view_of(obs: Observation, formation: Formation) -> LocalView:
     if not covers(formation, i, obs):
         raise ViewError(f"formation v{formation.version} ({formation.size} robots) does not cover agent {i} "
                         f"and neighbours {[nb.id for nb in obs.neighbors]}")
-    row = formation.deltas[i]
     return LocalView(obs.own_speed, tuple(Neighbor.from_observed(nb.id, nb.rel_pos, nb.rel_heading, nb.speed,
-                                                                 row[nb.id]) for nb in obs.neighbors))
+                                                                 formation.delta(i, nb.id))
+                                          for nb in obs.neighbors))
 
 
 def command_of(agent_id: int, step: int, result: ControlResult) -> Command:

@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import threading
 import time
 
 from tests.launch_support import free_port, kill_group, launch_argv, pids_with, start, wait_for
@@ -45,26 +44,27 @@ def test_a_sigkilled_launcher_leaves_no_process_of_the_run_within_2_s_and_a_read
     assert [e["kind"] for e in _events(run_dir)][-1] == "stop"
 
 
-def _watch_agent_token(port: int, namespace: str, agent: int):
-    """(events list, close): PUT/DELETE of the agent's liveliness token, seen by a client here."""
-    from launch.watch import open_session
+class _TokenWatch:
+    """PUT/DELETE of one agent's liveliness token, seen by a client node here (opened after
+    the launcher started: nothing forks from this process afterwards)."""
 
-    session = open_session([f"tcp/127.0.0.1:{port}"], time.monotonic() + 60)
-    assert session is not None
-    seen: list[str] = []
-    lock = threading.Lock()
+    def __init__(self, port: int, namespace: str, agent: int) -> None:
+        from launch.watch import open_watch
 
-    def on_sample(sample):
-        with lock:
-            seen.append(str(sample.kind))
+        self.node = open_watch([f"tcp/127.0.0.1:{port}"], time.monotonic() + 60)
+        assert self.node is not None
+        self.node.watch_liveliness("token", f"{namespace}/alive/agent/{agent}")
+        self.seen: list[str] = []
 
-    sub = session.liveliness().declare_subscriber(f"{namespace}/alive/agent/{agent}", on_sample,
-                                                  history=True)
+    def kinds(self) -> list[str]:
+        from protocol.node import appeared
 
-    def close():
-        sub.undeclare()
-        session.close()
-    return seen, close
+        while (event := self.node.next_nowait()) is not None:
+            self.seen.append("join" if appeared(event[1]) else "leave")
+        return self.seen
+
+    def close(self) -> None:
+        self.node.close()
 
 
 def test_respawn_restarts_a_killed_agent_which_drives_its_robot_again(tmp_path):
@@ -75,25 +75,25 @@ def test_respawn_restarts_a_killed_agent_which_drives_its_robot_again(tmp_path):
     launcher = start(launch_argv(str(scenario), "--port", str(port), "--out", str(run_dir),
                                  "--duration", "400", "--stepping", "lockstep", "--respawn", "1",
                                  "--quiet"), tmp_path / "launch.log")
-    close = None
+    watch = None
     try:
         assert wait_for(lambda: (run_dir / "trajectory.jsonl").is_file()
                         and len(_trajectory_rows(run_dir)) >= 10, 60), \
             (tmp_path / "launch.log").read_text()
-        seen, close = _watch_agent_token(port, "formation", 2)
-        assert wait_for(lambda: seen[:1] == ["SampleKind.PUT"], 10), seen
+        watch = _TokenWatch(port, "formation", 2)
+        assert wait_for(lambda: watch.kinds()[:1] == ["join"], 10), watch.seen
         victims = [p for p in pids_with(endpoint) if p in pids_with("--id 2 ")]
         assert len(victims) == 1, victims
         os.kill(victims[0], signal.SIGKILL)
         killed_at = len(_trajectory_rows(run_dir))
-        assert wait_for(lambda: seen[-2:] == ["SampleKind.DELETE", "SampleKind.PUT"], 60), seen
+        assert wait_for(lambda: watch.kinds()[-2:] == ["leave", "join"], 60), watch.seen
         back_at = len(_trajectory_rows(run_dir))
         assert wait_for(lambda: len(_trajectory_rows(run_dir)) >= back_at + 20, 60)
         launcher.send_signal(signal.SIGINT)
         assert launcher.wait(40) == 128 + signal.SIGINT, (tmp_path / "launch.log").read_text()
     finally:
-        if close is not None:
-            close()
+        if watch is not None:
+            watch.close()
         kill_group(launcher)
     assert wait_for(lambda: not pids_with(endpoint), 10), pids_with(endpoint)
 
