@@ -164,13 +164,16 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
 
         def start_agent(i: int) -> Child:
             argv = agent_argv(plan, i, connect, params, secure, client)
-            if zyg is not None:
+            if zyg is not None and zyg.can_fork(argv):
                 return zyg.spawn(f"agent {i}", argv, echo=verbose, keep_all=True)
             return processes.spawn(f"agent {i}", argv, echo=verbose, keep_all=True,
                                    death_signal=AGENT_DEATH_SIGNAL)
 
         for i in ids:
+            if interrupt.signum is not None:
+                break
             agents.append(start_agent(i))
+        ids = list(ids)[:len(agents)]
         children = ([world] if world else []) + agents
         by_token = {("world" if c is world else f"agent/{c.name.split()[-1]}"): c for c in children}
         _say(f"started {', '.join(f'{c.name} (pid {c.pid})' for c in children)}"

@@ -326,11 +326,16 @@ class Zygote:
                 self._changed.wait(0.05)
             return self.ready is not None
 
+    @staticmethod
+    def can_fork(argv: Sequence[str]) -> bool:
+        """True for ``python -u -m agents ...`` with this interpreter (what the zygote runs)."""
+        return len(argv) >= 4 and argv[0] == sys.executable and list(argv[1:4]) == ["-u", "-m", "agents"]
+
     def spawn(self, name: str, argv: Sequence[str], *, echo: bool = True, keep_all: bool = False,
               timeout: float = 10.0) -> Child:
         """Fork ``argv`` (``python -u -m agents ...``) from the zygote; its output drained here."""
         argv = list(argv)
-        if argv[1:3] != ["-u", "-m"] or argv[3] != "agents":
+        if not self.can_fork(argv):
             raise ValueError(f"zygote: forks only 'python -u -m agents' children, not {argv[:4]}")
         out_r, out_w = os.pipe()
         err_r, err_w = os.pipe()
