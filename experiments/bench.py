@@ -260,6 +260,8 @@ def swarm_episode(scenario: Path, robots: int, zygote: bool = True, timeout: flo
     clock = node = None
     result: dict = {"robots": robots, "zygote": zygote}
     try:
+        # both clients open while the run starts (a short run may be over before the tokens are seen)
+        clock = StateClock(f"tcp/127.0.0.1:{port}", plan.namespace, time.monotonic() + timeout)
         node = open_watch([f"tcp/127.0.0.1:{port}"], time.monotonic() + timeout, name="bench-alive")
         if node is None:
             raise RuntimeError("bench: could not connect to the world")
@@ -272,7 +274,6 @@ def swarm_episode(scenario: Path, robots: int, zygote: bool = True, timeout: flo
         result["startup_s"] = time.perf_counter() - start
         node.close()
         node = None
-        clock = StateClock(f"tcp/127.0.0.1:{port}", plan.namespace, time.monotonic() + 30)
         steps = int(round(plan.duration / plan.scenario.world.dt))
         while len(clock.times) < 2 and proc.poll() is None:
             time.sleep(0.01)
@@ -341,6 +342,10 @@ def swarm_section(sizes=SWARM_SIZES, repeats: int = 1, exec_baseline: tuple[int,
             row["compute_cpu_per_step_s"] = float(np.median(compute))
             row["ideal_step_s"] = row["compute_cpu_per_step_s"] / cores
             row["step_over_ideal"] = row["step_s_median"] / row["ideal_step_s"]
+            # load-independent: all the CPU the run's processes spent per step over the compute
+            row["cpu_over_compute"] = ((row["world_cpu_per_step_s"] + row["agents_cpu_per_step_s"])
+                                       / row["compute_cpu_per_step_s"])
+            row["load_average_1min"] = os.getloadavg()[0]
             row["fallbacks"] = sum(int(e["metrics"].get("fallbacks") or 0) for e in eps)
             rows.append(row)
             for e in eps:
@@ -354,7 +359,7 @@ def print_swarm(section: dict) -> None:
           f"{section['cores']} cores; start-up = launch to every token; PSS per agent; "
           "ideal step = the agents' compute CPU / cores")
     print("  robots  start    up, s  PSS/agent MB (max)  step ms  ideal ms  ratio  "
-          "CPU/step s: world, agents (compute)")
+          "CPU/step s: world, agents (compute), all/compute  load")
     by = {(r["robots"], r["zygote"]): r for r in section["rows"]}
     for r in section["rows"]:
         base = by.get((r["robots"], False))
@@ -365,7 +370,8 @@ def print_swarm(section: dict) -> None:
               f"{r['pss_mb_median']:>9.1f} ({r['pss_mb_max']:.1f})  {r['step_s_median'] * 1e3:>8.1f}  "
               f"{r['ideal_step_s'] * 1e3:>8.1f}  {r['step_over_ideal']:>5.2f}  "
               f"{r['world_cpu_per_step_s']:.3f}, {r['agents_cpu_per_step_s']:.3f} "
-              f"({r['compute_cpu_per_step_s']:.3f}){vs}")
+              f"({r['compute_cpu_per_step_s']:.3f}), {r['cpu_over_compute']:.2f}  "
+              f"{r['load_average_1min']:.0f}{vs}")
 
 
 def _ms(x: np.ndarray, q: float) -> float:

@@ -1,8 +1,11 @@
 """One run: start the world and the agents, wait until alive, run, stop, report.
 
 Order matters for Zenoh (``ZENOH_NOTES.md``): every child is started before
-the launcher opens its own (client) session, and the launcher never forks
-after that. Children live in their own process groups; the launcher forwards
+the launcher opens its own (client) session. After that the launcher starts
+processes only for a respawn: through the zygote (``launch.zygote``, which never
+opens a session), or with ``--no-zygote`` by ``subprocess``'s fork + exec, where
+no Python runs in the child before ``exec``. Agents are forked from the zygote
+by default (start-up and memory at 100 agents); anything else is exec'd. Children live in their own process groups; the launcher forwards
 SIGINT/SIGTERM to them in order (world first, so it finishes the step in
 flight and writes its metrics, then the agents) and SIGKILLs whoever outlives
 the grace period, so no process is left behind. A launcher killed with SIGKILL
