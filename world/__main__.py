@@ -5,6 +5,11 @@
                     [--wait-agents S] [--listen EP] [--connect EP ...] [--namespace NS]
                     [--lease-ms MS] [--client] [--secure CERT_DIR]
 
+With ``[backend] kind = "ros2"`` it drives ROS 2 robots over rmw_zenoh instead of
+integrating (``world.ros2plant``: its own Zenoh client session of the robots'
+router ``backend.router`` / ``--router``); every robot is sent a zero velocity
+on every way out (end, signal, error).
+
 Listens on ``--listen`` (default: the scenario's network.endpoint,
 tcp/127.0.0.1:7447); agents connect there. With ``--client`` or ``--secure`` it is
 instead a Zenoh client of the router at ``--connect`` (``--secure``: mutual TLS
@@ -37,9 +42,11 @@ from pathlib import Path
 from protocol.keys import Keys
 from protocol.node import Node, NodeError, StopSignal, Transport, add_transport_arguments, exit_process
 from protocol.scenario import CONTROLLERS, STEPPINGS, Scenario, ScenarioError, dump_scenario, load_scenario
-from protocol.zconfig import ZConfigError
+from protocol.zconfig import ZConfigError, check_endpoint
 
+from .plant import open_plant
 from .record import RunWriter
+from .ros2plant import PlantError
 from .server import WorldLink
 from .stepping import Stepper, log
 
@@ -62,6 +69,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="the agents' controller mode, for the record (override)")
     p.add_argument("--wait-agents", type=float, default=60.0, metavar="SECONDS",
                    help="max wall time to wait for all agents before step 0 (default 60)")
+    p.add_argument("--router", metavar="EP", help="the robots' router (override backend.router; ros2 backend)")
     add_transport_arguments(p, listen_help="endpoint to listen on (default: the scenario's "
                                            "network.endpoint); repeatable")
     return p.parse_args(argv)
@@ -73,6 +81,8 @@ def configure(args: argparse.Namespace) -> tuple[Scenario, Transport]:
     sc = load_scenario(args.scenario)
     changes = {k: v for k, v in (("seed", args.seed), ("duration", args.duration),
                                  ("stepping", args.stepping), ("controller", args.controller)) if v is not None}
+    if args.router is not None:
+        changes["backend"] = replace(sc.backend, router=check_endpoint("--router", args.router))
     transport = Transport.from_args(args, identity="world", default_listen=[sc.network.endpoint],
                                     lease_ms=sc.network.lease_ms, namespace=sc.network.namespace)
     network = replace(sc.network, namespace=transport.namespace, lease_ms=transport.lease_ms,
@@ -100,14 +110,18 @@ def main(argv: list[str] | None = None) -> int:
             log(f"error: {exc}")
             writer.event("error", detail=str(exc))
             return EXIT_ERROR
-        with node:
+        with node, open_plant(sc, args.wait_agents, stop.is_set) as plant:
             stepper = Stepper(sc, WorldLink(node, Keys(sc.network.namespace), sc.robots.count), writer,
-                              wait_agents=args.wait_agents, should_stop=stop.is_set)
+                              wait_agents=args.wait_agents, should_stop=stop.is_set, plant=plant)
             log(f"{transport.describe()}, namespace {sc.network.namespace!r}, {sc.robots.count} robots, "
                 f"{sc.stepping}, record {run_dir}")
             completed = stepper.run() and stop.signum is None
             metrics = stepper.metrics(completed)
             writer.metrics(metrics)
+    except PlantError as exc:
+        log(f"error: {exc}")
+        writer.event("error", detail=str(exc))
+        return exit_process(EXIT_ERROR, node)
     finally:
         writer.close()
     summary = {k: metrics.get(k) for k in SUMMARY_KEYS}
