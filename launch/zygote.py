@@ -100,7 +100,7 @@ def _send(sock: socket.socket, obj: dict) -> None:
     sock.sendall((json.dumps(obj) + "\n").encode())
 
 
-def _child(sock: socket.socket, fds: list[int], argv: list[str], zygote_pid: int) -> None:
+def _child(sock: socket.socket, fds: list[int], argv: list[str], zygote_pid: int, ready_w: int) -> None:
     """In the forked agent: become its own process, then run ``python -m agents`` there."""
     code = 1
     try:
@@ -108,6 +108,8 @@ def _child(sock: socket.socket, fds: list[int], argv: list[str], zygote_pid: int
         _prctl_pdeathsig(signal.SIGKILL)
         if os.getppid() != zygote_pid:
             os._exit(1)
+        os.write(ready_w, b"1")   # its own process group exists: the launcher may signal it
+        os.close(ready_w)
         sock.close()
         out_w, err_w, _out_r, _err_r = fds   # the read ends stay open: see launch.processes
         devnull = os.open(os.devnull, os.O_RDONLY)
@@ -191,9 +193,14 @@ def serve(fd: int, mode: str, scenario: str | None, params: Sequence[str]) -> in
                 request = json.loads(line)
                 sys.stdout.flush()
                 sys.stderr.flush()
+                ready_r, ready_w = os.pipe()
                 pid = os.fork()
                 if pid == 0:
-                    _child(sock, fds, list(request["argv"]), me)
+                    os.close(ready_r)
+                    _child(sock, fds, list(request["argv"]), me, ready_w)
+                os.close(ready_w)
+                os.read(ready_r, 1)    # b"" if it died first: reaped and reported below
+                os.close(ready_r)
                 for f in fds:
                     os.close(f)
                 fds = []
