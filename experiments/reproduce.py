@@ -614,6 +614,9 @@ def write_results(r: Reproduction, wall_s: float) -> Path:
             "pentagon-to-line morph (Fig. 9): formation edges coloured by |r − δ|, the formation in "
             "force top right.\n")
         add(_img(r, "anim_pentagon-cuf") + "\n" + _img(r, "anim_pentagon-to-line") + "\n")
+    swarm = r.out / "tables" / "swarm-100.md"  # python -m experiments.swarm_results --section (issue 11)
+    if swarm.exists():
+        add(swarm.read_text(encoding="utf-8"))
     add("## Tables and data\n")
     add("`tables/` holds every batch as Markdown, CSV (one row per episode) and JSON; `analysis/` the JSON "
         "of Fig. 3, the path-integral check and the MPC comparison. Run directories (records) are "
