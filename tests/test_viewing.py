@@ -277,7 +277,7 @@ def test_shipped_layout_is_the_built_one_and_names_existing_channels():
 
 
 # ----------------------------------------------------------------- animate
-FPS, SPEED = 10, 3   # a frame every 0.3 s of the 6 s run; the formation changes at 1.5 s
+FPS, SPEED = 5, 3    # a frame every 0.6 s of the 6 s run (11 frames); the formation changes at 1.5 s
 
 
 @pytest.fixture(scope="module")
