@@ -124,9 +124,16 @@ def child_env(env: dict[str, str] | None = None) -> dict[str, str]:
 # Runs first in a Python child (``python -c BOOT module args``): die with the launcher
 # (PR_SET_PDEATHSIG = 1, prctl(2)), unless the launcher is already gone, then run the
 # module as ``python -m module args`` would.
+# On Linux it also shows itself as ``python -u -m module args`` in ``ps`` and
+# /proc/PID/cmdline (rewriting its own argument area, as setproctitle does).
 _BOOT = ("import os,runpy,signal,sys\n"
          "if sys.platform.startswith('linux'):\n"
          " import ctypes; ctypes.CDLL(None, use_errno=True).prctl(1, {signum}, 0, 0, 0)\n"
+         " try:\n"
+         "  f = open('/proc/self/stat').read().rsplit(')', 1)[1].split(); a, b = int(f[45]), int(f[46])\n"
+         "  t = b'\\0'.join(x.encode() for x in [sys.executable, '-u', '-m'] + sys.argv[1:])[:b - a - 1]\n"
+         "  ctypes.memmove(a, t + b'\\0' * (b - a - len(t)), b - a)\n"
+         " except Exception: pass\n"
          "if os.getppid() != {parent}: os.kill(os.getpid(), {signum})\n"
          "m = sys.argv[1]; sys.argv = [m] + sys.argv[2:]\n"
          "runpy.run_module(m, run_name='__main__', alter_sys=True)")
