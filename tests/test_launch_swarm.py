@@ -1,14 +1,13 @@
 """A hundred agents as real processes (forked from the zygote), lockstep, over Zenoh on loopback.
 
-100 robots in a hexagonal lattice, k-nearest sensing (k = 6), the infinite-horizon
-controller, 20 lockstep steps: every step completes with every agent's command (no
-fallback, no timeout), and the same seed gives a bit-identical record.
+The shipped ``swarm-100`` (100 robots in a hexagonal lattice, k-nearest sensing, k = 6,
+the infinite-horizon controller) for 20 lockstep steps: every step completes with every
+agent's command (no fallback, no timeout), and the same seed gives a bit-identical record.
 """
 
 from __future__ import annotations
 
 import json
-import textwrap
 
 import numpy as np
 import pytest
@@ -18,34 +17,13 @@ from tests.launch_support import free_port, kill_group, launch_argv, pids_with, 
 ROBOTS = 100
 STEPS = 20
 
-SCENARIO = f"""
-    name = "swarm-test"
-    seed = 5
-    duration = {STEPS * 0.1!r}
-    stepping = "lockstep"
-    [robots]
-    count = {ROBOTS}
-    box = 60.0
-    [formation]
-    shape = "lattice"
-    lattice = "hex"
-    spacing = 5.0
-    [sensing]
-    graph = "knearest"
-    k = 6
-    [world]
-    command_timeout = 60.0
-    [controller]
-    mode = "infinite"
-"""
-
 
 def _run(tmp_path, name, scenario):
     port = free_port()
     out = tmp_path / name
     log = tmp_path / f"{name}.log"
-    proc = start(launch_argv(str(scenario), "--port", str(port), "--out", str(out), "--quiet",
-                             "--alive-timeout", "120"), log)
+    proc = start(launch_argv(scenario, "--port", str(port), "--out", str(out), "--quiet",
+                             "--duration", repr(STEPS * 0.1), "--alive-timeout", "120"), log)
     try:
         code = proc.wait(300)
     finally:
@@ -58,9 +36,7 @@ def _run(tmp_path, name, scenario):
 @pytest.fixture(scope="module")
 def swarm_runs(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("swarm")
-    scenario = tmp / "swarm.toml"
-    scenario.write_text(textwrap.dedent(SCENARIO))
-    return _run(tmp, "first", scenario), _run(tmp, "second", scenario)
+    return _run(tmp, "first", "swarm-100"), _run(tmp, "second", "swarm-100")
 
 
 def test_a_hundred_agents_complete_every_lockstep_step_with_no_fallback(swarm_runs):
