@@ -33,6 +33,15 @@ def _metrics(run_dir: Path) -> dict:
     return m
 
 
+def _sizes(run_dir: Path) -> tuple[int, int]:
+    """(robots, target neighbour pairs) of a run's first formation."""
+    for line in (run_dir / "events.jsonl").read_text().splitlines():
+        e = json.loads(line)
+        if e.get("kind") == "formation":
+            return len(e["assignment"]), len(e.get("pairs") or [])
+    return 0, 0
+
+
 def row(run_dir: Path) -> dict:
     """The table row of one run directory."""
     m = _metrics(run_dir)
@@ -93,8 +102,8 @@ Not in the paper. `launch/scenarios/swarm-100.toml`: 100 robots start uniform in
 bond 5 m nearest its centre; each agent observes its 6 nearest robots and keeps, for those, the
 lattice distances of the slots assigned once at the start (Hungarian assignment over a pose
 search, `world/formation.py`); 40 s, lockstep, the paper's parameters otherwise (λ as in each row).
-Metrics (`world/metrics.py`): the all-pairs error Σ|r − δ| over the 4,950 pairs (which no agent
-sees), the mean |r − δ| over the 261 lattice bonds (neighbour-pair error), and the RMS distance to
+Metrics (`world/metrics.py`): the all-pairs error Σ|r − δ| over the {pairs:,} pairs (which no agent
+sees), the mean |r − δ| over the {bonds} lattice bonds (neighbour-pair error), and the RMS distance to
 the lattice after the best rotation/reflection and translation (shape error); the times are the
 first at which each falls to ε_r = 0.1 m. {runner}
 
@@ -175,7 +184,9 @@ def main(argv=None) -> int:
         return 2
     print(table(rows, args.at))
     if args.section:
+        n, bonds = _sizes(Path(args.runs[0]))
         Path(args.section).write_text(SECTION.format(runner=args.runner, table=table(rows, args.at),
+                                                     pairs=n * (n - 1) // 2, bonds=bonds,
                                                      verdict=verdict(rows, args.at)),
                                       encoding="utf-8")
     if args.figure:
