@@ -3,7 +3,8 @@
 ``WorldLink`` declares on the world's node (``protocol.node``; key expressions
 from ``protocol.keys``):
     publishers     {ns}/agent/{i}/obs (express, BLOCK), {ns}/world/state (DROP: for viewers),
-                   {ns}/formation (BLOCK)
+                   {ns}/formation (BLOCK), {ns}/viewer/record (DROP: the world never waits for a
+                   viewer; a line is encoded only while a subscriber matches, see ``viewers``)
     subscribers    {ns}/agent/*/cmd (FIFO), liveliness {ns}/alive/agent/* (FIFO, history)
     queryable      {ns}/formation, answered with the formation in force
     token          {ns}/alive/world (declared by ``announce``)
@@ -35,6 +36,7 @@ class WorldLink:
         self._obs = [node.publisher(keys.obs(i)) for i in range(n_robots)]
         self._state = node.publisher(keys.world_state, block=False)
         self._form = node.publisher(keys.formation, express=False)
+        self._record = node.publisher(keys.viewer_record, block=False)
         node.subscribe("cmd", keys.all_cmds, size=CMD_QUEUE)
         node.watch_liveliness("live", keys.all_alive_agents, size=LIVE_QUEUE)
         node.queryable("query", keys.formation)
@@ -55,6 +57,15 @@ class WorldLink:
 
     def publish_state(self, data: bytes) -> None:
         self._state.put(data)
+
+    @property
+    def viewers(self) -> bool:
+        """A subscriber matches {ns}/viewer/record (0.5 µs: checked before encoding a line)."""
+        return bool(self._record.matching_status.matching)
+
+    def publish_record(self, data: bytes) -> None:
+        """A record line for viewers (dropped, never waited for, under congestion)."""
+        self._record.put(data)
 
     def poll(self, timeout: float) -> tuple[str, str, Any] | None:
         """Next event, or None after ``timeout`` s.
