@@ -112,7 +112,7 @@ first at which each falls to ε_r = 0.1 m. {runner}
 {verdict}
 
 ![swarm-100 errors](figures/swarm-100-errors.png)
-"""
+{gif}"""
 
 
 def verdict(rows: list[dict], at: float = 20.0) -> str:
@@ -168,6 +168,8 @@ def main(argv=None) -> int:
     p.add_argument("--figure", help="write the error-against-time figure here (PNG)")
     p.add_argument("--section", help="write the RESULTS.md section here (Markdown; experiments.reproduce "
                                      "includes results/tables/swarm-100.md when present)")
+    p.add_argument("--gif", help="an animation under results/figures/ to show in the section (launch animate)")
+    p.add_argument("--gif-caption", default="", help="a sentence above the animation")
     p.add_argument("--at", type=float, default=20.0, help="also give the errors at this time, s (default 20)")
     p.add_argument("--runner", default="", help="a sentence on how the runs were made (into the section)")
     args = p.parse_args(argv)
@@ -187,6 +189,8 @@ def main(argv=None) -> int:
         n, bonds = _sizes(Path(args.runs[0]))
         Path(args.section).write_text(SECTION.format(runner=args.runner, table=table(rows, args.at),
                                                      pairs=n * (n - 1) // 2, bonds=bonds,
+                                                     gif=f"\n{args.gif_caption}\n\n![animation](figures/{args.gif})\n"
+                                                     if args.gif else "",
                                                      verdict=verdict(rows, args.at)),
                                       encoding="utf-8")
     if args.figure:
