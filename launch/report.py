@@ -33,6 +33,11 @@ def summary_table(metrics: dict, plan=None) -> str:
         ("min pairwise distance", _fmt(metrics.get("min_distance"), "m")),
         ("collisions", _fmt(metrics.get("collisions"))),
         ("final formation error", _fmt(metrics.get("formation_error_final"), "m")),
+    ]
+    if metrics.get("neighbor_error_final") is not None:   # large teams: the errors that mean something
+        rows += [("final neighbour-pair error", _fmt(metrics["neighbor_error_final"], "m") + " (mean)"),
+                 ("final shape error", _fmt(metrics.get("shape_error_final"), "m") + " (Procrustes)")]
+    rows += [
         ("compute median", _fmt(metrics.get("compute_ms_median"), "ms", 2)),
         ("compute p99", _fmt(metrics.get("compute_ms_p99"), "ms", 2)),
         ("missed steps / fallbacks", f"{_fmt(missed)} / {_fmt(fallbacks)}"),
