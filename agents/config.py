@@ -189,13 +189,9 @@ def parse_override(text: str) -> tuple[str, Any]:
     ``lam=50`` → ("lam", 50), ``taus=[1, 2]`` → ("taus", [1, 2]),
     ``use_reference=false`` → ("use_reference", False), ``backend=fast`` → ("backend", "fast").
     """
-    import tomllib
+    from protocol.scenario import ScenarioError, parse_param
 
-    name, sep, value = text.partition("=")
-    name = name.strip()
-    if not sep or not name:
-        raise ConfigError(f"--param: expected NAME=VALUE, got {text!r}")
     try:
-        return name, tomllib.loads(f"v = {value.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
-        return name, value.strip()
+        return parse_param(text)
+    except ScenarioError as exc:
+        raise ConfigError(str(exc)) from None

@@ -15,11 +15,8 @@ from pathlib import Path
 from typing import Any
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
-from protocol.scenario import CONTROLLERS, STEPPINGS  # noqa: E402  (the one place of each list)
-
-
-class ScenarioError(ValueError):
-    """The scenario (or an override) is unusable; the message names the field."""
+# The one list of each, and the one error of a scenario or an override (its message names the field).
+from protocol.scenario import CONTROLLERS, STEPPINGS, ScenarioError  # noqa: E402,F401
 
 
 def shipped() -> list[str]:
@@ -116,13 +113,10 @@ def plan(spec: str, *, seed: int | None = None, duration: float | None = None,
 
 
 def parse_param(text: str) -> tuple[str, Any]:
-    """``NAME=VALUE`` with a TOML value (``agents.config.parse_override``), as a ScenarioError."""
-    from agents.config import ConfigError, parse_override
+    """``NAME=VALUE`` with a TOML value (``protocol.scenario.parse_param``)."""
+    from protocol.scenario import parse_param as parse
 
-    try:
-        return parse_override(text)
-    except ConfigError as exc:
-        raise ScenarioError(str(exc)) from None
+    return parse(text)
 
 
 def with_params(p: Plan, params: list[str]) -> Plan:

@@ -82,12 +82,15 @@ def ros2_sim_argvs(plan: catalog.Plan, router: str, run_dir: Path) -> list[list[
 
 def world_argv(plan: catalog.Plan, run_dir: Path, listen: str, connect: Sequence[str],
                wait_agents: float, secure: Path | None = None, client: bool = False,
-               router: str | None = None, pace: float | None = None, mcap: bool = True) -> list[str]:
+               router: str | None = None, pace: float | None = None, mcap: bool = True,
+               params: Sequence[str] = ()) -> list[str]:
     argv = processes.python_module(
         "world", "--scenario", str(plan.path), "--seed", str(plan.seed), "--out", str(run_dir),
         "--duration", repr(plan.duration), "--stepping", plan.stepping, "--listen", listen,
         "--namespace", plan.namespace, "--wait-agents", repr(wait_agents),
         "--controller", plan.controller)
+    for text in params:   # the record's scenario.toml and the world's cost see what the agents run
+        argv += ["--param", text]
     if router is not None:
         argv += ["--router", router]
     argv += (["--pace", repr(pace)] if pace is not None else []) + ([] if mcap else ["--no-mcap"])
@@ -205,7 +208,7 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
         if start_world:
             world = processes.spawn("world", world_argv(plan, run_dir, listen, world_connect,
                                                         alive_timeout, secure, client, ros_ep,
-                                                        pace=pace, mcap=mcap),
+                                                        pace=pace, mcap=mcap, params=params),
                                     echo=not quiet, keep_all=True, death_signal=WORLD_DEATH_SIGNAL)
         if view_port is not None:
             viewer = processes.spawn("viewer", viewer_argv(plan, connect, view_port, secure),

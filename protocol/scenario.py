@@ -112,6 +112,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping
 
+from . import paper
 from .keys import KeyExprError, check_namespace
 from .messages import MAX_MATRIX_ROBOTS, MAX_NEIGHBORS, MAX_ROBOTS
 from .ros2 import CMD_TYPES, POSE_TYPES, check_namespace as ros_namespace
@@ -129,7 +130,24 @@ GRAPHS = ("complete", "knearest", "range")
 BACKENDS = ("sim", "ros2")
 POSE_SOURCES = tuple(POSE_TYPES)   # odom, pose (protocol.ros2: the message type and topic of each)
 CMD_KINDS = tuple(CMD_TYPES)       # twist, twist_stamped
-DEFAULT_EPS = {"eps_r": 0.1, "eps_theta": math.radians(10.0), "eps_v": 0.1}
+DEFAULT_EPS = {"eps_r": paper.EPS_R, "eps_theta": paper.EPS_THETA, "eps_v": paper.EPS_V}   # F (63)
+
+
+def parse_param(text: str) -> tuple[str, Any]:
+    """``NAME=VALUE`` of a command-line ``--param``, VALUE in TOML syntax (a bare word is a string).
+
+    ``lam=50`` → ("lam", 50), ``taus=[1, 2]`` → ("taus", [1, 2]),
+    ``use_reference=false`` → ("use_reference", False), ``backend=fast`` → ("backend", "fast").
+    The one parser of ``--param`` (launch, world, agents); ``ScenarioError`` when malformed.
+    """
+    name, sep, value = text.partition("=")
+    name = name.strip()
+    if not sep or not name:
+        raise ScenarioError(f"--param: expected NAME=VALUE, got {text!r}")
+    try:
+        return name, tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        return name, value.strip()
 
 
 class ScenarioError(ValueError):

@@ -53,3 +53,24 @@ def test_summary_says_not_reached_and_names_every_metric():
 
 def test_summary_gives_the_time_to_formation():
     assert "16.1 s" in summary_table({"time_to_formation": 16.1})
+
+
+def test_a_param_reaches_the_worlds_record_and_cost():
+    from launch import catalog, runner
+
+    plan = catalog.plan("pentagon-infinite")
+    argv = runner.world_argv(plan, __import__("pathlib").Path("/tmp/x"), "tcp/127.0.0.1:1", [], 5.0,
+                             params=["lam=1", "beta=0.25"])
+    assert argv[argv.index("--param") + 1] == "lam=1" and argv.count("--param") == 2
+
+
+def test_param_parsing_has_one_place():
+    from agents.config import ConfigError, parse_override
+    from protocol.scenario import ScenarioError, parse_param
+
+    assert parse_param("taus=[1, 2]") == parse_override("taus=[1, 2]") == ("taus", [1, 2])
+    assert parse_param("backend=fast") == ("backend", "fast")
+    with pytest.raises(ScenarioError):
+        parse_param("nothing")
+    with pytest.raises(ConfigError):
+        parse_override("nothing")

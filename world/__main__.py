@@ -44,7 +44,8 @@ from pathlib import Path
 
 from protocol.keys import Keys
 from protocol.node import Node, NodeError, StopSignal, Transport, add_transport_arguments, exit_process
-from protocol.scenario import CONTROLLERS, STEPPINGS, Scenario, ScenarioError, dump_scenario, load_scenario
+from protocol.scenario import (CONTROLLERS, STEPPINGS, Scenario, ScenarioError, dump_scenario, load_scenario,
+                               parse_param)
 from protocol.zconfig import ZConfigError, check_endpoint
 
 from .plant import open_plant
@@ -70,6 +71,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--stepping", choices=STEPPINGS, help="lockstep or realtime (override)")
     p.add_argument("--controller", choices=CONTROLLERS,
                    help="the agents' controller mode, for the record (override)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="a [controller] entry as the agents run it (TOML value), for the record and the "
+                        "cost (13)/(17); repeatable (python -m launch passes its --param here)")
     p.add_argument("--wait-agents", type=float, default=60.0, metavar="SECONDS",
                    help="max wall time to wait for all agents before step 0 (default 60)")
     p.add_argument("--router", metavar="EP", help="the robots' router (override backend.router; ros2 backend)")
@@ -109,6 +113,8 @@ def configure(args: argparse.Namespace) -> tuple[Scenario, Transport]:
     sc = load_scenario(args.scenario)
     changes = {k: v for k, v in (("seed", args.seed), ("duration", args.duration),
                                  ("stepping", args.stepping), ("controller", args.controller)) if v is not None}
+    if args.param:
+        changes["controller_params"] = {**sc.controller_params, **dict(parse_param(p) for p in args.param)}
     if args.router is not None:
         changes["backend"] = replace(sc.backend, router=check_endpoint("--router", args.router))
     transport = Transport.from_args(args, identity="world", default_listen=[sc.network.endpoint],
