@@ -74,22 +74,44 @@ class PIEstimate:
     seconds: float
 
 
+Proposal = Callable[[int, np.ndarray], np.ndarray]   # (k, X (P, n)) -> (P, nc) control u_k(X)
+
+
 def estimate_pi(x0: np.ndarray, drift_fn: DriftFn, cost_fn: CostFn, sigma2: np.ndarray,
                 controlled: np.ndarray, dt: float, steps: int, beta: float, lam: float,
-                paths: int, rng: np.random.Generator, chunk: int = 5000, batches: int = 20
-                ) -> PIEstimate:
+                paths: int, rng: np.random.Generator, chunk: int = 5000, batches: int = 20,
+                proposal: Proposal | None = None) -> PIEstimate:
     """Self-normalised importance-sampling estimate of (52) for any drift and cost.
 
     x0 (n,) the state x; sigma2 (n,) the diagonal of Σ (0 on uncontrolled
     components); controlled (nc,) indices of the controlled components; dt, steps
     the Euler step and N; beta β of (49)/(51); lam λ. Paths are simulated in
     chunks of ``chunk`` (vectorised over paths), the noise drawn from ``rng``.
+
+    proposal  None: sample the uncontrolled dynamics (49) (plain Monte Carlo).
+              Otherwise a state-feedback control u_k(x) (P, nc) on the
+              controlled components: paths are sampled from the *controlled*
+              Euler chain x̃_{k+1} = x̃_k + Δt (f(x̃_k) + B u_k(x̃_k)) + ξ_k,
+              ξ_k ~ N(0, Δt Σ e^{β t_k}), and reweighted by the discrete
+              Girsanov factor (Kappen 2005; Theodorou, Buchli & Schaal 2010;
+              Thijssen & Kappen 2015) of the uncontrolled against the
+              controlled transition densities, exact for the discretised problem:
+
+                  log dP₀/dQ = Σ_k [ −ξ_kᵀ Σ_k⁻¹ u_k − ½ Δt u_kᵀ Σ_k⁻¹ u_k ]
+
+              and ε_0 = Δt u_0(x) + ξ_0, so the estimate is u_0(x) + E_w[ξ_0]/Δt.
+              The estimator is the same for every proposal; a proposal near
+              the optimal control only lowers its variance (with the optimal
+              one the weights are constant as Δt → 0). Components with σ² = 0
+              get no proposal control (it would make P₀ and Q singular).
     """
     start = time.perf_counter()
     x0 = np.asarray(x0, dtype=float)
     n = x0.size
+    controlled = np.asarray(controlled)
     sd = np.sqrt(np.asarray(sigma2, dtype=float))
     noisy = np.flatnonzero(sd > 0)
+    live = sd[controlled] > 0                       # controlled components that carry noise
     log_w = np.empty(paths)
     eps0 = np.empty((paths, n))
     for lo in range(0, paths, chunk):
@@ -97,12 +119,20 @@ def estimate_pi(x0: np.ndarray, drift_fn: DriftFn, cost_fn: CostFn, sigma2: np.n
         x = np.repeat(x0[None, :], p, axis=0)
         s = np.zeros(p)
         for k in range(steps):
+            grow = math.exp(beta * k * dt)
             noise = np.zeros((p, n))
             noise[:, noisy] = rng.standard_normal((p, noisy.size)) * (
-                sd[noisy] * math.sqrt(dt * math.exp(beta * k * dt)))     # e^{βt/2} Γ dW of (49)
+                sd[noisy] * math.sqrt(dt * grow))                        # e^{βt/2} Γ dW of (49)
+            push = np.zeros((p, n))
+            if proposal is not None:
+                u = np.where(live[None, :], np.asarray(proposal(k, x), dtype=float), 0.0)
+                push[:, controlled] = dt * u
+                inv = np.where(live, 1.0 / np.where(live, sd[controlled] ** 2 * grow, 1.0), 0.0)
+                xi = noise[:, controlled]
+                s += np.sum(xi * u * inv, axis=1) + 0.5 * dt * np.sum(u * u * inv, axis=1)   # Girsanov
             if k == 0:
-                eps0[lo:lo + p] = noise
-            x = x + dt * drift_fn(x) + noise                             # (54)
+                eps0[lo:lo + p] = noise + push
+            x = x + dt * drift_fn(x) + push + noise                      # (54), controlled proposal
             s += math.exp(-beta * (k + 1) * dt) * dt / (2.0 * lam) * cost_fn(x)   # state part of (51)
         log_w[lo:lo + p] = -s
     z = eps0[:, controlled] / dt
