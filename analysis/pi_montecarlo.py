@@ -182,7 +182,8 @@ def _cost_rows(x, m, mu, qdiag):
 def estimate_problem(problem: Problem, config: ControllerConfig, paths: int,
                      rng: np.random.Generator, **kw) -> PIEstimate:
     """:func:`estimate_pi` for an agent's problem, infinite horizon (Algorithm 2's model):
-    f and h are ``agents.model.drift`` and ``measure``, the same code the smoother runs."""
+    f and h are ``agents.model.drift`` and ``measure``, the same code the smoother runs.
+    ``proposal=`` (in kw) samples from a controlled proposal (``analysis.pi_importance``)."""
     m = problem.m
     return estimate_pi(problem.x0,
                        lambda x: _drift_rows(np.ascontiguousarray(x), m, problem.delta, problem.params),
