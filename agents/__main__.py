@@ -156,6 +156,11 @@ class Agent:
         self.skipped = previous.skipped if previous else 0
         self.stale = previous.stale if previous else 0
         self.reopened = previous.reopened + 1 if previous else 0
+        # mode "mpc": the warm start (previous solution, shifted) lives here, one per agent
+        self.mpc_state = previous.mpc_state if previous else None
+        if self.mpc_state is None and s.mode == "mpc":
+            from agents.mpc import MPCController
+            self.mpc_state = MPCController(s.config)
         self.inbox: "queue.Queue" = queue.Queue()
         handler = zenoh.handlers.RingChannel(1) if s.stepping == "realtime" else zenoh.handlers.FifoChannel(256)
         self._subs = [
@@ -245,7 +250,7 @@ class Agent:
             log(self.s.id, f"step {obs.step}: unusable view, step skipped: {exc}")
             return
         try:
-            cmd = compute_control(view, self.s.mode, config)
+            cmd = compute_control(view, self.s.mode, config, self.mpc_state)
         except (ViewError, FloatingPointError, ValueError, ArithmeticError) as exc:
             if self.s.mode == "reference":
                 self.skipped += 1
@@ -262,7 +267,8 @@ class Agent:
             msg = Command(self.s.id, obs.step, cmd.omega, cmd.accel, cmd.omega_ref, cmd.accel_ref,
                           cmd.omega_corr, cmd.accel_corr,
                           tuple(NeighborCorrection(n.id, n.omega_corr, n.accel_corr) for n in cmd.neighbors),
-                          max(0.0, cmd.compute_ms), bool(cmd.in_formation))
+                          max(0.0, cmd.compute_ms), bool(cmd.in_formation), cmd.solver_status,
+                          cmd.solver_iters)
         except ProtocolError as exc:
             self.skipped += 1
             log(self.s.id, f"step {obs.step}: command not sendable, step skipped: {exc}")

@@ -86,13 +86,16 @@ def correction(problem: Problem, mode: str, config: ControllerConfig) -> Correct
     return Correction(u=u_full[controlled_slice(problem.m)].copy(), x1=x1)
 
 
-def compute_control(view: LocalView, mode: str, config: ControllerConfig) -> ControlResult:
+def compute_control(view: LocalView, mode: str, config: ControllerConfig, mpc_state=None) -> ControlResult:
     """The command of one agent for one control period.
 
     mode: "reference" (no correction), "cuf" (Algorithm 1; zero correction
-    while x ∈ F (63)) or "infinite" (Algorithm 2). The expected neighbour
-    corrections come in the view's order. Raises ``ViewError`` for a view the
-    mode cannot use (e.g. no neighbour).
+    while x ∈ F (63)), "infinite" (Algorithm 2) or "mpc" (the Fig. 8 baseline).
+    The expected neighbour corrections come in the view's order. Raises
+    ``ViewError`` for a view the mode cannot use (e.g. no neighbour).
+    mpc_state: an ``agents.mpc.MPCController`` held by the caller (mode "mpc"):
+    each solve is warm-started from its previous solution, shifted; None solves
+    cold. Mode "mpc" reports IPOPT's status and iterations in the result.
     """
     start = time.perf_counter()
     if mode not in CONTROLLERS:
@@ -106,11 +109,14 @@ def compute_control(view: LocalView, mode: str, config: ControllerConfig) -> Con
     f0 = drift_of(problem)
     omega_ref, accel_ref = float(f0[2 * m]), float(f0[2 * m + 1])
     inside = in_formation(problem, config)
+    status, iters = "", -1
     if mode == "reference" or (mode == "cuf" and inside):
         u = np.zeros(2 * m + 2)
     elif mode == "mpc":
         from . import mpc   # imports casadi: only agents that run the baseline pay for it
-        u = mpc.first_control(problem, config)
+        ctl = mpc_state if mpc_state is not None else mpc.MPCController(config)
+        u = ctl.correction(problem, config)
+        status, iters = ctl.last.status, ctl.last.iters
     else:
         u = correction(problem, mode, config).u
         if not np.all(np.isfinite(u)):
@@ -122,7 +128,7 @@ def compute_control(view: LocalView, mode: str, config: ControllerConfig) -> Con
     neighbors = tuple(ExpectedCorrection(nb.id, float(u[2 + slot[nb.id]]), float(u[2 + m + slot[nb.id]]))
                       for nb in view.neighbors)
     return ControlResult(omega_ref, accel_ref, float(u[0]), float(u[1]), neighbors, inside,
-                   (time.perf_counter() - start) * 1e3)
+                         (time.perf_counter() - start) * 1e3, status, iters)
 
 
 def warm_up(mode: str, config: ControllerConfig, neighbors: int = 2) -> float:

@@ -310,12 +310,14 @@ class MPCController:
         self._prev: tuple[tuple[int, ...], np.ndarray] | None = None
         self.last: MPCSolution | None = None
 
-    def correction(self, problem: Problem) -> np.ndarray:
-        """u_0 (2M + 2,) for this problem; remembers the solution for the next call."""
+    def correction(self, problem: Problem, config: ControllerConfig | None = None) -> np.ndarray:
+        """u_0 (2M + 2,) for this problem; remembers the solution for the next call.
+        config: this step's config (default the controller's own), e.g. after a
+        formation update dropped the reference law."""
         warm = None
         if self._prev is not None and self._prev[0] == problem.ids:
             warm = shift(self._prev[1], self.period, self.mpc)
-        sol = solve(problem, self.config, self.mpc, warm)
+        sol = solve(problem, config or self.config, self.mpc, warm)
         self._prev = (problem.ids, sol.u)
         self.last = sol
         return sol.u[:, 0].copy()

@@ -99,6 +99,8 @@ class ControlResult:
     neighbors               corrections expected of each neighbour (for the record).
     in_formation            the agent's own view is inside F (63).
     compute_ms              wall time of the computation, ms.
+    solver_status           mode "mpc": IPOPT's return status; "" otherwise.
+    solver_iters            mode "mpc": IPOPT's iteration count; -1 otherwise.
     """
 
     omega_ref: float
@@ -108,6 +110,8 @@ class ControlResult:
     neighbors: tuple[ExpectedCorrection, ...] = ()
     in_formation: bool = False
     compute_ms: float = 0.0
+    solver_status: str = ""
+    solver_iters: int = -1
 
     @property
     def omega(self) -> float:

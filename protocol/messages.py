@@ -167,6 +167,9 @@ class Command:
     neighbor_corrections    what it expects of each neighbour (for the record).
     compute_ms              the controller's wall time, ms (≥ 0).
     in_formation            the agent's own view is inside F (63).
+    solver_status           an optimising controller's solver status (mode "mpc": IPOPT's
+                            return status, e.g. "Solve_Succeeded"); "" for the others.
+    solver_iters            its iteration count; -1 when there is no solver.
     """
 
     agent_id: int
@@ -180,6 +183,8 @@ class Command:
     neighbor_corrections: tuple[NeighborCorrection, ...] = ()
     compute_ms: float = 0.0
     in_formation: bool = False
+    solver_status: str = ""
+    solver_iters: int = -1
 
     def __post_init__(self) -> None:
         _set(self, "agent_id", _int("command.agent_id", self.agent_id, 0, MAX_ROBOT_ID))
@@ -195,6 +200,9 @@ class Command:
         _unique_ids("command.neighbor_corrections", [nc.id for nc in ncs])
         _set(self, "neighbor_corrections", ncs)
         _set(self, "in_formation", _bool("command.in_formation", self.in_formation))
+        if not isinstance(self.solver_status, str) or len(self.solver_status) > MAX_NAME_LEN:
+            raise ProtocolError(f"command.solver_status: expected a string of at most {MAX_NAME_LEN} characters")
+        _set(self, "solver_iters", _int("command.solver_iters", self.solver_iters, -1))
 
 
 @dataclass(frozen=True)

@@ -128,3 +128,39 @@ def test_quick_comparison_writes_its_figure_and_table(tmp_path):
     loops = res["closed_loop"]
     assert loops["in_process"] and len(loops["mpc"]["formation_error"]) == len(loops["infinite"]["formation_error"])
     assert loops["mpc"]["mpc_solves"] == 5 * 3
+
+
+def test_mode_mpc_with_a_held_controller_warm_starts_and_reports_ipopt():
+    view = random_view(np.random.default_rng(12), 1)
+    ctl = mpc.MPCController(CONFIG, SMALL)
+    first = compute_control(view, "mpc", CONFIG, ctl)
+    second = compute_control(view, "mpc", CONFIG, ctl)     # same view: warm from the shifted optimum
+    assert first.solver_status == second.solver_status == "Solve_Succeeded"
+    assert 0 <= second.solver_iters <= first.solver_iters
+    assert compute_control(view, "infinite", CONFIG).solver_iters == -1
+    assert compute_control(view, "infinite", CONFIG).solver_status == ""
+
+
+def test_the_wire_command_carries_the_solver_status_and_iterations():
+    from protocol.codec import decode, encode
+    from protocol.messages import Command, ProtocolError
+    cmd = Command(agent_id=1, step=3, omega=0.1, accel=0.0, solver_status="Solve_Succeeded", solver_iters=7)
+    back = decode(encode(cmd), Command)
+    assert (back.solver_status, back.solver_iters) == ("Solve_Succeeded", 7)
+    assert (Command(1, 3, 0.0, 0.0).solver_status, Command(1, 3, 0.0, 0.0).solver_iters) == ("", -1)
+    with pytest.raises(ProtocolError, match="command.solver_iters"):
+        Command(1, 3, 0.0, 0.0, solver_iters=-2)
+    with pytest.raises(ProtocolError, match="command.solver_status"):
+        Command(1, 3, 0.0, 0.0, solver_status=5)
+
+
+def test_the_record_keeps_the_solver_status_per_robot_and_step(tmp_path):
+    from world.record import RunWriter, read_record
+    w = RunWriter(tmp_path / "run", "name = 'x'\n")
+    z = np.zeros((2, 4))
+    w.step(0, 0.0, z, z, np.zeros((2, 2)), [1.0, 2.0], [], 0, [["Solve_Succeeded", 12], None])
+    w.step(1, 0.1, z, z, np.zeros((2, 2)), [1.0, 2.0], [], 0)
+    w.close()
+    rec = read_record(tmp_path / "run")
+    assert rec.solver_status == [["Solve_Succeeded", ""], ["", ""]]
+    np.testing.assert_array_equal(rec.solver_iters, [[12, -1], [-1, -1]])

@@ -9,7 +9,9 @@ Files (a crash loses at most the line in flight; the reader skips a torn last li
          "commands": [[ω_ref, a_ref, ω_corr, a_corr], ...],          applied over [t_k, t_k+1)
          "applied": [[ω, a], ...],                                   totals after actuator limits
          "compute_ms": [ms or null, ...], "fallback": [ids...],      robots on the fallback command
-         "formation_version": v}
+         "formation_version": v,
+         "solver": [[status, iterations] or null, ...]}             only when a controller reports a
+                                                                     solver (mode "mpc": IPOPT)
       and, when the run ends normally or on a signal, one last line with the
       state reached: {"step": K, "t": t_K, "states": ..., "final": true,
       "formation_version": v} (no commands: those columns read back as NaN).
@@ -82,10 +84,15 @@ class RunWriter:
         self._events = open(self.dir / "events.jsonl", "w", encoding="utf-8")
 
     def step(self, step: int, t: float, states: np.ndarray, commands: np.ndarray, applied: np.ndarray,
-             compute_ms: list[float | None], fallback: list[int], formation_version: int) -> None:
-        """One control step: state at t_k and what was applied over [t_k, t_k+1)."""
+             compute_ms: list[float | None], fallback: list[int], formation_version: int,
+             solver: list | None = None) -> None:
+        """One control step: state at t_k and what was applied over [t_k, t_k+1).
+        solver: per robot [status, iterations] of an optimising controller (MPC) or None;
+        written only when given, so other records are unchanged."""
         line = {"step": step, "t": t, "states": states, "commands": commands, "applied": applied,
                 "compute_ms": compute_ms, "fallback": fallback, "formation_version": formation_version}
+        if solver is not None:
+            line["solver"] = solver
         self._write(self._traj, line)
 
     def final(self, step: int, t: float, states: np.ndarray, formation_version: int) -> None:
@@ -121,7 +128,8 @@ class Record:
     ω_corr, a_corr] (NaN on the final row), applied (K, R, 2), compute_ms (K, R)
     (NaN for fallbacks), fallback (K, R) bool, formation_version (K,),
     deltas (K, R, R) in force at each row, formations {version: (R, R)},
-    events [dict], metrics dict or None, scenario_text, meta, has_final.
+    events [dict], metrics dict or None, scenario_text, meta, has_final,
+    solver_status (K lists of R str, "" where no solver) and solver_iters (K, R) (−1 where none).
     """
 
     run_dir: Path
@@ -140,6 +148,8 @@ class Record:
     scenario_text: str = ""
     meta: dict[str, Any] = field(default_factory=dict)
     has_final: bool = False
+    solver_status: list[list[str]] = field(default_factory=list)   # (K, R), "" where none
+    solver_iters: np.ndarray | None = None                          # (K, R) int, −1 where none
 
     @property
     def completed_steps(self) -> int:
@@ -194,7 +204,9 @@ def read_record(run_dir: str | Path) -> Record:
         if int(v) in formations:
             deltas[i] = formations[int(v)]
     has_final = bool(rows and rows[-1].get("final"))
+    solver = [[(s or ["", -1]) for s in row.get("solver", [None] * r)] for row in rows]
     return Record(d, np.array([row["step"] for row in rows], dtype=np.int64),
                   np.array([row["t"] for row in rows], dtype=float), states, commands, applied,
                   compute, fallback, version, deltas, formations, events, metrics, scenario_text,
-                  meta, has_final)
+                  meta, has_final, [[str(s[0]) for s in row] for row in solver],
+                  np.array([[int(s[1]) for s in row] for row in solver], dtype=np.int64).reshape(k, r))

@@ -354,6 +354,7 @@ class Stepper:
         cmds = np.zeros((self.n, 4))
         total = np.zeros((self.n, 2))
         compute: list[float | None] = [None] * self.n
+        solver: list[list | None] = [None] * self.n
         for i in range(self.n):  # robot-id order
             c = self._got.get(i) if i not in reasons else None
             if c is None:
@@ -362,6 +363,8 @@ class Stepper:
             cmds[i] = (c.omega_ref, c.accel_ref, c.omega_corr, c.accel_corr)
             total[i] = (c.omega, c.accel)
             compute[i] = c.compute_ms
+            if c.solver_status:
+                solver[i] = [c.solver_status, c.solver_iters]
         fallback = sorted(reasons)
         if fallback:
             self.stats.fallbacks += len(fallback)
@@ -371,7 +374,8 @@ class Stepper:
         f = self.sc.faults
         omega, accel = dynamics.clip_commands(total[:, 0], total[:, 1], f.omega_limit, f.accel_limit)
         applied = np.column_stack([omega, accel])
-        self.writer.step(k, t, self.states, cmds, applied, compute, fallback, self.formation.version)
+        self.writer.step(k, t, self.states, cmds, applied, compute, fallback, self.formation.version,
+                         solver if any(solver) else None)
         w = self.sc.world
         self.states = dynamics.step(self.states, omega, accel, self.dt, w.substeps, w.sigma_theta,
                                     w.sigma_v, self.noise)

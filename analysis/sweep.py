@@ -1,0 +1,369 @@
+"""When does the enhancement pay? A sweep over noise, team size and speed (issue 12, point 4).
+
+Controllers: the reference law alone, the infinite horizon at λ = 1 (the
+re-parameterised Figs. 6-7, ``pentagon-infinite-lam1``) and CUF at the paper's
+λ = 100 (Figs. 4-5). Axes: noise intensity σ ∈ {0.03, 0.1, 0.3} (the world's
+σ_θ = σ_v and the controller's σ_θ = σ_v = σ_θ,m = σ_v,m, as (23)-(24) tie them),
+team size R ∈ {3, 5, 8} (a regular polygon of side 5 m, slots assigned,
+complete sensing graph, M = R − 1 neighbours) and initial common speed
+{1, 2.5} m/s; seeds 1..10 (the same starts and world noise for every controller:
+common random numbers). Every episode runs 60 s (no stop at F, so that the
+final error says whether F is held); success = the team in F (63) at some
+t ≤ 60 s.
+
+**In process, same code as the runtime.** Each episode is the world's step
+loop without transport: ``world.dynamics.initial_states`` / ``step`` /
+``clip_commands`` (Euler–Maruyama, the world's seeded noise stream),
+``world.sensing.observe`` for each robot's body-frame view,
+``world.metrics.team_in_formation`` for F and ``agents.controller.compute_control``
+for every command, in the world's order (test F, observe, command, integrate).
+In lockstep the runtime's trajectory is a function of scenario and seed only,
+so this loop gives the same trajectory; checked on ``pentagon-cuf`` seed 1,
+where the runtime record reaches F at 25.2 s (``check_against_runtime``).
+The runtime path stays for the records (``python -m launch batch``).
+
+Per episode: success, time to F, final formation error Σ_{i<j}|r_ij − δ_ij| at
+60 s, minimum distance and collisions (< 0.2 m), **state cost** ∫ Σ_i k_i dt of
+(14) (Q = 100 I, the same for every controller, undiscounted) and **control
+effort** ∫ Σ_i (ω_i² + a_i²) dt of the corrections, the controller's median wall
+time per call, and the episode's wall time. Results go to a JSON Lines file as
+episodes finish (resumable), seed-major so that an interrupted sweep covers
+every cell with its first seeds.
+
+Also here (issue 12, point 6): the CUF terminal update's effect,
+``terminal_study``: ``pentagon-cuf`` (stop at F, as the scenario) with
+``terminal_iters`` default (50 Newton steps) against 0 (the toolbox's plain
+unscented update) over 10 seeds.
+
+``python -m analysis.sweep [--seeds N] [--quick] [--out DIR] [--terminal]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from agents.config import ControllerConfig, from_mapping
+from agents.controller import compute_control
+from agents.view import LocalView, Neighbor
+from protocol.scenario import Scenario, load_scenario
+from world import dynamics, formation, metrics, sensing
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "launch" / "scenarios"
+CONTROLLERS = (("reference", None), ("infinite", 1.0), ("cuf", 100.0))   # (mode, λ)
+SIGMAS = (0.03, 0.1, 0.3)
+SIZES = (3, 5, 8)
+SPEEDS = (1.0, 2.5)
+DURATION = 60.0
+QUICK = {"sigmas": (0.1,), "sizes": (3,), "speeds": (1.0,), "duration": 3.0}
+
+
+@dataclasses.dataclass(frozen=True)
+class Cell:
+    mode: str
+    lam: float | None
+    sigma: float
+    size: int
+    speed: float
+    seed: int
+
+    @property
+    def key(self) -> str:
+        return f"{self.mode}|{self.sigma:g}|{self.size}|{self.speed:g}|{self.seed}"
+
+
+def scenario_for(cell: Cell, duration: float) -> Scenario:
+    base = load_scenario(SCENARIOS / "pentagon-infinite.toml")
+    return base.with_overrides(
+        seed=cell.seed, duration=duration, stop_when_formed=False,
+        robots=dataclasses.replace(base.robots, count=cell.size, speed=cell.speed),
+        world=dataclasses.replace(base.world, sigma_theta=cell.sigma, sigma_v=cell.sigma))
+
+
+def config_for(cell: Cell, sc: Scenario) -> ControllerConfig:
+    params = {k: v for k, v in sc.controller_params.items() if k != "mode"}
+    params.update(dt=sc.world.dt, sigma_theta=cell.sigma, sigma_v=cell.sigma,
+                  sigma_theta_nb=cell.sigma, sigma_v_nb=cell.sigma)
+    if cell.lam is not None:
+        params["lam"] = cell.lam
+    return from_mapping(params)
+
+
+def view_of(states: np.ndarray, i: int, nbs: list[int], deltas: np.ndarray) -> LocalView:
+    own_speed, rows = sensing.observe(states, i, nbs)
+    return LocalView(own_speed, tuple(Neighbor(m, (rx, ry), rh, vm, float(deltas[i, m]))
+                                      for m, rx, ry, rh, vm in rows))
+
+
+def episode(sc: Scenario, mode: str, config: ControllerConfig, stop_when_formed: bool = False) -> dict:
+    """One closed-loop episode in the world's order; the metrics of the module docstring."""
+    t_wall = time.perf_counter()
+    states = dynamics.initial_states(sc)
+    deltas, _ = formation.formation_matrix(sc.formation, states)
+    rng = dynamics.noise_rng(sc.seed)
+    eps = sc.eps()
+    dt, n = sc.world.dt, states.shape[0]
+    ttf, state_cost, effort, min_d, contacts = None, 0.0, 0.0, np.inf, 0
+    was_close = np.zeros((n, n), dtype=bool)
+    compute = []
+    iu = np.triu_indices(n, 1)
+    k = 0
+    for k in range(sc.steps):
+        graph = sensing.neighbor_sets(states, sc.sensing.graph, sc.sensing.k, sc.sensing.radius)
+        d = sensing.distances(states)
+        close = d < sc.world.collision_radius
+        contacts += int(np.sum(close[iu] & ~was_close[iu]))
+        was_close = close
+        min_d = min(min_d, float(d[iu].min()))
+        if ttf is None and metrics.team_in_formation(states, deltas, graph, eps):
+            ttf = k * dt
+            if stop_when_formed:
+                break
+        omega, accel = np.empty(n), np.empty(n)
+        for i in range(n):
+            c = compute_control(view_of(states, i, graph[i], deltas), mode, config)
+            compute.append(c.compute_ms)
+            omega[i], accel[i] = c.omega, c.accel
+            effort += dt * (c.omega_corr ** 2 + c.accel_corr ** 2)
+            for m in graph[i]:
+                state_cost += dt * (config.q_r * (d[i, m] - deltas[i, m]) ** 2
+                                    + config.q_theta * sensing.wrap(states[i, 2] - states[m, 2]) ** 2
+                                    + config.q_v * (states[i, 3] - states[m, 3]) ** 2)
+        f = sc.faults
+        omega, accel = dynamics.clip_commands(omega, accel, f.omega_limit, f.accel_limit)
+        states = dynamics.step(states, omega, accel, dt, sc.world.substeps, sc.world.sigma_theta,
+                               sc.world.sigma_v, rng)
+    else:
+        k = sc.steps
+    err = float(metrics.formation_error(states[None], deltas[None])[0])
+    return {"success": ttf is not None and ttf <= DURATION + 1e-9, "time_to_formation": ttf,
+            "formation_error_final": err, "min_distance": min_d, "collisions": contacts,
+            "state_cost": float(state_cost), "control_effort": float(effort),
+            "compute_ms_median": float(np.median(compute)) if compute else None,
+            "steps": k, "wall_s": time.perf_counter() - t_wall}
+
+
+def cells(seeds: int, quick: bool = False) -> list[Cell]:
+    """Every episode, seed-major (all cells of seed 1 first)."""
+    q = QUICK if quick else {"sigmas": SIGMAS, "sizes": SIZES, "speeds": SPEEDS}
+    return [Cell(mode, lam, sg, sz, sp, seed)
+            for seed in range(1, seeds + 1)
+            for sz, sg, sp in itertools.product(q["sizes"], q["sigmas"], q["speeds"])
+            for mode, lam in CONTROLLERS]
+
+
+def _load(path: Path) -> dict[str, dict]:
+    done = {}
+    if path.exists():
+        for line in path.read_text(encoding="utf-8").splitlines():
+            try:
+                r = json.loads(line)
+            except ValueError:
+                continue
+            done[r["key"]] = r
+    return done
+
+
+def run_sweep(out_dir, seeds: int = 10, quick: bool = False, progress: bool = False,
+              budget_s: float | None = None) -> dict:
+    """Run (or resume) the sweep; ``budget_s`` stops starting new episodes after that long.
+    Writes ``sweep_episodes.jsonl``, ``sweep.json``, ``sweep.md`` and ``sweep.png``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    log = out / ("sweep_quick.jsonl" if quick else "sweep_episodes.jsonl")
+    done = _load(log)
+    todo = [c for c in cells(seeds, quick) if c.key not in done]
+    duration = QUICK["duration"] if quick else DURATION
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(cells(seeds, quick)), initial=len(cells(seeds, quick)) - len(todo),
+                   desc="sweep", unit="ep", mininterval=2.0)
+    start = time.perf_counter()
+    with open(log, "a", encoding="utf-8") as fh:
+        for c in todo:
+            if budget_s is not None and time.perf_counter() - start > budget_s:
+                break
+            sc = scenario_for(c, duration)
+            rec = dataclasses.asdict(c) | {"key": c.key} | episode(sc, c.mode, config_for(c, sc))
+            fh.write(json.dumps(rec) + "\n")
+            fh.flush()
+            done[c.key] = rec
+            if bar is not None:
+                bar.update(1)
+    if bar is not None:
+        bar.close()
+    rows = list(done.values())
+    result = {"config": {"seeds_planned": seeds, "episodes_planned": len(cells(seeds, quick)),
+                         "episodes_done": len(rows), "duration": duration, "quick": quick,
+                         "controllers": [f"{m}" + ("" if lam is None else f" (λ = {lam:g})")
+                                         for m, lam in CONTROLLERS]},
+              "cells": summarise(rows)}
+    (out / "sweep.json").write_text(json.dumps(result, indent=1), encoding="utf-8")
+    (out / "sweep.md").write_text(markdown_table(result["cells"]) + "\n", encoding="utf-8")
+    plot(result["cells"], out / "sweep.png")
+    return result
+
+
+def summarise(rows: list[dict]) -> list[dict]:
+    """One row per (σ, size, speed, controller): seeds, success, time to F, final error, cost,
+    effort, compute (medians over seeds)."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["sigma"], r["size"], r["speed"], r["mode"]), []).append(r)
+    out = []
+    order = {m: i for i, (m, _) in enumerate(CONTROLLERS)}
+    for (sg, sz, sp, mode), rs in sorted(groups.items(), key=lambda kv: (kv[0][1], kv[0][0], kv[0][2],
+                                                                          order.get(kv[0][3], 9))):
+        ttf = [r["time_to_formation"] for r in rs if r["time_to_formation"] is not None]
+
+        def med(key):
+            v = [r[key] for r in rs if r[key] is not None]
+            return float(np.median(v)) if v else None
+        out.append({"sigma": sg, "size": sz, "speed": sp, "mode": mode, "seeds": len(rs),
+                    "seed_list": sorted(r["seed"] for r in rs),
+                    "successes": int(sum(r["success"] for r in rs)),
+                    "success_rate": float(np.mean([r["success"] for r in rs])),
+                    "time_to_formation_median": float(np.median(ttf)) if ttf else None,
+                    "formation_error_final_median": med("formation_error_final"),
+                    "state_cost_median": med("state_cost"), "control_effort_median": med("control_effort"),
+                    "compute_ms_median": med("compute_ms_median"), "collisions": int(sum(r["collisions"] for r in rs)),
+                    "min_distance": float(min(r["min_distance"] for r in rs))})
+    return out
+
+
+def markdown_table(cells_: list[dict]) -> str:
+    head = ("| R | σ | v₀ m/s | controller | seeds | success | time to F, s (median) | final error, m (median) | "
+            "state cost (median) | correction effort (median) | compute ms/call | collisions |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|")
+    lines = [head]
+    for c in cells_:
+        def f(x, d=1):
+            return "–" if x is None else f"{x:.{d}f}"
+        lines.append(f"| {c['size']} | {c['sigma']:g} | {c['speed']:g} | {c['mode']} | {c['seeds']} | "
+                     f"{c['successes']}/{c['seeds']} | {f(c['time_to_formation_median'])} | "
+                     f"{f(c['formation_error_final_median'], 2)} | {f(c['state_cost_median'], 0)} | "
+                     f"{f(c['control_effort_median'], 1)} | {f(c['compute_ms_median'], 2)} | {c['collisions']} |")
+    return "\n".join(lines)
+
+
+def plot(cells_: list[dict], path: Path) -> None:
+    """Heat maps: rows = controllers, columns = speeds; each panel σ × team size, colour = success
+    rate, text = success and median final error."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    sigmas = sorted({c["sigma"] for c in cells_}) or list(SIGMAS)
+    sizes = sorted({c["size"] for c in cells_}) or list(SIZES)
+    speeds = sorted({c["speed"] for c in cells_}) or list(SPEEDS)
+    modes = [m for m, _ in CONTROLLERS]
+    fig, axes = plt.subplots(len(modes), len(speeds), figsize=(4.4 * len(speeds), 3.2 * len(modes)),
+                             squeeze=False, constrained_layout=True)
+    lookup = {(c["mode"], c["speed"], c["sigma"], c["size"]): c for c in cells_}
+    im = None
+    for i, mode in enumerate(modes):
+        for j, sp in enumerate(speeds):
+            ax = axes[i, j]
+            grid = np.full((len(sizes), len(sigmas)), np.nan)
+            for a, sz in enumerate(sizes):
+                for b, sg in enumerate(sigmas):
+                    c = lookup.get((mode, sp, sg, sz))
+                    if c is None:
+                        continue
+                    grid[a, b] = c["success_rate"]
+                    fe = c["formation_error_final_median"]
+                    ttf = c["time_to_formation_median"]
+                    ax.text(b, a, f"{c['successes']}/{c['seeds']}\n"
+                                  + ("" if ttf is None else f"{ttf:.0f} s, ") + f"{fe:.1f} m",
+                            ha="center", va="center", fontsize=7.5)
+            im = ax.imshow(grid, cmap="RdYlGn", vmin=0, vmax=1, origin="lower", aspect="auto")
+            ax.set_xticks(range(len(sigmas)), [f"{s:g}" for s in sigmas])
+            ax.set_yticks(range(len(sizes)), [str(s) for s in sizes])
+            ax.set_xlabel("σ (world and model)")
+            ax.set_ylabel("robots")
+            label = dict(CONTROLLERS)[mode]
+            ax.set_title(f"{mode}" + ("" if label is None else f" (λ = {label:g})") + f", v₀ = {sp:g} m/s",
+                         fontsize=9)
+    if im is not None:
+        fig.colorbar(im, ax=axes, shrink=0.6, label="success rate (F within 60 s)")
+    fig.suptitle("When does the enhancement pay? success / median time to F / median final error")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------ point 6
+def terminal_study(out_dir, seeds: int = 10, progress: bool = False) -> dict:
+    """pentagon-cuf (stop at F) with terminal_iters default against 0; resumable JSONL."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    log = out / "terminal_episodes.jsonl"
+    done = _load(log)
+    base = load_scenario(SCENARIOS / "pentagon-cuf.toml")
+    default_iters = ControllerConfig().terminal_iters
+    jobs = [(s, ti) for s in range(1, seeds + 1) for ti in (default_iters, 0)]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(jobs), desc="CUF terminal update", unit="ep", mininterval=2.0)
+    with open(log, "a", encoding="utf-8") as fh:
+        for s, ti in jobs:
+            key = f"{s}|{ti}"
+            if key not in done:
+                sc = base.with_overrides(seed=s)
+                params = {k: v for k, v in sc.controller_params.items() if k != "mode"}
+                cfg = from_mapping(params | {"dt": sc.world.dt, "terminal_iters": ti})
+                rec = {"key": key, "seed": s, "terminal_iters": ti} | episode(sc, "cuf", cfg, stop_when_formed=True)
+                fh.write(json.dumps(rec) + "\n")
+                fh.flush()
+                done[key] = rec
+            if bar is not None:
+                bar.update(1)
+    if bar is not None:
+        bar.close()
+    rows = sorted(done.values(), key=lambda r: (r["seed"], -r["terminal_iters"]))
+    by_seed = {}
+    for r in rows:
+        by_seed.setdefault(r["seed"], {})["default" if r["terminal_iters"] else "plain"] = r["time_to_formation"]
+    pairs = [(v["default"], v["plain"]) for v in by_seed.values() if "default" in v and "plain" in v]
+    both = [(a, b) for a, b in pairs if a is not None and b is not None]
+    res = {"terminal_iters_default": default_iters, "seeds": len(by_seed), "by_seed": by_seed,
+           "median_default": float(np.median([a for a, _ in both])) if both else None,
+           "median_plain": float(np.median([b for _, b in both])) if both else None,
+           "default_faster": int(sum(a < b - 1e-9 for a, b in both)),
+           "equal": int(sum(abs(a - b) <= 1e-9 for a, b in both)),
+           "plain_faster": int(sum(b < a - 1e-9 for a, b in both)),
+           "reached_default": int(sum(v.get("default") is not None for v in by_seed.values())),
+           "reached_plain": int(sum(v.get("plain") is not None for v in by_seed.values()))}
+    (out / "terminal.json").write_text(json.dumps(res, indent=1), encoding="utf-8")
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m analysis.sweep",
+                                description="The enhancement sweep (reference / infinite λ = 1 / CUF over σ, "
+                                            "team size and speed), in process with the world's dynamics; "
+                                            "resumable. --terminal: the CUF terminal-update study instead.")
+    p.add_argument("--seeds", type=int, default=10, help="seeds per cell (default 10)")
+    p.add_argument("--quick", action="store_true", help="one cell, 3 s episodes (CI)")
+    p.add_argument("--out", type=Path, default=Path("results/analysis/sweep"), help="output folder")
+    p.add_argument("--budget", type=float, default=None, metavar="S",
+                   help="start no new episode after S seconds (the rest resumes next time)")
+    p.add_argument("--terminal", action="store_true", help="run the CUF terminal_iters study")
+    args = p.parse_args(argv)
+    if args.terminal:
+        print(json.dumps(terminal_study(args.out, args.seeds, progress=sys.stderr.isatty()), indent=1))
+        return 0
+    res = run_sweep(args.out, args.seeds, args.quick, progress=True, budget_s=args.budget)
+    print(json.dumps(res["config"], indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
