@@ -86,7 +86,7 @@ def closed_loop(start: np.ndarray, deltas: np.ndarray, mode: str, config: Contro
     states = np.array(start, dtype=float)
     n = states.shape[0]
     ctls = [mpc.MPCController(config, mpc_config) for _ in range(n)] if mode == "mpc" else None
-    t, err, step_ms, statuses = [], [], [], []
+    t, err, step_ms, statuses, iters = [], [], [], [], []
     for k in range(round(duration / config.dt)):
         t.append(k * config.dt)
         err.append(float(metrics.formation_error(states[None], deltas[None])[0]))
@@ -101,6 +101,7 @@ def closed_loop(start: np.ndarray, deltas: np.ndarray, mode: str, config: Contro
                 ref = compute_control(view, "reference", config)
                 u = ctls[i].correction(build_problem(view, config))
                 statuses.append(ctls[i].last.status)
+                iters.append(ctls[i].last.iters)
                 omega[i], accel[i] = ref.omega_ref + u[0], ref.accel_ref + u[1]
         step_ms.append((time.perf_counter() - t0) * 1e3)
         states = dynamics.step(states, omega, accel, config.dt, substeps, config.sigma_theta,
@@ -112,12 +113,20 @@ def closed_loop(start: np.ndarray, deltas: np.ndarray, mode: str, config: Contro
     if statuses:
         out["mpc_solves"] = len(statuses)
         out["mpc_converged"] = int(sum(s == "Solve_Succeeded" for s in statuses))
+        out["mpc_status_counts"] = {s: statuses.count(s) for s in sorted(set(statuses))}
+        out["mpc_iters_median"] = float(np.median(iters))
+        out["mpc_iters_max"] = int(max(iters))
     return out
 
 
-def run_mpc_compare(out_dir, quick: bool, seed: int = 0) -> dict:
-    """Timing on pentagon states and the Fig. 8b closed loop; writes JSON and PNG."""
-    config = ControllerConfig()
+def run_mpc_compare(out_dir, quick: bool, seed: int = 0, lam: float | None = None,
+                    duration: float | None = None) -> dict:
+    """Timing on pentagon states and the Fig. 8b closed loop; writes JSON and PNG.
+
+    lam: λ of both controllers (default the paper's 100; issue 12 runs λ = 1, where
+    the corrections are large). duration: the closed loop's length (default 30 s;
+    quick 0.3 s)."""
+    config = ControllerConfig() if lam is None else ControllerConfig(lam=float(lam))
     # quick: the MX graph (builds in ~2 s, solves ~2x slower) so that CI does not
     # spend ~15 s on the SX expansion; the full run measures the faster default.
     mpc_config = mpc.MPCConfig(expand=False) if quick else mpc.DEFAULT_MPC
@@ -130,7 +139,7 @@ def run_mpc_compare(out_dir, quick: bool, seed: int = 0) -> dict:
     mpc.nlp_for(build_problem(view_of(states_list[0][1], 0, states_list[0][2]), config), config, mpc_config)
     build_s = time.perf_counter() - t0
     compute_control(view_of(states_list[0][1], 0, states_list[0][2]), "infinite", config)  # compile
-    result = {"mpc_config": {"dt": mpc_config.dt, "horizon": mpc_config.horizon,
+    result = {"lam": config.lam, "mpc_config": {"dt": mpc_config.dt, "horizon": mpc_config.horizon,
                              "substeps": mpc_config.substeps, "expand": mpc_config.expand,
                              "decision_variables": 2 * 5 * mpc_config.steps},
               "mpc_build_s": build_s,
@@ -141,7 +150,7 @@ def run_mpc_compare(out_dir, quick: bool, seed: int = 0) -> dict:
         result["literal_euler"]["max_iter"] = literal.max_iter
 
     start, deltas = start_of_scenario(1)
-    duration = 0.3 if quick else 30.0
+    duration = 0.3 if quick else (duration or 30.0)
     loops = {}
     for mode in ("reference", "infinite", "mpc"):   # reference alone: what both improve on
         loops[mode] = closed_loop(start, deltas, mode, config, duration, seed=1, mpc_config=mpc_config)
@@ -165,7 +174,8 @@ def plot(result: dict, path: Path) -> None:
         ax.plot(loops[mode]["t"], loops[mode]["formation_error"], color=colour, label=label)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("Σ_{i<j} |r_ij − δ_ij| (m)")
-    ax.set_title(f"formation error, pentagon, seed {loops['seed']} (in-process closed loop)")
+    ax.set_title(f"formation error, pentagon, seed {loops['seed']}, λ = {result.get('lam', 100.0):g} "
+                 "(in-process closed loop)")
     ax.legend()
     ax.grid(alpha=0.3)
     tm = result["timing"]
@@ -186,8 +196,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help="3 timing states, a 0.3 s closed loop, MX graph (CI)")
     p.add_argument("--out", default="results/mpc_compare", help="output folder (default results/mpc_compare)")
     p.add_argument("--seed", type=int, default=0, help="seed of the timing states (default 0)")
+    p.add_argument("--lam", type=float, default=None, help="λ of both controllers (default the paper's 100)")
+    p.add_argument("--duration", type=float, default=None, help="closed-loop length, s (default 30)")
     args = p.parse_args(argv)
-    res = run_mpc_compare(args.out, args.quick, seed=args.seed)
+    res = run_mpc_compare(args.out, args.quick, seed=args.seed, lam=args.lam, duration=args.duration)
     cl = res["closed_loop"]
     print(json.dumps({"mpc_build_s": res["mpc_build_s"],
                       "timing": {k: v for k, v in res["timing"].items() if k != "states"},
