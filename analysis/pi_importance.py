@@ -320,7 +320,7 @@ def main(argv: list[str] | None = None) -> int:
                                             "(resumable; writes is_check.json / .png).")
     p.add_argument("runs", nargs="+", type=Path, help="run directories (records) to take states from")
     p.add_argument("--per-run", type=int, default=20, help="states per run (default 20)")
-    p.add_argument("--paths", type=int, default=20_000, help="paths per estimate (default 20,000)")
+    p.add_argument("--paths", type=int, default=10_000, help="paths per estimate (default 10,000)")
     p.add_argument("--out", type=Path, default=Path("results/analysis/is_check"), help="output folder")
     p.add_argument("--seed", type=int, default=0, help="seed of the Monte-Carlo noise (default 0)")
     args = p.parse_args(argv)

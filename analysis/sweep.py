@@ -299,11 +299,12 @@ def plot(cells_: list[dict], path: Path) -> None:
 
 
 # ------------------------------------------------------------------ point 6
-def terminal_study(out_dir, seeds: int = 10, progress: bool = False) -> dict:
-    """pentagon-cuf (stop at F) with terminal_iters default against 0; resumable JSONL."""
+def terminal_study(out_dir, seeds: int = 10, progress: bool = False, duration: float | None = None) -> dict:
+    """pentagon-cuf (stop at F) with terminal_iters default against 0; resumable JSONL.
+    duration: shorter episodes (CI; then kept in a separate file)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    log = out / "terminal_episodes.jsonl"
+    log = out / ("terminal_episodes.jsonl" if duration is None else "terminal_quick.jsonl")
     done = _load(log)
     base = load_scenario(SCENARIOS / "pentagon-cuf.toml")
     default_iters = ControllerConfig().terminal_iters
@@ -316,7 +317,8 @@ def terminal_study(out_dir, seeds: int = 10, progress: bool = False) -> dict:
         for s, ti in jobs:
             key = f"{s}|{ti}"
             if key not in done:
-                sc = base.with_overrides(seed=s)
+                sc = base.with_overrides(seed=s) if duration is None else \
+                    base.with_overrides(seed=s, duration=duration)
                 params = {k: v for k, v in sc.controller_params.items() if k != "mode"}
                 cfg = from_mapping(params | {"dt": sc.world.dt, "terminal_iters": ti})
                 rec = {"key": key, "seed": s, "terminal_iters": ti} | episode(sc, "cuf", cfg, stop_when_formed=True)
@@ -341,7 +343,8 @@ def terminal_study(out_dir, seeds: int = 10, progress: bool = False) -> dict:
            "plain_faster": int(sum(b < a - 1e-9 for a, b in both)),
            "reached_default": int(sum(v.get("default") is not None for v in by_seed.values())),
            "reached_plain": int(sum(v.get("plain") is not None for v in by_seed.values()))}
-    (out / "terminal.json").write_text(json.dumps(res, indent=1), encoding="utf-8")
+    (out / ("terminal.json" if duration is None else "terminal_quick.json")).write_text(
+        json.dumps(res, indent=1), encoding="utf-8")
     return res
 
 

@@ -65,14 +65,17 @@ class Settings:
     quick_analyses: bool = False  # the PI check and MPC comparison at their quick settings
     # Further single-parameter changes at the paper's λ = 100 (full runs only): label -> --param
     axes: tuple[tuple[str, str], ...] = ()
+    sweep_budget_s: float | None = None   # start no new sweep episode after this long (resumes next time)
 
     @staticmethod
-    def make(quick: bool, seeds: int | None, jobs: int, quick_analyses: bool = False) -> "Settings":
+    def make(quick: bool, seeds: int | None, jobs: int, quick_analyses: bool = False,
+             sweep_budget_s: float | None = None) -> "Settings":
         if quick:
             # 1 seed and 2 episodes at once: start-up (≈ 5 s per episode) dominates short runs
             return Settings(True, seeds or 1, 5.0, 2.0, 4.0, 0.3, (1.0,), max(jobs, 2))
         return Settings(False, seeds or 10, None, 60.0, 120.0, 20.0, (1.0, 10.0), jobs, quick_analyses,
-                        (("β = 0.1 (paper 0.5)", "beta=0.1"), ("κ = 0 (paper's toolbox default 3 − n)", "ut_kappa=0")))
+                        (("β = 0.1 (paper 0.5)", "beta=0.1"), ("κ = 0 (paper's toolbox default 3 − n)", "ut_kappa=0")),
+                        sweep_budget_s)
 
 
 class Reproduction:
@@ -106,9 +109,9 @@ class Reproduction:
 
     # ------------------------------------------------------------- runtime
     def batch(self, key: str, scenario: str, controllers: list[str], params: tuple[str, ...] = (),
-              where: str | None = None) -> dict:
+              where: str | None = None, seeds: int | None = None) -> dict:
         where = where or key
-        res = batch.run_batch(scenario, self.s.seeds, controllers, self.run_dir / where, jobs=self.s.jobs,
+        res = batch.run_batch(scenario, seeds or self.s.seeds, controllers, self.run_dir / where, jobs=self.s.jobs,
                               params=params, duration=self.s.duration, progress=sys.stderr.isatty(),
                               log=self.log)
         if res["meta"]["failures"]:
@@ -121,6 +124,7 @@ class Reproduction:
     def batches(self) -> None:
         self.batch("batch-pentagon-cuf", "pentagon-cuf", ["cuf", "reference", "infinite"])
         self.batch("batch-pentagon-infinite", "pentagon-infinite", ["infinite", "reference"])
+        self.batch("batch-pentagon-cuf-lam1", "pentagon-cuf", ["cuf"], ("lam=1",), where="cuf-lam1")
         plot_error_bands(self.data["batch-pentagon-cuf"], self.fig_dir / "batch_pentagon-cuf.png",
                          "pentagon-cuf (2.5 m/s): formation error over seeds")
         plot_error_bands(self.data["batch-pentagon-infinite"], self.fig_dir / "batch_pentagon-infinite.png",
@@ -193,44 +197,94 @@ class Reproduction:
         self.data["morph"] = runs
 
     def mpc_runtime(self) -> None:
-        """Fig. 8b through the runtime: mode mpc against the smoother, same seed and start."""
+        """Fig. 8b through the runtime at the paper's λ = 100."""
+        self._mpc_runtime("pentagon-infinite", "mpc-runtime", "mpc_runtime", "fig8b_runtime")
+
+    def mpc_runtime_lam1(self) -> None:
+        """Fig. 8b through the runtime at λ = 1, where the corrections are large (not in --quick:
+        the same pipeline as at λ = 100 with another λ, and MPC start-up costs minutes)."""
+        if self.s.quick:
+            return
+        self._mpc_runtime("pentagon-infinite-lam1", "mpc-runtime-lam1", "mpc_runtime_lam1",
+                          "fig8b_runtime_lam1")
+
+    def _mpc_runtime(self, base: str, where: str, key: str, fig: str) -> None:
+        """mode mpc against the smoother, same seed and start; each MPC agent warm-starts
+        from its previous solution (agents/__main__.py holds an ``MPCController``)."""
         # The world waits up to command_timeout for each step's commands, then applies the
         # fallback: an IPOPT solve can take seconds with five agents on 2 cores, so the
         # MPC comparison waits up to 60 s (lockstep: the trajectory does not depend on it).
-        text = catalog.resolve("pentagon-infinite").read_text(encoding="utf-8")
+        text = catalog.resolve(base).read_text(encoding="utf-8")
         assert "command_timeout = 5.0" in text
         text = text.replace("command_timeout = 5.0", "command_timeout = 60.0")
+        name = f"{base}-wait"
         if self.s.quick:    # 2 robots (M = 1): the NLP builds in a second, not a minute per agent
-            text = text.replace("count = 5", "count = 2").replace('name = "pentagon-infinite"',
-                                                                  'name = "pair-infinite"')
-        scen = self.run_dir / "scenarios" / ("pair-infinite.toml" if self.s.quick else "pentagon-infinite-wait.toml")
+            text = text.replace("count = 5", "count = 2").replace(f'name = "{base}"', f'name = "pair-{base}"')
+            name = f"pair-{base}"
+        scen = self.run_dir / "scenarios" / f"{name}.toml"
         scen.parent.mkdir(parents=True, exist_ok=True)
         scen.write_text(text, encoding="utf-8")
         scenario = str(scen)
         # Each MPC agent builds its casadi NLP (SX expansion, M = 4) before it declares
         # itself alive: ~1 min per agent, five at once on 2 cores, beyond launch's 60 s default.
-        eps = {c: batch.Episode(scenario, c, 1, self.run_dir / "mpc-runtime" / c, (), self.s.mpc_duration,
+        eps = {c: batch.Episode(scenario, c, 1, self.run_dir / where / c, (), self.s.mpc_duration,
                                 ("--alive-timeout", "900"))
                for c in ("mpc", "infinite")}
         res = {}
         for c, ep in eps.items():
-            _, m, note = batch.run_episode(ep, timeout=3600)
+            _, m, note = batch.run_episode(ep, timeout=7200)
             if m is None:
-                raise RuntimeError(f"mpc runtime {c}: {note}")
+                raise RuntimeError(f"{where} {c}: {note}")
             res[c] = m
-        self.data["mpc_runtime"] = res
-        plot_mpc_runtime(res, self.fig_dir / "fig8b_runtime.png", scenario)
-        self.figures["fig8b_runtime"] = self.fig_dir / "fig8b_runtime.png"
+        res["solver"] = solver_stats(eps["mpc"].run_dir)
+        self.data[key] = res
+        plot_mpc_runtime(res, self.fig_dir / f"{fig}.png", scenario)
+        self.figures[fig] = self.fig_dir / f"{fig}.png"
 
     # ------------------------------------------------------------- analyses
     def fig3(self) -> None:
+        self._fig3(None, "fig3", "")
+
+    def fig3_lam1(self) -> None:
+        self._fig3(1.0, "fig3_lam1", "_lam1")
+
+    def _fig3(self, lam: float | None, key: str, suffix: str) -> None:
         from analysis import hjb
-        d = self.ana_dir / "fig3"
-        res = cached_json(d / "fig3.json", lambda: hjb.run_fig3(d, quick=self.s.quick, progress=False),
-                          self.s.quick, lambda res: res["grid"]["cells"] == 25600)
-        self.data["fig3"] = res
-        self.fig("fig3", d / "fig3.png")
-        self.fig("fig3_continuous", d / "fig3_continuous.png")
+        d = self.ana_dir / key
+        want = 100.0 if lam is None else lam
+        res = cached_json(d / "fig3.json", lambda: hjb.run_fig3(d, quick=self.s.quick, lam=lam, progress=False),
+                          self.s.quick, lambda res: res["grid"]["cells"] == 25600 and res["config"]["lam"] == want)
+        self.data[key] = res
+        self.fig(f"fig3{suffix}", d / "fig3.png")
+        self.fig(f"fig3_continuous{suffix}", d / "fig3_continuous.png")
+
+    def is_check(self) -> None:
+        """The importance-sampled PI check on states of real λ = 1 pentagon runs."""
+        from analysis import pi_importance
+        runs = self.batch("pi-states", "pentagon-infinite-lam1", ["infinite"], where="pi-states",
+                          seeds=1 if self.aq else 3)
+        dirs = [Path(e["run_dir"]) for e in runs["episodes"]]
+        d = self.ana_dir / "is_check"
+        per_run, paths = (1, 2_000) if self.aq else (20, 10_000)
+        res = cached_json(d / "is_check.json",
+                          lambda: pi_importance.run_is_check(d, dirs, per_run, paths, progress=sys.stderr.isatty()),
+                          self.aq, lambda res: res["config"]["states"] >= 60)
+        self.data["is_check"] = res
+        self.fig("is_check", d / "is_check.png")
+
+    def sweep(self) -> None:
+        from analysis import sweep
+        d = self.ana_dir / "sweep"
+        self.data["sweep"] = sweep.run_sweep(d, 1 if self.s.quick else self.s.seeds, self.s.quick,
+                                             progress=sys.stderr.isatty(), budget_s=self.s.sweep_budget_s)
+        self.fig("sweep", d / "sweep.png")
+
+    def terminal(self) -> None:
+        from analysis import sweep
+        d = self.ana_dir / "sweep"
+        self.data["terminal"] = sweep.terminal_study(d, 1 if self.s.quick else self.s.seeds,
+                                                     progress=sys.stderr.isatty(),
+                                                     duration=3.0 if self.s.quick else None)
 
     def pi_check(self) -> None:
         from analysis import pi_montecarlo
@@ -250,6 +304,14 @@ class Reproduction:
                           self.aq, lambda res: "literal_euler" in res)
         self.data["mpc_compare"] = res
         self.fig("fig8_mpc_compare", d / "mpc_compare.png")
+        if self.s.quick:    # the same code at another λ: not repeated in the CI smoke run
+            return
+        d = self.ana_dir / "mpc_compare_lam1"
+        res = cached_json(d / "mpc_compare.json",
+                          lambda: mpc_compare.run_mpc_compare(d, self.aq, lam=1.0, duration=20.0),
+                          self.aq, lambda res: "literal_euler" in res and res.get("lam") == 1.0)
+        self.data["mpc_compare_lam1"] = res
+        self.fig("fig8_mpc_compare_lam1", d / "mpc_compare.png")
 
 
 def cached_json(path: Path, compute: Callable[[], dict], quick: bool,
@@ -361,13 +423,30 @@ def plot_mpc_runtime(res: dict, path: Path, scenario: str) -> None:
 
 
 # ----------------------------------------------------------------- RESULTS.md
+# RESULTS.md is experiments/results_template.md with its $placeholders filled from the data
+# of the run: every number and every verdict below is computed, the prose is the template's.
+TEMPLATE = Path(__file__).with_name("results_template.md")
+
+# Rules that turn numbers into verdicts (fixed before looking at the results).
+SUCCESS_REPRODUCES = 0.8     # share of seeds reaching F for "reproduces"
+NONTRIVIAL_CELLS = 0.05      # Fig. 3: share of slice cells with a nonzero MCA control for a non-trivial map
+ALIKE_SIGN, ALIKE_CORR = 0.8, 0.8   # Fig. 3: sign agreement and continuous correlation for "alike"
+PI_WITHIN, PI_CORR = 0.8, 0.9       # PI check: share within 2 SE and correlation for "agrees"
+SIMILAR_REL, SIMILAR_ABS = 0.25, 0.5  # Fig. 8: |error MPC − smoother| ≤ max(25 %, 0.5 m) is "similar"
+LINE_FORMED = 2.0            # Fig. 9: final line error (Σ over pairs) below this, m, is "a line"
+
+
 def _q(q, d=1, unit=""):
     return "–" if not q else f"{q[1]:.{d}f}{unit} [{q[0]:.{d}f}, {q[2]:.{d}f}]"
 
 
+def _f(x, d=2):
+    return "–" if x is None else f"{x:.{d}f}"
+
+
 def _img(r: Reproduction, key: str) -> str:
     p = r.figures.get(key)
-    return f"![{key}](figures/{p.name})" if p else f"*(figure {key} missing)*"
+    return f"![{key}](figures/{p.name})" if p else f"*(figure {key} not produced in this run)*"
 
 
 def _summ(r: Reproduction, key: str, ctl: str) -> dict | None:
@@ -388,321 +467,524 @@ def _ctl_sentence(s: dict | None, name: str) -> str:
             f"{s['collisions_total']} collisions; min distance {s['min_distance_min']:.2f} m.")
 
 
-def write_results(r: Reproduction, wall_s: float) -> Path:
-    s = r.s
-    L: list[str] = []
-    add = L.append
-    mode = f"QUICK (CI smoke run: 5 s episodes, {s.seeds} seed(s), coarse grids; the numbers are not the paper's " \
-           "experiment)" if s.quick else f"full: {s.seeds} seeds per controller, the scenarios' durations"
-    add("# Results: the paper's section 5 reproduced with this runtime\n")
-    add(f"Generated by `python -m launch reproduce{' --quick' if s.quick else ''}` ({mode}); "
-        f"this invocation took {wall_s / 60:.1f} min (finished runs and analyses are reused; each "
-        "episode's own wall time is the `batch_wall_s` column of `tables/*.csv`). Every robot run went through the runtime "
-        "(world and agents as separate processes over Zenoh, lockstep, one `python -m launch` per "
-        "episode); Fig. 3, the path-integral check and the MPC timing call the controller directly. "
-        "Parameters are CONTROL.md section 5 (λ = 100, Q = 100 I, σ = 0.1, Δt = 0.1 s, β = 0.5, "
-        "T = 10 s, τ = 1..10 s) with formation slots `assigned` (CONTROL.md: decided there, measured "
-        "against `by_id`) unless a row says otherwise. Seeds 1..N draw the initial positions "
-        "(uniform in [−10, 10]² m, ≥ 2 m apart), headings (±60°) and the world noise; the same seeds "
-        "are used for every controller.\n")
-    if s.quick_analyses and not s.quick:
-        add("**Reduced run:** the path-integral check and `analysis.mpc_compare` used their *quick* "
-            "settings (`--quick-analyses`: few states, few Monte-Carlo paths, a 0.3 s in-process MPC "
-            "loop); the runtime experiments and Fig. 3 are full.\n")
-    add(summary_text(r))
-    if r.errors:
-        add("**Steps that failed in this run** (their figures are missing):\n")
-        for e in r.errors:
-            add(f"- {e}")
-        add("")
+def solver_stats(run_dir: Path) -> dict:
+    """IPOPT status counts and iterations of an MPC run, from its record."""
+    from world.record import read_record
+    rec = read_record(run_dir)
+    status = [s for row in rec.solver_status for s in row if s]
+    iters = rec.solver_iters[rec.solver_iters >= 0] if rec.solver_iters is not None else np.zeros(0)
+    return {"solves": len(status), "status_counts": {s: status.count(s) for s in sorted(set(status))},
+            "converged": int(sum(s == "Solve_Succeeded" for s in status)),
+            "iters_median": float(np.median(iters)) if iters.size else None,
+            "iters_max": int(iters.max()) if iters.size else None,
+            "iters_first_step_median": float(np.median(rec.solver_iters[0][rec.solver_iters[0] >= 0]))
+            if iters.size else None}
 
-    # ---- Figs. 4-5
-    add("## Figs. 4-5: pentagon, control until formation (CUF), 2.5 m/s\n")
-    add(f"Paper: {PAPER['fig45']}.\n")
-    if "batch-pentagon-cuf" in r.data:
-        add(batch.markdown_table(r.data["batch-pentagon-cuf"]["summary"]) + "\n")
-        add("CUF and reference runs stop when the team is in F (`stop_when_formed`), so their final "
-            "error is the error at F when F was reached. Cost is (13) (undiscounted) for `cuf` and "
-            "`reference`, (17) (discounted) for `infinite`: compare it within a controller, not "
-            "across. `reference` has no correction, so its cost is the state cost alone. The minimum "
-            "distance is over the whole run including t = 0: the smallest values (2.7 m) are initial "
-            "draws (the scenario only asks ≥ 2 m), the same for every controller.\n")
-        cs, rs = _summ(r, "batch-pentagon-cuf", "cuf"), _summ(r, "batch-pentagon-cuf", "reference")
-        add(f"- {_ctl_sentence(cs, 'CUF')}")
-        add(f"- {_ctl_sentence(rs, 'The reference alone')}")
-        if cs and cs["time_to_formation_q"]:
-            add(f"- Paper: 16.1 s for its one (unstated) initial condition. Ours: median "
-                f"{cs['time_to_formation_q'][1]:.1f} s over seeds; the paper's value is "
-                + ("inside" if cs["time_to_formation_q"][0] <= 16.1 <= cs["time_to_formation_q"][2]
-                   else "outside") + " our quartile range. Without the paper's initial positions a "
-                "single time cannot be matched; the claim that carries over is *CUF reaches F well "
-                "within 60 s where the reference alone does not*.")
-    add("")
-    add("Seed 1, CUF (Fig. 4: paths and robots; Fig. 5: distances r_mn with δ):\n")
-    add(_img(r, "fig4_cuf_trajectories") + "\n" + _img(r, "fig5_cuf_distances") + "\n"
-        + _img(r, "fig5_cuf_formation_error") + "\n")
-    add("Seed 1, reference alone (no correction), same start:\n")
-    add(_img(r, "fig4_reference_trajectories") + "\n" + _img(r, "fig5_reference_distances") + "\n")
-    add("Over all seeds:\n\n" + _img(r, "batch_pentagon-cuf") + "\n")
 
-    # ---- Figs. 6-7
-    add("## Figs. 6-7: pentagon, discounted infinite horizon, 1 m/s, 60 s\n")
-    add(f"Paper: {PAPER['fig67']}.\n")
-    if "batch-pentagon-infinite" in r.data:
-        add(batch.markdown_table(r.data["batch-pentagon-infinite"]["summary"]) + "\n")
-        add(f"- {_ctl_sentence(_summ(r, 'batch-pentagon-infinite', 'infinite'), 'Infinite horizon (λ = 100, paper)')}")
-        add(f"- {_ctl_sentence(_summ(r, 'batch-pentagon-infinite', 'reference'), 'The reference alone')}")
-    add("")
-    add("Seed 1, infinite horizon (Fig. 6 paths, Fig. 7 distances), then the reference alone:\n")
-    add(_img(r, "fig6_infinite_trajectories") + "\n" + _img(r, "fig7_infinite_distances") + "\n"
-        + _img(r, "fig7_infinite_formation_error") + "\n")
-    add(_img(r, "fig6_reference_trajectories") + "\n" + _img(r, "fig7_reference_distances") + "\n")
-    add("Over all seeds:\n\n" + _img(r, "batch_pentagon-infinite") + "\n")
+# ---- verdicts: (holds: bool | None, markdown cell)
+def v_success(s: dict | None, ref: dict | None = None) -> tuple[bool | None, str]:
+    if not s:
+        return None, "not run"
+    ok = s["success_rate"] >= SUCCESS_REPRODUCES and (ref is None or ref["success_rate"] < SUCCESS_REPRODUCES)
+    word = "reproduces" if ok else ("partly" if s["successes"] else "does not reproduce")
+    ttf = s["time_to_formation_q"]
+    extra = f", time to F median {ttf[1]:.1f} s" if ttf else ""
+    r = f"; reference alone {ref['successes']}/{ref['episodes']}" if ref else ""
+    return ok, (f"**{word}**: F in {s['successes']}/{s['episodes']} seeds{extra}, final error median "
+                f"{s['formation_error_final_q'][1]:.2f} m{r}")
 
-    # ---- λ
-    add("## The λ question (issue 4, Rules)\n")
-    add(LAMBDA_TEXT)
-    if "lam_sweep" in r.data:
-        add("Measured (`pentagon-infinite`, infinite horizon, same seeds, only λ changed):\n")
-        add("| λ | seeds | F reached (≤ 60 s) | time to F, s | error at 20 s, m (median) | "
-            "final error, m: median [q1, q3] | min distance, m | collisions |")
-        add("|---|---|---|---|---|---|---|---|")
-        for lam, sm in r.data["lam_sweep"].items():
-            add(f"| {lam:g}{' (paper)' if lam == 100.0 else ''} | {sm['episodes']} | "
-                f"{sm['successes']}/{sm['episodes']} | {_q(sm['time_to_formation_q'])} | "
-                f"{(sm['error_20s_q'] or [0, float('nan')])[1]:.2f} | {_q(sm['formation_error_final_q'], 2)} | "
-                f"{sm['min_distance_min']:.2f} | {sm['collisions_total']} |")
-        add("")
-        add(_img(r, "lam_sweep") + "\n")
-    if "axes" in r.data:
-        add("Other axes, one change at a time at the paper's λ = 100 (a Q sweep is not needed: Q acts "
-            "only through λQ⁻¹, see above):\n")
-        add("| setting | F reached (≤ 60 s) | error at 20 s, m (median) | final error, m: median [q1, q3] |")
-        add("|---|---|---|---|")
-        for label, sm in r.data["axes"].items():
-            add(f"| {label} | {sm['successes']}/{sm['episodes']} | "
-                f"{(sm['error_20s_q'] or [0, float('nan')])[1]:.2f} | {_q(sm['formation_error_final_q'], 2)} |")
-        add("")
-        add(_img(r, "axes_sweep") + "\n")
-        add("Scenarios: `pentagon-infinite` is the paper-literal λ = 100; "
-            "`pentagon-infinite-lam1` is the re-parameterised one (λ = 1, labelled in its header, "
-            "equivalent to Cov η = λΔt Q⁻¹ at the paper's λ = 100).\n")
 
-    # ---- Fig. 3
-    add("## Fig. 3: smoother against the HJB's Markov chain approximation\n")
-    add(f"Paper: {PAPER['fig3']}.\n")
-    f3 = r.data.get("fig3")
-    if f3:
-        g = f3["grid"]
-        add(f"Grid: {g['cells']} cells, {g['controls']} controls ({'quick, coarse' if s.quick else 'the paper’s'}). "
-            f"MCA {f3['mca']['wall_s']:.1f} s (paper 3.7 h; target ≤ 10 min), smoother "
-            f"{f3['smoother']['wall_s']:.1f} s (paper 37.26 s; target ≤ 30 s), {f3['setting']}.\n")
-        sl = f3["agreement_slice"]
-        rows = []
-        for comp in ("omega", "omega_1"):
-            for reg, a in sl[comp].items():
-                def f(x):
-                    return "–" if x is None else f"{x:.2f}"
-                rows.append(f"| {comp} | {reg} | {a['cells']} | {f(a['sign_agreement'])} | "
-                            f"{f(a['mean_abs_mca'])} | {f(a['mean_abs_smoother'])} | "
-                            f"{f(a['corr_gradient_raw'])} |")
-        add("Slice θ = θ_1 = 0 (sign agreement: the smoother rounded to the MCA's control grid against "
-            "the MCA policy; last column: the raw smoother against the MCA's continuous −R⁻¹∂V):\n")
-        add("| component | region | cells | sign agreement | mean abs MCA (rad/s) | mean abs smoother "
-            "(rad/s) | corr(smoother, MCA gradient control) |")
-        add("|---|---|---|---|---|---|---|")
-        L.extend(rows)
-        add("")
-        add("At λ = 100 every correction is far below half the MCA's control step (0.85 rad/s): the "
-            "MCA's policy is 0 on (almost) every cell and the smoother rounds to 0 as well, so the "
-            "paper's two maps agree trivially on the control grid. The informative comparison is the "
-            "continuous one (`fig3_continuous.png`): the MCA's −R⁻¹∂V against the raw smoother "
-            "(correlation in the last column), little correction for r ≤ δ and more as the agents "
-            "separate, as the paper says.\n")
-    add(_img(r, "fig3") + "\n" + _img(r, "fig3_continuous") + "\n")
+def fig3_facts(f3: dict) -> dict:
+    a = f3["agreement_slice"]["omega"]
+    nonzero = max(a["all"]["nonzero_mca"] or 0.0, a["all"]["nonzero_rounded"] or 0.0)
+    inside, outside = a["r_le_delta"], a["r_gt_delta"]
+    shape = (outside["mean_abs_smoother"] or 0) > 1.5 * (inside["mean_abs_smoother"] or 0) and \
+        (outside["mean_abs_mca"] or 0) > 1.5 * (inside["mean_abs_mca"] or 0)
+    trivial = nonzero < NONTRIVIAL_CELLS
+    alike = (not trivial and (a["all"]["sign_agreement"] or 0) >= ALIKE_SIGN
+             and (a["all"]["corr_gradient_raw"] or 0) >= ALIKE_CORR)
+    return {"a": a, "nonzero": nonzero, "shape": shape, "trivial": trivial, "alike": alike,
+            "picture": alike and shape}
 
-    # ---- PI check
-    add("## Path-integral check: the smoother against a Monte-Carlo estimate of (49)-(52)\n")
+
+def v_fig3(f3: dict | None) -> tuple[bool | None, str]:
+    if not f3:
+        return None, "not run"
+    fa = fig3_facts(f3)
+    a = fa["a"]["all"]
+    if fa["trivial"]:
+        return False, (f"**trivial on the control grid**: MCA and rounded smoother nonzero on "
+                       f"{100 * fa['nonzero']:.0f} % of the slice; continuous corr {_f(a['corr_gradient_raw'])}")
+    word = "the paper's picture" if fa["picture"] else ("alike, shape differs" if fa["alike"] else "not alike")
+    return fa["picture"], (f"**{word}**: sign agreement {_f(a['sign_agreement'])}, exact {_f(a['exact_match'])}, "
+                           f"continuous corr {_f(a['corr_gradient_raw'])}; MCA nonzero on "
+                           f"{100 * fa['nonzero']:.0f} % of the slice")
+
+
+def v_pi(sm: dict | None, label: str) -> tuple[bool | None, str]:
+    if not sm:
+        return None, "not run"
+    o = sm["omega"]
+    corr = o["correlation"] or 0.0
+    ok = o["within_2se"] >= PI_WITHIN and corr >= PI_CORR
+    word = "agrees" if ok else ("correlated, outside its SE" if corr >= PI_CORR else "disagrees")
+    return ok, (f"**{word}** ({label}, ω, {sm['states']} trusted states): median |z| {o['median_abs_z']:.2f}, "
+                f"{100 * o['within_2se']:.0f} % within 2 SE, corr {corr:.3f}")
+
+
+def v_mpc(mr: dict | None) -> tuple[bool | None, str]:
+    if not mr:
+        return None, "not run"
+    em, es = mr["mpc"]["formation_error_final"], mr["infinite"]["formation_error_final"]
+    ok = abs(em - es) <= max(SIMILAR_REL * es, SIMILAR_ABS)
+    return ok, (f"**{'similar' if ok else 'different'}**: error after the run MPC {em:.2f} m, smoother {es:.2f} m; "
+                f"compute {mr['mpc']['compute_ms_median']:.0f} against {mr['infinite']['compute_ms_median']:.1f} ms")
+
+
+def v_morph(mo: dict | None) -> tuple[bool | None, str]:
+    if not mo:
+        return None, "not run"
+    le = mo["line_error"]
+    ok = le["line_final"] is not None and le["line_final"] < LINE_FORMED
+    return ok, (f"**{'a line' if ok else 'no line'}**: from pentagon error {le['pentagon_before']:.2f} m to line "
+                f"error {le['line_min']:.2f} m (min), {le['line_final']:.2f} m (end)")
+
+
+def verdict_rows(r: Reproduction) -> tuple[str, str]:
+    """The side-by-side table and the sentence on which reading of the paper the evidence supports."""
+    ls = r.data.get("lam_sweep") or {}
+    ref_c, ref_i = _summ(r, "batch-pentagon-cuf", "reference"), _summ(r, "batch-pentagon-infinite", "reference")
     pi = r.data.get("pi_check")
-    if pi:
-        sm = pi["summary"].get("trusted", pi["summary"]["overall"])
-        cfg = pi["config"]
-        add(f"{cfg['states']} pentagon states (M = 4, infinite horizon, λ = {cfg['lam']:g}), "
-            f"{cfg['paths']} paths each; states with ESS ≥ 100: {sm['states']} "
-            f"(excluded: {len(pi['summary'].get('excluded_low_ess', []))}).\n")
-        add("| component | median abs z | within 2 SE | mean z² | correlation | median abs diff | "
-            "median abs MC |")
-        add("|---|---|---|---|---|---|---|")
-        for comp in ("omega", "accel", "all"):
-            a = sm[comp]
-            corr = "–" if a["correlation"] is None else f"{a['correlation']:.3f}"
-            add(f"| {comp} | {a['median_abs_z']:.2f} | {a['within_2se']:.2f} | {a['mean_z2']:.2f} | "
-                f"{corr} | {a['median_abs_diff']:.3g} | {a['median_abs_mc']:.3g} |")
-        add("\nIf the smoother were the path-integral control exactly, z ~ N(0, 1): median |z| ≈ 0.67, "
-            "95 % within 2 SE, mean z² ≈ 1. (The smoother is an unscented approximation of the "
-            "smoothing density, so some bias at large errors is expected.)\n")
-    add(_img(r, "pi_check") + "\n")
+    is_ = (r.data.get("is_check") or {}).get("summary", {})
+    mo = r.data.get("morph") or {}
+    rows = [
+        ("Figs. 4-5 — CUF reaches F within 60 s, the reference alone does not",
+         v_success(_summ(r, "batch-pentagon-cuf", "cuf"), ref_c),
+         v_success(_summ(r, "batch-pentagon-cuf-lam1", "cuf"), ref_c)),
+        ("Figs. 6-7 — the infinite horizon reaches and holds the pentagon",
+         v_success(_summ(r, "batch-pentagon-infinite", "infinite"), ref_i),
+         v_success({k: v for k, v in ls[1.0].items() if k != "rows"} if 1.0 in ls else None, ref_i)),
+        ("Fig. 3 — MCA and smoother maps alike; little correction for r ≤ δ, more outside",
+         v_fig3(r.data.get("fig3")), v_fig3(r.data.get("fig3_lam1"))),
+        ("Path integral — the smoother computes the PI control (52)",
+         v_pi((pi["summary"].get("trusted") or pi["summary"]["overall"]) if pi else None, "plain MC"),
+         v_pi(is_.get("lam1_is", {}).get("trusted"), "importance sampling")),
+        ("Fig. 8 — MPC gives a formation error close to the smoother's",
+         v_mpc(r.data.get("mpc_runtime")), v_mpc(r.data.get("mpc_runtime_lam1"))),
+        ("Fig. 9 — after the pentagon, the robots form a line",
+         v_morph(mo.get("paper")), v_morph(mo.get("lam1"))),
+    ]
+    table = "\n".join(f"| {name} | {a[1]} | {b[1]} |" for name, a, b in rows)
+    both = [(a[0], b[0]) for _, a, b in rows if a[0] is not None and b[0] is not None]
+    at100, at1 = sum(a for a, _ in both), sum(b for _, b in both)
+    if not both:
+        reading = "No figure was measured at both λ in this run."
+    else:
+        lead = (f"Of the {len(both)} claims measured at both λ, {at1} hold at λ = 1 and {at100} at the "
+                f"paper-literal λ = 100. ")
+        if at1 > at100:
+            reading = lead + ("The evidence supports the reading that the paper's experiments ran at the "
+                              "equivalent of λ = 1 here (Cov η = λΔtQ⁻¹ at λ = 100), not at (λ/Δt)Q⁻¹ with "
+                              "λ = 100 as written.")
+        elif at1 < at100:
+            reading = lead + "The evidence supports the paper-literal scaling."
+        else:
+            reading = lead + "The evidence does not separate the two readings."
+    return table, reading
 
-    # ---- Fig. 8
-    add("## Fig. 8: MPC against the smoother\n")
-    add(f"Paper: {PAPER['fig8']}.\n")
-    mr = r.data.get("mpc_runtime")
-    if mr:
-        add(f"Through the runtime (`--controller mpc`, each agent an IPOPT solve of (43) from its own "
-            f"view, 200 decision variables for M = 4, cold start each step), "
-            f"{'2 robots (quick)' if s.quick else 'pentagon-infinite seed 1'}, {s.mpc_duration:g} s, "
-            "`world.command_timeout` 60 s so that no MPC step falls back (a missed step would apply the "
-            "world's fallback command instead of the MPC's):\n")
-        add("| controller | compute per agent per step, ms: median (p99) | formation error at the end, m | "
-            "missed steps |")
-        add("|---|---|---|---|")
+
+def fig3_section(r: Reproduction) -> tuple[str, str]:
+    head = ("| λ | component | region | cells | sign | exact | nonzero (MCA) | mean abs MCA (rad/s) | "
+            "mean abs smoother (rad/s) | corr |\n|---|---|---|---|---|---|---|---|---|---|")
+    lines, sentences = [head], []
+    for key in ("fig3_lam1", "fig3"):
+        f3 = r.data.get(key)
+        if not f3:
+            continue
+        lam = f3["config"]["lam"]
+        for comp in ("omega", "omega_1"):
+            for reg, a in f3["agreement_slice"][comp].items():
+                lines.append(f"| {lam:g} | {comp} | {reg} | {a['cells']} | {_f(a['sign_agreement'])} | "
+                             f"{_f(a['exact_match'])} | {_f(a['nonzero_mca'])} | {_f(a['mean_abs_mca'])} | "
+                             f"{_f(a['mean_abs_smoother'])} | {_f(a['corr_gradient_raw'])} |")
+        fa = fig3_facts(f3)
+        a = fa["a"]
+        g = f3["grid"]
+        sentences.append(
+            f"- **λ = {lam:g}** ({g['cells']} cells; MCA {f3['mca']['wall_s']:.0f} s, smoother "
+            f"{f3['smoother']['wall_s']:.0f} s; paper 3.7 h and 37.26 s): the MCA policy ω is nonzero on "
+            f"{100 * (a['all']['nonzero_mca'] or 0):.0f} % of the slice and the rounded smoother on "
+            f"{100 * (a['all']['nonzero_rounded'] or 0):.0f} %; they are equal on "
+            f"{100 * (a['all']['exact_match'] or 0):.0f} % of the cells and agree in sign on "
+            f"{100 * (a['all']['sign_agreement'] or 0):.0f} % (on the "
+            f"{a['all']['nonzero_cells_both']} cells where both are nonzero: "
+            f"{_f(a['all']['sign_agreement_nonzero'])}); r ≤ δ: exact {_f(a['r_le_delta']['exact_match'])}, "
+            f"r > δ: exact {_f(a['r_gt_delta']['exact_match'])}. The raw smoother correlates with the MCA's "
+            f"continuous control at {_f(a['all']['corr_gradient_raw'])} (r ≤ δ {_f(a['r_le_delta']['corr_gradient_raw'])}, "
+            f"r > δ {_f(a['r_gt_delta']['corr_gradient_raw'])}). Mean |ω| inside / outside δ: MCA "
+            f"{_f(a['r_le_delta']['mean_abs_mca'])} / {_f(a['r_gt_delta']['mean_abs_mca'])}, smoother "
+            f"{_f(a['r_le_delta']['mean_abs_smoother'])} / {_f(a['r_gt_delta']['mean_abs_smoother'])} rad/s. "
+            + ("**The paper's Fig. 3 picture appears**: non-trivial maps on the control grid that agree, "
+               "small inside δ and larger outside." if fa["picture"] else
+               "**The paper's Fig. 3 picture does not appear**: "
+               + ("both maps are 0 on the control grid almost everywhere." if fa["trivial"] else
+                  ("the maps agree but the correction is not larger outside δ." if fa["alike"] else
+                   "the maps are non-trivial but do not agree by the rule above (sign ≥ "
+                   f"{ALIKE_SIGN}, corr ≥ {ALIKE_CORR})."))))
+    return "\n".join(lines), "\n".join(sentences)
+
+
+def pi_table(pi: dict | None) -> str:
+    if not pi:
+        return "*(not run)*"
+    sm = pi["summary"].get("trusted", pi["summary"]["overall"])
+    cfg = pi["config"]
+    out = [f"{cfg['states']} pentagon states (M = 4, infinite horizon, λ = {cfg['lam']:g}), {cfg['paths']} paths "
+           f"each; states with ESS ≥ 100: {sm['states']} (excluded: {len(pi['summary'].get('excluded_low_ess', []))}).\n",
+           "| component | median abs z | within 2 SE | mean z² | correlation | median abs diff | median abs MC |",
+           "|---|---|---|---|---|---|---|"]
+    for comp in ("omega", "accel", "all"):
+        a = sm[comp]
+        out.append(f"| {comp} | {a['median_abs_z']:.2f} | {a['within_2se']:.2f} | {a['mean_z2']:.2f} | "
+                   f"{_f(a['correlation'], 3)} | {a['median_abs_diff']:.3g} | {a['median_abs_mc']:.3g} |")
+    return "\n".join(out)
+
+
+def is_section(res: dict | None) -> tuple[str, str, str]:
+    if not res:
+        return "", "*(not run)*", ""
+    cfg, summ = res["config"], res["summary"]
+    runs = sorted({Path(r["run"]).name for r in res["states"]})
+    tiers = {t: sum(r["tier"] == t for r in res["states"]) for t in ("near", "mid", "far")}
+    setup = (f"States: {cfg['states']} from the runtime records of `pentagon-infinite-lam1` ({', '.join(runs)}), "
+             f"{cfg['per_run']} per run at evenly spaced times (near / mid / far from the formation: "
+             f"{tiers['near']} / {tiers['mid']} / {tiers['far']}, formation error < 1 m, < 5 m, ≥ 5 m); "
+             f"{cfg['paths']} paths per estimate; proposal: {cfg['proposal']}. Trusted: ESS ≥ {cfg['min_ess']:g}.")
+    lines = ["| λ | estimator | states (trusted) | ESS: median [q1, q3] | median abs z (ω) | within 2 SE (ω) | "
+             "mean z² (ω) | corr (ω) | median abs diff ω, rad/s | median abs PI ω, rad/s |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    sentences = []
+    for lam in cfg["lams"]:
+        for est in ("is", "plain"):
+            key = f"lam{lam:g}_{est}"
+            if key not in summ:
+                continue
+            sm = summ[key]
+            t = sm.get("trusted")
+            e = sm["ess_quartiles"]
+            name = "importance sampling" if est == "is" else "plain MC"
+            if t:
+                o = t["omega"]
+                lines.append(f"| {lam:g} | {name} | {sm['overall']['states']} ({t['states']}) | {e[1]:.0f} "
+                             f"[{e[0]:.0f}, {e[2]:.0f}] | {o['median_abs_z']:.2f} | {o['within_2se']:.2f} | "
+                             f"{o['mean_z2']:.2f} | {_f(o['correlation'], 3)} | {o['median_abs_diff']:.3g} | "
+                             f"{o['median_abs_mc']:.3g} |")
+            else:
+                lines.append(f"| {lam:g} | {name} | {sm['overall']['states']} (0) | {e[1]:.0f} [{e[0]:.0f}, "
+                             f"{e[2]:.0f}] | – | – | – | – | – | – |")
+            d = sm.get("disagreement") or {}
+            if est == "is" and d:
+                w = d["worst_state"]
+                bt = ", ".join(f"{k} {v:.3g}" for k, v in d["median_abs_diff_omega_by_tier"].items())
+                sentences.append(
+                    f"- λ = {lam:g}: {sm['overall']['states'] - (t['states'] if t else 0)} of "
+                    f"{sm['overall']['states']} states have ESS < {cfg['min_ess']:g} (by tier among the "
+                    f"trusted: median |Δω| {bt} rad/s). Median |Δω| {d['median_abs_diff_omega']:.3g} rad/s; the largest, "
+                    f"{d['max_abs_diff_omega']:.3g} rad/s ({w['abs_z_omega']:.1f} SE), at a {w['tier']} state "
+                    f"(formation error {w['formation_error']:.1f} m, closest neighbour {w['min_distance']:.1f} m). "
+                    f"Rank correlation of |Δω| with the formation error "
+                    f"{_f(d['spearman_absdiff_omega_vs_formation_error'])}, with the closest distance "
+                    f"{_f(d['spearman_absdiff_omega_vs_min_distance'])}.")
+    both = summ.get("lam100_is_vs_plain")
+    if both:
+        sentences.append(f"- λ = 100, the two estimators on the same {both['states']} states: median |z| "
+                         f"{both['median_abs_z_all']:.2f} in their joint SE, {100 * both['within_2se_all']:.0f} % "
+                         f"within 2 SE, correlation of ω {_f(both['corr_omega'], 3)}.")
+    return setup, "\n".join(lines), "\n".join(sentences)
+
+
+def mpc_runtime_section(r: Reproduction) -> tuple[str, str]:
+    lines = ["| λ | controller | compute per agent per step, ms: median (p99) | formation error at the end, m | "
+             "missed steps | IPOPT converged / solves | IPOPT iterations: median (max; first step) |",
+             "|---|---|---|---|---|---|---|"]
+    sentences = []
+    for key, lam in (("mpc_runtime_lam1", 1), ("mpc_runtime", 100)):
+        mr = r.data.get(key)
+        if not mr:
+            lines.append(f"| {lam} | – | not run | | | | |")
+            continue
+        sv = mr.get("solver") or {}
         for c in ("infinite", "mpc"):
             m = mr[c]
-            add(f"| {c} | {m['compute_ms_median']:.1f} ({m['compute_ms_p99']:.1f}) | "
-                f"{m['formation_error_final']:.2f} | {m['missed_steps']} |")
-        add("")
-        add(_img(r, "fig8b_runtime") + "\n")
-    mc = r.data.get("mpc_compare")
-    if mc:
-        tm = mc["timing"]
-        add(f"On the same {tm['count']} pentagon states in one process (`analysis.mpc_compare`): smoother "
-            f"{tm['median_smoother_ms']:.1f} ms, MPC {tm['median_mpc_ms']:.0f} ms per agent per step "
-            f"(median; MPC converged on {tm['mpc_converged']}/{tm['count']}). Paper: ≈ 1.7 s for all "
-            "five agents with the smoother, ~30 min per step with MPC (Matlab).")
+            ip = (f"{sv.get('converged')} / {sv.get('solves')} | {_f(sv.get('iters_median'), 0)} "
+                  f"({sv.get('iters_max')}; {_f(sv.get('iters_first_step_median'), 0)})") \
+                if c == "mpc" and sv.get("solves") else "– | –"
+            lines.append(f"| {lam} | {c} | {m['compute_ms_median']:.1f} ({m['compute_ms_p99']:.1f}) | "
+                         f"{m['formation_error_final']:.2f} | {m['missed_steps']} | {ip} |")
+        if sv.get("status_counts"):
+            sentences.append(f"- λ = {lam}: IPOPT statuses {sv['status_counts']}.")
+        elif sv:
+            sentences.append(f"- λ = {lam}: this record carries no IPOPT status (run before the wire field existed).")
+        v = v_mpc(mr)[1]
+        sentences.append(f"- λ = {lam}: {v}.")
+    return "\n".join(lines), "\n".join(sentences)
+
+
+def mpc_compare_section(r: Reproduction) -> tuple[str, str]:
+    lines = ["| λ | smoother ms (median) | MPC cold ms (median) | MPC converged (timing states) | closed loop: "
+             "length, s | final error: reference / smoother / MPC, m | MPC solves converged | MPC iterations: "
+             "median (max) |", "|---|---|---|---|---|---|---|---|"]
+    sentences = []
+    for key in ("mpc_compare_lam1", "mpc_compare"):
+        mc = r.data.get(key)
+        if not mc:
+            continue
+        lam = mc.get("lam", 100.0)
+        tm, cl = mc["timing"], mc["closed_loop"]
+        m = cl["mpc"]
+        lines.append(f"| {lam:g} | {tm['median_smoother_ms']:.1f} | {tm['median_mpc_ms']:.0f} | "
+                     f"{tm['mpc_converged']}/{tm['count']} | {cl['duration']:g} | "
+                     f"{cl['reference']['formation_error'][-1]:.2f} / {cl['infinite']['formation_error'][-1]:.2f} / "
+                     f"{m['formation_error'][-1]:.2f} | {m.get('mpc_converged', '–')}/{m.get('mpc_solves', '–')} | "
+                     f"{_f(m.get('mpc_iters_median'), 0)} ({m.get('mpc_iters_max', '–')}) |")
         if "literal_euler" in mc:
             le = mc["literal_euler"]
-            add(f" With the paper-literal one Euler step per 0.5 s IPOPT converged on "
-                f"{le['mpc_converged']}/{le['count']} states (the reference law's consensus gain k_v·M = 4 "
-                "puts Euler at 0.5 s on its stability edge; agents/mpc.py predicts with 5 sub-steps).")
-        cl = mc["closed_loop"]
-        add(f" In-process closed loop, {cl['duration']:g} s: final error smoother "
-            f"{cl['infinite']['formation_error'][-1]:.2f} m, MPC {cl['mpc']['formation_error'][-1]:.2f} m.\n")
-    add(_img(r, "fig8_mpc_compare") + "\n")
+            sentences.append(f"- λ = {lam:g}: with the paper-literal one Euler step per 0.5 s IPOPT converged on "
+                             f"{le['mpc_converged']}/{le['count']} states (agents/mpc.py predicts with 5 sub-steps "
+                             "per 0.5 s: the reference law's consensus gain k_v·M = 4 puts Euler at 0.5 s on its "
+                             "stability edge).")
+    return "\n".join(lines), "\n".join(sentences)
 
-    # ---- Fig. 9
-    add("## Fig. 9: morphing, pentagon then line\n")
-    add(f"Paper: {PAPER['fig9']}.\n")
-    mo = r.data.get("morph")
-    if mo:
-        add(f"`pentagon-to-line`: the `pentagon-infinite` run, then at t = {s.morph_at:g} s the world "
-            "publishes a new formation (δ_mn = 5|m − n|, robot ids as vertex labels, `use_reference = "
-            "false`) through the runtime's formation update; the agents switch their nominal distances "
-            "and drop the reference law from the model and the command.\n")
-        add("| run | formation error just before the switch (pentagon δ), m | after: min / at end (line δ), m |")
-        add("|---|---|---|")
-        for label, v in mo.items():
-            le = v["line_error"]
-            name = "λ = 100 (paper)" if label == "paper" else "λ = 1 (re-parameterised)"
-            add(f"| {name} | {le['pentagon_before']:.2f} | {le['line_min']:.2f} / {le['line_final']:.2f} |")
-        add("")
-    add(_img(r, "fig9_trajectories") + "\n" + _img(r, "fig9_distances") + "\n" + _img(r, "fig9_formation_error"))
-    if "fig9_trajectories_lam1" in r.figures:
-        add("\nλ = 1:\n\n" + _img(r, "fig9_trajectories_lam1") + "\n" + _img(r, "fig9_formation_error_lam1"))
-    add("")
-    add("## Tables and data\n")
-    add("`tables/` holds every batch as Markdown, CSV (one row per episode) and JSON; `analysis/` the JSON "
-        "of Fig. 3, the path-integral check and the MPC comparison. Run directories (records) are "
-        "under `runs/` and not committed; `python -m launch plot results/runs/<...>` replots any of them.\n")
+
+def morph_table(mo: dict | None) -> str:
+    if not mo:
+        return "*(not run)*"
+    out = ["| run | formation error just before the switch (pentagon δ), m | after: min / at end (line δ), m |",
+           "|---|---|---|"]
+    for label, v in mo.items():
+        le = v["line_error"]
+        name = "λ = 100 (paper)" if label == "paper" else "λ = 1 (re-parameterised)"
+        out.append(f"| {name} | {le['pentagon_before']:.2f} | {le['line_min']:.2f} / {le['line_final']:.2f} |")
+    return "\n".join(out)
+
+
+def lam_table(r: Reproduction) -> str:
+    if "lam_sweep" not in r.data:
+        return "*(not run)*"
+    out = ["| λ | seeds | F reached (≤ 60 s) | time to F, s | error at 20 s, m (median) | "
+           "final error, m: median [q1, q3] | min distance, m | collisions |", "|---|---|---|---|---|---|---|---|"]
+    for lam, sm in r.data["lam_sweep"].items():
+        out.append(f"| {lam:g}{' (paper)' if lam == 100.0 else ''} | {sm['episodes']} | "
+                   f"{sm['successes']}/{sm['episodes']} | {_q(sm['time_to_formation_q'])} | "
+                   f"{(sm['error_20s_q'] or [0, float('nan')])[1]:.2f} | {_q(sm['formation_error_final_q'], 2)} | "
+                   f"{sm['min_distance_min']:.2f} | {sm['collisions_total']} |")
+    return "\n".join(out)
+
+
+def axes_section(r: Reproduction) -> str:
+    if "axes" not in r.data:
+        return ""
+    out = ["Other axes, one change at a time at the paper's λ = 100 (a Q sweep is not needed: Q acts only "
+           "through λQ⁻¹, see above):\n",
+           "| setting | F reached (≤ 60 s) | error at 20 s, m (median) | final error, m: median [q1, q3] |",
+           "|---|---|---|---|"]
+    for label, sm in r.data["axes"].items():
+        out.append(f"| {label} | {sm['successes']}/{sm['episodes']} | "
+                   f"{(sm['error_20s_q'] or [0, float('nan')])[1]:.2f} | {_q(sm['formation_error_final_q'], 2)} |")
+    return "\n".join(out) + "\n\n" + _img(r, "axes_sweep")
+
+
+def terminal_section(t: dict | None) -> tuple[str, str]:
+    if not t:
+        return "*(not run)*", ""
+    lines = ["| seed | time to F, s: default | time to F, s: `terminal_iters = 0` |", "|---|---|---|"]
+    for seed, v in sorted(t["by_seed"].items(), key=lambda kv: int(kv[0])):
+        lines.append(f"| {seed} | {_f(v.get('default'), 1)} | {_f(v.get('plain'), 1)} |")
+    s = (f"Over {t['seeds']} seeds: F reached {t['reached_default']} times with the Newton steps and "
+         f"{t['reached_plain']} times without; median time to F {_f(t['median_default'], 1)} s against "
+         f"{_f(t['median_plain'], 1)} s (where both reached F: the Newton steps faster on {t['default_faster']} "
+         f"seeds, equal on {t['equal']}, slower on {t['plain_faster']}).")
+    return "\n".join(lines), s
+
+
+def sweep_section(sw: dict | None) -> tuple[str, str, str, str]:
+    """(status, findings, headline, table) of the enhancement sweep, every statement from its cells."""
+    if not sw:
+        return "*(not run)*", "", "", ""
+    cfg, cells = sw["config"], sw["cells"]
+    from analysis import sweep as sweep_mod
+    seeds = [c["seeds"] for c in cells]
+    status = (f"**Ran {cfg['episodes_done']} of the {cfg['episodes_planned']} planned episodes** "
+              f"({cfg['seeds_planned']} seeds × {len(cells) // max(1, len(sweep_mod.CONTROLLERS))} settings × "
+              f"{len(sweep_mod.CONTROLLERS)} controllers; seeds per cell now {min(seeds) if seeds else 0}-"
+              f"{max(seeds) if seeds else 0}). The sweep resumes where it stopped at the next `python -m launch "
+              "reproduce`." if cfg["episodes_done"] < cfg["episodes_planned"] else
+              f"All {cfg['episodes_planned']} planned episodes ran.")
+    by = {}
+    for c in cells:
+        by.setdefault((c["sigma"], c["size"], c["speed"]), {})[c["mode"]] = c
+    pooled = {}
+    for c in cells:
+        p = pooled.setdefault(c["mode"], [0, 0])
+        p[0] += c["successes"]
+        p[1] += c["seeds"]
+    rate = {m: (p[0] / p[1] if p[1] else None, p[0], p[1]) for m, p in pooled.items()}
+    better, worse, err_worse = {"infinite": [], "cuf": []}, {"infinite": [], "cuf": []}, {"infinite": [], "cuf": []}
+    for key, g in sorted(by.items()):
+        ref = g.get("reference")
+        for m in ("infinite", "cuf"):
+            c = g.get(m)
+            if not c or not ref or c["seeds"] != ref["seeds"]:
+                continue
+            label = f"R = {key[1]}, σ = {key[0]:g}, v₀ = {key[2]:g}"
+            if c["success_rate"] > ref["success_rate"]:
+                better[m].append(label)
+            elif c["success_rate"] < ref["success_rate"]:
+                worse[m].append(label)
+            fe, fr = c["formation_error_final_median"], ref["formation_error_final_median"]
+            if m == "infinite" and fe is not None and fr is not None and fe > fr:
+                err_worse[m].append(f"{label} ({fe:.1f} against {fr:.1f} m)")
+    compared = len([1 for g in by.values() if "reference" in g])
+    out = []
+    for m, name in (("reference", "the reference law alone"), ("infinite", "the infinite horizon (λ = 1)"),
+                    ("cuf", "CUF (λ = 100)")):
+        if m in rate and rate[m][0] is not None:
+            out.append(f"{name} {rate[m][1]}/{rate[m][2]} ({100 * rate[m][0]:.0f} %)")
+    lines = [f"- Pooled over the settings run so far, F within 60 s: {'; '.join(out)}."]
+    for m, name in (("infinite", "The infinite horizon"), ("cuf", "CUF")):
+        lines.append(f"- {name} beats the reference's success rate in {len(better[m])} of {compared} settings, "
+                     f"matches it in {compared - len(better[m]) - len(worse[m])}, and is **worse** in "
+                     f"{len(worse[m])}" + (f": {'; '.join(worse[m])}." if worse[m] else "."))
+    if err_worse["infinite"]:
+        lines.append(f"- The infinite horizon ends with a larger median final error than the reference alone in: "
+                     f"{'; '.join(err_worse['infinite'])}.")
+
+    def trend(mode, axis, values):
+        parts = []
+        for v in values:
+            cs = [c for c in cells if c["mode"] == mode and c[axis] == v]
+            n = sum(c["seeds"] for c in cs)
+            if n:
+                parts.append(f"{v:g}: {100 * sum(c['successes'] for c in cs) / n:.0f} %")
+        return ", ".join(parts)
+    for mode, name in (("infinite", "infinite horizon"), ("cuf", "CUF"), ("reference", "reference")):
+        lines.append(f"- Success of the {name} by σ ({trend(mode, 'sigma', sweep_mod.SIGMAS)}), by team size "
+                     f"({trend(mode, 'size', sweep_mod.SIZES)}), by initial speed ({trend(mode, 'speed', sweep_mod.SPEEDS)}).")
+    comp = {}
+    for c in cells:
+        if c["compute_ms_median"] is not None and c["mode"] != "reference":
+            comp.setdefault(c["size"], []).append(c["compute_ms_median"])
+    if comp:
+        lines.append("- Controller time per call (median over settings): "
+                     + ", ".join(f"R = {k}: {np.median(v):.1f} ms" for k, v in sorted(comp.items())) + ".")
+    coll = {m: sum(c["collisions"] for c in cells if c["mode"] == m) for m in rate}
+    lines.append("- Collisions (distance < 0.2 m): " + ", ".join(f"{m} {n}" for m, n in coll.items()) + ".")
+    head = ""
+    if "infinite" in rate and "reference" in rate and rate["infinite"][0] is not None:
+        head = (f"**The sweep's main finding** (issue 12, point 4; {cfg['episodes_done']} of "
+                f"{cfg['episodes_planned']} episodes so far): F within 60 s in {100 * rate['infinite'][0]:.0f} % of "
+                f"the infinite-horizon (λ = 1) episodes, {100 * rate['cuf'][0]:.0f} % of CUF's and "
+                f"{100 * rate['reference'][0]:.0f} % of the reference law's; the infinite horizon is worse than "
+                f"the reference in {len(worse['infinite'])} of {compared} settings, CUF in {len(worse['cuf'])}."
+                if "cuf" in rate and rate["cuf"][0] is not None else "")
+    return status, "\n".join(lines), head, sweep_mod.markdown_table(cells)
+
+
+def compute_budget(r: Reproduction) -> str:
+    """The wall time of the work this results folder holds, summed from its own records."""
+    total, parts = 0.0, {}
+    for key, res in r.data.items():
+        if isinstance(res, dict) and "episodes" in res:
+            w = sum(e.get("batch_wall_s") or 0.0 for e in res["episodes"])
+            parts["runtime episodes"] = parts.get("runtime episodes", 0.0) + w
+    f3 = [r.data.get(k) for k in ("fig3", "fig3_lam1") if r.data.get(k)]
+    parts["Fig. 3"] = sum(f["mca"]["wall_s"] + f["smoother"]["wall_s"] for f in f3)
+    if r.data.get("is_check"):
+        parts["importance sampling"] = sum(b["proposal_build_s"] + sum(v["seconds"] for v in b.values()
+                                                                       if isinstance(v, dict))
+                                           for st in r.data["is_check"]["states"] for b in st["by_lam"].values())
+    sw = r.data.get("sweep")
+    if sw:
+        from analysis import sweep as sweep_mod
+        log = r.ana_dir / "sweep" / ("sweep_quick.jsonl" if r.s.quick else "sweep_episodes.jsonl")
+        parts["sweep"] = sum(e["wall_s"] for e in sweep_mod._load(log).values())
+    total = sum(parts.values())
+    return (f"The work held in this results folder took {total / 3600:.1f} h of wall time to compute on this "
+            f"machine (2 vCPUs, shared with other work), summed from its records: "
+            + ", ".join(f"{k} {v / 60:.0f} min" for k, v in parts.items() if v) + ".")
+
+
+def write_results(r: Reproduction, wall_s: float) -> Path:
+    from string import Template
+    s = r.s
+    v: dict[str, str] = {}
+    v["invocation"] = f"python -m launch reproduce{' --quick' if s.quick else ''}"
+    v["mode"] = (f"QUICK (CI smoke run: short episodes, {s.seeds} seed(s), coarse grids; the numbers are not the "
+                 "paper's experiment)" if s.quick else f"full: {s.seeds} seeds per controller, the scenarios' durations")
+    v["wall_min"] = f"{wall_s / 60:.1f}"
+    v["time_budget"] = compute_budget(r)
+    v["reduced"] = ("\n**Reduced run:** the path-integral checks and `analysis.mpc_compare` used their *quick* "
+                    "settings (`--quick-analyses`); the runtime experiments and Fig. 3 are full.\n"
+                    if s.quick_analyses and not s.quick else "")
+    v["failures"] = ("\n**Steps that failed in this run** (their figures are missing):\n\n"
+                     + "\n".join(f"- {e}" for e in r.errors) + "\n" if r.errors else "")
+    v["verdict_rows"], v["reading"] = verdict_rows(r)
+    for k in ("fig45", "fig67", "fig3", "fig8", "fig9"):
+        v[f"paper_{k}"] = PAPER[k]
+    v["fig45_table"] = (batch.markdown_table(r.data["batch-pentagon-cuf"]["summary"])
+                        if "batch-pentagon-cuf" in r.data else "*(not run)*")
+    cs, rs = _summ(r, "batch-pentagon-cuf", "cuf"), _summ(r, "batch-pentagon-cuf", "reference")
+    sent = [f"- {_ctl_sentence(cs, 'CUF')}", f"- {_ctl_sentence(rs, 'The reference alone')}"]
+    if cs and cs["time_to_formation_q"]:
+        q = cs["time_to_formation_q"]
+        sent.append(f"- Paper: 16.1 s for its one (unstated) initial condition; ours: median {q[1]:.1f} s over "
+                    f"seeds, so the paper's value is {'inside' if q[0] <= 16.1 <= q[2] else 'outside'} our quartile "
+                    "range. Without the paper's initial positions a single time cannot be matched.")
+    v["fig45_sentences"] = "\n".join(sent)
+    v["fig45_lam1_table"] = (batch.markdown_table(r.data["batch-pentagon-cuf-lam1"]["summary"])
+                             if "batch-pentagon-cuf-lam1" in r.data else "*(not run)*")
+    v["terminal_default"] = str(__import__("agents.config", fromlist=["x"]).ControllerConfig().terminal_iters)
+    v["terminal_table"], v["terminal_sentence"] = terminal_section(r.data.get("terminal"))
+    v["fig67_table"] = (batch.markdown_table(r.data["batch-pentagon-infinite"]["summary"])
+                        if "batch-pentagon-infinite" in r.data else "*(not run)*")
+    v["fig67_sentences"] = "\n".join([
+        f"- {_ctl_sentence(_summ(r, 'batch-pentagon-infinite', 'infinite'), 'Infinite horizon (λ = 100, paper)')}",
+        f"- {_ctl_sentence(_summ(r, 'batch-pentagon-infinite', 'reference'), 'The reference alone')}"])
+    v["lam_table"] = lam_table(r)
+    v["axes_section"] = axes_section(r)
+    v["fig3_table"], v["fig3_sentences"] = fig3_section(r)
+    v["pi_table"] = pi_table(r.data.get("pi_check"))
+    v["is_setup"], v["is_table"], v["is_sentences"] = is_section(r.data.get("is_check"))
+    v["mpc_runtime_table"], v["mpc_runtime_sentences"] = mpc_runtime_section(r)
+    v["mpc_compare_table"], v["mpc_compare_sentences"] = mpc_compare_section(r)
+    v["morph_at"] = f"{s.morph_at:g}"
+    v["morph_table"] = morph_table(r.data.get("morph"))
+    term = r.data.get("terminal") or {}
+    t1 = (term.get("by_seed") or {}).get(1) or (term.get("by_seed") or {}).get("1") or {}
+    v["sweep_check"] = (f"25.2 s in the runtime record, {t1['default']:.1f} s here" if t1.get("default") is not None
+                        else "not checked in this run")
+    v["sweep_status"], v["sweep_findings"], v["sweep_headline"], v["sweep_table"] = sweep_section(r.data.get("sweep"))
+    for key in ("fig4_cuf_trajectories", "fig5_cuf_distances", "fig5_cuf_formation_error",
+                "fig4_reference_trajectories", "fig5_reference_distances", "batch_pentagon-cuf",
+                "fig6_infinite_trajectories", "fig7_infinite_distances", "fig7_infinite_formation_error",
+                "fig6_reference_trajectories", "fig7_reference_distances", "batch_pentagon-infinite",
+                "lam_sweep", "fig3", "fig3_lam1", "fig3_continuous", "fig3_continuous_lam1", "pi_check", "is_check",
+                "fig8b_runtime", "fig8b_runtime_lam1", "fig8_mpc_compare", "fig8_mpc_compare_lam1",
+                "fig9_trajectories", "fig9_distances", "fig9_formation_error", "fig9_trajectories_lam1",
+                "fig9_formation_error_lam1", "sweep"):
+        v["img_" + key.replace("-", "_")] = _img(r, key)
+    text = Template(TEMPLATE.read_text(encoding="utf-8")).substitute(v)
     path = r.out / "RESULTS.md"
-    path.write_text("\n".join(L) + "\n", encoding="utf-8")
+    path.write_text(text.rstrip() + "\n", encoding="utf-8")
     return path
-
-
-def summary_text(r: Reproduction) -> str:
-    """The verdicts, each from the numbers measured in this run."""
-    out = ["## Summary: what reproduced and what did not\n"]
-    cuf, ref = _summ(r, "batch-pentagon-cuf", "cuf"), _summ(r, "batch-pentagon-cuf", "reference")
-    if cuf and ref:
-        t = cuf["time_to_formation_q"]
-        out.append(f"- **Figs. 4-5 (CUF) reproduce qualitatively:** CUF reached F in "
-                   f"{cuf['successes']}/{cuf['episodes']} seeds"
-                   + (f", median {t[1]:.1f} s (quartiles {t[0]:.1f}-{t[2]:.1f} s) against the paper's 16.1 s "
-                      "for its one unstated start: slower than the paper" if t else "")
-                   + f"; the reference alone reached F in {ref['successes']}/{ref['episodes']} (paper: not "
-                   f"within 60 s); {cuf['collisions_total']} collisions (paper: none). Slots `assigned` "
-                   "(with `by_id` CUF stalls in twisted pentagons, CONTROL.md section 5).")
-    inf, iref = _summ(r, "batch-pentagon-infinite", "infinite"), _summ(r, "batch-pentagon-infinite", "reference")
-    if inf and iref:
-        out.append(f"- **Figs. 6-7 (infinite horizon) do not reproduce at the stated λ = 100:** F reached in "
-                   f"{inf['successes']}/{inf['episodes']} seeds, final error median "
-                   f"{inf['formation_error_final_q'][1]:.1f} m against {iref['formation_error_final_q'][1]:.1f} m "
-                   "for the reference alone — a modest improvement, not the paper's held pentagon.")
-    ls = r.data.get("lam_sweep") or {}
-    if 1.0 in ls:
-        a = ls[1.0]
-        out.append(f"- **They do reproduce at λ = 1** (≡ Cov η = λΔtQ⁻¹ at λ = 100, derivation below): F in "
-                   f"{a['successes']}/{a['episodes']} seeds"
-                   + (f", median {a['time_to_formation_q'][1]:.1f} s" if a["time_to_formation_q"] else "")
-                   + f", final error median {a['formation_error_final_q'][1]:.2f} m (held to 60 s), "
-                   f"{a['collisions_total']} collisions. λ = 10 lies between"
-                   + (f" (final error median {ls[10.0]['formation_error_final_q'][1]:.2f} m)." if 10.0 in ls else "."))
-    f3 = r.data.get("fig3")
-    if f3:
-        out.append(f"- **Fig. 3:** smoother map {f3['smoother']['wall_s']:.0f} s, MCA {f3['mca']['wall_s']:.0f} s on "
-                   f"{f3['grid']['cells']} cells (paper: 37.26 s, 3.7 h). On the control grid the agreement is "
-                   "trivial at λ = 100 (both round to 0 almost everywhere); the continuous comparison shows "
-                   "the paper's shape (small correction inside δ, growing outside).")
-    pi = r.data.get("pi_check")
-    if pi:
-        sm = pi["summary"].get("trusted", pi["summary"]["overall"])["omega"]
-        out.append(f"- **Path-integral check** (ω, {pi['config']['states']} states, {pi['config']['paths']} paths): "
-                   f"median |z| {sm['median_abs_z']:.2f}, {100 * sm['within_2se']:.0f} % within 2 SE, "
-                   f"correlation {sm['correlation'] if sm['correlation'] is None else round(sm['correlation'], 3)}"
-                   " (exact agreement would give 0.67, 95 %).")
-    mr = r.data.get("mpc_runtime")
-    if mr:
-        out.append(f"- **Fig. 8 (MPC):** through the runtime MPC took {mr['mpc']['compute_ms_median']:.0f} ms per "
-                   f"agent per step against {mr['infinite']['compute_ms_median']:.1f} ms for the smoother "
-                   "(paper: ~30 min against ≈ 0.34 s per agent); formation error after "
-                   f"{r.s.mpc_duration:g} s: MPC {mr['mpc']['formation_error_final']:.1f} m, smoother "
-                   f"{mr['infinite']['formation_error_final']:.1f} m — similar, as in the paper, but at λ = 100 both "
-                   "corrections are small next to the reference law (the curves are near the reference "
-                   "alone), so this agreement says little; MPC at λ = 1 was not run.")
-    mo = r.data.get("morph")
-    if mo:
-        pa = mo["paper"]["line_error"]
-        txt = (f"- **Fig. 9 (morphing):** the formation update and the dropped reference law work through the "
-               f"runtime; at λ = 100 the robots start from the unfinished pentagon (error "
-               f"{pa['pentagon_before']:.1f} m) and the line error falls to {pa['line_min']:.1f} m (end "
-               f"{pa['line_final']:.1f} m)")
-        if "lam1" in mo:
-            la = mo["lam1"]["line_error"]
-            txt += (f"; at λ = 1 from a finished pentagon ({la['pentagon_before']:.2f} m) to a line "
-                    f"({la['line_min']:.2f} m min, {la['line_final']:.2f} m at the end)")
-        out.append(txt + ".")
-    return "\n".join(out) + "\n"
-
-
-LAMBDA_TEXT = """\
-**Where λ enters.** With R = λ diag(σ⁻²) tied to the noise by (23)-(24), Σ = ΓΓᵀ = λBR⁻¹Bᵀ
-= diag(σ²) does not depend on λ. In the smoothing problem (54)-(59) the process noise is
-Cov ε_k = Δt Σ e^{βt_k} (no λ) and the measurement noise is Cov η_k = (λ/Δt) Q⁻¹ e^{βt_k}.
-So λ and Q enter the smoother **only through the one matrix (λ/Δt) Q⁻¹**: the correction at
-(λ, Q) equals the correction at (cλ, cQ) for every c > 0, and any constant factor c in front of
-Cov η is the same as running with λ' = cλ. Checked numerically: `compute_control` at λ = 1,
-Q = 100 I and at λ = 100, Q = 10⁴ I gives bit-identical commands (CUF and infinite). A Q sweep
-is therefore the λ sweep read backwards, and we ran λ only.
-
-**What the paper could have meant.** The path-integral derivation gives a measurement
-likelihood exp(−Δt k(x)/λ) per step (the state-cost term of (51) with ½ conventions absorbed
-in λ), i.e. Cov η = (λ/Δt)·Q⁻¹ up to a factor 2 — the scaling CONTROL.md uses. A discretisation
-that writes the variance as λΔt Q⁻¹ instead (the common slip of treating η like the process noise,
-whose variance *does* scale with Δt) differs by the factor Δt² = 0.01, i.e. it is **exactly the
-scaling of (λ/Δt)Q⁻¹ at λ' = λΔt² = 1**; with no Δt at all (λQ⁻¹) it is λ' = λΔt = 10; the ½ of a
-Gaussian exponent against a cost without ½ is λ' = λ/2 = 50. The outside calibration's
-observation (Fig. 6's behaviour near λ ≈ 1, not at 100) is what the first of these predicts.
-We cannot tell from the paper which one its Matlab code used; the sweep below shows which λ'
-reproduces Figs. 6-7, and the λ = 1 scenario is offered as "paper with Cov η = λΔtQ⁻¹",
-labelled, beside the literal one.
-"""
 
 
 # ----------------------------------------------------------------- driver
 def run_reproduce(out: Path, quick: bool = False, seeds: int | None = None, jobs: int = 1,
                   log: Callable[[str], None] | None = None,
-                  quick_analyses: bool = False) -> tuple[Path, list[str]]:
+                  quick_analyses: bool = False, sweep_budget_s: float | None = None) -> tuple[Path, list[str]]:
     log = log or (lambda m: print(f"reproduce: {m}", file=sys.stderr, flush=True))
-    s = Settings.make(quick, seeds, jobs, quick_analyses)
+    s = Settings.make(quick, seeds, jobs, quick_analyses, sweep_budget_s)
     r = Reproduction(Path(out), s, log)
     t0 = time.perf_counter()
     r.step("batches (Figs. 4-7 statistics)", r.batches)
@@ -710,9 +992,14 @@ def run_reproduce(out: Path, quick: bool = False, seeds: int | None = None, jobs
     r.step("λ sweep", r.lam_sweep)
     r.step("morphing (Fig. 9)", r.morph)
     r.step("MPC through the runtime (Fig. 8b)", r.mpc_runtime)
+    r.step("MPC through the runtime at λ = 1 (Fig. 8b)", r.mpc_runtime_lam1)
     r.step("Fig. 3 (HJB MCA against the smoother)", r.fig3)
+    r.step("Fig. 3 at λ = 1", r.fig3_lam1)
     r.step("path-integral Monte-Carlo check", r.pi_check)
-    r.step("MPC comparison (analysis.mpc_compare)", r.mpc_compare)
+    r.step("importance-sampled path-integral check (λ = 1, 10, 100)", r.is_check)
+    r.step("MPC comparison (analysis.mpc_compare, λ = 100 and 1)", r.mpc_compare)
+    r.step("CUF terminal update (terminal_iters default against 0)", r.terminal)
+    r.step("enhancement sweep (σ × team size × speed)", r.sweep)
     path = write_results(r, time.perf_counter() - t0)
     return path, r.errors
 
@@ -729,9 +1016,12 @@ def main(argv) -> int:
     p.add_argument("--quick-analyses", action="store_true",
                    help="full runtime experiments, but the path-integral check and analysis.mpc_compare "
                         "at their quick settings (each takes 10+ min in full); said so in RESULTS.md")
+    p.add_argument("--sweep-budget", type=float, metavar="S",
+                   help="start no new sweep episode after S seconds (the sweep resumes at the next run); "
+                        "default: run it to the end (hours on 2 cores)")
     args = p.parse_args(argv)
     path, errors = run_reproduce(args.out, args.quick, args.seeds, args.jobs,
-                                 quick_analyses=args.quick_analyses)
+                                 quick_analyses=args.quick_analyses, sweep_budget_s=args.sweep_budget)
     print(path)
     for e in errors:
         print(f"failed: {e}", file=sys.stderr)
