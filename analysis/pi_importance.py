@@ -270,23 +270,26 @@ def plot(records: list[dict], path: Path, lams=LAMS) -> None:
 
 
 def run_is_check(out_dir, run_dirs: list[Path], per_run: int, paths: int, seed: int = 0,
-                 progress: bool = False) -> dict:
+                 progress: bool = False, part: tuple[int, int] = (0, 1)) -> dict:
     """Every state of ``states_from_runs`` through ``check_state``; resumable through
-    ``is_states.jsonl``; writes ``is_check.json`` and ``is_check.png``."""
+    ``is_states*.jsonl``; writes ``is_check.json`` and ``is_check.png``.
+
+    part (i, n): compute only the states with index ≡ i (mod n), into ``is_states.part<i>.jsonl``
+    (n worker processes side by side); the summary reads every part."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     states = states_from_runs(run_dirs, per_run)
-    log = out / "is_states.jsonl"
+    log = out / ("is_states.jsonl" if part == (0, 1) else f"is_states.part{part[0]}.jsonl")
     done = {}
-    if log.exists():
-        for line in log.read_text(encoding="utf-8").splitlines():
+    for f in sorted(out.glob("is_states*.jsonl")):
+        for line in f.read_text(encoding="utf-8").splitlines():
             try:
                 r = json.loads(line)
             except ValueError:
                 continue
-            if r.get("paths") == paths:
+            if r.get("paths") == paths and r["index"] < len(states):
                 done[r["index"]] = r
-    todo = [i for i in range(len(states)) if i not in done]
+    todo = [i for i in range(len(states)) if i not in done and i % part[1] == part[0]]
     bar = None
     if progress:
         from tqdm import tqdm
@@ -323,8 +326,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--paths", type=int, default=10_000, help="paths per estimate (default 10,000)")
     p.add_argument("--out", type=Path, default=Path("results/analysis/is_check"), help="output folder")
     p.add_argument("--seed", type=int, default=0, help="seed of the Monte-Carlo noise (default 0)")
+    p.add_argument("--part", default="0/1", metavar="I/N",
+                   help="compute only the states with index ≡ I (mod N): N workers side by side")
     args = p.parse_args(argv)
-    res = run_is_check(args.out, args.runs, args.per_run, args.paths, args.seed, progress=sys.stderr.isatty())
+    i, n = (int(v) for v in args.part.split("/"))
+    res = run_is_check(args.out, args.runs, args.per_run, args.paths, args.seed, progress=sys.stderr.isatty(),
+                       part=(i, n))
     print(json.dumps({k: {kk: vv for kk, vv in v.items() if kk in ("overall", "trusted", "ess_quartiles",
                                                                      "excluded_low_ess", "disagreement")}
                       if isinstance(v, dict) else v for k, v in res["summary"].items()}, indent=1))

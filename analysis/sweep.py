@@ -160,9 +160,12 @@ def cells(seeds: int, quick: bool = False) -> list[Cell]:
 
 
 def _load(path: Path) -> dict[str, dict]:
+    """Every record of ``path`` and of its ``.part<i>`` siblings (parallel workers)."""
     done = {}
-    if path.exists():
-        for line in path.read_text(encoding="utf-8").splitlines():
+    for f in [path] + sorted(path.parent.glob(path.stem + ".part*" + path.suffix)):
+        if not f.exists():
+            continue
+        for line in f.read_text(encoding="utf-8").splitlines():
             try:
                 r = json.loads(line)
             except ValueError:
@@ -172,14 +175,19 @@ def _load(path: Path) -> dict[str, dict]:
 
 
 def run_sweep(out_dir, seeds: int = 10, quick: bool = False, progress: bool = False,
-              budget_s: float | None = None) -> dict:
+              budget_s: float | None = None, part: tuple[int, int] = (0, 1)) -> dict:
     """Run (or resume) the sweep; ``budget_s`` stops starting new episodes after that long.
-    Writes ``sweep_episodes.jsonl``, ``sweep.json``, ``sweep.md`` and ``sweep.png``."""
+    Writes ``sweep_episodes.jsonl``, ``sweep.json``, ``sweep.md`` and ``sweep.png``.
+    part (i, n): run only every n-th remaining episode from the i-th, into
+    ``sweep_episodes.part<i>.jsonl`` (n workers side by side; the summary reads all)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     log = out / ("sweep_quick.jsonl" if quick else "sweep_episodes.jsonl")
     done = _load(log)
     todo = [c for c in cells(seeds, quick) if c.key not in done]
+    if part != (0, 1):
+        todo = todo[part[0]::part[1]]
+        log = log.with_name(f"{log.stem}.part{part[0]}{log.suffix}")
     duration = QUICK["duration"] if quick else DURATION
     bar = None
     if progress:
@@ -359,11 +367,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--budget", type=float, default=None, metavar="S",
                    help="start no new episode after S seconds (the rest resumes next time)")
     p.add_argument("--terminal", action="store_true", help="run the CUF terminal_iters study")
+    p.add_argument("--part", default="0/1", metavar="I/N",
+                   help="run every N-th remaining episode from the I-th (N workers side by side)")
     args = p.parse_args(argv)
     if args.terminal:
         print(json.dumps(terminal_study(args.out, args.seeds, progress=sys.stderr.isatty()), indent=1))
         return 0
-    res = run_sweep(args.out, args.seeds, args.quick, progress=True, budget_s=args.budget)
+    i, n = (int(v) for v in args.part.split("/"))
+    res = run_sweep(args.out, args.seeds, args.quick, progress=True, budget_s=args.budget, part=(i, n))
     print(json.dumps(res["config"], indent=1))
     return 0
 
