@@ -66,16 +66,17 @@ class Settings:
     # Further single-parameter changes at the paper's λ = 100 (full runs only): label -> --param
     axes: tuple[tuple[str, str], ...] = ()
     sweep_budget_s: float | None = None   # start no new sweep episode after this long (resumes next time)
+    reuse: bool = False          # --reuse: committed tables/ and figures/ stand in for absent run directories
 
     @staticmethod
     def make(quick: bool, seeds: int | None, jobs: int, quick_analyses: bool = False,
-             sweep_budget_s: float | None = None) -> "Settings":
+             sweep_budget_s: float | None = None, reuse: bool = False) -> "Settings":
         if quick:
             # 1 seed and 2 episodes at once: start-up (≈ 5 s per episode) dominates short runs
             return Settings(True, seeds or 1, 5.0, 2.0, 4.0, 0.3, (1.0,), max(jobs, 2))
         return Settings(False, seeds or 10, None, 60.0, 120.0, 20.0, (1.0, 10.0), jobs, quick_analyses,
                         (("β = 0.1 (paper 0.5)", "beta=0.1"), ("κ = 0 (paper's toolbox default 3 − n)", "ut_kappa=0")),
-                        sweep_budget_s)
+                        sweep_budget_s, reuse)
 
 
 class Reproduction:
@@ -90,7 +91,21 @@ class Reproduction:
         self.figures: dict[str, Path] = {}
         self.data: dict[str, Any] = {}
         self.errors: list[str] = []
+        self.reused: list[str] = []   # tables/figures taken from a previous full run (--reuse)
         self.aq = s.quick or s.quick_analyses
+
+    def keep(self, *keys: str) -> None:
+        """--reuse: register figures a previous full run left in figures/ (their runs are absent)."""
+        for key in keys:
+            p = self.fig_dir / f"{key}.png"
+            if not p.is_file():
+                raise FileNotFoundError(f"figure {key}: neither its run directory nor a previous figure")
+            self.figures[key] = p
+            self.reused.append(f"figures/{key}.png")
+
+    def runs_absent(self, key: str) -> bool:
+        res = self.data.get(key)
+        return bool(res) and not all(Path(e["run_dir"]).is_dir() for e in res["episodes"])
 
     def step(self, name: str, fn: Callable[[], None]) -> None:
         t0 = time.perf_counter()
@@ -111,6 +126,13 @@ class Reproduction:
     def batch(self, key: str, scenario: str, controllers: list[str], params: tuple[str, ...] = (),
               where: str | None = None, seeds: int | None = None) -> dict:
         where = where or key
+        tab = self.tab_dir / f"{key}.json"
+        if self.s.reuse and tab.is_file() and not (self.run_dir / where).is_dir():
+            res = json.loads(tab.read_text(encoding="utf-8"))
+            if len(res["meta"]["seeds"]) >= (seeds or self.s.seeds) and not res["meta"]["failures"]:
+                self.data[key] = res
+                self.reused.append(f"tables/{key}.json")
+                return res
         res = batch.run_batch(scenario, seeds or self.s.seeds, controllers, self.run_dir / where, jobs=self.s.jobs,
                               params=params, duration=self.s.duration, progress=sys.stderr.isatty(),
                               log=self.log)
@@ -125,6 +147,9 @@ class Reproduction:
         self.batch("batch-pentagon-cuf", "pentagon-cuf", ["cuf", "reference", "infinite"])
         self.batch("batch-pentagon-infinite", "pentagon-infinite", ["infinite", "reference"])
         self.batch("batch-pentagon-cuf-lam1", "pentagon-cuf", ["cuf"], ("lam=1",), where="cuf-lam1")
+        if self.runs_absent("batch-pentagon-cuf") or self.runs_absent("batch-pentagon-infinite"):
+            self.keep("batch_pentagon-cuf", "batch_pentagon-infinite")
+            return
         plot_error_bands(self.data["batch-pentagon-cuf"], self.fig_dir / "batch_pentagon-cuf.png",
                          "pentagon-cuf (2.5 m/s): formation error over seeds")
         plot_error_bands(self.data["batch-pentagon-infinite"], self.fig_dir / "batch_pentagon-infinite.png",
@@ -139,6 +164,9 @@ class Reproduction:
                                ("batch-pentagon-infinite", "infinite", ("fig6", "fig7")),
                                ("batch-pentagon-infinite", "reference", ("fig6", "fig7"))):
             rd = self.run_dir / key / ctl / "seed1"
+            if self.s.reuse and not rd.is_dir():
+                self.keep(f"{figs[0]}_{ctl}_trajectories", f"{figs[1]}_{ctl}_distances")
+                continue
             out = rd / "plots"
             plots.plot_run(rd, out_dir=out)
             self.fig(f"{figs[0]}_{ctl}_trajectories", out / "trajectories.png")
@@ -154,8 +182,12 @@ class Reproduction:
             sweep[lam] = res["episodes"]
         self.data["lam_sweep"] = {lam: batch.summarise(rows, ["infinite"])[0] | {"rows": rows}
                                   for lam, rows in sorted(sweep.items())}
-        plot_lam_sweep(sweep, self.fig_dir / "lam_sweep.png")
-        self.figures["lam_sweep"] = self.fig_dir / "lam_sweep.png"
+        absent = any(not Path(e["run_dir"]).is_dir() for rows in sweep.values() for e in rows)
+        if absent:
+            self.keep("lam_sweep")
+        else:
+            plot_lam_sweep(sweep, self.fig_dir / "lam_sweep.png")
+            self.figures["lam_sweep"] = self.fig_dir / "lam_sweep.png"
         if not self.s.axes:
             return
         curves = {"λ = 100 (paper)": sweep[100.0]}
@@ -164,6 +196,9 @@ class Reproduction:
             res = self.batch(f"axis-{tag}", "pentagon-infinite", ["infinite"], (param,), where=f"axes/{tag}")
             curves[f"λ = 100, {label}"] = res["episodes"]
         self.data["axes"] = {k: batch.summarise(rows, ["infinite"])[0] for k, rows in curves.items()}
+        if absent or any(not Path(e["run_dir"]).is_dir() for rows in curves.values() for e in rows):
+            self.keep("axes_sweep")
+            return
         plot_lam_sweep(curves, self.fig_dir / "axes_sweep.png",
                        "pentagon-infinite at λ = 100: other parameters (median, quartile band)")
         self.figures["axes_sweep"] = self.fig_dir / "axes_sweep.png"
@@ -225,6 +260,12 @@ class Reproduction:
         scen.parent.mkdir(parents=True, exist_ok=True)
         scen.write_text(text, encoding="utf-8")
         scenario = str(scen)
+        saved = self.ana_dir / f"{key}.json"
+        if self.s.reuse and saved.is_file() and not (self.run_dir / where).is_dir():
+            self.data[key] = json.loads(saved.read_text(encoding="utf-8"))
+            self.reused.append(f"analysis/{key}.json")
+            self.keep(fig)
+            return
         # Each MPC agent builds its casadi NLP (SX expansion, M = 4) before it declares
         # itself alive: ~1 min per agent, five at once on 2 cores, beyond launch's 60 s default.
         eps = {c: batch.Episode(scenario, c, 1, self.run_dir / where / c, (), self.s.mpc_duration,
@@ -238,6 +279,7 @@ class Reproduction:
             res[c] = m
         res["solver"] = solver_stats(eps["mpc"].run_dir)
         self.data[key] = res
+        (self.ana_dir / f"{key}.json").write_text(json.dumps(res, indent=1), encoding="utf-8")
         plot_mpc_runtime(res, self.fig_dir / f"{fig}.png", scenario)
         self.figures[fig] = self.fig_dir / f"{fig}.png"
 
@@ -721,6 +763,8 @@ def mpc_runtime_section(r: Reproduction) -> tuple[str, str]:
                 if c == "mpc" and sv.get("solves") else "– | –"
             lines.append(f"| {lam} | {c} | {m['compute_ms_median']:.1f} ({m['compute_ms_p99']:.1f}) | "
                          f"{m['formation_error_final']:.2f} | {m['missed_steps']} | {ip} |")
+        if mr.get("source"):
+            sentences.append(f"- λ = {lam}: {mr['source']}.")
         if sv.get("status_counts"):
             sentences.append(f"- λ = {lam}: IPOPT statuses {sv['status_counts']}.")
         elif sv:
@@ -926,6 +970,9 @@ def write_results(r: Reproduction, wall_s: float) -> Path:
     v["reduced"] = ("\n**Reduced run:** the path-integral checks and `analysis.mpc_compare` used their *quick* "
                     "settings (`--quick-analyses`); the runtime experiments and Fig. 3 are full.\n"
                     if s.quick_analyses and not s.quick else "")
+    v["reduced"] += ("\n**Reused from the previous full run** (`--reuse`: their run directories are not on the "
+                     "machine that wrote this file; the numbers and figures are those of that run): "
+                     + ", ".join(f"`{x}`" for x in r.reused) + ".\n" if r.reused else "")
     v["failures"] = ("\n**Steps that failed in this run** (their figures are missing):\n\n"
                      + "\n".join(f"- {e}" for e in r.errors) + "\n" if r.errors else "")
     v["verdict_rows"], v["reading"] = verdict_rows(r)
@@ -982,9 +1029,10 @@ def write_results(r: Reproduction, wall_s: float) -> Path:
 # ----------------------------------------------------------------- driver
 def run_reproduce(out: Path, quick: bool = False, seeds: int | None = None, jobs: int = 1,
                   log: Callable[[str], None] | None = None,
-                  quick_analyses: bool = False, sweep_budget_s: float | None = None) -> tuple[Path, list[str]]:
+                  quick_analyses: bool = False, sweep_budget_s: float | None = None,
+                  reuse: bool = False) -> tuple[Path, list[str]]:
     log = log or (lambda m: print(f"reproduce: {m}", file=sys.stderr, flush=True))
-    s = Settings.make(quick, seeds, jobs, quick_analyses, sweep_budget_s)
+    s = Settings.make(quick, seeds, jobs, quick_analyses, sweep_budget_s, reuse)
     r = Reproduction(Path(out), s, log)
     t0 = time.perf_counter()
     r.step("batches (Figs. 4-7 statistics)", r.batches)
@@ -1016,12 +1064,16 @@ def main(argv) -> int:
     p.add_argument("--quick-analyses", action="store_true",
                    help="full runtime experiments, but the path-integral check and analysis.mpc_compare "
                         "at their quick settings (each takes 10+ min in full); said so in RESULTS.md")
+    p.add_argument("--reuse", action="store_true",
+                   help="where a batch's run directories are not on this machine, take its table from "
+                        "tables/ and its figures from figures/ of the previous full run (listed in RESULTS.md)")
     p.add_argument("--sweep-budget", type=float, metavar="S",
                    help="start no new sweep episode after S seconds (the sweep resumes at the next run); "
                         "default: run it to the end (hours on 2 cores)")
     args = p.parse_args(argv)
     path, errors = run_reproduce(args.out, args.quick, args.seeds, args.jobs,
-                                 quick_analyses=args.quick_analyses, sweep_budget_s=args.sweep_budget)
+                                 quick_analyses=args.quick_analyses, sweep_budget_s=args.sweep_budget,
+                                 reuse=args.reuse)
     print(path)
     for e in errors:
         print(f"failed: {e}", file=sys.stderr)
