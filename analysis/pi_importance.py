@@ -247,7 +247,8 @@ def plot(records: list[dict], path: Path, lams=LAMS) -> None:
         ax.set_xlabel("importance-sampled PI ω (rad/s), ±2 SE")
         ax.set_ylabel("smoother ω (rad/s)")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
     bx = axes[-1]
     for lam, mk in zip(lams, "os^"):
         for est, fill in (("is", True), ("plain", False)):
@@ -270,7 +271,7 @@ def plot(records: list[dict], path: Path, lams=LAMS) -> None:
 
 
 def run_is_check(out_dir, run_dirs: list[Path], per_run: int, paths: int, seed: int = 0,
-                 progress: bool = False, part: tuple[int, int] = (0, 1)) -> dict:
+                 progress: bool = False, part: tuple[int, int] = (0, 1), compute: bool = True) -> dict:
     """Every state of ``states_from_runs`` through ``check_state``; resumable through
     ``is_states*.jsonl``; writes ``is_check.json`` and ``is_check.png``.
 
@@ -289,7 +290,7 @@ def run_is_check(out_dir, run_dirs: list[Path], per_run: int, paths: int, seed: 
                 continue
             if r.get("paths") == paths and r["index"] < len(states):
                 done[r["index"]] = r
-    todo = [i for i in range(len(states)) if i not in done and i % part[1] == part[0]]
+    todo = [i for i in range(len(states)) if i not in done and i % part[1] == part[0]] if compute else []
     bar = None
     if progress:
         from tqdm import tqdm

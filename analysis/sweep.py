@@ -307,7 +307,8 @@ def plot(cells_: list[dict], path: Path) -> None:
 
 
 # ------------------------------------------------------------------ point 6
-def terminal_study(out_dir, seeds: int = 10, progress: bool = False, duration: float | None = None) -> dict:
+def terminal_study(out_dir, seeds: int = 10, progress: bool = False, duration: float | None = None,
+                   compute: bool = True) -> dict:
     """pentagon-cuf (stop at F) with terminal_iters default against 0; resumable JSONL.
     duration: shorter episodes (CI; then kept in a separate file)."""
     out = Path(out_dir)
@@ -324,7 +325,7 @@ def terminal_study(out_dir, seeds: int = 10, progress: bool = False, duration: f
     with open(log, "a", encoding="utf-8") as fh:
         for s, ti in jobs:
             key = f"{s}|{ti}"
-            if key not in done:
+            if key not in done and compute:
                 sc = base.with_overrides(seed=s) if duration is None else \
                     base.with_overrides(seed=s, duration=duration)
                 params = {k: v for k, v in sc.controller_params.items() if k != "mode"}

@@ -1,11 +1,15 @@
 """``python -m launch reproduce``: every figure and table of the paper's section 5, one command.
 
-    python -m launch reproduce [--quick] [--out DIR] [--seeds N] [--jobs J]
+    python -m launch reproduce [--quick] [--out DIR] [--seeds N] [--jobs J] [--reuse]
+                               [--report-only] [--sweep-budget S]
 
 Writes into DIR (default ``results/``):
 
-    RESULTS.md                 tables, each figure beside the paper's numbers
-                               (CONTROL.md section 7), what matches and what not
+    RESULTS.md                 experiments/results_template.md with its placeholders
+                               filled from the run's data: tables, each figure beside
+                               the paper's numbers (CONTROL.md section 7), a verdict per
+                               figure at λ = 100 and λ = 1 by the rules stated in this
+                               module (never a finding written into the prose)
     figures/*.png              Figs. 3-9 and the batch / λ-sweep statistics
     tables/*.md|csv|json       the batch tables
     analysis/                  the JSON of the grid and Monte-Carlo analyses
@@ -14,12 +18,19 @@ Writes into DIR (default ``results/``):
 Everything that moves robots runs through the real runtime (``python -m
 launch`` in a subprocess: world and agents as processes over Zenoh), via
 ``experiments.batch``; the grid and Monte-Carlo analyses (Fig. 3, the path-integral
-check, the MPC timing on fixed states) call the controller directly. Finished
-runs are reused (resumable), so an interrupted reproduce continues where it
-stopped; delete ``DIR/runs`` to start afresh.
+check, the MPC timing on fixed states) call the controller directly; so does
+the enhancement sweep (``analysis.sweep``), which runs the world's own dynamics
+code in process. Finished runs and analyses are reused (resumable: the sweep and
+the importance-sampled check append per-episode / per-state JSON Lines), so an
+interrupted reproduce continues where it stopped; delete ``DIR/runs`` to start
+afresh. ``--reuse`` takes a batch's table and figures from ``DIR/tables`` and
+``DIR/figures`` when its run directories are not on this machine (run
+directories are not committed); ``--report-only`` starts nothing new and writes
+RESULTS.md from what is finished, listing the rest.
 
 ``--quick`` (CI): 1 seed, 5 s episodes, a morph at 2 s, coarse grids, the
-analyses' quick settings, a 2-robot MPC episode: a few minutes on 2 cores.
+analyses' quick settings, a 2-robot MPC episode (λ = 100 only: the λ = 1 MPC
+runs are the same code), one sweep cell of 3 s: a few minutes on 2 cores.
 It checks that the pipeline produces every file, not the paper's numbers.
 """
 
@@ -67,16 +78,22 @@ class Settings:
     axes: tuple[tuple[str, str], ...] = ()
     sweep_budget_s: float | None = None   # start no new sweep episode after this long (resumes next time)
     reuse: bool = False          # --reuse: committed tables/ and figures/ stand in for absent run directories
+    report_only: bool = False    # --report-only: start nothing new; report what is finished
 
     @staticmethod
     def make(quick: bool, seeds: int | None, jobs: int, quick_analyses: bool = False,
-             sweep_budget_s: float | None = None, reuse: bool = False) -> "Settings":
+             sweep_budget_s: float | None = None, reuse: bool = False,
+             report_only: bool = False) -> "Settings":
         if quick:
             # 1 seed and 2 episodes at once: start-up (≈ 5 s per episode) dominates short runs
             return Settings(True, seeds or 1, 5.0, 2.0, 4.0, 0.3, (1.0,), max(jobs, 2))
         return Settings(False, seeds or 10, None, 60.0, 120.0, 20.0, (1.0, 10.0), jobs, quick_analyses,
                         (("β = 0.1 (paper 0.5)", "beta=0.1"), ("κ = 0 (paper's toolbox default 3 − n)", "ut_kappa=0")),
-                        sweep_budget_s, reuse)
+                        0.0 if report_only else sweep_budget_s, reuse or report_only, report_only)
+
+
+class NotFinished(RuntimeError):
+    """--report-only: a step's work is not finished (nothing new is started)."""
 
 
 class Reproduction:
@@ -92,6 +109,7 @@ class Reproduction:
         self.data: dict[str, Any] = {}
         self.errors: list[str] = []
         self.reused: list[str] = []   # tables/figures taken from a previous full run (--reuse)
+        self.pending: list[str] = []  # --report-only: steps whose work is not finished
         self.aq = s.quick or s.quick_analyses
 
     def keep(self, *keys: str) -> None:
@@ -113,11 +131,17 @@ class Reproduction:
         try:
             fn()
             self.log(f"{name} done in {time.perf_counter() - t0:.0f} s")
+        except NotFinished as exc:   # --report-only: listed in RESULTS.md as not finished
+            self.pending.append(f"{name}: {exc}")
+            self.log(f"{name}: not finished ({exc})")
         except Exception as exc:   # reported in RESULTS.md and the exit status, not hidden
             self.errors.append(f"{name}: {type(exc).__name__}: {exc}")
             self.log(f"{name} FAILED: {exc}\n{traceback.format_exc()}")
 
     def fig(self, key: str, src: Path) -> None:
+        if not src.is_file() and self.s.reuse:
+            self.keep(key)
+            return
         dst = self.fig_dir / f"{key}.png"
         shutil.copyfile(src, dst)
         self.figures[key] = dst
@@ -133,6 +157,15 @@ class Reproduction:
                 self.data[key] = res
                 self.reused.append(f"tables/{key}.json")
                 return res
+        if self.s.report_only:
+            done = self.run_dir / where / "batch.json"
+            if not done.is_file():
+                raise NotFinished(f"batch {key} has not finished under runs/{where}")
+            res = json.loads(done.read_text(encoding="utf-8"))
+            self.data[key] = res
+            for ext in ("md", "csv", "json"):
+                shutil.copyfile(self.run_dir / where / f"batch.{ext}", self.tab_dir / f"{key}.{ext}")
+            return res
         res = batch.run_batch(scenario, seeds or self.s.seeds, controllers, self.run_dir / where, jobs=self.s.jobs,
                               params=params, duration=self.s.duration, progress=sys.stderr.isatty(),
                               log=self.log)
@@ -146,7 +179,6 @@ class Reproduction:
     def batches(self) -> None:
         self.batch("batch-pentagon-cuf", "pentagon-cuf", ["cuf", "reference", "infinite"])
         self.batch("batch-pentagon-infinite", "pentagon-infinite", ["infinite", "reference"])
-        self.batch("batch-pentagon-cuf-lam1", "pentagon-cuf", ["cuf"], ("lam=1",), where="cuf-lam1")
         if self.runs_absent("batch-pentagon-cuf") or self.runs_absent("batch-pentagon-infinite"):
             self.keep("batch_pentagon-cuf", "batch_pentagon-infinite")
             return
@@ -156,6 +188,10 @@ class Reproduction:
                          "pentagon-infinite (1 m/s): formation error over seeds")
         self.figures["batch_pentagon-cuf"] = self.fig_dir / "batch_pentagon-cuf.png"
         self.figures["batch_pentagon-infinite"] = self.fig_dir / "batch_pentagon-infinite.png"
+
+    def cuf_lam1(self) -> None:
+        """CUF at λ = 1 (the re-parameterisation of Figs. 6-7 applied to Figs. 4-5), same seeds."""
+        self.batch("batch-pentagon-cuf-lam1", "pentagon-cuf", ["cuf"], ("lam=1",), where="cuf-lam1")
 
     def run_plots(self) -> None:
         from viewing import plots
@@ -218,6 +254,8 @@ class Reproduction:
                 continue
             ep = batch.Episode(str(scen), "infinite", 1, self.run_dir / "morph" / label, params,
                                self.s.morph_duration)
+            if self.s.report_only and batch.finished(ep.run_dir) is None:
+                raise NotFinished(f"morph run {label} has not finished")
             _, m, note = batch.run_episode(ep)
             if m is None:
                 raise RuntimeError(f"morph {label}: {note}")
@@ -273,6 +311,8 @@ class Reproduction:
                for c in ("mpc", "infinite")}
         res = {}
         for c, ep in eps.items():
+            if self.s.report_only and batch.finished(ep.run_dir) is None:
+                raise NotFinished(f"{where} {c} has not finished")
             _, m, note = batch.run_episode(ep, timeout=7200)
             if m is None:
                 raise RuntimeError(f"{where} {c}: {note}")
@@ -295,7 +335,8 @@ class Reproduction:
         d = self.ana_dir / key
         want = 100.0 if lam is None else lam
         res = cached_json(d / "fig3.json", lambda: hjb.run_fig3(d, quick=self.s.quick, lam=lam, progress=False),
-                          self.s.quick, lambda res: res["grid"]["cells"] == 25600 and res["config"]["lam"] == want)
+                          self.s.quick, lambda res: res["grid"]["cells"] == 25600 and res["config"]["lam"] == want,
+                          self.s.report_only)
         self.data[key] = res
         self.fig(f"fig3{suffix}", d / "fig3.png")
         self.fig(f"fig3_continuous{suffix}", d / "fig3_continuous.png")
@@ -310,7 +351,8 @@ class Reproduction:
         per_run, paths = (1, 2_000) if self.aq else (20, 10_000)
         res = cached_json(d / "is_check.json",
                           lambda: pi_importance.run_is_check(d, dirs, per_run, paths, progress=sys.stderr.isatty()),
-                          self.aq, lambda res: res["config"]["states"] >= 60)
+                          self.aq, lambda res: res["config"]["states"] >= 60,
+                          self.s.report_only, partial=lambda: pi_importance.run_is_check(d, dirs, per_run, paths, compute=False))
         self.data["is_check"] = res
         self.fig("is_check", d / "is_check.png")
 
@@ -326,13 +368,14 @@ class Reproduction:
         d = self.ana_dir / "sweep"
         self.data["terminal"] = sweep.terminal_study(d, 1 if self.s.quick else self.s.seeds,
                                                      progress=sys.stderr.isatty(),
-                                                     duration=3.0 if self.s.quick else None)
+                                                     duration=3.0 if self.s.quick else None,
+                                                     compute=not self.s.report_only)
 
     def pi_check(self) -> None:
         from analysis import pi_montecarlo
         d = self.ana_dir / "pi_check"
         res = cached_json(d / "pi_check.json", lambda: pi_montecarlo.run_pi_check(d, self.aq),
-                          self.aq, lambda res: not res["config"]["quick"])
+                          self.aq, lambda res: not res["config"]["quick"], self.s.report_only)
         self.data["pi_check"] = res
         self.fig("pi_check", d / "pi_check.png")
 
@@ -343,7 +386,7 @@ class Reproduction:
             raise RuntimeError(f"analysis.mpc_compare is missing ({exc})") from None
         d = self.ana_dir / "mpc_compare"
         res = cached_json(d / "mpc_compare.json", lambda: mpc_compare.run_mpc_compare(d, self.aq),
-                          self.aq, lambda res: "literal_euler" in res)
+                          self.aq, lambda res: "literal_euler" in res, self.s.report_only)
         self.data["mpc_compare"] = res
         self.fig("fig8_mpc_compare", d / "mpc_compare.png")
         if self.s.quick:    # the same code at another λ: not repeated in the CI smoke run
@@ -351,20 +394,26 @@ class Reproduction:
         d = self.ana_dir / "mpc_compare_lam1"
         res = cached_json(d / "mpc_compare.json",
                           lambda: mpc_compare.run_mpc_compare(d, self.aq, lam=1.0, duration=20.0),
-                          self.aq, lambda res: "literal_euler" in res and res.get("lam") == 1.0)
+                          self.aq, lambda res: "literal_euler" in res and res.get("lam") == 1.0,
+                          self.s.report_only)
         self.data["mpc_compare_lam1"] = res
         self.fig("fig8_mpc_compare_lam1", d / "mpc_compare.png")
 
 
 def cached_json(path: Path, compute: Callable[[], dict], quick: bool,
-                valid: Callable[[dict], bool] = lambda res: True) -> dict:
+                valid: Callable[[dict], bool] = lambda res: True, report_only: bool = False,
+                partial: Callable[[], dict] | None = None) -> dict:
     """An analysis' JSON if a previous run left it (with its PNG) at full settings (``valid``),
     else compute it (at quick settings when ``quick``): a full result is never replaced by
     a quick one."""
-    if path.is_file() and any(path.parent.glob("*.png")):
+    if path.is_file() and (report_only or any(path.parent.glob("*.png"))):
         res = json.loads(path.read_text(encoding="utf-8"))
         if valid(res):
             return res
+    if report_only:
+        if partial is not None:
+            return partial()
+        raise NotFinished(f"{path.name} is not there at full settings")
     return compute()
 
 
@@ -579,7 +628,8 @@ def v_mpc(mr: dict | None) -> tuple[bool | None, str]:
         return None, "not run"
     em, es = mr["mpc"]["formation_error_final"], mr["infinite"]["formation_error_final"]
     ok = abs(em - es) <= max(SIMILAR_REL * es, SIMILAR_ABS)
-    return ok, (f"**{'similar' if ok else 'different'}**: error after the run MPC {em:.2f} m, smoother {es:.2f} m; "
+    word = "similar" if ok else ("different, MPC lower" if em < es else "different, smoother lower")
+    return ok, (f"**{word}**: error after the run MPC {em:.2f} m, smoother {es:.2f} m; "
                 f"compute {mr['mpc']['compute_ms_median']:.0f} against {mr['infinite']['compute_ms_median']:.1f} ms")
 
 
@@ -858,8 +908,9 @@ def sweep_section(sw: dict | None) -> tuple[str, str, str, str]:
     cfg, cells = sw["config"], sw["cells"]
     from analysis import sweep as sweep_mod
     seeds = [c["seeds"] for c in cells]
+    settings = cfg["episodes_planned"] // max(1, cfg["seeds_planned"] * len(sweep_mod.CONTROLLERS))
     status = (f"**Ran {cfg['episodes_done']} of the {cfg['episodes_planned']} planned episodes** "
-              f"({cfg['seeds_planned']} seeds × {len(cells) // max(1, len(sweep_mod.CONTROLLERS))} settings × "
+              f"({cfg['seeds_planned']} seeds × {settings} settings × "
               f"{len(sweep_mod.CONTROLLERS)} controllers; seeds per cell now {min(seeds) if seeds else 0}-"
               f"{max(seeds) if seeds else 0}). The sweep resumes where it stopped at the next `python -m launch "
               "reproduce`." if cfg["episodes_done"] < cfg["episodes_planned"] else
@@ -973,6 +1024,8 @@ def write_results(r: Reproduction, wall_s: float) -> Path:
     v["reduced"] += ("\n**Reused from the previous full run** (`--reuse`: their run directories are not on the "
                      "machine that wrote this file; the numbers and figures are those of that run): "
                      + ", ".join(f"`{x}`" for x in r.reused) + ".\n" if r.reused else "")
+    v["reduced"] += ("\n**Not finished when this file was written** (`--report-only`; they resume at the next "
+                     "`python -m launch reproduce`): " + "; ".join(r.pending) + ".\n" if r.pending else "")
     v["failures"] = ("\n**Steps that failed in this run** (their figures are missing):\n\n"
                      + "\n".join(f"- {e}" for e in r.errors) + "\n" if r.errors else "")
     v["verdict_rows"], v["reading"] = verdict_rows(r)
@@ -1030,12 +1083,13 @@ def write_results(r: Reproduction, wall_s: float) -> Path:
 def run_reproduce(out: Path, quick: bool = False, seeds: int | None = None, jobs: int = 1,
                   log: Callable[[str], None] | None = None,
                   quick_analyses: bool = False, sweep_budget_s: float | None = None,
-                  reuse: bool = False) -> tuple[Path, list[str]]:
+                  reuse: bool = False, report_only: bool = False) -> tuple[Path, list[str]]:
     log = log or (lambda m: print(f"reproduce: {m}", file=sys.stderr, flush=True))
-    s = Settings.make(quick, seeds, jobs, quick_analyses, sweep_budget_s, reuse)
+    s = Settings.make(quick, seeds, jobs, quick_analyses, sweep_budget_s, reuse, report_only)
     r = Reproduction(Path(out), s, log)
     t0 = time.perf_counter()
     r.step("batches (Figs. 4-7 statistics)", r.batches)
+    r.step("CUF at λ = 1 (Figs. 4-5 re-parameterised)", r.cuf_lam1)
     r.step("run plots (Figs. 4-7, seed 1)", r.run_plots)
     r.step("λ sweep", r.lam_sweep)
     r.step("morphing (Fig. 9)", r.morph)
@@ -1067,13 +1121,16 @@ def main(argv) -> int:
     p.add_argument("--reuse", action="store_true",
                    help="where a batch's run directories are not on this machine, take its table from "
                         "tables/ and its figures from figures/ of the previous full run (listed in RESULTS.md)")
+    p.add_argument("--report-only", action="store_true",
+                   help="start no new work: write RESULTS.md from what is finished (implies --reuse; "
+                        "unfinished steps are listed)")
     p.add_argument("--sweep-budget", type=float, metavar="S",
                    help="start no new sweep episode after S seconds (the sweep resumes at the next run); "
                         "default: run it to the end (hours on 2 cores)")
     args = p.parse_args(argv)
     path, errors = run_reproduce(args.out, args.quick, args.seeds, args.jobs,
                                  quick_analyses=args.quick_analyses, sweep_budget_s=args.sweep_budget,
-                                 reuse=args.reuse)
+                                 reuse=args.reuse, report_only=args.report_only)
     print(path)
     for e in errors:
         print(f"failed: {e}", file=sys.stderr)
