@@ -998,15 +998,35 @@ def compute_budget(r: Reproduction) -> str:
         parts["importance sampling"] = sum(b["proposal_build_s"] + sum(v["seconds"] for v in b.values()
                                                                        if isinstance(v, dict))
                                            for st in r.data["is_check"]["states"] for b in st["by_lam"].values())
+    remaining = []
+    isc = r.data.get("is_check")
+    if isc and isc["states"]:
+        per_state = np.median([sum(b["proposal_build_s"] + sum(v["seconds"] for v in b.values() if isinstance(v, dict))
+                                   for b in st["by_lam"].values()) for st in isc["states"]])
+        left = 60 - len(isc["states"])
+        if left > 0:
+            remaining.append(f"the importance-sampled check's other {left} states ≈ {left * per_state / 3600:.1f} h")
     sw = r.data.get("sweep")
     if sw:
         from analysis import sweep as sweep_mod
         log = r.ana_dir / "sweep" / ("sweep_quick.jsonl" if r.s.quick else "sweep_episodes.jsonl")
-        parts["sweep"] = sum(e["wall_s"] for e in sweep_mod._load(log).values())
+        eps = list(sweep_mod._load(log).values())
+        parts["sweep"] = sum(e["wall_s"] for e in eps)
+        per = {}
+        for e in eps:
+            per.setdefault((e["size"], e["mode"]), []).append(e["wall_s"])
+        done = {e["key"] for e in eps}
+        todo = [c for c in sweep_mod.cells(sw["config"]["seeds_planned"], r.s.quick) if c.key not in done]
+        est = [np.median(per[(c.size, c.mode)]) for c in todo if (c.size, c.mode) in per]
+        if todo:
+            remaining.append(f"the sweep's other {len(todo)} episodes ≈ {sum(est) / 3600:.1f} h"
+                             + (f" (+ {len(todo) - len(est)} of a size/controller not timed yet)"
+                                if len(est) < len(todo) else ""))
     total = sum(parts.values())
     return (f"The work held in this results folder took {total / 3600:.1f} h of wall time to compute on this "
             f"machine (2 vCPUs, shared with other work), summed from its records: "
-            + ", ".join(f"{k} {v / 60:.0f} min" for k, v in parts.items() if v) + ".")
+            + ", ".join(f"{k} {v / 60:.0f} min" for k, v in parts.items() if v) + "."
+            + (" Still to run, at the pace measured here: " + "; ".join(remaining) + "." if remaining else ""))
 
 
 def write_results(r: Reproduction, wall_s: float) -> Path:
