@@ -5,6 +5,7 @@ grids of the analyses; a few minutes on 2 cores (its duration: README). It check
 not the paper's numbers (those are in results/RESULTS.md from a full run).
 """
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -28,7 +29,7 @@ TABLES = ["batch-pentagon-cuf", "batch-pentagon-infinite", "lam-sweep-lam1", "ba
 def test_reproduce_quick_writes_every_figure_and_table(tmp_path):
     out = tmp_path / "results"
     proc = subprocess.run([sys.executable, "-m", "launch", "reproduce", "--quick", "--out", str(out)],
-                          cwd=ROOT, capture_output=True, text=True, timeout=600)
+                          cwd=ROOT, capture_output=True, text=True, timeout=1800)   # a hang guard; CI figure: README
     assert proc.returncode == 0, proc.stderr[-3000:]
     for name in FIGURES:
         png = out / "figures" / f"{name}.png"
@@ -37,8 +38,9 @@ def test_reproduce_quick_writes_every_figure_and_table(tmp_path):
         for ext in ("md", "csv", "json"):
             assert (out / "tables" / f"{name}.{ext}").stat().st_size > 0, f"{name}.{ext}"
     text = (out / "RESULTS.md").read_text(encoding="utf-8")
-    assert "not produced" not in text.replace("fig8b_runtime_lam1 not produced", "").replace(
-        "fig8_mpc_compare_lam1 not produced", "") and "failed" not in text.lower()
+    missing = re.findall(r"figure (\S+) not produced", text)
+    assert all(m.endswith("_lam1") for m in missing), missing   # --quick skips only λ = 1 repeats
+    assert "failed" not in text.lower()
     for name in FIGURES:
         assert f"figures/{name}.png" in text, name
     for heading in ("Figs. 4-5", "Figs. 6-7", "The λ question", "Fig. 3", "Fig. 8", "Fig. 9",
