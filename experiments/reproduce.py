@@ -334,8 +334,11 @@ class Reproduction:
         from analysis import hjb
         d = self.ana_dir / key
         want = 100.0 if lam is None else lam
+        paper_steps = (lambda g: (g["pos_step"], g["ang_step"], g["ctrl_step"], g["n_ctrl"])
+                       == (1.05, 0.078, 0.85, 15))
         res = cached_json(d / "fig3.json", lambda: hjb.run_fig3(d, quick=self.s.quick, lam=lam, progress=False),
-                          self.s.quick, lambda res: res["grid"]["cells"] == 25600 and res["config"]["lam"] == want,
+                          self.s.quick, lambda res: res["config"]["lam"] == want and (
+                              res["grid"]["cells"] == 25600 or (self.s.report_only and paper_steps(res["grid"]))),
                           self.s.report_only)
         self.data[key] = res
         self.fig(f"fig3{suffix}", d / "fig3.png")
@@ -702,8 +705,12 @@ def fig3_section(r: Reproduction) -> tuple[str, str]:
         fa = fig3_facts(f3)
         a = fa["a"]
         g = f3["grid"]
+        reduced = ("" if g["cells"] == 25600 else
+                   f", a reduced grid: the paper's steps but {g['n_pos']} × {g['n_pos']} × {g['n_ang']} × "
+                   f"{g['n_ang']} points, angles {g['angles'][0]:.3f}..{g['angles'][1]:.3f} rad, MCA value "
+                   f"error bound {f3['mca']['error_bound']:.2g}")
         sentences.append(
-            f"- **λ = {lam:g}** ({g['cells']} cells; MCA {f3['mca']['wall_s']:.0f} s, smoother "
+            f"- **λ = {lam:g}** ({g['cells']} cells{reduced}; MCA {f3['mca']['wall_s']:.0f} s, smoother "
             f"{f3['smoother']['wall_s']:.0f} s; paper 3.7 h and 37.26 s): the MCA policy ω is nonzero on "
             f"{100 * (a['all']['nonzero_mca'] or 0):.0f} % of the slice and the rounded smoother on "
             f"{100 * (a['all']['nonzero_rounded'] or 0):.0f} %; they are equal on "
