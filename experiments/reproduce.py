@@ -1086,6 +1086,8 @@ def write_results(r: Reproduction, wall_s: float) -> Path:
     v["mpc_compare_table"], v["mpc_compare_sentences"] = mpc_compare_section(r)
     v["morph_at"] = f"{s.morph_at:g}"
     v["morph_table"] = morph_table(r.data.get("morph"))
+    swarm = r.out / "tables" / "swarm-100.md"  # python -m experiments.swarm_results --section (issue 11)
+    v["swarm_section"] = swarm.read_text(encoding="utf-8") if swarm.exists() else ""
     term = r.data.get("terminal") or {}
     t1 = (term.get("by_seed") or {}).get(1) or (term.get("by_seed") or {}).get("1") or {}
     v["sweep_check"] = (f"25.2 s in the runtime record, {t1['default']:.1f} s here" if t1.get("default") is not None

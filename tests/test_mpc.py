@@ -158,7 +158,7 @@ def test_the_record_keeps_the_solver_status_per_robot_and_step(tmp_path):
     from world.record import RunWriter, read_record
     w = RunWriter(tmp_path / "run", "name = 'x'\n")
     z = np.zeros((2, 4))
-    w.step(0, 0.0, z, z, np.zeros((2, 2)), [1.0, 2.0], [], 0, [["Solve_Succeeded", 12], None])
+    w.step(0, 0.0, z, z, np.zeros((2, 2)), [1.0, 2.0], [], 0, solver=[["Solve_Succeeded", 12], None])
     w.step(1, 0.1, z, z, np.zeros((2, 2)), [1.0, 2.0], [], 0)
     w.close()
     rec = read_record(tmp_path / "run")

@@ -10,13 +10,16 @@ Files (a crash loses at most the line in flight; the reader skips a torn last li
          "applied": [[ω, a], ...],                                   totals after actuator limits
          "compute_ms": [ms or null, ...], "fallback": [ids...],      robots on the fallback command
          "formation_version": v,
+         "metrics": {"formation_error", "neighbor_error", "shape_error"},  of the state at t_k
+                                                                      (world.metrics.StepMetrics)
          "solver": [[status, iterations] or null, ...]}             only when a controller reports a
                                                                      solver (mode "mpc": IPOPT)
       and, when the run ends normally or on a signal, one last line with the
       state reached: {"step": K, "t": t_K, "states": ..., "final": true,
       "formation_version": v} (no commands: those columns read back as NaN).
     events.jsonl      one JSON object per event: {"wall": unix s, "step", "t", "kind", ...};
-      kinds: start, formation (version, name, use_reference, deltas, slots),
+      kinds: start, formation (version, name, use_reference, deltas (up to 128 robots),
+      points and pairs (robot-indexed targets and target-neighbour pairs, shapes with coordinates), slots),
       join, leave, timeout, fallback, rejected (reason, key, detail), deadline_miss, stop
     metrics.json      at the end (see ``world.metrics.run_metrics``)
 
@@ -44,6 +47,8 @@ def _clean(value: Any) -> Any:
     if isinstance(value, (list, tuple)):
         return [_clean(v) for v in value]
     if isinstance(value, np.ndarray):
+        if value.dtype.kind in "iub" or (value.dtype.kind == "f" and np.isfinite(value).all()):
+            return value.tolist()  # already JSON-safe Python values (the common, fast case)
         return _clean(value.tolist())
     if isinstance(value, (np.floating, float)):
         value = float(value)
@@ -85,12 +90,14 @@ class RunWriter:
 
     def step(self, step: int, t: float, states: np.ndarray, commands: np.ndarray, applied: np.ndarray,
              compute_ms: list[float | None], fallback: list[int], formation_version: int,
-             solver: list | None = None) -> None:
+             metrics: dict[str, float | None] | None = None, solver: list | None = None) -> None:
         """One control step: state at t_k and what was applied over [t_k, t_k+1).
         solver: per robot [status, iterations] of an optimising controller (MPC) or None;
         written only when given, so other records are unchanged."""
         line = {"step": step, "t": t, "states": states, "commands": commands, "applied": applied,
                 "compute_ms": compute_ms, "fallback": fallback, "formation_version": formation_version}
+        if metrics is not None:
+            line["metrics"] = metrics
         if solver is not None:
             line["solver"] = solver
         self._write(self._traj, line)
@@ -129,6 +136,7 @@ class Record:
     (NaN for fallbacks), fallback (K, R) bool, formation_version (K,),
     deltas (K, R, R) in force at each row, formations {version: (R, R)},
     events [dict], metrics dict or None, scenario_text, meta, has_final,
+    step_metrics {name: (K,)} of the rows' "metrics" (NaN where absent),
     solver_status (K lists of R str, "" where no solver) and solver_iters (K, R) (−1 where none).
     """
 
@@ -148,6 +156,7 @@ class Record:
     scenario_text: str = ""
     meta: dict[str, Any] = field(default_factory=dict)
     has_final: bool = False
+    step_metrics: dict[str, np.ndarray] = field(default_factory=dict)
     solver_status: list[list[str]] = field(default_factory=list)   # (K, R), "" where none
     solver_iters: np.ndarray | None = None                          # (K, R) int, −1 where none
 
@@ -182,8 +191,7 @@ def read_record(run_dir: str | Path) -> Record:
     metrics = json.loads((d / "metrics.json").read_text()) if (d / "metrics.json").exists() else None
     meta = json.loads((d / "meta.json").read_text()) if (d / "meta.json").exists() else {}
     scenario_text = (d / "scenario.toml").read_text() if (d / "scenario.toml").exists() else ""
-    formations = {int(e["version"]): np.array(e["deltas"], dtype=float)
-                  for e in events if e.get("kind") == "formation"}
+    formations = {int(e["version"]): _formation_deltas(e) for e in events if e.get("kind") == "formation"}
     k = len(rows)
     r = len(rows[0]["states"]) if rows else (len(next(iter(formations.values()))) if formations else 0)
     nan = math.nan
@@ -205,8 +213,20 @@ def read_record(run_dir: str | Path) -> Record:
             deltas[i] = formations[int(v)]
     has_final = bool(rows and rows[-1].get("final"))
     solver = [[(s or ["", -1]) for s in row.get("solver", [None] * r)] for row in rows]
+    names = sorted({name for row in rows for name in row.get("metrics", {})})
+    step_metrics = {name: np.array([_num(row.get("metrics", {}).get(name)) for row in rows], dtype=float)
+                    for name in names}
     return Record(d, np.array([row["step"] for row in rows], dtype=np.int64),
                   np.array([row["t"] for row in rows], dtype=float), states, commands, applied,
                   compute, fallback, version, deltas, formations, events, metrics, scenario_text,
-                  meta, has_final, [[str(s[0]) for s in row] for row in solver],
+                  meta, has_final, step_metrics, [[str(s[0]) for s in row] for row in solver],
                   np.array([[int(s[1]) for s in row] for row in solver], dtype=np.int64).reshape(k, r))
+
+
+def _formation_deltas(event: dict[str, Any]) -> np.ndarray:
+    """δ (R, R) of a formation event: its matrix, or |q_i − q_j| of its points (large teams)."""
+    if "deltas" in event:
+        return np.array(event["deltas"], dtype=float)
+    q = np.array(event["points"], dtype=float)
+    d = q[:, None, :] - q[None, :, :]
+    return np.hypot(d[..., 0], d[..., 1])
