@@ -334,11 +334,9 @@ class Reproduction:
         from analysis import hjb
         d = self.ana_dir / key
         want = 100.0 if lam is None else lam
-        paper_steps = (lambda g: (g["pos_step"], g["ang_step"], g["ctrl_step"], g["n_ctrl"])
-                       == (1.05, 0.078, 0.85, 15))
         res = cached_json(d / "fig3.json", lambda: hjb.run_fig3(d, quick=self.s.quick, lam=lam, progress=False),
                           self.s.quick, lambda res: res["config"]["lam"] == want and (
-                              res["grid"]["cells"] == 25600 or (self.s.report_only and paper_steps(res["grid"]))),
+                              res["grid"]["cells"] == 25600 or self.s.report_only),
                           self.s.report_only)
         self.data[key] = res
         self.fig(f"fig3{suffix}", d / "fig3.png")
@@ -610,7 +608,9 @@ def v_fig3(f3: dict | None) -> tuple[bool | None, str]:
         return False, (f"**trivial on the control grid**: MCA and rounded smoother nonzero on "
                        f"{100 * fa['nonzero']:.0f} % of the slice; continuous corr {_f(a['corr_gradient_raw'])}")
     word = "the paper's picture" if fa["picture"] else ("alike, shape differs" if fa["alike"] else "not alike")
-    return fa["picture"], (f"**{word}**: sign agreement {_f(a['sign_agreement'])}, exact {_f(a['exact_match'])}, "
+    grid = "" if f3["grid"]["cells"] == 25600 else (f" (coarser grid: {f3['grid']['cells']} cells, control step "
+                                                    f"{f3['grid']['ctrl_step']:g} rad/s)")
+    return fa["picture"], (f"**{word}**{grid}: sign agreement {_f(a['sign_agreement'])}, exact {_f(a['exact_match'])}, "
                            f"continuous corr {_f(a['corr_gradient_raw'])}; MCA nonzero on "
                            f"{100 * fa['nonzero']:.0f} % of the slice")
 
@@ -706,9 +706,9 @@ def fig3_section(r: Reproduction) -> tuple[str, str]:
         a = fa["a"]
         g = f3["grid"]
         reduced = ("" if g["cells"] == 25600 else
-                   f", a reduced grid: the paper's steps but {g['n_pos']} × {g['n_pos']} × {g['n_ang']} × "
-                   f"{g['n_ang']} points, angles {g['angles'][0]:.3f}..{g['angles'][1]:.3f} rad, MCA value "
-                   f"error bound {f3['mca']['error_bound']:.2g}")
+                   f", **not the paper's grid**: {g['n_pos']} × {g['n_pos']} × {g['n_ang']} × {g['n_ang']} points, "
+                   f"steps {g['pos_step']:g} m, {g['ang_step']:g} rad, {g['n_ctrl']} controls of step "
+                   f"{g['ctrl_step']:g} rad/s, MCA value error bound {f3['mca']['error_bound']:.2g}")
         sentences.append(
             f"- **λ = {lam:g}** ({g['cells']} cells{reduced}; MCA {f3['mca']['wall_s']:.0f} s, smoother "
             f"{f3['smoother']['wall_s']:.0f} s; paper 3.7 h and 37.26 s): the MCA policy ω is nonzero on "
