@@ -185,8 +185,10 @@ def run_sweep(out_dir, seeds: int = 10, quick: bool = False, progress: bool = Fa
     log = out / ("sweep_quick.jsonl" if quick else "sweep_episodes.jsonl")
     done = _load(log)
     todo = [c for c in cells(seeds, quick) if c.key not in done]
-    if part != (0, 1):
-        todo = todo[part[0]::part[1]]
+    if part != (0, 1):   # whole (setting, seed) groups per worker, so that the controllers stay paired
+        groups = list(dict.fromkeys((c.sigma, c.size, c.speed, c.seed) for c in todo))
+        mine = set(groups[part[0]::part[1]])
+        todo = [c for c in todo if (c.sigma, c.size, c.speed, c.seed) in mine]
         log = log.with_name(f"{log.stem}.part{part[0]}{log.suffix}")
     duration = QUICK["duration"] if quick else DURATION
     bar = None
@@ -209,11 +211,19 @@ def run_sweep(out_dir, seeds: int = 10, quick: bool = False, progress: bool = Fa
     if bar is not None:
         bar.close()
     rows = list(done.values())
+    # Compare controllers on common random numbers only: a (setting, seed) counts once all of
+    # its controllers have run (parallel workers can leave some unpaired for a while).
+    have: dict[tuple, set] = {}
+    for r in rows:
+        have.setdefault((r["sigma"], r["size"], r["speed"], r["seed"]), set()).add(r["mode"])
+    full = {k for k, v in have.items() if len(v) == len(CONTROLLERS)}
+    paired = [r for r in rows if (r["sigma"], r["size"], r["speed"], r["seed"]) in full]
     result = {"config": {"seeds_planned": seeds, "episodes_planned": len(cells(seeds, quick)),
-                         "episodes_done": len(rows), "duration": duration, "quick": quick,
+                         "episodes_done": len(rows), "episodes_paired": len(paired),
+                         "duration": duration, "quick": quick,
                          "controllers": [f"{m}" + ("" if lam is None else f" (λ = {lam:g})")
                                          for m, lam in CONTROLLERS]},
-              "cells": summarise(rows)}
+              "cells": summarise(paired)}
     (out / "sweep.json").write_text(json.dumps(result, indent=1), encoding="utf-8")
     (out / "sweep.md").write_text(markdown_table(result["cells"]) + "\n", encoding="utf-8")
     plot(result["cells"], out / "sweep.png")

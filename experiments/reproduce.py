@@ -922,6 +922,8 @@ def sweep_section(sw: dict | None) -> tuple[str, str, str, str]:
               f"{max(seeds) if seeds else 0}). The sweep resumes where it stopped at the next `python -m launch "
               "reproduce`." if cfg["episodes_done"] < cfg["episodes_planned"] else
               f"All {cfg['episodes_planned']} planned episodes ran.")
+    status += (f" The tables and findings below use the {cfg.get('episodes_paired', cfg['episodes_done'])} episodes "
+               "whose setting and seed ran under all three controllers (common random numbers).")
     by = {}
     for c in cells:
         by.setdefault((c["sigma"], c["size"], c["speed"]), {})[c["mode"]] = c
