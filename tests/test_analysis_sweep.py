@@ -19,6 +19,12 @@ def test_quick_sweep_writes_table_figure_and_resumes_without_rerunning(tmp_path)
     again = sweep.run_sweep(tmp_path, seeds=1, quick=True)
     assert (tmp_path / "sweep_quick.jsonl").read_text().splitlines() == lines
     assert again["cells"] == res["cells"]
+    # an episode whose setting and seed lack the other controllers (a worker ahead) is not compared
+    extra = json.loads(lines[0]) | {"seed": 2, "key": "reference|0.1|3|1|2", "mode": "reference"}
+    (tmp_path / "sweep_quick.part1.jsonl").write_text(json.dumps(extra) + "\n")
+    third = sweep.run_sweep(tmp_path, seeds=1, quick=True)
+    assert third["config"]["episodes_done"] == 4 and third["config"]["episodes_paired"] == 3
+    assert third["cells"] == res["cells"]
 
 
 def test_a_sweep_cell_sets_the_world_and_model_noise_together():
