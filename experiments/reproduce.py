@@ -783,6 +783,19 @@ def is_section(res: dict | None) -> tuple[str, str, str]:
                              f"{e[2]:.0f}] | – | – | – | – | – | – |")
             d = sm.get("disagreement") or {}
             if est == "is" and d:
+                lab = f"{lam:g}"
+                low = [st for st in res["states"] if lab in st["by_lam"]
+                       and st["by_lam"][lab]["is"]["ess"] < cfg["min_ess"]]
+                ok = [st for st in res["states"] if lab in st["by_lam"]
+                      and st["by_lam"][lab]["is"]["ess"] >= cfg["min_ess"]]
+                low_t = {t: sum(st["tier"] == t for st in low) for t in ("near", "mid", "far")}
+                big_ok = max((abs(st["by_lam"][lab]["u_smoother"][0]) for st in ok), default=0.0)
+                big_low = max((abs(st["by_lam"][lab]["u_smoother"][0]) for st in low), default=0.0)
+                sentences.append(
+                    f"- λ = {lam:g}, where the estimator works: the states with ESS < {cfg['min_ess']:g} are "
+                    f"{low_t['near']} near / {low_t['mid']} mid / {low_t['far']} far (formation error up to "
+                    f"{max((st['formation_error'] for st in low), default=0.0):.1f} m; smoother |ω| there up to "
+                    f"{big_low:.2f} rad/s); the trusted states have smoother |ω| up to {big_ok:.2f} rad/s.")
                 w = d["worst_state"]
                 bt = ", ".join(f"{k} {v:.3g}" for k, v in d["median_abs_diff_omega_by_tier"].items())
                 sentences.append(
