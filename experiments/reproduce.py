@@ -608,7 +608,7 @@ def v_fig3(f3: dict | None) -> tuple[bool | None, str]:
         return False, (f"**trivial on the control grid**: MCA and rounded smoother nonzero on "
                        f"{100 * fa['nonzero']:.0f} % of the slice; continuous corr {_f(a['corr_gradient_raw'])}")
     word = "the paper's picture" if fa["picture"] else ("alike, shape differs" if fa["alike"] else "not alike")
-    grid = "" if f3["grid"]["cells"] == 25600 else (f" (coarser grid: {f3['grid']['cells']} cells, control step "
+    grid = "" if f3["grid"]["cells"] == 25600 else (f" (not the paper's grid: {f3['grid']['cells']} cells, control step "
                                                     f"{f3['grid']['ctrl_step']:g} rad/s)")
     return fa["picture"], (f"**{word}**{grid}: sign agreement {_f(a['sign_agreement'])}, exact {_f(a['exact_match'])}, "
                            f"continuous corr {_f(a['corr_gradient_raw'])}; MCA nonzero on "
