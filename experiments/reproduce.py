@@ -269,6 +269,24 @@ class Reproduction:
             runs[label] = {"metrics": m, "line_error": line_error(ep.run_dir, self.s.morph_at)}
         self.data["morph"] = runs
 
+    def animations(self) -> None:
+        """GIFs (viewing.animate) of the CUF pentagon (seed 1) and the pentagon-to-line morph."""
+        from viewing import animate
+        fps, dpi = (5, 40) if self.s.quick else (10, 60)
+        for key, rd, speed in (("anim_pentagon-cuf", self.run_dir / "batch-pentagon-cuf" / "cuf" / "seed1", 4),
+                               ("anim_pentagon-to-line", self.run_dir / "morph" / "paper", 8)):
+            gif = self.fig_dir / f"{key}.gif"
+            if self.s.reuse and not rd.is_dir():   # its run is not on this machine: a previous GIF, if any
+                if gif.is_file():
+                    self.figures[key] = gif
+                    self.reused.append(f"figures/{gif.name}")
+                continue
+            if self.s.report_only and gif.is_file():
+                self.figures[key] = gif
+                continue
+            dst, _frames = animate.animate(rd, gif, fps=fps, speed=speed, dpi=dpi)
+            self.figures[key] = dst
+
     def mpc_runtime(self) -> None:
         """Fig. 8b through the runtime at the paper's λ = 100."""
         self._mpc_runtime("pentagon-infinite", "mpc-runtime", "mpc_runtime", "fig8b_runtime")
@@ -1101,6 +1119,11 @@ def write_results(r: Reproduction, wall_s: float) -> Path:
     v["mpc_compare_table"], v["mpc_compare_sentences"] = mpc_compare_section(r)
     v["morph_at"] = f"{s.morph_at:g}"
     v["morph_table"] = morph_table(r.data.get("morph"))
+    anims = [k for k in ("anim_pentagon-cuf", "anim_pentagon-to-line") if k in r.figures]
+    v["animations_section"] = ("## Animations\n\n`python -m launch animate RUN_DIR` of the CUF pentagon (seed 1, "
+                               "Figs. 4-5) and of the pentagon-to-line morph (Fig. 9): formation edges coloured by "
+                               "|r − δ|, the formation in force top right.\n\n" + "\n".join(_img(r, k) for k in anims)
+                               if anims else "")
     swarm = r.out / "tables" / "swarm-100.md"  # python -m experiments.swarm_results --section (issue 11)
     v["swarm_section"] = swarm.read_text(encoding="utf-8") if swarm.exists() else ""
     term = r.data.get("terminal") or {}
@@ -1137,6 +1160,7 @@ def run_reproduce(out: Path, quick: bool = False, seeds: int | None = None, jobs
     r.step("run plots (Figs. 4-7, seed 1)", r.run_plots)
     r.step("λ sweep", r.lam_sweep)
     r.step("morphing (Fig. 9)", r.morph)
+    r.step("animations (GIFs of Figs. 4-5 and 9)", r.animations)
     r.step("MPC through the runtime (Fig. 8b)", r.mpc_runtime)
     r.step("MPC through the runtime at λ = 1 (Fig. 8b)", r.mpc_runtime_lam1)
     r.step("Fig. 3 (HJB MCA against the smoother)", r.fig3)

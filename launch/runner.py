@@ -82,7 +82,7 @@ def ros2_sim_argvs(plan: catalog.Plan, router: str, run_dir: Path) -> list[list[
 
 def world_argv(plan: catalog.Plan, run_dir: Path, listen: str, connect: Sequence[str],
                wait_agents: float, secure: Path | None = None, client: bool = False,
-               router: str | None = None) -> list[str]:
+               router: str | None = None, pace: float | None = None, mcap: bool = True) -> list[str]:
     argv = processes.python_module(
         "world", "--scenario", str(plan.path), "--seed", str(plan.seed), "--out", str(run_dir),
         "--duration", repr(plan.duration), "--stepping", plan.stepping, "--listen", listen,
@@ -90,7 +90,15 @@ def world_argv(plan: catalog.Plan, run_dir: Path, listen: str, connect: Sequence
         "--controller", plan.controller)
     if router is not None:
         argv += ["--router", router]
+    argv += (["--pace", repr(pace)] if pace is not None else []) + ([] if mcap else ["--no-mcap"])
     return argv + _transport_args(connect, secure, client)
+
+
+def viewer_argv(plan: catalog.Plan, connect: Sequence[str], port: int, secure: Path | None = None) -> list[str]:
+    """``python -m launch view``: a Zenoh client of the world (or, secure, of the router)."""
+    argv = processes.python_module("launch", "view", "--port", str(port), "--namespace", plan.namespace,
+                                   "--client")
+    return argv + _transport_args(connect, secure, False)
 
 
 def _transport_args(connect: Sequence[str], secure: Path | None, client: bool) -> list[str]:
@@ -140,8 +148,12 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
             connect: Sequence[str], start_world: bool, world_connect: Sequence[str],
             alive_timeout: float, quiet: bool, interrupt, params: Sequence[str] = (),
             verbose: bool = False, secure: Path | None = None, client: bool = False,
-            respawn: int = 0, zygote: bool = True, ros2_sim: bool = False) -> int:
+            respawn: int = 0, zygote: bool = True, ros2_sim: bool = False,
+            pace: float | None = None, mcap: bool = True, view_port: int | None = None) -> int:
     """Run and return the launcher's exit status (see ``launch.__main__``).
+
+    ``view_port``: also start a live viewer (``viewing.live``) serving that port; it is
+    not waited for, and its death changes nothing in the run.
 
     ``secure``: a certificate directory (``launch.secure``): a router child listens on
     ``listen`` with mutual TLS and access control; everyone else is its client.
@@ -161,6 +173,7 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
     failure: str | None = None
     started = time.monotonic()
     router: Child | None = None
+    viewer: Child | None = None
     zyg: Zygote | None = None
     ros_router: Child | None = None
     robots: list[Child] = []
@@ -191,8 +204,12 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
                 raise _NotUp
         if start_world:
             world = processes.spawn("world", world_argv(plan, run_dir, listen, world_connect,
-                                                        alive_timeout, secure, client, ros_ep),
+                                                        alive_timeout, secure, client, ros_ep,
+                                                        pace=pace, mcap=mcap),
                                     echo=not quiet, keep_all=True, death_signal=WORLD_DEATH_SIGNAL)
+        if view_port is not None:
+            viewer = processes.spawn("viewer", viewer_argv(plan, connect, view_port, secure),
+                                     echo=not quiet, keep_all=True, death_signal=AGENT_DEATH_SIGNAL)
 
         if ids and zygote:
             zyg = Zygote(plan.controller, str(plan.path), params, echo=verbose)
@@ -327,7 +344,8 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
                 time.sleep(POLL)
         if node is not None:
             node.close()
-        statuses = processes.stop(([world] if world else []) + retired + agents, signum=signal.SIGTERM,
+        statuses = processes.stop(([world] if world else []) + retired + agents
+                                  + ([viewer] if viewer else []), signum=signal.SIGTERM,
                                   grace=AGENT_GRACE)
         if zyg is not None:
             zyg.close()
@@ -340,7 +358,7 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
 
     if run_dir.is_dir():
         for c in ([router] if router else []) + ([ros_router] if ros_router else []) + robots \
-                + ([world] if world else []) + agents:
+                + ([world] if world else []) + agents + ([viewer] if viewer else []):
             processes.write_log(c, run_dir / "logs" / (c.name.replace(" ", "-") + ".log"))
         lives: dict[str, int] = {}
         for c in retired:

@@ -3,7 +3,7 @@
     python -m world --scenario FILE [--seed N] [--out RUN_DIR] [--duration S]
                     [--stepping lockstep|realtime] [--controller reference|cuf|infinite|mpc]
                     [--wait-agents S] [--listen EP] [--connect EP ...] [--namespace NS]
-                    [--lease-ms MS] [--client] [--secure CERT_DIR]
+                    [--lease-ms MS] [--client] [--secure CERT_DIR] [--pace F] [--no-mcap]
 
 With ``[backend] kind = "ros2"`` it drives ROS 2 robots over rmw_zenoh instead of
 integrating (``world.ros2plant``: its own Zenoh client session of the robots'
@@ -14,7 +14,10 @@ Listens on ``--listen`` (default: the scenario's network.endpoint,
 tcp/127.0.0.1:7447); agents connect there. With ``--client`` or ``--secure`` it is
 instead a Zenoh client of the router at ``--connect`` (``--secure``: mutual TLS
 as ``world``, see ``launch.secure``) and listens nowhere. Options override the scenario; the
-record's scenario.toml holds the scenario as run. ``--controller`` only names
+record's scenario.toml holds the scenario as run; RUN_DIR/run.mcap holds the run as
+Foxglove channels (``world.foxglove_channels``; ``--no-mcap`` leaves it out), and
+every record line is also put on {ns}/viewer/record while a viewer subscribes
+(``python -m launch view``; dropped under congestion, never waited for). ``--controller`` only names
 the agents' mode in the record (cost discounting); the world never imports the
 controller.
 
@@ -70,9 +73,34 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--wait-agents", type=float, default=60.0, metavar="SECONDS",
                    help="max wall time to wait for all agents before step 0 (default 60)")
     p.add_argument("--router", metavar="EP", help="the robots' router (override backend.router; ros2 backend)")
+    p.add_argument("--pace", type=float, metavar="F",
+                   help="lockstep: keep F x real time (sleep after each step; e.g. 1.0 for a demo); "
+                        "default as fast as the agents answer")
+    p.add_argument("--no-mcap", action="store_true", help="do not write RUN_DIR/run.mcap")
     add_transport_arguments(p, listen_help="endpoint to listen on (default: the scenario's "
                                            "network.endpoint); repeatable")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.pace is not None and not (args.pace > 0 and args.pace < float("inf")):
+        p.error(f"--pace: expected a factor > 0, got {args.pace}")
+    return args
+
+
+def _viewer_tap(link, origin_ns: int, radius: float):
+    """Record lines to {ns}/viewer/record while a viewer subscribes (never raises)."""
+    from protocol.codec import encode
+    from protocol.messages import ProtocolError, RecordLine
+
+    def tap(stream: str, line: dict) -> None:
+        if not link.viewers:
+            return
+        try:
+            link.publish_record(encode(RecordLine(stream, origin_ns, radius, line)))
+        except ProtocolError as exc:  # e.g. a line over the payload limit: viewers miss it
+            print(f"world: record line not sent to viewers: {exc}", file=sys.stderr, flush=True)
+        except Exception as exc:  # the session closing: viewers are never worth a crash
+            print(f"world: record line not sent to viewers: {exc}", file=sys.stderr, flush=True)
+
+    return tap
 
 
 def configure(args: argparse.Namespace) -> tuple[Scenario, Transport]:
@@ -101,7 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     run_dir = Path(args.out) if args.out else Path("runs") / f"{sc.name}-s{sc.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
     writer = RunWriter(run_dir, dump_scenario(sc), {"seed": sc.seed, "scenario_file": str(args.scenario),
                                                    "endpoint": sc.network.endpoint,
-                                                   "namespace": sc.network.namespace})
+                                                   "namespace": sc.network.namespace},
+                       mcap=not args.no_mcap, collision_radius=sc.world.collision_radius)
     node = Node(transport, "world")
     try:
         try:
@@ -111,8 +140,10 @@ def main(argv: list[str] | None = None) -> int:
             writer.event("error", detail=str(exc))
             return EXIT_ERROR
         with node, open_plant(sc, args.wait_agents, stop.is_set) as plant:
-            stepper = Stepper(sc, WorldLink(node, Keys(sc.network.namespace), sc.robots.count), writer,
-                              wait_agents=args.wait_agents, should_stop=stop.is_set, plant=plant)
+            link = WorldLink(node, Keys(sc.network.namespace), sc.robots.count)
+            writer.add_tap(_viewer_tap(link, writer.meta["log_time_origin_ns"], sc.world.collision_radius))
+            stepper = Stepper(sc, link, writer, wait_agents=args.wait_agents, should_stop=stop.is_set,
+                              plant=plant, pace=args.pace)
             log(f"{transport.describe()}, namespace {sc.network.namespace!r}, {sc.robots.count} robots, "
                 f"{sc.stepping}, record {run_dir}")
             completed = stepper.run() and stop.signum is None
