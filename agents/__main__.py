@@ -51,6 +51,7 @@ import json
 import sys
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 from protocol.codec import decode, encode
 from protocol.keys import Keys
@@ -139,6 +140,7 @@ class Agent:
     skipped: int = 0
     stale: int = 0
     sessions: int = 0
+    mpc_state: Any = None     # controller "mpc": its warm start (previous solution, shifted)
 
     def reject(self, reason: str, detail: str) -> None:
         n = self.rejected.get(reason, 0) + 1
@@ -200,7 +202,10 @@ class Agent:
             self.skip(obs.step, f"unusable view: {exc}")
             return None
         try:
-            result = compute_control(view, self.settings.controller, config)
+            if self.mpc_state is None and self.settings.controller == "mpc":
+                from agents.mpc import MPCController
+                self.mpc_state = MPCController(self.settings.config)
+            result = compute_control(view, self.settings.controller, config, self.mpc_state)
         except CONTROLLER_FAULTS as exc:
             if self.settings.controller == "reference":
                 self.skip(obs.step, f"controller failed: {exc}")

@@ -44,4 +44,5 @@ def command_of(agent_id: int, step: int, result: ControlResult) -> Command:
     return Command(agent_id, step, result.omega, result.accel, result.omega_ref, result.accel_ref,
                    result.omega_corr, result.accel_corr,
                    tuple(NeighborCorrection(n.id, n.omega_corr, n.accel_corr) for n in result.neighbors),
-                   max(0.0, result.compute_ms), bool(result.in_formation))
+                   max(0.0, result.compute_ms), bool(result.in_formation), result.solver_status,
+                   result.solver_iters)

@@ -11,8 +11,10 @@ Files (a crash loses at most the line in flight; the reader skips a torn last li
          "applied": [[ω, a], ...],                                   totals after actuator limits
          "compute_ms": [ms or null, ...], "fallback": [ids...],      robots on the fallback command
          "formation_version": v,
-         "metrics": {"formation_error", "neighbor_error", "shape_error"}}   of the state at t_k
-                                                                     (world.metrics.StepMetrics)
+         "metrics": {"formation_error", "neighbor_error", "shape_error"},  of the state at t_k
+                                                                      (world.metrics.StepMetrics)
+         "solver": [[status, iterations] or null, ...]}             only when a controller reports a
+                                                                     solver (mode "mpc": IPOPT)
       and, when the run ends normally or on a signal, one last line with the
       state reached: {"step": K, "t": t_K, "states": ..., "final": true,
       "formation_version": v} (no commands: those columns read back as NaN).
@@ -108,12 +110,16 @@ class RunWriter:
 
     def step(self, step: int, t: float, states: np.ndarray, commands: np.ndarray, applied: np.ndarray,
              compute_ms: list[float | None], fallback: list[int], formation_version: int,
-             metrics: dict[str, float | None] | None = None) -> None:
-        """One control step: state at t_k and what was applied over [t_k, t_k+1)."""
+             metrics: dict[str, float | None] | None = None, solver: list | None = None) -> None:
+        """One control step: state at t_k and what was applied over [t_k, t_k+1).
+        solver: per robot [status, iterations] of an optimising controller (MPC) or None;
+        written only when given, so other records are unchanged."""
         line = {"step": step, "t": t, "states": states, "commands": commands, "applied": applied,
                 "compute_ms": compute_ms, "fallback": fallback, "formation_version": formation_version}
         if metrics is not None:
             line["metrics"] = metrics
+        if solver is not None:
+            line["solver"] = solver
         self._tap("step", self._write(self._traj, line))
 
     def final(self, step: int, t: float, states: np.ndarray, formation_version: int) -> None:
@@ -161,7 +167,8 @@ class Record:
     (NaN for fallbacks), fallback (K, R) bool, formation_version (K,),
     deltas (K, R, R) in force at each row, formations {version: (R, R)},
     events [dict], metrics dict or None, scenario_text, meta, has_final,
-    step_metrics {name: (K,)} of the rows' "metrics" (NaN where absent).
+    step_metrics {name: (K,)} of the rows' "metrics" (NaN where absent),
+    solver_status (K lists of R str, "" where no solver) and solver_iters (K, R) (−1 where none).
     """
 
     run_dir: Path
@@ -181,6 +188,8 @@ class Record:
     meta: dict[str, Any] = field(default_factory=dict)
     has_final: bool = False
     step_metrics: dict[str, np.ndarray] = field(default_factory=dict)
+    solver_status: list[list[str]] = field(default_factory=list)   # (K, R), "" where none
+    solver_iters: np.ndarray | None = None                          # (K, R) int, −1 where none
 
     @property
     def completed_steps(self) -> int:
@@ -239,13 +248,15 @@ def read_record(run_dir: str | Path) -> Record:
         if int(v) in formations:
             deltas[i] = formations[int(v)]
     has_final = bool(rows and rows[-1].get("final"))
+    solver = [[(s or ["", -1]) for s in row.get("solver", [None] * r)] for row in rows]
     names = sorted({name for row in rows for name in row.get("metrics", {})})
     step_metrics = {name: np.array([_num(row.get("metrics", {}).get(name)) for row in rows], dtype=float)
                     for name in names}
     return Record(d, np.array([row["step"] for row in rows], dtype=np.int64),
                   np.array([row["t"] for row in rows], dtype=float), states, commands, applied,
                   compute, fallback, version, deltas, formations, events, metrics, scenario_text,
-                  meta, has_final, step_metrics)
+                  meta, has_final, step_metrics, [[str(s[0]) for s in row] for row in solver],
+                  np.array([[int(s[1]) for s in row] for row in solver], dtype=np.int64).reshape(k, r))
 
 
 def _formation_deltas(event: dict[str, Any]) -> np.ndarray:
