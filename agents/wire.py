@@ -39,7 +39,7 @@ def view_of(obs: Observation, formation: Formation) -> LocalView:
 
 def command_of(agent_id: int, step: int, result: ControlResult) -> Command:
     """The wire command of the controller's result for observation ``step`` (totals
-    ω = ω_R + ω_corr, a = a_R + a_corr; the expected neighbour corrections for the record).
+    ω = ω_R + ω_corr, a = a_R + a_corr; the expected neighbour corrections for viewers).
     Raises ``protocol.messages.ProtocolError`` for a value the wire refuses (e.g. NaN)."""
     return Command(agent_id, step, result.omega, result.accel, result.omega_ref, result.accel_ref,
                    result.omega_corr, result.accel_corr,

@@ -199,7 +199,8 @@ class Command:
     omega, accel            total command to apply, rad/s and m/s².
     omega_ref, accel_ref    the reference-law part (ω_R, a_R).
     omega_corr, accel_corr  the optimal correction (ω, a).
-    neighbor_corrections    what it expects of each neighbour (for the record).
+    neighbor_corrections    what it expects of each neighbour (u_m of (12); on the wire for viewers
+                            and diagnostics, not in the record: R·M numbers per step).
     compute_ms              the controller's wall time, ms (≥ 0).
     in_formation            the agent's own view is inside F (63).
     solver_status           an optimising controller's solver status (mode "mpc": IPOPT's

@@ -13,6 +13,8 @@ Files (a crash loses at most the line in flight; the reader skips a torn last li
          "formation_version": v,
          "metrics": {"formation_error", "neighbor_error", "shape_error"},  of the state at t_k
                                                                       (world.metrics.StepMetrics)
+         "in_formation": [bool or null, ...],                        each agent's own view in F (63),
+                                                                     as its command reported it
          "solver": [[status, iterations] or null, ...]}             only when a controller reports a
                                                                      solver (mode "mpc": IPOPT)
       and, when the run ends normally or on a signal, one last line with the
@@ -110,16 +112,20 @@ class RunWriter:
 
     def step(self, step: int, t: float, states: np.ndarray, commands: np.ndarray, applied: np.ndarray,
              compute_ms: list[float | None], fallback: list[int], formation_version: int,
-             metrics: dict[str, float | None] | None = None, solver: list | None = None) -> None:
+             metrics: dict[str, float | None] | None = None, solver: list | None = None,
+             in_formation: list[bool | None] | None = None) -> None:
         """One control step: state at t_k and what was applied over [t_k, t_k+1).
         solver: per robot [status, iterations] of an optimising controller (MPC) or None;
-        written only when given, so other records are unchanged."""
+        written only when given, so other records are unchanged. in_formation: per robot, the
+        agent's own view in F (63) as its command reported it (None: no command)."""
         line = {"step": step, "t": t, "states": states, "commands": commands, "applied": applied,
                 "compute_ms": compute_ms, "fallback": fallback, "formation_version": formation_version}
         if metrics is not None:
             line["metrics"] = metrics
         if solver is not None:
             line["solver"] = solver
+        if in_formation is not None:
+            line["in_formation"] = in_formation
         self._tap("step", self._write(self._traj, line))
 
     def final(self, step: int, t: float, states: np.ndarray, formation_version: int) -> None:

@@ -397,6 +397,7 @@ class Stepper:
         total = np.zeros((self.n, 2))
         compute: list[float | None] = [None] * self.n
         solver: list[list | None] = [None] * self.n
+        inside: list[bool | None] = [None] * self.n     # each agent's own view in F (63), as it reported
         for i in range(self.n):  # robot-id order
             c = self._got.get(i) if i not in reasons else None
             if c is None:
@@ -404,6 +405,7 @@ class Stepper:
             cmds[i] = (c.omega_ref, c.accel_ref, c.omega_corr, c.accel_corr)
             total[i] = (c.omega, c.accel)
             compute[i] = c.compute_ms
+            inside[i] = c.in_formation
             if c.solver_status:
                 solver[i] = [c.solver_status, c.solver_iters]
         fallback = sorted(reasons)
@@ -414,7 +416,8 @@ class Stepper:
                         command=self.plant.fallback)
         applied = self.plant.actuate(total[:, 0], total[:, 1], fallback)
         self.writer.step(k, t, self.states, cmds, applied, compute, fallback, self.formation.version,
-                         metrics=self.step_metrics.row(self.states), solver=solver if any(solver) else None)
+                         metrics=self.step_metrics.row(self.states), solver=solver if any(solver) else None,
+                         in_formation=inside)
         unseen = self.unseen
         self.states, self.unseen = self.plant.measure()
         for kind, ids in (("unseen", sorted(self.unseen - unseen)), ("seen_again", sorted(unseen - self.unseen))):
