@@ -16,6 +16,7 @@ from typing import Any, Mapping
 from protocol.scenario import CONTROLLERS  # noqa: E402  (re-exported)
 
 BACKENDS = ("fast", "filterpy")
+DEFAULT_LAW = "agents.reference:flocking"    # agents.reference.DEFAULT_LAW (that module loads numba)
 
 
 class ConfigError(ValueError):
@@ -52,6 +53,9 @@ class ControllerConfig:
     terminal_iters  at most this many Newton steps take each CUF horizon's
                     terminal unscented update onto h(x) = μ (``smoother.terminal_projection``);
                     0 keeps the unscented update alone (the toolbox's urts).
+    reference       the reference law, "module:function" with the signature of
+                    ``agents.reference`` (default "agents.reference:flocking",
+                    the paper's law; shipped too: "agents.reference:consensus").
     use_reference   False drops the reference law (Fig. 9).
     fixed_speed     True holds every speed constant (Fig. 3's two-agent study at
                     v = 1): no reference acceleration, no speed noise, and
@@ -82,6 +86,7 @@ class ControllerConfig:
     v_min: float = 0.1
     rho_min: float = 1e-3
     terminal_iters: int = 50
+    reference: str = DEFAULT_LAW
     use_reference: bool = True
     fixed_speed: bool = False
     backend: str = "fast"
@@ -120,8 +125,22 @@ class ControllerConfig:
         for name in ("use_reference", "fixed_speed"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name}: expected true or false")
+        self._check_reference()
         if self.backend not in BACKENDS:
             raise ConfigError(f"backend: expected one of {BACKENDS}, got {self.backend!r}")
+
+    def _check_reference(self) -> None:
+        spec = self.reference
+        if not isinstance(spec, str):
+            raise ConfigError(f"reference: expected \"module:function\", got {type(spec).__name__}")
+        if spec == DEFAULT_LAW:
+            return
+        # Imported here: only a non-default law pays for loading numba and the law's module.
+        from .reference import LawError, resolve
+        try:
+            resolve(spec)
+        except LawError as exc:
+            raise ConfigError(f"reference: {exc}") from None
 
     def _check_taus(self) -> None:
         taus = self.taus

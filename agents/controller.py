@@ -14,14 +14,17 @@ averages u_L since u_L is affine in x̂_1.
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import smoother
-from .config import CONTROLLERS, ControllerConfig
-from .model import Problem, build_problem, controlled_slice, drift_of, in_formation, noise_schedules
+from .config import CONTROLLERS, ConfigError, ControllerConfig
+from .model import (Problem, build_problem, controlled_slice, drift_of, in_formation, model_constants,
+                    noise_schedules)
+from .reference import DEFAULT_LAW
 from .view import ControlResult, ExpectedCorrection, LocalView, Neighbor, ViewError
 
 
@@ -59,15 +62,31 @@ def ut_params(n: int, config: ControllerConfig) -> tuple[float, float, float]:
     return config.ut_alpha, config.ut_beta, kappa
 
 
-def forward(problem: Problem, mode: str, config: ControllerConfig):
-    """The forward unscented filter of a mode (fast backend); see ``smoother.forward_pass``."""
+@functools.lru_cache(maxsize=64)
+def smoothing_constants(m: int, mode: str, config: ControllerConfig) -> tuple:
+    """(qk, rk, is_end, ends, α, β_ut, κ) of a mode for M neighbours, read-only.
+
+    Everything of the smoothing problem that depends on the config and M only
+    (the noise schedules (56)-(59), the horizon ends, the UT parameters),
+    built once (memoised: the same immutable arrays for every call).
+    """
+    n = 4 * m + 2
     steps, beta, ends = horizon_spec(mode, config)
-    qk, rk = noise_schedules(problem, config, steps, beta)
+    sigma2, qdiag, _ = model_constants(config, m)
+    qk, rk = noise_schedules(sigma2, qdiag, config, steps, beta)
     is_end = np.zeros(steps + 1, dtype=np.int64)
     is_end[ends] = 1
-    alpha, ut_beta, kappa = ut_params(problem.n, config)
-    return smoother.forward_pass(problem.x0, problem.m, problem.delta, problem.params, qk, rk,
-                                 is_end, alpha, ut_beta, kappa, config.terminal_iters), ends
+    for a in (qk, rk, is_end, ends):
+        a.setflags(write=False)
+    return (qk, rk, is_end, ends) + ut_params(n, config)
+
+
+def forward(problem: Problem, mode: str, config: ControllerConfig):
+    """The forward unscented filter of a mode (fast backend); see ``smoother.forward_template``."""
+    qk, rk, is_end, ends, alpha, ut_beta, kappa = smoothing_constants(problem.m, mode, config)
+    kernel = smoother.law_forward(problem.law)
+    return kernel(problem.x0, problem.m, problem.delta, problem.params, qk, rk,
+                  is_end, alpha, ut_beta, kappa, config.terminal_iters), ends
 
 
 def smoothed_first_mean(problem: Problem, mode: str, config: ControllerConfig) -> np.ndarray:
@@ -109,6 +128,9 @@ def compute_control(view: LocalView, mode: str, config: ControllerConfig) -> Con
     if mode == "reference" or (mode == "cuf" and inside):
         u = np.zeros(2 * m + 2)
     elif mode == "mpc":
+        if config.reference != DEFAULT_LAW:
+            raise ConfigError(f"reference: the mpc baseline writes {DEFAULT_LAW} out symbolically "
+                              f"(agents/mpc.py) and cannot use {config.reference}; choose cuf or infinite")
         from . import mpc   # imports casadi: only agents that run the baseline pay for it
         u = mpc.first_control(problem, config)
     else:

@@ -113,7 +113,7 @@ def smooth_horizon(problem: Problem, config: ControllerConfig, steps: int, beta:
     by config.terminal_iters Newton steps onto h(x) = μ.
     """
     ukf = _make_ukf(problem, config)
-    qk, rk = noise_schedules(problem, config, steps, beta)
+    qk, rk = noise_schedules(problem.sigma2, problem.qdiag, config, steps, beta)
     mu = np.asarray(problem.mu, dtype=np.float64)
     ukf.x = problem.x0.copy()
     ukf.P = np.zeros((problem.n, problem.n))

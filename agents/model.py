@@ -12,13 +12,15 @@ v_m; Σ = λ B R⁻¹ Bᵀ (23)-(24) is diagonal with σ² there and 0 on Δx, �
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numba
 import numpy as np
 
+from . import reference
 from .config import ControllerConfig
-from .reference import pair_reference_law_cs, reference_law_cs
+from .jitcache import law_suffix, specialise
 from .view import LocalView
 
 
@@ -33,6 +35,7 @@ class Problem:
     qdiag    (3M,) diagonal of Q (14).
     params   (7,)  (k_v, k_p, v_min, rho_min, use_reference, dt, fixed_speed).
     ids      neighbour ids in layout order (ascending).
+    law      the reference law, "module:function" (``ControllerConfig.reference``).
     """
 
     x0: np.ndarray
@@ -42,6 +45,7 @@ class Problem:
     qdiag: np.ndarray
     params: np.ndarray
     ids: tuple[int, ...]
+    law: str = reference.DEFAULT_LAW
 
     @property
     def m(self) -> int:
@@ -66,19 +70,35 @@ def build_problem(view: LocalView, config: ControllerConfig, frame_rotation: flo
     # depend on the order in which observations happen to be listed.
     nbs = sorted(view.neighbors, key=lambda nb: nb.id)
     m = len(nbs)
-    rel = np.array([nb.rel_pos for nb in nbs], dtype=np.float64).reshape(m, 2)
+    x0 = np.empty(4 * m + 2)
+    mu = np.zeros(3 * m)
+    for j, nb in enumerate(nbs):
+        x0[j] = -nb.rel_pos[0]
+        x0[m + j] = -nb.rel_pos[1]
+        x0[2 * m + 2 + j] = frame_rotation + nb.rel_heading
+        x0[3 * m + 2 + j] = nb.speed
+        mu[j] = nb.delta
     if frame_rotation:
         c, s = np.cos(frame_rotation), np.sin(frame_rotation)
-        rel = rel @ np.array([[c, s], [-s, c]])
-    x0 = np.empty(4 * m + 2)
-    x0[:m] = -rel[:, 0]
-    x0[m:2 * m] = -rel[:, 1]
+        rx, ry = -x0[:m].copy(), -x0[m:2 * m].copy()
+        x0[:m] = -(rx * c - ry * s)
+        x0[m:2 * m] = -(rx * s + ry * c)
     x0[2 * m] = frame_rotation
     x0[2 * m + 1] = view.own_speed
-    x0[2 * m + 2:3 * m + 2] = [frame_rotation + nb.rel_heading for nb in nbs]
-    x0[3 * m + 2:] = [nb.speed for nb in nbs]
-    delta = np.array([nb.delta for nb in nbs], dtype=np.float64)
-    mu = np.concatenate([delta, np.zeros(2 * m)])
+    delta = mu[:m].copy()
+    for a in (x0, delta, mu):
+        a.setflags(write=False)
+    sigma2, qdiag, params = model_constants(config, m)
+    return Problem(x0, delta, mu, sigma2, qdiag, params, tuple(nb.id for nb in nbs), config.reference)
+
+
+@functools.lru_cache(maxsize=64)
+def model_constants(config: ControllerConfig, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(sigma2 (n,), qdiag (3M,), params (7,)) of a config and M, read-only.
+
+    They depend on nothing else, so they are built once per (config, M)
+    (memoised: the same immutable arrays for every call).
+    """
     speed_noise = 0.0 if config.fixed_speed else 1.0
     sigma2 = np.concatenate([np.zeros(2 * m),
                              [config.sigma_theta ** 2, speed_noise * config.sigma_v ** 2],
@@ -86,10 +106,9 @@ def build_problem(view: LocalView, config: ControllerConfig, frame_rotation: flo
                              np.full(m, speed_noise * config.sigma_v_nb ** 2)])
     qdiag = np.concatenate([np.full(m, config.q_r), np.full(m, config.q_theta), np.full(m, config.q_v)])
     params = model_params(config)
-    arrays = (x0, delta, mu, sigma2, qdiag, params)
-    for a in arrays:
+    for a in (sigma2, qdiag, params):
         a.setflags(write=False)
-    return Problem(*arrays, ids=tuple(nb.id for nb in nbs))
+    return sigma2, qdiag, params
 
 
 def model_params(config: ControllerConfig) -> np.ndarray:
@@ -99,32 +118,42 @@ def model_params(config: ControllerConfig) -> np.ndarray:
                      1.0 if config.fixed_speed else 0.0])
 
 
-@numba.njit(cache=True, error_model="numpy")
-def drift(x, m, delta, params, out, trig):
-    """f(x) of (12) for one state x (n,), written into out (n,).
+def drift_cs_template(x, m, delta, params, c, s, cnb, snb, out, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd):
+    """f(x) of (12) for one state x (n,) into out (n,), with the headings' cos/sin given.
 
-    trig (2, M + 1) is scratch for cos/sin of θ, θ_1..θ_M (computed once here).
+    c, s: cos θ, sin θ; cnb, snb (M,): cos θ_m, sin θ_m. dx, dy, vnb (M,)
+    and pdx..pd (six (1,) arrays, :func:`drift_scratch`) are scratch for the
+    law's array arguments: the agent's call and each neighbour's
+    one-neighbour call. Whole arrays, never slices of x: every array view
+    costs an atomic reference-count increment and decrement, which was 40 %
+    of the smoother's time when the drift sliced x (perf, M = 4).
+    ``reference_law`` is a global bound per law (:func:`law_drift`).
     """
-    k_v, k_p, v_min, rho_min, use_ref = params[0], params[1], params[2], params[3], params[4]
+    k_v, k_p, v_min, rho_min = params[0], params[1], params[2], params[3]
     v = x[2 * m + 1]
-    trig[0, m] = np.cos(x[2 * m])
-    trig[1, m] = np.sin(x[2 * m])
-    c, s = trig[0, m], trig[1, m]
     for j in range(m):
-        trig[0, j] = np.cos(x[2 * m + 2 + j])
-        trig[1, j] = np.sin(x[2 * m + 2 + j])
         vj = x[3 * m + 2 + j]
-        out[j] = v * c - vj * trig[0, j]             # (6)
-        out[m + j] = v * s - vj * trig[1, j]         # (7)
-    if use_ref > 0.5:
-        w, a = reference_law_cs(c, s, v, x[:m], x[m:2 * m], trig[0, :m], trig[1, :m],
-                                x[3 * m + 2:], delta, k_v, k_p, v_min, rho_min)
+        out[j] = v * c - vj * cnb[j]                  # (6)
+        out[m + j] = v * s - vj * snb[j]              # (7)
+    if params[4] > 0.5:
+        for j in range(m):
+            dx[j] = x[j]
+            dy[j] = x[m + j]
+            vnb[j] = x[3 * m + 2 + j]
+        w, a = reference_law(c, s, v, dx, dy, cnb, snb, vnb, delta,  # noqa: F821 (bound per law)
+                             k_v, k_p, v_min, rho_min)
         out[2 * m] = w                                # (8)
         out[2 * m + 1] = a                            # (9)
+        # Each neighbour's reference with the agent as its only neighbour (Fig. 1).
+        pc[0] = c
+        ps[0] = s
+        pv[0] = v
         for j in range(m):
-            # The neighbour's reference with the agent as its only neighbour (Fig. 1).
-            wj, aj = pair_reference_law_cs(trig[0, j], trig[1, j], x[3 * m + 2 + j], -x[j], -x[m + j],
-                                           c, s, v, delta[j], k_v, k_p, v_min, rho_min)
+            pdx[0] = -x[j]                            # p_j − p_i
+            pdy[0] = -x[m + j]
+            pd[0] = delta[j]
+            wj, aj = reference_law(cnb[j], snb[j], x[3 * m + 2 + j], pdx, pdy, pc, ps, pv, pd,  # noqa: F821
+                                   k_v, k_p, v_min, rho_min)
             out[2 * m + 2 + j] = wj                   # (10)
             out[3 * m + 2 + j] = aj                   # (11)
     else:
@@ -134,6 +163,55 @@ def drift(x, m, delta, params, out, trig):
         out[2 * m + 1] = 0.0
         for j in range(m):
             out[3 * m + 2 + j] = 0.0
+
+
+@numba.njit(cache=True, error_model="numpy")
+def drift_scratch(m):
+    """The nine separate scratch arrays of ``drift_cs``: dx, dy, vnb (M,), pdx..pd (1,)."""
+    return (np.empty(m), np.empty(m), np.empty(m), np.empty(1), np.empty(1), np.empty(1),
+            np.empty(1), np.empty(1), np.empty(1))
+
+
+def drift_template(x, m, delta, params, out, trig):
+    """f(x) of (12) for one state x (n,), written into out (n,).
+
+    trig (2, M + 1) is scratch for cos/sin of θ_1..θ_M, θ (computed once here).
+    """
+    cnb, snb = np.empty(m), np.empty(m)
+    for j in range(m):
+        cnb[j] = np.cos(x[2 * m + 2 + j])
+        snb[j] = np.sin(x[2 * m + 2 + j])
+        trig[0, j] = cnb[j]
+        trig[1, j] = snb[j]
+    c, s = np.cos(x[2 * m]), np.sin(x[2 * m])
+    trig[0, m] = c
+    trig[1, m] = s
+    dx, dy, vnb, pdx, pdy, pc, ps, pv, pd = drift_scratch(m)
+    drift_cs(x, m, delta, params, c, s, cnb, snb, out, dx, dy, vnb,  # noqa: F821 (bound per law)
+             pdx, pdy, pc, ps, pv, pd)
+
+
+@functools.lru_cache(maxsize=None)
+def law_drift(spec: str):
+    """(drift, drift_cs, suffix) compiled with the reference law ``spec`` inlined.
+
+    The law is recompiled with ``inline="always"`` (numba inlines it into the
+    drift before LLVM sees it: the one-neighbour calls cost about what a
+    scalar version would). The same pair for the same name: memoised, the
+    dispatchers are compiled code, not state. suffix names the law's
+    compiled kernels on disk (``jitcache.law_suffix``). Raises ``reference.LawError``
+    for a bad name.
+    """
+    law = reference.resolve(spec) if spec != reference.DEFAULT_LAW else reference.flocking
+    suffix = law_suffix(spec, law)
+    inlined = numba.njit(inline="always", error_model="numpy")(law.py_func)
+    drift_cs = specialise(drift_cs_template, suffix, inline=True, reference_law=inlined)
+    return specialise(drift_template, suffix, drift_cs=drift_cs), drift_cs, suffix
+
+
+drift = law_drift(reference.DEFAULT_LAW)[0]
+"""f(x) of (12) with the default law: ``drift(x, m, delta, params, out, trig)``,
+trig (2, M + 1) scratch (``drift_template``)."""
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -149,15 +227,18 @@ def measure(x, m, out):
 
 def drift_of(problem: Problem, x: np.ndarray | None = None) -> np.ndarray:
     """f(x) as a new array (x defaults to the problem's x0)."""
-    x = problem.x0 if x is None else np.ascontiguousarray(x, dtype=np.float64)
+    # Writable copies: the kernels are compiled for writable arrays only (one
+    # specialisation instead of one per read-only flag).
+    x = np.array(problem.x0 if x is None else x, dtype=np.float64)
     out = np.empty(problem.n)
-    drift(x, problem.m, problem.delta, problem.params, out, np.empty((2, problem.m + 1)))
+    law_drift(problem.law)[0](x, problem.m, problem.delta.copy(), problem.params.copy(), out,
+                              np.empty((2, problem.m + 1)))
     return out
 
 
 def measure_of(problem: Problem, x: np.ndarray | None = None) -> np.ndarray:
     """h(x) as a new array (x defaults to the problem's x0)."""
-    x = problem.x0 if x is None else np.ascontiguousarray(x, dtype=np.float64)
+    x = np.array(problem.x0 if x is None else x, dtype=np.float64)
     out = np.empty(3 * problem.m)
     measure(x, problem.m, out)
     return out
@@ -177,10 +258,11 @@ def controlled_slice(m: int) -> slice:
     return slice(2 * m, 4 * m + 2)
 
 
-def noise_schedules(problem: Problem, config: ControllerConfig, steps: int, beta: float
-                    ) -> tuple[np.ndarray, np.ndarray]:
+def noise_schedules(sigma2: np.ndarray, qdiag: np.ndarray, config: ControllerConfig, steps: int,
+                    beta: float) -> tuple[np.ndarray, np.ndarray]:
     """Per-step covariance diagonals of the smoothing problem (56)-(59).
 
+    sigma2 (n,) the diagonal of Σ, qdiag (3M,) of Q (``Problem.sigma2``, ``.qdiag``).
     Returns (qk (steps, n), rk (steps + 1, 3M)): qk[k] = Δt Σ e^{β t_k} for
     k = 0..N−1 (Cov ε_k), rk[k] = (λ/Δt) Q⁻¹ e^{β t_k} for k = 1..N (Cov η_k;
     row 0 is unused). β = 0 gives the CUF schedule before its terminal step.
@@ -188,6 +270,6 @@ def noise_schedules(problem: Problem, config: ControllerConfig, steps: int, beta
     dt = config.dt
     t = np.arange(steps + 1) * dt
     grow = np.exp(beta * t)
-    qk = dt * problem.sigma2[None, :] * grow[:steps, None]
-    rk = (config.lam / dt) / problem.qdiag[None, :] * grow[:, None]
+    qk = dt * sigma2[None, :] * grow[:steps, None]
+    rk = (config.lam / dt) / qdiag[None, :] * grow[:, None]
     return qk, rk

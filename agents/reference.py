@@ -1,35 +1,62 @@
-"""The reference law (CONTROL.md section 2): the one implementation.
+"""Reference laws (CONTROL.md section 2): the shipped ones and the plug-in contract.
 
-Tanner–Jadbabaie–Pappas flocking in double-integrator form, projected on the
-unicycle. For agent i with neighbours j and nominal distances δ_ij:
+A reference law gives one agent's (ω_R, a_R) of (8)-(9) from what it sees of
+its neighbours. The agent's model also applies it to every neighbour, with the
+agent as that neighbour's only neighbour ((10)-(11), Fig. 1), so a law is all
+the model needs to know of the team's behaviour. A scenario chooses one with
+``[controller] reference = "module:function"`` (``ControllerConfig.reference``);
+the default is :data:`DEFAULT_LAW`.
 
-    q_i   = v_i e(θ_i)
-    ∇V_ij = 2 (ρ² − δ_ij²) / ρ⁴ · (p_i − p_j),   ρ = |p_i − p_j|
-    w_i   = −k_v Σ_j (q_i − q_j) − k_p Σ_j ∇V_ij
-    a_R   = e(θ_i) · w_i,   ω_R = e⊥(θ_i) · w_i / max(v_i, v_min)
+The signature every law has (float64 scalars; 1-D float64 arrays of length M)::
 
-with V(ρ) = δ²/ρ² + 2 log ρ of the paper's section 2. Guard: ρ² is floored at
-rho_min² so that sigma points of the smoother that fall onto a neighbour give
-a large but finite push (a real observation that close is rejected earlier,
-at the view). Compiled with numba so that the smoother kernel calls it
-directly; it is also callable from Python.
+    law(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min) -> (omega, accel)
+
+    c, s            cos θ_i, sin θ_i of the agent's heading; v its speed (m/s).
+    dx, dy          (M,) p_i − p_j per neighbour j, m.
+    c_nb, s_nb      (M,) cos θ_j, sin θ_j; v_nb (M,) the neighbours' speeds.
+    delta           (M,) nominal distances δ_ij, m.
+    k_v, k_p, v_min, rho_min   the config's gains, speed floor and distance floor.
+    Returns (ω_R rad/s, a_R m/s²).
+
+It must be compiled with ``@numba.njit`` (``cache=True`` recommended), be pure
+(no state, no I/O, no allocation: the smoother calls it (2n + 1)(M + 1) times
+per step) and stay finite for any state (a sigma point can fall onto a
+neighbour: floor ρ as below). Headings come as cos/sin because the smoother
+computes the trigonometry once per sigma pair. ``agents.smoother`` compiles
+the law into its kernels (inlined, with the shipped laws' speed; the on-disk
+cache is keyed by the law's source file, ``agents.jitcache.law_suffix``).
 """
 
 from __future__ import annotations
 
+import importlib
+import inspect
+
 import numba
+
+from .config import DEFAULT_LAW  # noqa: F401  (the default's one definition; config stays light)
+LAW_PARAMETERS = ("c", "s", "v", "dx", "dy", "c_nb", "s_nb", "v_nb", "delta", "k_v", "k_p", "v_min", "rho_min")
+
+
+class LawError(ValueError):
+    """A reference-law name that cannot be used; the message says why."""
 
 
 @numba.njit(cache=True, error_model="numpy")
-def reference_law_cs(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min):
-    """(ω_R, a_R) of one agent from its neighbours, headings given as cos/sin.
+def flocking(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min):
+    """Tanner–Jadbabaie–Pappas flocking on the unicycle: the paper's law, the default.
 
-    c, s            cos θ, sin θ of the agent's heading; v its speed (m/s).
-    dx, dy          (M,) p_i − p_j per neighbour, m.
-    c_nb, s_nb      (M,) cos θ_j, sin θ_j of the neighbours; v_nb (M,) speeds.
-    delta           (M,) nominal distances δ_ij, m.
-    Returns (omega_R rad/s, a_R m/s²). (The smoother calls this for every
-    sigma point: trigonometry is done once per angle by the caller.)
+    In double-integrator form (the paper's section 2, (8)-(9) with the
+    potential V(ρ) = δ²/ρ² + 2 log ρ), projected on the unicycle:
+
+        q_i   = v_i e(θ_i)
+        ∇V_ij = 2 (ρ² − δ_ij²) / ρ⁴ · (p_i − p_j),   ρ = |p_i − p_j|
+        w_i   = −k_v Σ_j (q_i − q_j) − k_p Σ_j ∇V_ij
+        a_R   = e(θ_i) · w_i,   ω_R = e⊥(θ_i) · w_i / max(v_i, v_min)
+
+    Guard: ρ² is floored at rho_min² so that sigma points of the smoother that
+    fall onto a neighbour give a large but finite push (a real observation
+    that close is rejected earlier, at the view).
     """
     qx = v * c
     qy = v * s
@@ -49,10 +76,41 @@ def reference_law_cs(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, 
 
 
 @numba.njit(cache=True, error_model="numpy")
-def pair_reference_law_cs(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min):
-    """:func:`reference_law_cs` for an agent whose only neighbour is one other (Fig. 1).
+def consensus(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min):
+    """Heading-and-speed consensus with the spacing potential acting on speed.
 
-    Scalars throughout; dx, dy are p_self − p_other.
+    The unicycle's own channels kept apart: the heading follows a Kuramoto
+    (Vicsek-type) consensus, the speed a speed consensus plus the component of
+    the same potential force along the heading:
+
+        ω_R = k_v Σ_j sin(θ_j − θ_i)
+        a_R = k_v Σ_j (v_j − v_i) − k_p Σ_j e(θ_i) · ∇V_ij
+
+    with ∇V_ij and the ρ floor of :func:`flocking`. In formation (equal
+    headings and speeds, ρ_ij = δ_ij) both vanish. Spacing is kept only
+    along the direction of travel, so lateral errors are left to the smoother
+    (or never corrected by the reference alone): the law the smoother is
+    asked to improve. v_min is not used (ω does not divide by v).
+    """
+    omega = 0.0
+    accel = 0.0
+    rho2_min = rho_min * rho_min
+    for j in range(dx.shape[0]):
+        rho2 = dx[j] * dx[j] + dy[j] * dy[j]
+        if rho2 < rho2_min:
+            rho2 = rho2_min
+        g = 2.0 * (rho2 - delta[j] * delta[j]) / (rho2 * rho2)
+        omega += k_v * (c * s_nb[j] - s * c_nb[j])          # sin(θ_j − θ_i)
+        accel += k_v * (v_nb[j] - v) - k_p * g * (c * dx[j] + s * dy[j])
+    return omega, accel
+
+
+@numba.njit(cache=True, error_model="numpy")
+def pair_reference_law_cs(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min):
+    """:func:`flocking` for an agent whose only neighbour is one other (Fig. 1), scalars.
+
+    dx, dy are p_self − p_other. The model calls the law itself with length-1
+    arrays; this scalar form serves ``analysis.hjb``'s vectorised grids.
     """
     rho2 = dx * dx + dy * dy
     rho2_min = rho_min * rho_min
@@ -64,3 +122,48 @@ def pair_reference_law_cs(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_
     accel = c * wx + s * wy
     omega = (-s * wx + c * wy) / max(v, v_min)
     return omega, accel
+
+
+def resolve(spec: str):
+    """The compiled law named ``"module:function"``; raises LawError saying what is wrong.
+
+    Checks that the module imports, the function exists, is ``numba.njit``
+    compiled, has the 13 parameters of the signature above, and (one trial
+    call on a two-neighbour scene) compiles and returns two finite floats.
+    """
+    if not isinstance(spec, str) or spec.count(":") != 1 or not all(spec.split(":")):
+        raise LawError(f"expected \"module:function\", got {spec!r}")
+    module_name, name = spec.split(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise LawError(f"cannot import module {module_name!r} ({exc}); is it on PYTHONPATH?") from None
+    law = getattr(module, name, None)
+    if law is None:
+        raise LawError(f"module {module_name!r} has no function {name!r}")
+    py_func = getattr(law, "py_func", None)
+    if not isinstance(law, numba.core.registry.CPUDispatcher) or py_func is None:
+        raise LawError(f"{spec} must be compiled with @numba.njit (the smoother inlines it)")
+    params = tuple(inspect.signature(py_func).parameters)
+    if len(params) != len(LAW_PARAMETERS):
+        raise LawError(f"{spec} takes ({', '.join(params)}); a reference law takes "
+                       f"({', '.join(LAW_PARAMETERS)})")
+    _trial(spec, law)
+    return law
+
+
+def _trial(spec: str, law) -> None:
+    import math
+
+    import numpy as np
+
+    dx, dy = np.array([3.0, -2.0]), np.array([1.0, 4.0])
+    c_nb, s_nb = np.cos(np.array([0.3, -0.2])), np.sin(np.array([0.3, -0.2]))
+    v_nb, delta = np.array([1.2, 0.8]), np.array([5.0, 5.0])
+    try:
+        out = law(1.0, 0.0, 1.0, dx, dy, c_nb, s_nb, v_nb, delta, 1.0, 1.0, 0.1, 1e-3)
+    except Exception as exc:  # numba's typing errors, or the law's own
+        raise LawError(f"{spec} fails on a trial call: {type(exc).__name__}: {str(exc).splitlines()[0]}") from None
+    if (not isinstance(out, tuple) or len(out) != 2
+            or not all(isinstance(x, float) and math.isfinite(x) for x in out)):
+        raise LawError(f"{spec} must return (omega, accel), two finite floats; got {out!r}")

@@ -46,18 +46,26 @@ CUF terminal update with zero measurement noise, which needs no jitter.
 
 from __future__ import annotations
 
+import functools
+
 import numba
 import numpy as np
 
-from .model import drift, measure
+from . import reference
+from .jitcache import JIT_OPTIONS, specialise
+from .model import drift_scratch, law_drift, measure
 
 PIVOT_RTOL = 1e-12
-LAPACK_MIN_N = 48   # below this size the loop Cholesky beats a LAPACK call (1.5 vs 1.9 µs at n = 18)
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(**JIT_OPTIONS)
 def _cholesky_semidefinite(a, out, tol):
-    """Cholesky with zero pivots (the EKF/UKF toolbox's ``schol``); False if indefinite."""
+    """Cholesky with zero pivots (the EKF/UKF toolbox's ``schol``); False if indefinite.
+
+    The row form (dot products over k): measured faster here than a
+    column-oriented form with vectorised row updates, and than LAPACK up to
+    n = 66 (1.0 µs at n = 18, 22 µs at n = 66, against 5 and 20 µs).
+    """
     n = a.shape[0]
     for j in range(n):
         for i in range(n):
@@ -80,21 +88,7 @@ def _cholesky_semidefinite(a, out, tol):
     return True
 
 
-@numba.njit(cache=True, error_model="numpy")
-def _cholesky_lapack(a, out, tol):
-    """LAPACK's Cholesky when a is clearly positive definite (every pivot > tol)."""
-    try:
-        lower = np.linalg.cholesky(a)
-    except Exception:  # not positive definite: the semi-definite path decides
-        return False
-    for j in range(a.shape[0]):
-        if lower[j, j] * lower[j, j] <= tol:
-            return False
-    out[:, :] = lower
-    return True
-
-
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(**JIT_OPTIONS)
 def psd_cholesky(a, out, pinv_w):
     """Square root of a PSD-or-nearly-PSD a (n, n): L (out) with L Lᵀ = a⁺.
 
@@ -115,9 +109,12 @@ def psd_cholesky(a, out, pinv_w):
         if abs(a[i, i]) > dmax:
             dmax = abs(a[i, i])
     tol = PIVOT_RTOL * dmax
-    if (n > LAPACK_MIN_N and _cholesky_lapack(a, out, tol)) or _cholesky_semidefinite(a, out, tol):
+    if _cholesky_semidefinite(a, out, tol):
         return False
-    sym = 0.5 * (a + a.T)
+    sym = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            sym[i, j] = 0.5 * (a[i, j] + a[j, i])
     w, v = np.linalg.eigh(sym)
     # The most negative eigenvalue measures how wrong the unscented estimate is:
     # positive eigenvalues below its magnitude are within that error, carry no
@@ -129,12 +126,21 @@ def psd_cholesky(a, out, pinv_w):
         scale = 1.0 / np.sqrt(lam) if lam > 0.0 else 0.0
         for i in range(n):
             pinv_w[i, j] = v[i, j] * scale
-    proj = (v * w) @ v.T
-    _cholesky_semidefinite(proj, out, tol)
+    np.dot(v * w, v.T, sym)                     # the projection V Λ_+ Vᵀ, into sym
+    _cholesky_semidefinite(sym, out, tol)
     return True
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(**JIT_OPTIONS)
+def _copy2(src, dst):
+    """dst[:, :] = src for (d, k) arrays, as a loop (numba's slice assignment
+    compiles a formatted shape-mismatch error: seconds of compile time)."""
+    for i in range(src.shape[0]):
+        for c in range(src.shape[1]):
+            dst[i, c] = src[i, c]
+
+
+@numba.njit(**JIT_OPTIONS)
 def psd_whiten(lower, pinv_w, projected, b):
     """F b in place of b (d, k), where a⁺ = Fᵀ F for a factored by ``psd_cholesky``.
 
@@ -142,7 +148,7 @@ def psd_whiten(lower, pinv_w, projected, b):
     row (the zero column's index is skipped). Projected: F = Wᵀ.
     """
     if projected:
-        b[:, :] = pinv_w.T @ b
+        _copy2(np.dot(pinv_w.T, b), b)
         return
     d = lower.shape[0]
     k = b.shape[1]
@@ -162,7 +168,7 @@ def psd_whiten(lower, pinv_w, projected, b):
             b[i, c] *= inv
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(**JIT_OPTIONS)
 def psd_solve(lower, pinv_w, projected, b):
     """x = a⁺ b = Fᵀ F b in place of b (d, k) for a factored by ``psd_cholesky``.
 
@@ -172,7 +178,7 @@ def psd_solve(lower, pinv_w, projected, b):
     """
     psd_whiten(lower, pinv_w, projected, b)
     if projected:
-        b[:, :] = pinv_w @ b
+        _copy2(np.dot(pinv_w, b), b)
         return
     d = lower.shape[0]
     k = b.shape[1]
@@ -192,19 +198,22 @@ def psd_solve(lower, pinv_w, projected, b):
             b[i, c] *= inv
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(**JIT_OPTIONS)
 def ut_weights(n, alpha, beta, kappa):
     """Scaled-UT weights (Wm (2n+1,), Wc (2n+1,), c = α²(n+κ)) (Särkkä S(9)-(10))."""
     c = alpha * alpha * (n + kappa)
     lam = c - n
-    wm = np.full(2 * n + 1, 0.5 / c)
-    wc = wm.copy()
+    wm = np.empty(2 * n + 1)
+    wc = np.empty(2 * n + 1)
+    for q in range(1, 2 * n + 1):
+        wm[q] = 0.5 / c
+        wc[q] = 0.5 / c
     wm[0] = lam / c
     wc[0] = lam / c + (1.0 - alpha * alpha + beta)
     return wm, wc, c
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(**JIT_OPTIONS)
 def _sigma_points(mean, lower, sqrt_c, out):
     n = mean.shape[0]
     for i in range(n):
@@ -216,7 +225,7 @@ def _sigma_points(mean, lower, sqrt_c, out):
             out[1 + n + j, i] = mean[i] - d
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(**JIT_OPTIONS)
 def _weighted_mean(points, wm, out):
     for i in range(points.shape[1]):
         acc = 0.0
@@ -225,18 +234,18 @@ def _weighted_mean(points, wm, out):
         out[i] = acc
 
 
-@numba.njit(cache=True, error_model="numpy")
-def _weighted_cov(points, mean, wc, dev, wdev):
-    """Σ_q Wc_q (points_q − mean)(points_q − mean)ᵀ using scratch dev, wdev (npts, d)."""
+@numba.njit(**JIT_OPTIONS)
+def _weighted_cov(points, mean, wc, dev, wdev, out):
+    """out (d, d) = Σ_q Wc_q (points_q − mean)(points_q − mean)ᵀ; dev, wdev (npts, d) scratch."""
     for q in range(points.shape[0]):
         for i in range(points.shape[1]):
             d = points[q, i] - mean[i]
             dev[q, i] = d
             wdev[q, i] = wc[q] * d
-    return dev.T @ wdev
+    np.dot(dev.T, wdev, out)
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(**JIT_OPTIONS)
 def _plus_minus(points, n, out):
     """out[j] = points[1 + j] − points[1 + n + j]: the symmetric sigma-point differences."""
     for j in range(n):
@@ -244,10 +253,12 @@ def _plus_minus(points, n, out):
             out[j, i] = points[1 + j, i] - points[1 + n + j, i]
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(**JIT_OPTIONS)
 def _measure_jacobian(x, m, out):
     """∂h/∂x (3M, n) of (15) at x."""
-    out[:, :] = 0.0
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            out[i, j] = 0.0
     for j in range(m):
         r = np.sqrt(x[j] * x[j] + x[m + j] * x[m + j])
         if r > 0.0:
@@ -259,7 +270,18 @@ def _measure_jacobian(x, m, out):
         out[2 * m + j, 3 * m + 2 + j] = -1.0
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(**JIT_OPTIONS)
+def _residual2(x, m, mu, hx):
+    """|h(x) − μ|², h(x) left in hx."""
+    measure(x, m, hx)
+    acc = 0.0
+    for j in range(hx.shape[0]):
+        e = hx[j] - mu[j]
+        acc += e * e
+    return acc
+
+
+@numba.njit(**JIT_OPTIONS)
 def terminal_projection(start, lower, m, mu, iters):
     """The unscented terminal mean moved onto {x : h(x) = μ}, the formation (CUF's end).
 
@@ -277,71 +299,119 @@ def terminal_projection(start, lower, m, mu, iters):
     n = start.shape[0]
     p = 3 * m
     x = start.copy()
-    best = x.copy()
-    hx = np.zeros(p)
-    jac = np.zeros((p, n))
-    ls = np.zeros((p, p))
-    ws = np.zeros((p, p))
-    measure(x, m, hx)
-    best_res = np.sum((hx - mu) ** 2)
+    best = start.copy()
+    trial = np.empty(n)
+    full = np.empty(n)
+    hx = np.empty(p)
+    jac = np.empty((p, n))
+    lt_ht = np.empty((n, p))
+    g2 = np.empty((n, 1))
+    step_full = np.empty((n, 1))
+    s = np.empty((p, p))
+    ls = np.empty((p, p))
+    ws = np.empty((p, p))
+    rhs = np.empty((p, 1))
+    best_res = _residual2(x, m, mu, hx)
     for _ in range(iters):
         if best_res < 1e-20:
             break
         _measure_jacobian(x, m, jac)
-        lt_ht = lower.T @ jac.T                   # Lᵀ Hᵀ (n, p)
-        s = lt_ht.T @ lt_ht                       # H P⁻ Hᵀ
-        rhs = np.zeros((p, 1))
+        np.dot(lower.T, jac.T, lt_ht)             # Lᵀ Hᵀ (n, p)
+        np.dot(lt_ht.T, lt_ht, s)                 # H P⁻ Hᵀ
         for j in range(p):
             rhs[j, 0] = mu[j] - hx[j]
         pr = psd_cholesky(s, ls, ws)
         psd_solve(ls, ws, pr, rhs)
-        full = x + (lower @ (lt_ht @ rhs))[:, 0]
+        np.dot(lt_ht, rhs, g2)                    # full = x + L (Lᵀ Hᵀ rhs)
+        np.dot(lower, g2, step_full)
+        for i in range(n):
+            full[i] = x[i] + step_full[i, 0]
         # Backtracking on the residual: far from F the linearisation overshoots.
         step = 1.0
         improved = False
+        res = best_res
         for _ls in range(30):
-            trial = x + step * (full - x)
-            measure(trial, m, hx)
-            res = np.sum((hx - mu) ** 2)
+            for i in range(n):
+                trial[i] = x[i] + step * (full[i] - x[i])
+            res = _residual2(trial, m, mu, hx)
             if res < best_res:
                 improved = True
                 break
             step *= 0.5
         if not improved:
             break
-        x = trial
+        for i in range(n):
+            x[i] = trial[i]
+            best[i] = trial[i]
         best_res = res
-        best[:] = x
-    measure(best, m, hx)
     return best
 
 
-@numba.njit(cache=True, error_model="numpy")
-def forward_pass(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, terminal_iters):
+@numba.njit(**JIT_OPTIONS)
+def _shift(ca, sa, d):
+    """(cos(a + d), sin(a + d), cos(a − d), sin(a − d)) from cos a, sin a."""
+    if d == 0.0:
+        return ca, sa, ca, sa
+    cd = np.cos(d)
+    sd = np.sin(d)
+    return ca * cd - sa * sd, sa * cd + ca * sd, ca * cd + sa * sd, sa * cd - ca * sd
+
+
+@numba.njit(**JIT_OPTIONS)
+def _measure_points(points, m, out):
+    """h (15) of every row of points (npts, n) into out (npts, 3M) (no row views)."""
+    for q in range(points.shape[0]):
+        th = points[q, 2 * m]
+        v = points[q, 2 * m + 1]
+        for j in range(m):
+            out[q, j] = np.sqrt(points[q, j] * points[q, j] + points[q, m + j] * points[q, m + j])
+            out[q, m + j] = th - points[q, 2 * m + 2 + j]
+            out[q, 2 * m + j] = v - points[q, 3 * m + 2 + j]
+
+
+@numba.njit(**JIT_OPTIONS)
+def _filter_update(mp, pp, tw, v, mean, cov, tv, gram):
+    """mean = m⁻ + Tᵀ v, cov = P⁻ − Tᵀ T for T = tw (p, n), v (p, 1); tv (n, 1), gram (n, n) scratch."""
+    np.dot(tw.T, v, tv)
+    np.dot(tw.T, tw, gram)
+    n = mp.shape[0]
+    for i in range(n):
+        mean[i] = mp[i] + tv[i, 0]
+        for l in range(n):
+            cov[i, l] = pp[i, l] - gram[i, l]
+
+
+def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, terminal_iters):
     """Unscented filter over k = 1..N storing what the mean-only smoother needs.
 
-    x0 (n,), delta (M,), params (6,) as in ``model.build_problem``;
+    x0 (n,), delta (M,), params (7,) as in ``model.build_problem``;
     qk (N, n) diagonals of Cov ε_k, k = 0..N−1; rk (N+1, 3M) diagonals of
     Cov η_k, k = 1..N; is_end (N+1,) 1 where a CUF horizon ends (terminal
     update with Cov η = 0, (57)), all 0 for the infinite horizon;
     terminal_iters: at most this many Newton steps of ``terminal_projection`` after each
-    terminal unscented update (0: the unscented update alone).
+    terminal unscented update (0: the unscented update alone). Compiled once
+    per reference law (``law_forward``: the global ``drift_cs`` is bound to the
+    law's drift).
 
-    Cross-covariances come from the sigma points' symmetry: with
-    X_{±j} = m ± √c L_j, every Wc of a non-centre point is 1/(2c) and the
-    centre deviation is 0, so C[X, Y] = (√c / 2c) L ΔY with ΔY_j = Y_{+j} − Y_{−j}:
-    one triangular n×n product instead of a (2n+1)-point sum, and the RTS
+    Sigma points X_{±j} = m ± √c L_j come in pairs that share their heading
+    trigonometry (``_shift``). Cross-covariances come from the same
+    symmetry: every Wc of a non-centre point is 1/(2c) and the centre deviation
+    is 0, so C[X, Y] = (√c / 2c) L ΔY with ΔY_j = Y_{+j} − Y_{−j}: one
+    triangular n×n product instead of a (2n+1)-point sum, and the RTS
     cross-covariance D_k = C[x_{k−1}, x_k] is never formed, only applied.
 
     Returns a tuple ``passes`` for the backward functions: m_pred (N+1, n),
     m_filt (N+1, n), lfilt (N+1, n, n) (lfilt[k] = factor of P_{k−1}),
     dprop (N+1, n, n) (ΔY of the prediction to k), lpred, wpred (N+1, n, n)
-    and proj (N+1,) the ``psd_cholesky`` outputs for P⁻_k, m_end (N+1, n)
+    and proj (N+1,) the ``psd_cholesky`` outputs for P⁻_k (wpred[k] only where
+    proj[k]; index 0 of the (N+1, n, n) arrays is unused), m_end (N+1, n)
     terminal-updated means where is_end, and the scale √c/(2c).
     """
     n = x0.shape[0]
     p = 3 * m
     steps = qk.shape[0]
+    delta = delta.copy()        # writable copies: one compiled variant of the law's code
+    params = params.copy()
     dt = params[5]
     mu = np.zeros(p)
     for j in range(m):
@@ -353,62 +423,105 @@ def forward_pass(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, termi
 
     m_pred = np.zeros((steps + 1, n))
     m_filt = np.zeros((steps + 1, n))
-    lfilt = np.zeros((steps + 1, n, n))
-    dprop = np.zeros((steps + 1, n, n))
-    lpred = np.zeros((steps + 1, n, n))
-    wpred = np.zeros((steps + 1, n, n))
+    lfilt = np.empty((steps + 1, n, n))
+    dprop = np.empty((steps + 1, n, n))
+    lpred = np.empty((steps + 1, n, n))
+    wpred = np.empty((steps + 1, n, n))
     proj = np.zeros(steps + 1, dtype=np.bool_)
     m_end = np.zeros((steps + 1, n))
 
     mean = x0.copy()
     cov = np.zeros((n, n))
-    m_filt[0] = mean
-    lower = np.zeros((n, n))
-    wtmp = np.zeros((n, n))
-    ls = np.zeros((p, p))
-    ws = np.zeros((p, p))
-    sig = np.zeros((npts, n))
-    prop = np.zeros((npts, n))
-    dev = np.zeros((npts, n))
-    wdev = np.zeros((npts, n))
-    zdev = np.zeros((npts, p))
-    wzdev = np.zeros((npts, p))
-    dz = np.zeros((n, p))
-    fx = np.zeros(n)
-    trig = np.zeros((2, m + 1))
-    zs = np.zeros((npts, p))
-    mp = np.zeros(n)
-    zbar = np.zeros(p)
-    innov = np.zeros((p, 1))
+    for i in range(n):
+        m_filt[0, i] = mean[i]
+    wtmp = np.empty((n, n))
+    pp = np.empty((n, n))
+    gram = np.empty((n, n))
+    tv = np.empty((n, 1))
+    ls = np.empty((p, p))
+    ws = np.empty((p, p))
+    s0 = np.empty((p, p))
+    sig = np.empty((npts, n))
+    prop = np.empty((npts, n))
+    dev = np.empty((npts, n))
+    wdev = np.empty((npts, n))
+    zs = np.empty((npts, p))
+    zdev = np.empty((npts, p))
+    wzdev = np.empty((npts, p))
+    dz = np.empty((n, p))
+    cxz = np.empty((n, p))
+    tw = np.empty((p, n))
+    fx = np.empty(n)
+    mp = np.empty(n)
+    zbar = np.empty(p)
+    innov = np.empty((p, 1))
+    v = np.empty((p, 1))
+    xq = np.empty(n)                            # one sigma point, and its headings' cos/sin:
+    cq, sq = np.empty(m), np.empty(m)           # whole arrays for the drift (no row views)
+    tc, ts = np.empty((npts, m)), np.empty((npts, m))
+    oc, os_ = np.empty(npts), np.empty(npts)
+    same = np.zeros(npts, dtype=np.bool_)       # X_q = x̄ (a zero column of L)
+    dx, dy, vnb, pdx, pdy, pc, ps, pv, pd = drift_scratch(m)
 
     for k in range(1, steps + 1):
         # Predict (Särkkä S(16)-(18)): sigma points of (m_{k−1}, P_{k−1}) through F(x) = x + Δt f(x).
+        lower = lfilt[k]
         psd_cholesky(cov, lower, wtmp)
-        lfilt[k] = lower
         _sigma_points(mean, lower, sqrt_c, sig)
+        # Headings' cos/sin at every point: the pair X_{±j} = x̄ ± √c L_j shares
+        # one sin/cos of each offset d (cos(a ± d) = cos a cos d ∓ sin a sin d, …).
+        for a in range(m):
+            tc[0, a] = np.cos(mean[2 * m + 2 + a])
+            ts[0, a] = np.sin(mean[2 * m + 2 + a])
+        oc[0] = np.cos(mean[2 * m])
+        os_[0] = np.sin(mean[2 * m])
+        for j in range(n):
+            zero = True
+            for i in range(j, n):
+                if lower[i, j] != 0.0:
+                    zero = False
+                    break
+            same[1 + j] = zero
+            same[1 + n + j] = zero
+            if zero:
+                continue
+            for a in range(m):
+                tc[1 + j, a], ts[1 + j, a], tc[1 + n + j, a], ts[1 + n + j, a] = _shift(
+                    tc[0, a], ts[0, a], sqrt_c * lower[2 * m + 2 + a, j])
+            oc[1 + j], os_[1 + j], oc[1 + n + j], os_[1 + n + j] = _shift(oc[0], os_[0], sqrt_c * lower[2 * m, j])
         for q in range(npts):
-            drift(sig[q], m, delta, params, fx, trig)
+            if same[q]:                         # the centre's image, exactly
+                for i in range(n):
+                    prop[q, i] = prop[0, i]
+                continue
             for i in range(n):
-                prop[q, i] = sig[q, i] + dt * fx[i]
+                xq[i] = sig[q, i]
+            for a in range(m):
+                cq[a] = tc[q, a]
+                sq[a] = ts[q, a]
+            drift_cs(xq, m, delta, params, oc[q], os_[q], cq, sq, fx,  # noqa: F821 (bound per law)
+                     dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
+            for i in range(n):
+                prop[q, i] = xq[i] + dt * fx[i]
         _weighted_mean(prop, wm, mp)
-        pp = _weighted_cov(prop, mp, wc, dev, wdev)
+        _weighted_cov(prop, mp, wc, dev, wdev, pp)
         for i in range(n):
             pp[i, i] += qk[k - 1, i]
+            m_pred[k, i] = mp[i]
         _plus_minus(prop, n, dprop[k])          # D_k = half · L_{k−1} ΔY, applied backward
-        m_pred[k] = mp
 
         # Update (S(19)-(24)): sigma points of (m⁻_k, P⁻_k) through h.
-        proj[k] = psd_cholesky(pp, lower, wtmp)
-        lpred[k] = lower
-        if proj[k]:
-            wpred[k] = wtmp
+        lower = lpred[k]
+        proj[k] = psd_cholesky(pp, lower, wpred[k])
         _sigma_points(mp, lower, sqrt_c, sig)
-        for q in range(npts):
-            measure(sig[q], m, zs[q])
+        _measure_points(sig, m, zs)
         _weighted_mean(zs, wm, zbar)
-        s0 = _weighted_cov(zs, zbar, wc, zdev, wzdev)
+        _weighted_cov(zs, zbar, wc, zdev, wzdev, s0)
         _plus_minus(zs, n, dz)
-        cxz = half * (lower @ dz)               # C[x_k, z_k], (n, p)
+        np.dot(lower, dz, cxz)                  # C[x_k, z_k] = half · L ΔZ, (n, p)
+        for i in range(n):
+            for j in range(p):
+                cxz[i, j] = half * cxz[i, j]
         for j in range(p):
             innov[j, 0] = mu[j] - zbar[j]
 
@@ -416,36 +529,61 @@ def forward_pass(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, termi
             # Terminal update with Cov η = 0 (57): the unscented update, then
             # (terminal_iters > 0) its refinement onto h(x) = μ.
             pr = psd_cholesky(s0, ls, ws)
-            v = innov.copy()
+            for j in range(p):
+                v[j, 0] = innov[j, 0]
             psd_solve(ls, ws, pr, v)
-            m_end[k] = mp + (cxz @ v)[:, 0]
+            np.dot(cxz, v, tv)
+            for i in range(n):
+                m_end[k, i] = mp[i] + tv[i, 0]
             if terminal_iters > 0:
-                m_end[k] = terminal_projection(m_end[k], lower, m, mu, terminal_iters)
+                moved = terminal_projection(m_end[k], lower, m, mu, terminal_iters)
+                for i in range(n):
+                    m_end[k, i] = moved[i]
 
         for j in range(p):
             s0[j, j] += rk[k, j]
         pr = psd_cholesky(s0, ls, ws)
         # With S⁺ = Fᵀ F and T = F C_xzᵀ: m = m⁻ + Tᵀ F (μ − z̄), P = P⁻ − Tᵀ T (S(22)-(24)).
-        tw = cxz.T.copy()
+        for j in range(p):
+            v[j, 0] = innov[j, 0]
+            for i in range(n):
+                tw[j, i] = cxz[i, j]
         psd_whiten(ls, ws, pr, tw)
-        v = innov.copy()
         psd_whiten(ls, ws, pr, v)
-        mean = mp + (tw.T @ v)[:, 0]
-        cov = pp - tw.T @ tw
-        m_filt[k] = mean
+        _filter_update(mp, pp, tw, v, mean, cov, tv, gram)
+        for i in range(n):
+            m_filt[k, i] = mean[i]
     return m_pred, m_filt, lfilt, dprop, lpred, wpred, proj, m_end, half
 
 
-@numba.njit(cache=True, error_model="numpy")
-def _gain_times(k, lfilt, dprop, lpred, wpred, proj, half, vec):
-    """G_k vec = D_{k+1} (P⁻_{k+1})⁻¹ vec (Särkkä S(27)) from the stored factors."""
-    b = np.empty((vec.shape[0], 1))
-    b[:, 0] = vec
+@functools.lru_cache(maxsize=None)
+def law_forward(spec: str):
+    """``forward_template`` compiled with the reference law ``spec`` (memoised compiled code)."""
+    _, drift_cs, suffix = law_drift(spec)
+    return specialise(forward_template, suffix, drift_cs=drift_cs)
+
+
+forward_pass = law_forward(reference.DEFAULT_LAW)
+"""``forward_template`` with the default law."""
+
+
+@numba.njit(**JIT_OPTIONS)
+def _gain_times(k, lfilt, dprop, lpred, wpred, proj, half, vec, b, t, out):
+    """out = G_k vec = D_{k+1} (P⁻_{k+1})⁻¹ vec (Särkkä S(27)) from the stored factors.
+
+    b, t (n, 1) scratch; out (n,) may not be vec.
+    """
+    n = vec.shape[0]
+    for i in range(n):
+        b[i, 0] = vec[i]
     psd_solve(lpred[k + 1], wpred[k + 1], proj[k + 1], b)
-    return half * (lfilt[k + 1] @ (dprop[k + 1] @ b))[:, 0]
+    np.dot(dprop[k + 1], b, t)
+    np.dot(lfilt[k + 1], t, b)
+    for i in range(n):
+        out[i] = half * b[i, 0]
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(**JIT_OPTIONS)
 def backward_first_mean(m_pred, m_filt, lfilt, dprop, lpred, wpred, proj, m_end, half, ends):
     """Uniform average over horizons of the smoothed mean x̂_1 (Algorithm 1).
 
@@ -455,28 +593,36 @@ def backward_first_mean(m_pred, m_filt, lfilt, dprop, lpred, wpred, proj, m_end,
     """
     steps = m_pred.shape[0] - 1
     n = m_pred.shape[1]
-    acc = np.zeros(n)
+    acc = np.empty(n)
+    nxt = np.empty(n)
+    b = np.empty((n, 1))
+    t = np.empty((n, 1))
     if ends.shape[0] == 0:
         nh = 1
         top = steps
-        acc[:] = m_filt[top] - m_pred[top]      # g_N = m_N − m⁻_N
+        for i in range(n):
+            acc[i] = m_filt[top, i] - m_pred[top, i]      # g_N = m_N − m⁻_N
         pos = -1
     else:
         nh = ends.shape[0]
         top = ends[nh - 1]
-        acc[:] = m_end[top] - m_pred[top]
+        for i in range(n):
+            acc[i] = m_end[top, i] - m_pred[top, i]
         pos = nh - 2
     count_after = 1
     for k in range(top - 1, 0, -1):
-        acc = _gain_times(k, lfilt, dprop, lpred, wpred, proj, half, acc)
+        _gain_times(k, lfilt, dprop, lpred, wpred, proj, half, acc, b, t, nxt)
         for i in range(n):
-            acc[i] += count_after * (m_filt[k, i] - m_pred[k, i])
+            acc[i] = nxt[i] + count_after * (m_filt[k, i] - m_pred[k, i])
         if pos >= 0 and ends[pos] == k:
             for i in range(n):
                 acc[i] += m_end[k, i] - m_pred[k, i]
             count_after += 1
             pos -= 1
-    return m_pred[1] + acc / nh
+    out = np.empty(n)
+    for i in range(n):
+        out[i] = m_pred[1, i] + acc[i] / nh
+    return out
 
 
 def backward_trajectories(passes, ends) -> np.ndarray:
@@ -487,9 +633,10 @@ def backward_trajectories(passes, ends) -> np.ndarray:
     :func:`backward_first_mean`.
     """
     m_pred, m_filt, lfilt, dprop, lpred, wpred, proj, m_end, half = passes
-    steps = m_pred.shape[0] - 1
+    steps, n = m_pred.shape[0] - 1, m_pred.shape[1]
     horizons = list(ends) if len(ends) else [steps]
-    out = np.full((len(horizons), steps + 1, m_pred.shape[1]), np.nan)
+    out = np.full((len(horizons), steps + 1, n), np.nan)
+    b, t, gain = np.empty((n, 1)), np.empty((n, 1)), np.empty(n)
     for h, end in enumerate(horizons):
         ms = m_end[end] if len(ends) else m_filt[end]
         out[h, end] = ms
@@ -497,6 +644,7 @@ def backward_trajectories(passes, ends) -> np.ndarray:
             if k == 0:
                 ms = m_filt[0]
             else:
-                ms = m_filt[k] + _gain_times(k, lfilt, dprop, lpred, wpred, proj, half, ms - m_pred[k + 1])
+                _gain_times(k, lfilt, dprop, lpred, wpred, proj, half, ms - m_pred[k + 1], b, t, gain)
+                ms = m_filt[k] + gain
             out[h, k] = ms
     return out
