@@ -1,6 +1,7 @@
 """``python -m launch``: run a scenario as separate world and agent processes.
 
     python -m launch SCENARIO [options]     run (SCENARIO: a path or a shipped name)
+    python -m launch pentagon-ros2 --ros2-sim   drive simulated ROS 2 robots over rmw_zenoh
     python -m launch plot RUN_DIR           PNG figures of a recorded run
     python -m launch router [--listen EP]   a router-mode Zenoh session (multi-machine)
     python -m launch batch SCENARIO --seeds N   seeded episodes per controller, and a table
@@ -21,6 +22,7 @@ import time
 from pathlib import Path
 from typing import Sequence
 
+from protocol.node import StopSignal
 from protocol.zconfig import free_port
 
 from . import catalog, processes
@@ -75,8 +77,21 @@ def _run_parser() -> argparse.ArgumentParser:
                         "for the run into RUN_DIR/secure/ unless --certs is given")
     p.add_argument("--certs", type=Path, metavar="DIR",
                    help="with --secure: take ca.pem, <name>.pem, <name>-key.pem from DIR")
+    p.add_argument("--namespace", metavar="NS",
+                   help="key-expression namespace of the run (default: the scenario's "
+                        "network.namespace); e.g. one per episode of a sweep")
+    p.add_argument("--respawn", type=int, default=0, metavar="N",
+                   help="restart an agent that exits during the run up to N times (default 0); "
+                        "restarts go to RUN_DIR/launch_events.jsonl and metrics.json")
+    p.add_argument("--ros2-sim", action="store_true",
+                   help="with a [backend] kind = \"ros2\" scenario: start a router standing in for rmw_zenohd "
+                        "and one simulated ROS 2 robot (python -m world.ros2sim) per namespace; the world "
+                        "drives them (the hardware path without hardware)")
     p.add_argument("--no-warmup", action="store_true",
-                   help="do not compile the controller kernels in the launcher first")
+                   help="with --no-zygote: do not compile the controller kernels in the launcher first")
+    p.add_argument("--no-zygote", action="store_true",
+                   help="start each agent with its own exec (default: fork them from one template "
+                        "process that imports and warms the controller once, launch.zygote)")
     p.add_argument("--quiet", action="store_true", help="do not echo the world's output")
     p.add_argument("--verbose", action="store_true",
                    help="echo the agents' output too (it is always copied to RUN_DIR/logs/)")
@@ -132,24 +147,6 @@ def default_run_dir(plan: catalog.Plan) -> Path:
     return Path("runs") / f"{plan.name}-{plan.controller}-seed{plan.seed}-{stamp}"
 
 
-# ----------------------------------------------------------------- signals
-class Interrupt:
-    """Remembers the first SIGINT/SIGTERM; the main loop polls it."""
-
-    def __init__(self) -> None:
-        self.signum: int | None = None
-        self.count = 0
-
-    def __call__(self, signum, _frame) -> None:
-        self.count += 1
-        if self.signum is None:
-            self.signum = signum
-
-    def install(self) -> None:
-        signal.signal(signal.SIGINT, self)
-        signal.signal(signal.SIGTERM, self)
-
-
 # ----------------------------------------------------------------- run
 def _say(msg: str) -> None:
     print(f"launch: {msg}", file=sys.stderr, flush=True)
@@ -157,7 +154,6 @@ def _say(msg: str) -> None:
 
 def run(argv: Sequence[str]) -> int:
     args = _run_parser().parse_args(argv)
-    interrupt = Interrupt()
     try:
         plan = catalog.plan(args.scenario, seed=args.seed, duration=args.duration,
                             controller=args.controller, stepping=args.stepping)
@@ -167,10 +163,29 @@ def run(argv: Sequence[str]) -> int:
             raise ScenarioError(f"--port: expected 1..65535, got {args.port}")
         if args.alive_timeout <= 0:
             raise ScenarioError(f"--alive-timeout: expected > 0, got {args.alive_timeout}")
+        if args.respawn < 0:
+            raise ScenarioError(f"--respawn: expected >= 0, got {args.respawn}")
+        if args.namespace is not None:
+            from dataclasses import replace
+
+            from protocol.keys import KeyExprError, check_namespace
+            try:
+                plan = replace(plan, namespace=check_namespace(args.namespace))
+            except KeyExprError as exc:
+                raise ScenarioError(f"--namespace: {exc}") from None
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
 
+    if args.ros2_sim:
+        backend = plan.scenario.backend
+        problem = ("needs a scenario with [backend] kind = \"ros2\"" if backend.kind != "ros2"
+                   else "not with --only or --secure" if args.only or args.secure
+                   else "with pose = \"odom\" needs backend.offsets (the robots' start poses)"
+                   if backend.pose == "odom" and backend.offsets is None else None)
+        if problem:
+            print(f"error: --ros2-sim: {problem}", file=sys.stderr)
+            return EXIT_USAGE
     run_dir = args.out or default_run_dir(plan)
     if args.client and not args.connect:
         print("error: --client: needs --connect (the router)", file=sys.stderr)
@@ -208,7 +223,7 @@ def run(argv: Sequence[str]) -> int:
         # Where the agents (and the launcher's watcher) connect.
         connect = list(args.connect) if args.connect else [listen.replace("0.0.0.0", "127.0.0.1")]
 
-    if not args.no_warmup and ids and plan.controller != "reference":
+    if args.no_zygote and not args.no_warmup and ids and plan.controller != "reference":
         from agents.config import from_mapping
         from agents.controller import warm_up
         _say(f"warming the {plan.controller} controller kernels ...")
@@ -223,15 +238,15 @@ def run(argv: Sequence[str]) -> int:
         _say(f"controller ready in {took:.1f} s")
     # From here on children exist (or are about to): a signal is remembered and
     # the runner stops them in order.
-    interrupt.install()
+    interrupt = StopSignal()
     from . import runner
     return runner.execute(plan=plan, ids=ids, run_dir=run_dir, listen=listen, connect=connect,
                           start_world=args.only != "agents",
                           world_connect=connect if args.secure else list(args.connect),
                           secure=Path(certs) if args.secure else None, client=args.client,
-                          params=list(args.param),
+                          params=list(args.param), respawn=args.respawn, zygote=not args.no_zygote,
                           alive_timeout=args.alive_timeout, quiet=args.quiet, interrupt=interrupt,
-                          verbose=args.verbose and not args.quiet)
+                          verbose=args.verbose and not args.quiet, ros2_sim=args.ros2_sim)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,33 +1,52 @@
 """One run: start the world and the agents, wait until alive, run, stop, report.
 
 Order matters for Zenoh (``ZENOH_NOTES.md``): every child is started before
-the launcher opens its own (client) session, and the launcher never forks
-after that. Children live in their own process groups; the launcher forwards
+the launcher opens its own (client) session. After that the launcher starts
+processes only for a respawn: through the zygote (``launch.zygote``, which never
+opens a session), or with ``--no-zygote`` by ``subprocess``'s fork + exec, where
+no Python runs in the child before ``exec``. Agents are forked from the zygote
+by default (start-up and memory at 100 agents); anything else is exec'd. Children live in their own process groups; the launcher forwards
 SIGINT/SIGTERM to them in order (world first, so it finishes the step in
 flight and writes its metrics, then the agents) and SIGKILLs whoever outlives
-the grace period, so no process is left behind.
+the grace period, so no process is left behind. A launcher killed with SIGKILL
+cannot do that: its children die with it (``launch.processes``, PR_SET_PDEATHSIG):
+the world on SIGTERM (it finishes the step in flight and closes its record), the
+agents on SIGKILL (nothing of theirs needs closing, and a hundred interpreters
+tearing down numba would not fit in the 2 s budget of two cores).
+
+Respawn (``respawn`` > 0, like ROS 2 launch's ``respawn``): an agent that exits
+while the run goes on is started again, up to ``respawn`` times per agent, with
+the same command line; the world sees its token leave and come back (join/leave
+in ``events.jsonl``) and applies its fallback command meanwhile. Each restart is
+a line in ``RUN_DIR/launch_events.jsonl`` (``{"wall", "kind": "respawn" |
+"gave_up", "agent", "exit", "restart"}``) and the totals go into ``metrics.json``
+as ``restarts`` and ``restarts_by_agent`` once the world has written it.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sys
 import time
 from pathlib import Path
 from typing import Sequence
 
-from protocol.zconfig import tls_identity
+from protocol.zconfig import free_port, tls_identity
 
 from . import catalog, processes
 from .report import EXIT_INCOMPLETE, EXIT_NOT_UP, EXIT_OK, read_metrics, summary_table
-from .watch import AliveWatch, open_session
+from .watch import AliveWatch, open_watch
 from .processes import Child
+from .zygote import Zygote
 
 POLL = 0.05          # s between checks of children and signals
 WORLD_GRACE = 15.0   # s the world gets after SIGINT to finish its step and write its metrics
 AGENT_GRACE = 5.0    # s an agent gets after SIGTERM before SIGKILL
 WORLD_REJOIN_GRACE = 5.0  # --only agents through a router: s the world's token may be away once the router is back
+WORLD_DEATH_SIGNAL = signal.SIGTERM   # what the world gets when the launcher dies (finishes its step)
+AGENT_DEATH_SIGNAL = signal.SIGKILL   # ... and an agent
 
 
 def _say(msg: str) -> None:
@@ -39,13 +58,38 @@ def router_argv(plan: catalog.Plan, listen: str, secure: Path) -> list[str]:
                                    "--namespace", plan.namespace, "--robots", str(plan.robots))
 
 
+def ros2_sim_argvs(plan: catalog.Plan, router: str, run_dir: Path) -> list[list[str]]:
+    """``python -m world.ros2sim`` for every robot of a ros2 scenario (``--ros2-sim``).
+
+    Start poses: with ``pose = "odom"`` the robots' odom origins (``backend.offsets``,
+    required: an odom robot's origin is where it starts); with ``pose = "pose"``
+    the scenario's initial states (``robots.initial`` or the seeded draw).
+    Each robot logs the commands it receives to ``RUN_DIR/robots/<ns>.jsonl``.
+    """
+    from world.dynamics import initial_states
+
+    sc, b = plan.scenario, plan.scenario.backend
+    starts = b.offsets if b.pose == "odom" else [row[:3] for row in initial_states(sc)]
+    w = sc.world
+    (run_dir / "robots").mkdir(parents=True, exist_ok=True)
+    return [processes.python_module(
+        "world.ros2sim", "--router", router, "--namespace", ns, "--pose", b.pose, "--cmd", b.cmd,
+        "--domain", str(b.domain), "--seed", str(sc.seed * 1000 + i), "--x", repr(float(x)), "--y", repr(float(y)),
+        "--theta", repr(float(th)), "--sigma-theta", repr(w.sigma_theta), "--sigma-v", repr(w.sigma_v),
+        "--log", str(run_dir / "robots" / f"{ns.replace('/', '_')}.jsonl"))
+        for i, (ns, (x, y, th)) in enumerate(zip(b.namespaces, starts))]
+
+
 def world_argv(plan: catalog.Plan, run_dir: Path, listen: str, connect: Sequence[str],
-               wait_agents: float, secure: Path | None = None, client: bool = False) -> list[str]:
+               wait_agents: float, secure: Path | None = None, client: bool = False,
+               router: str | None = None) -> list[str]:
     argv = processes.python_module(
         "world", "--scenario", str(plan.path), "--seed", str(plan.seed), "--out", str(run_dir),
         "--duration", repr(plan.duration), "--stepping", plan.stepping, "--listen", listen,
         "--namespace", plan.namespace, "--wait-agents", repr(wait_agents),
         "--controller", plan.controller)
+    if router is not None:
+        argv += ["--router", router]
     return argv + _transport_args(connect, secure, client)
 
 
@@ -95,21 +139,47 @@ def _tail_block(child: Child) -> str:
 def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: str,
             connect: Sequence[str], start_world: bool, world_connect: Sequence[str],
             alive_timeout: float, quiet: bool, interrupt, params: Sequence[str] = (),
-            verbose: bool = False, secure: Path | None = None, client: bool = False) -> int:
+            verbose: bool = False, secure: Path | None = None, client: bool = False,
+            respawn: int = 0, zygote: bool = True, ros2_sim: bool = False) -> int:
     """Run and return the launcher's exit status (see ``launch.__main__``).
 
     ``secure``: a certificate directory (``launch.secure``): a router child listens on
     ``listen`` with mutual TLS and access control; everyone else is its client.
+    ``respawn``: how many times an agent that exits during the run is started again.
+    ``zygote``: fork the agents from a template process (``launch.zygote``) instead of
+    starting each with its own ``exec`` (falls back to ``exec`` if the zygote fails).
+    ``ros2_sim``: a router on a free loopback port stands in for ``rmw_zenohd`` and one
+    ``world.ros2sim`` per robot is its client; the world drives them (stopped after it).
     """
 
     world: Child | None = None
-    agents: list[Child] = []
-    session = watch = None
+    agents: list[Child] = []       # the current process of each of ``ids``
+    retired: list[Child] = []      # agents' earlier lives (respawn)
+    restarts: dict[int, int] = {}  # agent id -> restarts so far
+    node = watch = None
     status = EXIT_INCOMPLETE
     failure: str | None = None
     started = time.monotonic()
     router: Child | None = None
+    zyg: Zygote | None = None
+    ros_router: Child | None = None
+    robots: list[Child] = []
+    ros_ep: str | None = None
     try:
+        if ros2_sim:
+            ros_ep = f"tcp/127.0.0.1:{free_port()}"
+            ros_router = processes.spawn("ros2 router", processes.python_module("launch", "router", "--listen", ros_ep),
+                                         echo=verbose, keep_all=True)
+            up_by = time.monotonic() + 15
+            while not any("listening" in line for line in ros_router.lines) and ros_router.running() \
+                    and time.monotonic() < up_by and interrupt.signum is None:
+                time.sleep(POLL)
+            if not any("listening" in line for line in ros_router.lines):
+                failure = f"ros2 router {_describe_exit(ros_router)} before listening:{_tail_block(ros_router)}"
+                raise _NotUp
+            for ns, argv in zip(plan.scenario.backend.namespaces, ros2_sim_argvs(plan, ros_ep, run_dir)):
+                robots.append(processes.spawn(f"robot {ns}", argv, echo=verbose, keep_all=True))
+            _say(f"ros2 sim: router on {ros_ep}, robots {', '.join(plan.scenario.backend.namespaces)}")
         if secure is not None:
             router = processes.spawn("router", router_argv(plan, listen, secure), echo=verbose, keep_all=True)
             up_by = time.monotonic() + 15
@@ -121,11 +191,36 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
                 raise _NotUp
         if start_world:
             world = processes.spawn("world", world_argv(plan, run_dir, listen, world_connect,
-                                                        alive_timeout, secure, client),
-                                    echo=not quiet, keep_all=True)
+                                                        alive_timeout, secure, client, ros_ep),
+                                    echo=not quiet, keep_all=True, death_signal=WORLD_DEATH_SIGNAL)
+
+        if ids and zygote:
+            zyg = Zygote(plan.controller, str(plan.path), params, echo=verbose)
+            if not zyg.wait_ready(alive_timeout, lambda: interrupt.signum is not None):
+                if zyg.error is not None:
+                    failure = f"the controller warm-up failed in the zygote: {zyg.error}"
+                    raise _NotUp
+                if interrupt.signum is None:
+                    _say(f"warning: the zygote did not come up ({_describe_exit(zyg.child)}):"
+                         f"{_tail_block(zyg.child)}\n  starting each agent with its own exec")
+                zyg.close(1.0)
+                zyg = None
+            else:
+                _say(f"zygote ready after {time.monotonic() - started:.1f} s "
+                     f"(imports and warm-up {zyg.ready:.1f} s); forking {len(ids)} agents")
+
+        def start_agent(i: int) -> Child:
+            argv = agent_argv(plan, i, connect, params, secure, client)
+            if zyg is not None and zyg.can_fork(argv):
+                return zyg.spawn(f"agent {i}", argv, echo=verbose, keep_all=True)
+            return processes.spawn(f"agent {i}", argv, echo=verbose, keep_all=True,
+                                   death_signal=AGENT_DEATH_SIGNAL)
+
         for i in ids:
-            agents.append(processes.spawn(f"agent {i}", agent_argv(plan, i, connect, params, secure, client),
-                                          echo=verbose, keep_all=True))
+            if interrupt.signum is not None:
+                break
+            agents.append(start_agent(i))
+        ids = list(ids)[:len(agents)]
         children = ([world] if world else []) + agents
         by_token = {("world" if c is world else f"agent/{c.name.split()[-1]}"): c for c in children}
         _say(f"started {', '.join(f'{c.name} (pid {c.pid})' for c in children)}"
@@ -135,15 +230,14 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
         # ------------------------------------------------ wait until alive
         deadline = time.monotonic() + alive_timeout
         world_gone = lambda: world is not None and world.poll() is not None  # noqa: E731
-        session = open_session(connect, deadline,
-                               lambda: interrupt.signum is not None or world_gone(),
-                               tls=None if secure is None else tls_identity(secure, "launcher"))
-        if session is not None:
-            watch = AliveWatch(session, plan.namespace)
+        node = open_watch(connect, deadline, lambda: interrupt.signum is not None or world_gone(),
+                          tls=None if secure is None else tls_identity(secure, "launcher"))
+        if node is not None:
+            watch = AliveWatch(node, plan.namespace)
         expected = set(by_token)
         up = False
-        while interrupt.signum is None and session is not None:
-            alive, seen = watch.snapshot()
+        while interrupt.signum is None and node is not None:
+            _alive, seen = watch.snapshot()
             if expected <= seen:
                 up = True
                 break
@@ -166,7 +260,7 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
         if (not up and failure is None and interrupt.signum is None and world is not None
                 and world.poll() not in (None, 0)):
             failure = f"world {_describe_exit(world)} before the run started:{_tail_block(world)}"
-        if session is None and failure is None and interrupt.signum is None and not world_gone():
+        if node is None and failure is None and interrupt.signum is None and not world_gone():
             failure = f"could not connect to {', '.join(connect)} within {alive_timeout:g} s"
         if up:
             _say(f"all {len(expected)} processes alive after {time.monotonic() - started:.1f} s; running")
@@ -183,7 +277,7 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
             else:
                 alive, seen = watch.snapshot()
                 world_seen = world_seen or "world" in seen
-                connected = bool(session.info.routers_zid())
+                connected = node.routers_connected()
                 via_router = via_router or connected
                 if world_seen and "world" not in alive:
                     # Through a router, a lost token may be the router restarting, not the
@@ -198,11 +292,24 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
                         break
                 else:
                     gone_since = None
-            for c in agents:
-                if c.poll() is not None and c.name not in reported_dead:
-                    reported_dead.add(c.name)
+            for n, c in enumerate(agents):
+                if c.poll() is None or c.name in reported_dead:
+                    continue
+                i = ids[n]
+                if restarts.get(i, 0) < respawn and interrupt.signum is None \
+                        and not (world is not None and world.poll() is not None):
+                    restarts[i] = restarts.get(i, 0) + 1
                     _say(f"warning: {c.name} {_describe_exit(c)} during the run; "
-                         "the world applies the fallback command for it")
+                         f"restarting it ({restarts[i]} of {respawn})")
+                    _launch_event(run_dir, "respawn", agent=i, exit=c.poll(), restart=restarts[i])
+                    retired.append(c)
+                    agents[n] = start_agent(i)
+                    continue
+                reported_dead.add(c.name)
+                if respawn:
+                    _launch_event(run_dir, "gave_up", agent=i, exit=c.poll(), restart=restarts.get(i, 0))
+                _say(f"warning: {c.name} {_describe_exit(c)} during the run; "
+                     "the world applies the fallback command for it")
             time.sleep(POLL)
 
         if failure is not None:
@@ -218,20 +325,29 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
             deadline = time.monotonic() + WORLD_GRACE
             while world.running() and time.monotonic() < deadline and interrupt.count < 2:
                 time.sleep(POLL)
-        if watch is not None:
-            watch.close()
-        if session is not None:
-            try:
-                session.close()
-            except Exception:
-                pass
-        statuses = processes.stop(([world] if world else []) + agents, signum=signal.SIGTERM, grace=AGENT_GRACE)
+        if node is not None:
+            node.close()
+        statuses = processes.stop(([world] if world else []) + retired + agents, signum=signal.SIGTERM,
+                                  grace=AGENT_GRACE)
+        if zyg is not None:
+            zyg.close()
+        if robots:  # after the world: its final zero command reaches them
+            processes.stop(robots, signum=signal.SIGTERM, grace=AGENT_GRACE)
+        if ros_router is not None:
+            processes.stop([ros_router], signum=signal.SIGTERM, grace=AGENT_GRACE)
         if router is not None:  # last: the others close their sessions through it
             processes.stop([router], signum=signal.SIGTERM, grace=AGENT_GRACE)
 
     if run_dir.is_dir():
-        for c in ([router] if router else []) + ([world] if world else []) + agents:
+        for c in ([router] if router else []) + ([ros_router] if ros_router else []) + robots \
+                + ([world] if world else []) + agents:
             processes.write_log(c, run_dir / "logs" / (c.name.replace(" ", "-") + ".log"))
+        lives: dict[str, int] = {}
+        for c in retired:
+            lives[c.name] = lives.get(c.name, 0) + 1
+            processes.write_log(c, run_dir / "logs" / f"{c.name.replace(' ', '-')}.life{lives[c.name]}.log")
+        if respawn and world is not None:
+            _add_restarts(run_dir, restarts)
 
     if interrupt.signum is not None:
         status = 128 + interrupt.signum
@@ -258,6 +374,25 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
         print(f"run directory: {run_dir}")
         print(f"next: python -m launch plot {run_dir}")
     return status
+
+
+def _launch_event(run_dir: Path, kind: str, **data) -> None:
+    """One line of ``RUN_DIR/launch_events.jsonl`` (the launcher's own events)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with open(run_dir / "launch_events.jsonl", "a", encoding="utf-8") as fh:
+        fh.write(json.dumps({"wall": time.time(), "kind": kind, **data}) + "\n")
+
+
+def _add_restarts(run_dir: Path, restarts: dict[int, int]) -> None:
+    """Merge the restart counts into the world's ``metrics.json`` (atomically), if it exists."""
+    metrics = read_metrics(run_dir)
+    if metrics is None:
+        return
+    metrics["restarts"] = sum(restarts.values())
+    metrics["restarts_by_agent"] = {str(i): n for i, n in sorted(restarts.items())}
+    tmp = run_dir / "metrics.json.launch-tmp"
+    tmp.write_text(json.dumps(metrics, indent=2), encoding="utf-8")
+    os.replace(tmp, run_dir / "metrics.json")
 
 
 def _summary_line(world: Child) -> dict | None:

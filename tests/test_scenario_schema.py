@@ -12,9 +12,9 @@ import pytest
 from protocol import scenario as S
 
 TABLES = {"robots": S.RobotsSpec, "formation": S.FormationSpec, "sensing": S.SensingSpec,
-          "world": S.WorldSpec, "faults": S.FaultsSpec, "network": S.NetworkSpec}
+          "world": S.WorldSpec, "faults": S.FaultsSpec, "network": S.NetworkSpec, "backend": S.BackendSpec}
 TOP = ("name", "seed", "duration", "stop_when_formed", "stepping")
-MATRICES = {"initial", "deltas"}  # need another field to be read; covered below
+MATRICES = {"initial", "deltas", "size", "points", "namespaces", "offsets"}  # need another field to be read; covered below
 
 
 def _wrong_type(kind: str):
@@ -55,16 +55,23 @@ def _cases():
          "unknown"),
         ("[formation]\nshape = 'explicit'", "formation.deltas", "missing"),
         ("[formation]\nshape = 'explicit'\ndeltas = 'x'", "formation.deltas", "type"),
+        ("[formation]\nshape = 'lattice'\nregion = 'rect'\nsize = 'x'", "formation.size", "type"),
+        ("[formation]\nshape = 'lattice'\nregion = 'rect'\nsize = [5.0, -1.0]", "formation.size[1]", "range"),
+        ("[formation]\nshape = 'points'", "formation.points", "missing"),
+        ("[formation]\nshape = 'points'\npoints = [[0.0, 0.0], [1.0, 'a']]", "formation.points", "type"),
         ("[robots]\ncount = 2\ninitial = [[0.0, 0.0, 0.0, 'a'], [1.0, 1.0, 0.0, 1.0]]", "robots.initial[0][3]",
          "type"),
         ("[robots]\ncount = 2\ninitial = [[0.0, 0.0, 0.0, 1.0]]", "robots.initial", "range"),
         ("[sensing]\nk = 5", "sensing.k", "range"),
-        ("[robots]\ncount = 65", "robots.count", "range"),
+        ("[robots]\ncount = 1025", "robots.count", "range"),
         ("[faults]\ndrop_prob = 1.5", "faults.drop_prob", "range"),
         ("[network]\nlease_ms = 99", "network.lease_ms", "range"),
         ("[network]\nnamespace = 'a//b'", "namespace", "range"),
         ("[controller]\neps_r = 'x'", "controller.eps_r", "type"),
         ("robots = 3", "robots", "type"),
+        ("[backend]\nnamespaces = 'tb3_0'", "backend.namespaces", "type"),
+        ("[backend]\nnamespaces = ['tb3-0']", "backend.namespaces[0]", "range"),
+        ("[robots]\ncount = 2\n[backend]\noffsets = [[0.0, 0.0]]", "backend.offsets", "range"),
     ]
     return cases
 
@@ -101,3 +108,55 @@ def test_the_launcher_starts_nothing_on_a_bad_value(tmp_path, monkeypatch, capsy
     assert launch_main.main([str(path), "--out", str(tmp_path / "run"), "--no-warmup"]) == 2
     assert where in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+# -- defaults: one source (the dataclasses); the parser and the module docstring agree with it
+def _documented_defaults() -> dict[tuple[str, str], str]:
+    """(table, key) -> the default text written in protocol.scenario's docstring."""
+    out, table = {}, ""
+    for line in S.__doc__.splitlines():
+        text = line.strip()
+        head = text.split("#")[0].strip()
+        if head.startswith("[") and head.endswith("]") and not head.startswith("[["):
+            table = head.strip("[]")
+        elif text.startswith("[["):
+            table = "events"
+        elif "=" in text and not text.startswith("#") and table != "events" and table != "controller":
+            key, _, rest = text.partition("=")
+            out[(table, key.strip())] = rest.split("#")[0].strip()
+    return out
+
+
+def _as_documented(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return f'"{value}"'
+    return repr(value)
+
+
+def test_the_parser_gives_the_dataclass_defaults_for_an_empty_file():
+    sc = S.parse_scenario("")
+    for table, cls in TABLES.items():
+        assert getattr(sc, table) == cls(), table
+    for name in TOP:
+        default = next(f for f in dataclasses.fields(S.Scenario) if f.name == name).default
+        assert getattr(sc, name) == default, name
+
+
+def test_the_docstring_documents_the_dataclass_defaults():
+    documented = _documented_defaults()
+    checked = 0
+    for table, cls in {"": S.Scenario, **TABLES}.items():
+        for f in dataclasses.fields(cls):
+            if (table, f.name) not in documented or f.default is dataclasses.MISSING:
+                continue
+            text = documented[(table, f.name)]
+            if text.startswith(("pi", "[")):
+                continue   # symbolic (pi/3) or a shape, not a value
+            assert text == _as_documented(f.default), f"{table or 'top'}.{f.name}: docstring {text}"
+            checked += 1
+    assert checked >= 20, checked
+    fields = {(t, f.name) for t, cls in {"": S.Scenario, **TABLES}.items() for f in dataclasses.fields(cls)}
+    fields |= {("", "controller")}   # the mode, kept beside the [controller] table
+    assert set(documented) <= fields, sorted(set(documented) - fields)
