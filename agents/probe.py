@@ -13,7 +13,9 @@ order::
        "in_formation": false, "compute_ms": …}
 
 All quantities are in the agent's body frame (CONTROL.md section 6); ``params``
-takes any controller config field by name. A bad query answers
+takes any controller config field by name, among them the reference law under
+test: ``"params": {"reference": "mypackage.laws:my_law"}`` (signature in
+``agents.reference``; the paper's closing proposal: test your own law). A bad query answers
 ``{"error": "<what is wrong and where>"}`` on its line and the probe goes on;
 the exit status is 1 if any line failed, else 0. Blank lines are skipped.
 """

@@ -42,6 +42,35 @@ an eigen-decomposition. Projection happens only inside the square root and
 the inverses: the covariances themselves are propagated as the formulas give
 them (as filterpy does). The same routine gives the generalised inverse of the
 CUF terminal update with zero measurement noise, which needs no jitter.
+
+Speed (what was measured, and what it changed; perf sampling and A/B runs
+against the previous kernel, M = 4, on a 2-core machine shared with other
+work, so figures are minima and same-run ratios):
+
+* The drift runs at all 2n + 1 sigma points. Its headings' trigonometry is
+  shared within each pair X_{±j} = x̄ ± √c L_j (``_shift``): one sin/cos of
+  x̄'s angles per step and of each non-zero offset per column, instead of
+  one per point ((M + 1)(n + 1) against (M + 1)(2n + 1) evaluations, fewer
+  where L_j is zero on the angle rows). This reassociates: corrections move
+  by ≤ 2e-12 (rad/s, m/s²) on well-conditioned states.
+* Every numba array view (a slice, a row ``a[q]``, a tuple of arrays) is an
+  atomic reference-count increment and decrement; when the drift sliced the
+  state and took a tuple of scratch arrays these were 40 % of all samples
+  (``NRT_incref``/``NRT_decref``). The kernel now passes whole arrays, copies
+  a sigma point into one buffer and calls the (inlined) drift at one site.
+* No allocation per step (``np.dot`` into preallocated outputs, the same
+  BLAS calls as before), and the per-step storage is ``np.empty``.
+* Compile time: no ``np.linalg.cholesky`` and no array slice assignment in
+  the kernels (numba compiles a formatted shape-error path for each, seconds
+  of the first run); the loop Cholesky serves every n (LAPACK's rounding
+  differs, so at n > 48, M ≥ 12, corrections differ from the earlier kernel
+  at rounding level times the problem's conditioning).
+
+Ill-conditioned states (projected covariances, fixed speeds, CUF's
+backtracking Newton steps) amplify any rounding change: there the corrections
+differ from the earlier kernel's by as much as the earlier kernel's own
+answers differ under a 1e-15 relative perturbation of x (measured: up to
+0.06-0.3 rad/s at fixed speed, 1e-3 at M = 16 CUF, 1e-8 at M = 4 infinite).
 """
 
 from __future__ import annotations

@@ -69,3 +69,12 @@ def test_each_bad_query_answers_an_error_on_its_line_and_the_probe_goes_on():
 def test_probe_has_help():
     proc = subprocess.run([sys.executable, "-m", "agents.probe", "--help"], capture_output=True, text=True)
     assert proc.returncode == 0 and "JSON Lines" in proc.stdout
+
+
+def test_probe_accepts_a_reference_law_and_names_a_bad_one():
+    law = _with(params={"reference": "agents.reference:consensus"})
+    bad = _with(params={"reference": "agents.reference:no_such_law"})
+    code, out = _probe([json.dumps(GOOD), law, bad])
+    assert code == 1 and len(out) == 3
+    assert out[1]["omega_ref"] != out[0]["omega_ref"]     # another law, another reference
+    assert out[2]["error"].startswith("reference: ")
