@@ -177,7 +177,12 @@ def drift_template(x, m, delta, params, out, trig):
 
     trig (2, M + 1) is scratch for cos/sin of θ_1..θ_M, θ (computed once here).
     """
-    cnb, snb = np.empty(m), np.empty(m)
+    # Scratch as rows of two blocks: two allocations and eleven views per call
+    # (the public, one-point path; the smoother's kernel allocates once per call).
+    block = np.empty((5, m))
+    one = np.empty((6, 1))
+    cnb, snb, dx, dy, vnb = block[0], block[1], block[2], block[3], block[4]
+    pdx, pdy, pc, ps, pv, pd = one[0], one[1], one[2], one[3], one[4], one[5]
     for j in range(m):
         cnb[j] = np.cos(x[2 * m + 2 + j])
         snb[j] = np.sin(x[2 * m + 2 + j])
@@ -186,7 +191,6 @@ def drift_template(x, m, delta, params, out, trig):
     c, s = np.cos(x[2 * m]), np.sin(x[2 * m])
     trig[0, m] = c
     trig[1, m] = s
-    dx, dy, vnb, pdx, pdy, pc, ps, pv, pd = drift_scratch(m)
     drift_cs(x, m, delta, params, c, s, cnb, snb, out, dx, dy, vnb,  # noqa: F821 (bound per law)
              pdx, pdy, pc, ps, pv, pd)
 
