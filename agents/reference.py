@@ -20,7 +20,8 @@ The signature every law has (float64 scalars; 1-D float64 arrays of length M)::
 
 It must be compiled with ``@numba.njit`` (``cache=True`` recommended), be pure
 (no state, no I/O, no allocation: the smoother calls it (2n + 1)(M + 1) times
-per step) and stay finite for any state (a sigma point can fall onto a
+per step and compiles it without numba's reference-counting runtime, whose
+atomic counts on every array argument were the largest single cost) and stay finite for any state (a sigma point can fall onto a
 neighbour: floor ρ as below). Headings come as cos/sin because the smoother
 computes the trigonometry once per sigma pair. ``agents.smoother`` compiles
 the law into its kernels (inlined, with the shipped laws' speed; the on-disk
@@ -160,8 +161,11 @@ def _trial(spec: str, law) -> None:
     dx, dy = np.array([3.0, -2.0]), np.array([1.0, 4.0])
     c_nb, s_nb = np.cos(np.array([0.3, -0.2])), np.sin(np.array([0.3, -0.2]))
     v_nb, delta = np.array([1.2, 0.8]), np.array([5.0, 5.0])
+    # Compiled as the smoother compiles it: without the runtime that counts array
+    # references (a law must not allocate).
+    kernel_form = numba.njit(_nrt=False, error_model="numpy")(law.py_func)
     try:
-        out = law(1.0, 0.0, 1.0, dx, dy, c_nb, s_nb, v_nb, delta, 1.0, 1.0, 0.1, 1e-3)
+        out = kernel_form(1.0, 0.0, 1.0, dx, dy, c_nb, s_nb, v_nb, delta, 1.0, 1.0, 0.1, 1e-3)
     except Exception as exc:  # numba's typing errors, or the law's own
         raise LawError(f"{spec} fails on a trial call: {type(exc).__name__}: {str(exc).splitlines()[0]}") from None
     if (not isinstance(out, tuple) or len(out) != 2
