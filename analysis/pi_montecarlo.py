@@ -155,8 +155,11 @@ def _ratio(w: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]
 
 
 # The formation problem, through the controller's own kernels ------------------
+# Not cached on disk: numba keys a cache by this file alone, and these inline
+# agents.model's kernels, so an edit there would load a stale compiled copy
+# (agents.jitcache guards only the controller's own kernels). Compiling costs ~1 s.
 
-@numba.njit(cache=True)
+@numba.njit(cache=False)
 def _drift_rows(x, m, delta, params):
     out = np.empty_like(x)
     trig = np.empty((2, m + 1))
@@ -165,7 +168,7 @@ def _drift_rows(x, m, delta, params):
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=False)
 def _cost_rows(x, m, mu, qdiag):
     out = np.empty(x.shape[0])
     h = np.empty(3 * m)
