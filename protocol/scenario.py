@@ -78,6 +78,8 @@ Format and defaults (every key optional except where marked)::
 
     [controller]               # agents.config fields by name; kept raw here,
     lam = 100                  # validated by agents.config.from_mapping
+    reference = "agents.reference:flocking"   # the reference law, module:function (shipped:
+                               # flocking, the paper's (8)-(9); consensus); see agents.reference
 
     [backend]                  # what the world drives (see "The ROS 2 backend" below)
     kind = "sim"               # sim (default: the integrator) | ros2 (robots over rmw_zenoh)
