@@ -124,14 +124,19 @@ def test_bad_input_from_another_process_is_rejected_counted_and_survived(procs, 
     assert "rejected (non_finite): observation: observation.own_speed: must be finite" in err
 
 
-def test_realtime_run_steps_on_the_wall_clock_with_the_newest_commands(procs, tmp_path):
+def realtime_run(procs, tmp_path):
+    """Two reference agents and a real-time world for 15 periods; the record."""
     port = free_port()
     sc = write_scenario(tmp_path, port, duration=1.5, body='')
     sc.write_text(sc.read_text().replace('name = "t"', 'name = "t"\nstepping = "realtime"'))
     agent(procs, 0, sc), agent(procs, 1, sc)
     w = world(procs, sc, tmp_path / "run", "--wait-agents", "60")
     assert w.wait(90) == 0, procs.text("world")
-    rec = read_record(tmp_path / "run")
+    return read_record(tmp_path / "run")
+
+
+def test_realtime_run_steps_on_the_wall_clock_with_the_newest_commands(procs, tmp_path):
+    rec = realtime_run(procs, tmp_path)
     assert rec.completed_steps == 15 and rec.metrics["stepping"] == "realtime"
     started = next(e["wall"] for e in rec.events if e["kind"] == "stop") - \
         next(e["wall"] for e in rec.events if e["kind"] == "join" and e["agent"] == max(
@@ -145,13 +150,7 @@ def test_realtime_run_steps_on_the_wall_clock_with_the_newest_commands(procs, tm
 
 @pytest.mark.slow
 def test_realtime_deadlines_hold_on_an_idle_machine(procs, tmp_path):
-    port = free_port()
-    sc = write_scenario(tmp_path, port, duration=1.5, body='')
-    sc.write_text(sc.read_text().replace('name = "t"', 'name = "t"\nstepping = "realtime"'))
-    agent(procs, 0, sc), agent(procs, 1, sc)
-    w = world(procs, sc, tmp_path / "run", "--wait-agents", "60")
-    assert w.wait(90) == 0, procs.text("world")
-    rec = read_record(tmp_path / "run")
+    rec = realtime_run(procs, tmp_path)
     # after the first period every robot runs on an agent's command, not the fallback
     assert rec.fallback[2:-1].sum() <= 2
     assert rec.metrics["deadline_misses"] <= 8

@@ -18,31 +18,7 @@ from world.record import RunWriter, read_record
 from world.stepping import Stepper
 
 from protocol.messages import Command
-
-
-class CoastingAgents:
-    """An in-memory link: every agent answers its observation at once with a small turn."""
-
-    def __init__(self, ns: str, n: int):
-        self.ns = ns
-        self.queue = [("join", f"{ns}/alive/agent/{i}", None) for i in range(n)]
-        self.formations: list[Formation] = []
-
-    def announce(self):
-        pass
-
-    def publish_formation(self, payload):
-        self.formations.append(decode(payload))
-
-    def publish_observation(self, i, payload):
-        obs = decode(payload, expect=Observation)
-        self.queue.append(("cmd", f"{self.ns}/agent/{i}/cmd", encode(Command(i, obs.step, 0.1, 0.0, 0.1))))
-
-    def publish_state(self, payload):
-        pass
-
-    def poll(self, timeout):
-        return self.queue.pop(0) if self.queue else None
+from tests.test_world_stepping import FakeClock, FakeLink, coast
 
 
 def _rigid(q: np.ndarray, angle: float, shift, mirror: bool = False) -> np.ndarray:
@@ -259,12 +235,13 @@ LATTICE_RUN = ('name = "u"\nseed = 2\nduration = 0.5\n[robots]\ncount = 12\nbox 
 
 def test_the_lattice_run_records_targets_pairs_and_per_step_shape_metrics(tmp_path, monkeypatch):
     sc = parse_scenario(LATTICE_RUN)
-    link = CoastingAgents(sc.network.namespace, sc.robots.count)
+    clock = FakeClock()
+    link = FakeLink(sc.network.namespace, sc.robots.count, coast, clock)
     calls = []
     real = sensing.neighbor_sets
     monkeypatch.setattr(sensing, "neighbor_sets", lambda *a, **k: calls.append(1) or real(*a, **k))
     w = RunWriter(tmp_path / "run", "x = 1\n")
-    st = Stepper(sc, link, w, wait_agents=1.0)
+    st = Stepper(sc, link, w, wait_agents=1.0, clock=clock)
     completed = st.run()
     assert len(calls) == sc.steps  # the sensing graph once per step
     w.metrics(st.metrics(completed))
