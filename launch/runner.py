@@ -147,6 +147,17 @@ def _tail_block(child: Child) -> str:
     return ("\n    " + text.replace("\n", "\n    ")) if text else " (no output)"
 
 
+def _wait_listening(router: Child, interrupt, within: float = 15.0) -> str | None:
+    """Wait until a router child prints that it is listening; None, or the failure to report."""
+    up_by = time.monotonic() + within
+    while not any("listening" in line for line in router.lines) and router.running() \
+            and time.monotonic() < up_by and interrupt.signum is None:
+        time.sleep(POLL)
+    if any("listening" in line for line in router.lines):
+        return None
+    return f"{router.name} {_describe_exit(router)} before listening:{_tail_block(router)}"
+
+
 def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: str,
             connect: Sequence[str], start_world: bool, world_connect: Sequence[str],
             alive_timeout: float, quiet: bool, interrupt, params: Sequence[str] = (),
@@ -186,24 +197,16 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
             ros_ep = f"tcp/127.0.0.1:{free_port()}"
             ros_router = processes.spawn("ros2 router", processes.python_module("launch", "router", "--listen", ros_ep),
                                          echo=verbose, keep_all=True)
-            up_by = time.monotonic() + 15
-            while not any("listening" in line for line in ros_router.lines) and ros_router.running() \
-                    and time.monotonic() < up_by and interrupt.signum is None:
-                time.sleep(POLL)
-            if not any("listening" in line for line in ros_router.lines):
-                failure = f"ros2 router {_describe_exit(ros_router)} before listening:{_tail_block(ros_router)}"
+            failure = _wait_listening(ros_router, interrupt)
+            if failure is not None:
                 raise _NotUp
             for ns, argv in zip(plan.scenario.backend.namespaces, ros2_sim_argvs(plan, ros_ep, run_dir)):
                 robots.append(processes.spawn(f"robot {ns}", argv, echo=verbose, keep_all=True))
             _say(f"ros2 sim: router on {ros_ep}, robots {', '.join(plan.scenario.backend.namespaces)}")
         if secure is not None:
             router = processes.spawn("router", router_argv(plan, listen, secure), echo=verbose, keep_all=True)
-            up_by = time.monotonic() + 15
-            while not any("listening" in line for line in router.lines) and router.running() \
-                    and time.monotonic() < up_by and interrupt.signum is None:
-                time.sleep(POLL)
-            if not any("listening" in line for line in router.lines):
-                failure = f"router {_describe_exit(router)} before listening:{_tail_block(router)}"
+            failure = _wait_listening(router, interrupt)
+            if failure is not None:
                 raise _NotUp
         if start_world:
             world = processes.spawn("world", world_argv(plan, run_dir, listen, world_connect,
