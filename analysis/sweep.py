@@ -7,7 +7,10 @@ re-parameterised Figs. 6-7, ``pentagon-infinite-lam1``) and CUF at the paper's
 team size R ∈ {3, 5, 8} (a regular polygon of side 5 m, slots assigned,
 complete sensing graph, M = R − 1 neighbours) and initial common speed
 {1, 2.5} m/s; seeds 1..10 (the same starts and world noise for every controller:
-common random numbers). Every episode runs 60 s (no stop at F, so that the
+common random numbers). All of it for each reference law of ``LAWS`` (issue 12,
+point 5): the paper's flocking law and the heading-and-speed consensus law of
+``agents/reference.py``, each as the reference alone and as the model of the
+smoother-based controllers. Every episode runs 60 s (no stop at F, so that the
 final error says whether F is held); success = the team in F (63) at some
 t ≤ 60 s.
 
@@ -58,6 +61,9 @@ from world import dynamics, formation, metrics, sensing
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "launch" / "scenarios"
 CONTROLLERS = (("reference", None), ("infinite", 1.0), ("cuf", 100.0))   # (mode, λ)
+# The reference laws swept (issue 12, point 5): the paper's and the second shipped law,
+# agents/reference.py. Each is both the "reference alone" controller and the smoother's model.
+LAWS = {"flocking": "agents.reference:flocking", "consensus": "agents.reference:consensus"}
 SIGMAS = (0.03, 0.1, 0.3)
 SIZES = (3, 5, 8)
 SPEEDS = (1.0, 2.5)
@@ -73,10 +79,22 @@ class Cell:
     size: int
     speed: float
     seed: int
+    law: str = "flocking"
 
     @property
     def key(self) -> str:
-        return f"{self.mode}|{self.sigma:g}|{self.size}|{self.speed:g}|{self.seed}"
+        """The record's key; the paper's law keeps the key it had before laws were swept."""
+        base = f"{self.mode}|{self.sigma:g}|{self.size}|{self.speed:g}|{self.seed}"
+        return base if self.law == "flocking" else f"{self.law}|{base}"
+
+    @property
+    def group(self) -> tuple:
+        """(law, setting, seed): the episodes that share their random numbers."""
+        return (self.law, self.sigma, self.size, self.speed, self.seed)
+
+
+def group_of(rec: dict) -> tuple:
+    return (rec.get("law", "flocking"), rec["sigma"], rec["size"], rec["speed"], rec["seed"])
 
 
 def scenario_for(cell: Cell, duration: float) -> Scenario:
@@ -90,7 +108,7 @@ def scenario_for(cell: Cell, duration: float) -> Scenario:
 def config_for(cell: Cell, sc: Scenario) -> ControllerConfig:
     params = {k: v for k, v in sc.controller_params.items() if k != "mode"}
     params.update(dt=sc.world.dt, sigma_theta=cell.sigma, sigma_v=cell.sigma,
-                  sigma_theta_nb=cell.sigma, sigma_v_nb=cell.sigma)
+                  sigma_theta_nb=cell.sigma, sigma_v_nb=cell.sigma, reference=LAWS[cell.law])
     if cell.lam is not None:
         params["lam"] = cell.lam
     return from_mapping(params)
@@ -150,11 +168,12 @@ def episode(sc: Scenario, mode: str, config: ControllerConfig, stop_when_formed:
             "steps": k, "wall_s": time.perf_counter() - t_wall}
 
 
-def cells(seeds: int, quick: bool = False) -> list[Cell]:
-    """Every episode, seed-major (all cells of seed 1 first)."""
+def cells(seeds: int, quick: bool = False, laws=tuple(LAWS)) -> list[Cell]:
+    """Every episode, seed-major (all cells of seed 1, for every law, first)."""
     q = QUICK if quick else {"sigmas": SIGMAS, "sizes": SIZES, "speeds": SPEEDS}
-    return [Cell(mode, lam, sg, sz, sp, seed)
+    return [Cell(mode, lam, sg, sz, sp, seed, law)
             for seed in range(1, seeds + 1)
+            for law in laws
             for sz, sg, sp in itertools.product(q["sizes"], q["sigmas"], q["speeds"])
             for mode, lam in CONTROLLERS]
 
@@ -175,26 +194,28 @@ def _load(path: Path) -> dict[str, dict]:
 
 
 def run_sweep(out_dir, seeds: int = 10, quick: bool = False, progress: bool = False,
-              budget_s: float | None = None, part: tuple[int, int] = (0, 1)) -> dict:
+              budget_s: float | None = None, part: tuple[int, int] = (0, 1), laws=tuple(LAWS)) -> dict:
     """Run (or resume) the sweep; ``budget_s`` stops starting new episodes after that long.
-    Writes ``sweep_episodes.jsonl``, ``sweep.json``, ``sweep.md`` and ``sweep.png``.
+    Writes ``sweep_episodes.jsonl``, ``sweep.json``, ``sweep.md`` and one heat map per law
+    (``sweep.png`` for the paper's law, ``sweep_<law>.png`` for the others).
     part (i, n): run only every n-th remaining episode from the i-th, into
     ``sweep_episodes.part<i>.jsonl`` (n workers side by side; the summary reads all)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     log = out / ("sweep_quick.jsonl" if quick else "sweep_episodes.jsonl")
     done = _load(log)
-    todo = [c for c in cells(seeds, quick) if c.key not in done]
-    if part != (0, 1):   # whole (setting, seed) groups per worker, so that the controllers stay paired
-        groups = list(dict.fromkeys((c.sigma, c.size, c.speed, c.seed) for c in todo))
+    planned = cells(seeds, quick, laws)
+    todo = [c for c in planned if c.key not in done]
+    if part != (0, 1):   # whole (law, setting, seed) groups per worker, so that the controllers stay paired
+        groups = list(dict.fromkeys(c.group for c in todo))
         mine = set(groups[part[0]::part[1]])
-        todo = [c for c in todo if (c.sigma, c.size, c.speed, c.seed) in mine]
+        todo = [c for c in todo if c.group in mine]
         log = log.with_name(f"{log.stem}.part{part[0]}{log.suffix}")
     duration = QUICK["duration"] if quick else DURATION
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=len(cells(seeds, quick)), initial=len(cells(seeds, quick)) - len(todo),
+        bar = tqdm(total=len(planned), initial=len(planned) - len(todo),
                    desc="sweep", unit="ep", mininterval=2.0)
     start = time.perf_counter()
     with open(log, "a", encoding="utf-8") as fh:
@@ -210,24 +231,31 @@ def run_sweep(out_dir, seeds: int = 10, quick: bool = False, progress: bool = Fa
                 bar.update(1)
     if bar is not None:
         bar.close()
-    rows = list(done.values())
-    # Compare controllers on common random numbers only: a (setting, seed) counts once all of
-    # its controllers have run (parallel workers can leave some unpaired for a while).
+    rows = [r for r in done.values() if r.get("law", "flocking") in laws]
+    # Compare controllers on common random numbers only: a (law, setting, seed) counts once all
+    # of its controllers have run (parallel workers can leave some unpaired for a while).
     have: dict[tuple, set] = {}
     for r in rows:
-        have.setdefault((r["sigma"], r["size"], r["speed"], r["seed"]), set()).add(r["mode"])
+        have.setdefault(group_of(r), set()).add(r["mode"])
     full = {k for k, v in have.items() if len(v) == len(CONTROLLERS)}
-    paired = [r for r in rows if (r["sigma"], r["size"], r["speed"], r["seed"]) in full]
-    result = {"config": {"seeds_planned": seeds, "episodes_planned": len(cells(seeds, quick)),
+    paired = [r for r in rows if group_of(r) in full]
+    result = {"config": {"seeds_planned": seeds, "episodes_planned": len(planned),
                          "episodes_done": len(rows), "episodes_paired": len(paired),
-                         "duration": duration, "quick": quick,
+                         "duration": duration, "quick": quick, "laws": {k: LAWS[k] for k in laws},
                          "controllers": [f"{m}" + ("" if lam is None else f" (λ = {lam:g})")
                                          for m, lam in CONTROLLERS]},
               "cells": summarise(paired)}
     (out / "sweep.json").write_text(json.dumps(result, indent=1), encoding="utf-8")
-    (out / "sweep.md").write_text(markdown_table(result["cells"]) + "\n", encoding="utf-8")
-    plot(result["cells"], out / "sweep.png")
+    (out / "sweep.md").write_text("\n\n".join(
+        f"{name} law (`{LAWS[name]}`):\n\n" + markdown_table([c for c in result["cells"] if c["law"] == name])
+        for name in laws) + "\n", encoding="utf-8")
+    for name in laws:
+        plot([c for c in result["cells"] if c["law"] == name], out / figure_name(name), name)
     return result
+
+
+def figure_name(law: str) -> str:
+    return "sweep.png" if law == "flocking" else f"sweep_{law}.png"
 
 
 def summarise(rows: list[dict]) -> list[dict]:
@@ -235,17 +263,18 @@ def summarise(rows: list[dict]) -> list[dict]:
     effort, compute (medians over seeds)."""
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
-        groups.setdefault((r["sigma"], r["size"], r["speed"], r["mode"]), []).append(r)
+        groups.setdefault((r.get("law", "flocking"), r["sigma"], r["size"], r["speed"], r["mode"]), []).append(r)
     out = []
     order = {m: i for i, (m, _) in enumerate(CONTROLLERS)}
-    for (sg, sz, sp, mode), rs in sorted(groups.items(), key=lambda kv: (kv[0][1], kv[0][0], kv[0][2],
-                                                                          order.get(kv[0][3], 9))):
+    laws = {name: i for i, name in enumerate(LAWS)}
+    for (law, sg, sz, sp, mode), rs in sorted(groups.items(), key=lambda kv: (
+            laws.get(kv[0][0], 9), kv[0][2], kv[0][1], kv[0][3], order.get(kv[0][4], 9))):
         ttf = [r["time_to_formation"] for r in rs if r["time_to_formation"] is not None]
 
         def med(key):
             v = [r[key] for r in rs if r[key] is not None]
             return float(np.median(v)) if v else None
-        out.append({"sigma": sg, "size": sz, "speed": sp, "mode": mode, "seeds": len(rs),
+        out.append({"law": law, "sigma": sg, "size": sz, "speed": sp, "mode": mode, "seeds": len(rs),
                     "seed_list": sorted(r["seed"] for r in rs),
                     "successes": int(sum(r["success"] for r in rs)),
                     "success_rate": float(np.mean([r["success"] for r in rs])),
@@ -272,9 +301,9 @@ def markdown_table(cells_: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def plot(cells_: list[dict], path: Path) -> None:
-    """Heat maps: rows = controllers, columns = speeds; each panel σ × team size, colour = success
-    rate, text = success and median final error."""
+def plot(cells_: list[dict], path: Path, law: str = "flocking") -> None:
+    """Heat maps of one law: rows = controllers, columns = speeds; each panel σ × team size,
+    colour = success rate, text = success and median final error."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -311,7 +340,8 @@ def plot(cells_: list[dict], path: Path) -> None:
                          fontsize=9)
     if im is not None:
         fig.colorbar(im, ax=axes, shrink=0.6, label="success rate (F within 60 s)")
-    fig.suptitle("When does the enhancement pay? success / median time to F / median final error")
+    fig.suptitle(f"When does the enhancement pay? {law} law (`{LAWS.get(law, law)}`): "
+                 "success / median time to F / median final error")
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -380,12 +410,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--terminal", action="store_true", help="run the CUF terminal_iters study")
     p.add_argument("--part", default="0/1", metavar="I/N",
                    help="run every N-th remaining episode from the I-th (N workers side by side)")
+    p.add_argument("--laws", default=",".join(LAWS), metavar="L[,L]",
+                   help=f"reference laws to sweep (default all: {', '.join(LAWS)})")
     args = p.parse_args(argv)
+    laws = tuple(x.strip() for x in args.laws.split(",") if x.strip())
+    unknown = [x for x in laws if x not in LAWS]
+    if unknown or not laws:
+        p.error(f"--laws: unknown {', '.join(unknown) or '(none given)'}; choose from {', '.join(LAWS)}")
     if args.terminal:
         print(json.dumps(terminal_study(args.out, args.seeds, progress=sys.stderr.isatty()), indent=1))
         return 0
     i, n = (int(v) for v in args.part.split("/"))
-    res = run_sweep(args.out, args.seeds, args.quick, progress=True, budget_s=args.budget, part=(i, n))
+    res = run_sweep(args.out, args.seeds, args.quick, progress=True, budget_s=args.budget, part=(i, n),
+                    laws=laws)
     print(json.dumps(res["config"], indent=1))
     return 0
 

@@ -380,7 +380,8 @@ class Reproduction:
         d = self.ana_dir / "sweep"
         self.data["sweep"] = sweep.run_sweep(d, 1 if self.s.quick else self.s.seeds, self.s.quick,
                                              progress=sys.stderr.isatty(), budget_s=self.s.sweep_budget_s)
-        self.fig("sweep", d / "sweep.png")
+        for law in self.data["sweep"]["config"]["laws"]:
+            self.fig("sweep" if law == "flocking" else f"sweep_{law}", d / sweep.figure_name(law))
 
     def terminal(self) -> None:
         from analysis import sweep
@@ -939,22 +940,42 @@ def terminal_section(t: dict | None) -> tuple[str, str]:
     return "\n".join(lines), s
 
 
-def sweep_section(sw: dict | None) -> tuple[str, str, str, str]:
-    """(status, findings, headline, table) of the enhancement sweep, every statement from its cells."""
+def sweep_section(r: Reproduction, sw: dict | None) -> tuple[str, str, str]:
+    """(status, body, headline) of the enhancement sweep, every statement from its cells; the body
+    has one part per reference law (findings, heat map, table)."""
     if not sw:
-        return "*(not run)*", "", "", ""
+        return "*(not run)*", "", ""
     cfg, cells = sw["config"], sw["cells"]
     from analysis import sweep as sweep_mod
+    laws = list(cfg.get("laws") or {"flocking": sweep_mod.LAWS["flocking"]})
     seeds = [c["seeds"] for c in cells]
-    settings = cfg["episodes_planned"] // max(1, cfg["seeds_planned"] * len(sweep_mod.CONTROLLERS))
+    settings = cfg["episodes_planned"] // max(1, cfg["seeds_planned"] * len(sweep_mod.CONTROLLERS) * len(laws))
     status = (f"**Ran {cfg['episodes_done']} of the {cfg['episodes_planned']} planned episodes** "
-              f"({cfg['seeds_planned']} seeds × {settings} settings × "
-              f"{len(sweep_mod.CONTROLLERS)} controllers; seeds per cell now {min(seeds) if seeds else 0}-"
+              f"({cfg['seeds_planned']} seeds × {settings} settings × {len(sweep_mod.CONTROLLERS)} controllers × "
+              f"{len(laws)} reference laws; seeds per cell now {min(seeds) if seeds else 0}-"
               f"{max(seeds) if seeds else 0}). The sweep resumes where it stopped at the next `python -m launch "
               "reproduce`." if cfg["episodes_done"] < cfg["episodes_planned"] else
               f"All {cfg['episodes_planned']} planned episodes ran.")
     status += (f" The tables and findings below use the {cfg.get('episodes_paired', cfg['episodes_done'])} episodes "
-               "whose setting and seed ran under all three controllers (common random numbers).")
+               "whose law, setting and seed ran under all three controllers (common random numbers).")
+    body, heads = [], []
+    for law in laws:
+        mine = [c for c in cells if c.get("law", "flocking") == law]
+        lines, head = _law_findings(mine, sweep_mod)
+        key = "sweep" if law == "flocking" else f"sweep_{law}"
+        body.append(f"### Reference law `{law}` (`{sweep_mod.LAWS[law]}`)"
+                    + (" — the paper's" if law == "flocking" else "") + "\n\n"
+                    + ("\n".join(lines) if mine else "*(no paired episodes yet)*") + "\n\n"
+                    + _img(r, key) + "\n\n" + (sweep_mod.markdown_table(mine) if mine else ""))
+        if head:
+            heads.append(f"{law} law: {head}")
+    headline = (f"**The sweep's main finding** (issue 12, point 4; {cfg['episodes_done']} of "
+                f"{cfg['episodes_planned']} episodes so far): " + "; ".join(heads) + ".") if heads else ""
+    return status, "\n\n".join(body), headline
+
+
+def _law_findings(cells: list[dict], sweep_mod) -> tuple[list[str], str]:
+    """The findings of one law's cells, and the one-sentence headline."""
     by = {}
     for c in cells:
         by.setdefault((c["sigma"], c["size"], c["speed"]), {})[c["mode"]] = c
@@ -977,7 +998,7 @@ def sweep_section(sw: dict | None) -> tuple[str, str, str, str]:
             elif c["success_rate"] < ref["success_rate"]:
                 worse[m].append(label)
             fe, fr = c["formation_error_final_median"], ref["formation_error_final_median"]
-            if m == "infinite" and fe is not None and fr is not None and fe > fr:
+            if fe is not None and fr is not None and fe > fr:
                 err_worse[m].append(f"{label} ({fe:.1f} against {fr:.1f} m)")
     compared = len([1 for g in by.values() if "reference" in g])
     out = []
@@ -990,9 +1011,9 @@ def sweep_section(sw: dict | None) -> tuple[str, str, str, str]:
         lines.append(f"- {name} beats the reference's success rate in {len(better[m])} of {compared} settings, "
                      f"matches it in {compared - len(better[m]) - len(worse[m])}, and is **worse** in "
                      f"{len(worse[m])}" + (f": {'; '.join(worse[m])}." if worse[m] else "."))
-    if err_worse["infinite"]:
-        lines.append(f"- The infinite horizon ends with a larger median final error than the reference alone in: "
-                     f"{'; '.join(err_worse['infinite'])}.")
+        if err_worse[m]:
+            lines.append(f"- {name} ends with a larger median final error than the reference alone in: "
+                         f"{'; '.join(err_worse[m])}.")
 
     def trend(mode, axis, values):
         parts = []
@@ -1015,14 +1036,12 @@ def sweep_section(sw: dict | None) -> tuple[str, str, str, str]:
     coll = {m: sum(c["collisions"] for c in cells if c["mode"] == m) for m in rate}
     lines.append("- Collisions (distance < 0.2 m): " + ", ".join(f"{m} {n}" for m, n in coll.items()) + ".")
     head = ""
-    if "infinite" in rate and "reference" in rate and rate["infinite"][0] is not None:
-        head = (f"**The sweep's main finding** (issue 12, point 4; {cfg['episodes_done']} of "
-                f"{cfg['episodes_planned']} episodes so far): F within 60 s in {100 * rate['infinite'][0]:.0f} % of "
-                f"the infinite-horizon (λ = 1) episodes, {100 * rate['cuf'][0]:.0f} % of CUF's and "
-                f"{100 * rate['reference'][0]:.0f} % of the reference law's; the infinite horizon is worse than "
-                f"the reference in {len(worse['infinite'])} of {compared} settings, CUF in {len(worse['cuf'])}."
-                if "cuf" in rate and rate["cuf"][0] is not None else "")
-    return status, "\n".join(lines), head, sweep_mod.markdown_table(cells)
+    if all(m in rate and rate[m][0] is not None for m in ("infinite", "reference", "cuf")):
+        head = (f"F within 60 s in {100 * rate['infinite'][0]:.0f} % of the infinite-horizon (λ = 1) episodes, "
+                f"{100 * rate['cuf'][0]:.0f} % of CUF's and {100 * rate['reference'][0]:.0f} % of the reference "
+                f"law's; the infinite horizon is worse than the reference in {len(worse['infinite'])} of "
+                f"{compared} settings, CUF in {len(worse['cuf'])}")
+    return lines, head
 
 
 def compute_budget(r: Reproduction) -> str:
@@ -1054,13 +1073,13 @@ def compute_budget(r: Reproduction) -> str:
         parts["sweep"] = sum(e["wall_s"] for e in eps)
         per = {}
         for e in eps:
-            per.setdefault((e["size"], e["mode"]), []).append(e["wall_s"])
+            per.setdefault((e.get("law", "flocking"), e["size"], e["mode"]), []).append(e["wall_s"])
         done = {e["key"] for e in eps}
         todo = [c for c in sweep_mod.cells(sw["config"]["seeds_planned"], r.s.quick) if c.key not in done]
-        est = [np.median(per[(c.size, c.mode)]) for c in todo if (c.size, c.mode) in per]
+        est = [np.median(per[(c.law, c.size, c.mode)]) for c in todo if (c.law, c.size, c.mode) in per]
         if todo:
             remaining.append(f"the sweep's other {len(todo)} episodes ≈ {sum(est) / 3600:.1f} h"
-                             + (f" (+ {len(todo) - len(est)} of a size/controller not timed yet)"
+                             + (f" (+ {len(todo) - len(est)} of a law/size/controller not timed yet)"
                                 if len(est) < len(todo) else ""))
     total = sum(parts.values())
     return (f"The work held in this results folder took {total / 3600:.1f} h of wall time to compute on this "
@@ -1130,7 +1149,7 @@ def write_results(r: Reproduction, wall_s: float) -> Path:
     t1 = (term.get("by_seed") or {}).get(1) or (term.get("by_seed") or {}).get("1") or {}
     v["sweep_check"] = (f"25.2 s in the runtime record, {t1['default']:.1f} s here" if t1.get("default") is not None
                         else "not checked in this run")
-    v["sweep_status"], v["sweep_findings"], v["sweep_headline"], v["sweep_table"] = sweep_section(r.data.get("sweep"))
+    v["sweep_status"], v["sweep_body"], v["sweep_headline"] = sweep_section(r, r.data.get("sweep"))
     for key in ("fig4_cuf_trajectories", "fig5_cuf_distances", "fig5_cuf_formation_error",
                 "fig4_reference_trajectories", "fig5_reference_distances", "batch_pentagon-cuf",
                 "fig6_infinite_trajectories", "fig7_infinite_distances", "fig7_infinite_formation_error",
@@ -1138,7 +1157,7 @@ def write_results(r: Reproduction, wall_s: float) -> Path:
                 "lam_sweep", "fig3", "fig3_lam1", "fig3_continuous", "fig3_continuous_lam1", "pi_check", "is_check",
                 "fig8b_runtime", "fig8b_runtime_lam1", "fig8_mpc_compare", "fig8_mpc_compare_lam1",
                 "fig9_trajectories", "fig9_distances", "fig9_formation_error", "fig9_trajectories_lam1",
-                "fig9_formation_error_lam1", "sweep"):
+                "fig9_formation_error_lam1"):
         v["img_" + key.replace("-", "_")] = _img(r, key)
     text = Template(TEMPLATE.read_text(encoding="utf-8")).substitute(v)
     path = r.out / "RESULTS.md"

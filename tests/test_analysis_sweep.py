@@ -12,9 +12,13 @@ from analysis import sweep
 
 def test_quick_sweep_writes_table_figure_and_resumes_without_rerunning(tmp_path):
     res = sweep.run_sweep(tmp_path, seeds=1, quick=True)
-    assert res["config"]["episodes_done"] == res["config"]["episodes_planned"] == 3
+    assert res["config"]["episodes_done"] == res["config"]["episodes_planned"] == 6   # 3 controllers x 2 laws
     assert (tmp_path / "sweep.png").stat().st_size > 10_000
-    assert "| 3 | 0.1 | 1 | infinite |" in (tmp_path / "sweep.md").read_text()
+    assert (tmp_path / "sweep_consensus.png").stat().st_size > 10_000
+    md = (tmp_path / "sweep.md").read_text()
+    assert "| 3 | 0.1 | 1 | infinite |" in md and "consensus law" in md
+    assert {(c["law"], c["mode"]) for c in res["cells"]} == {
+        (law, m) for law in sweep.LAWS for m, _ in sweep.CONTROLLERS}
     lines = (tmp_path / "sweep_quick.jsonl").read_text().splitlines()
     again = sweep.run_sweep(tmp_path, seeds=1, quick=True)
     assert (tmp_path / "sweep_quick.jsonl").read_text().splitlines() == lines
@@ -23,7 +27,7 @@ def test_quick_sweep_writes_table_figure_and_resumes_without_rerunning(tmp_path)
     extra = json.loads(lines[0]) | {"seed": 2, "key": "reference|0.1|3|1|2", "mode": "reference"}
     (tmp_path / "sweep_quick.part1.jsonl").write_text(json.dumps(extra) + "\n")
     third = sweep.run_sweep(tmp_path, seeds=1, quick=True)
-    assert third["config"]["episodes_done"] == 4 and third["config"]["episodes_paired"] == 3
+    assert third["config"]["episodes_done"] == 7 and third["config"]["episodes_paired"] == 6
     assert third["cells"] == res["cells"]
 
 
@@ -52,3 +56,16 @@ def test_terminal_study_pairs_the_two_updates_per_seed(tmp_path):
     res = sweep.terminal_study(tmp_path, seeds=1, duration=0.5)
     assert set(res["by_seed"][1]) == {"default", "plain"}
     assert json.loads((tmp_path / "terminal_quick.json").read_text())["seeds"] == 1
+
+
+def test_the_second_law_is_the_model_and_the_reference_and_keeps_its_own_keys():
+    paper = sweep.Cell("reference", None, 0.1, 3, 1.0, 2)
+    other = sweep.Cell("reference", None, 0.1, 3, 1.0, 2, "consensus")
+    assert paper.key == "reference|0.1|3|1|2"             # records from before laws were swept stay valid
+    assert other.key == "consensus|reference|0.1|3|1|2" and other.group != paper.group
+    sc = sweep.scenario_for(other, 1.0)
+    assert sweep.config_for(other, sc).reference == "agents.reference:consensus"
+    assert sweep.config_for(paper, sc).reference == "agents.reference:flocking"
+    a = sweep.episode(sc, "reference", sweep.config_for(paper, sc))
+    b = sweep.episode(sc, "reference", sweep.config_for(other, sc))
+    assert a["formation_error_final"] != b["formation_error_final"]    # the law drives the robots
