@@ -26,8 +26,14 @@
    stepping wall time (target ≤ 3 %), and end to end, the stepping wall with
    ``run.mcap`` against ``--no-mcap``. Viewer: the stepping wall with ``--view`` and a
    Foxglove WebSocket client subscribed to every channel, against no viewer (target
-   ≤ 5 %), and the viewer process's CPU time (psutil) per stepping second. Episodes alternate (no-mcap, mcap, viewer) ``--reps`` times; medians over
-   the repetitions and their ratios, all measured in the same run.
+   ≤ 5 %), and the viewer process's CPU time (psutil) per stepping second. Episodes
+   alternate (no-mcap, mcap, viewer; the next repetition in reverse order) ``--reps``
+   times. **The machine's speed drifts** (the same lockstep episode, bit-identical,
+   took 14.0 to 17.8 ms per step within 90 s here, the agents' pure compute moving
+   with it), so each episode's stepping wall is also divided by a speed probe taken
+   just before and after it in this process (the agents' own ``compute_control`` on
+   a fixed pentagon view, best of several batches): the ratios are reported both raw
+   and speed-normalised, medians over the repetitions.
 
 Per-step wall times of the runtime are the intervals between consecutive
 ``{ns}/world/state`` samples (one per step), received by a Zenoh client of this
@@ -225,6 +231,8 @@ class _Watcher:
                 await asyncio.sleep(0.2)
 
     def _sample_cpu(self) -> None:
+        """The viewer's CPU time, twice a second (the process is looked up once: scanning every
+        process's command line each time would itself cost the run CPU)."""
         try:
             import psutil
         except ImportError:
@@ -233,14 +241,16 @@ class _Watcher:
         if now < getattr(self, "_next_sample", 0.0):
             return
         self._next_sample = now + 0.5
-        marker = f"view --port {self._port}"
-        for proc in psutil.process_iter(["cmdline"]):
-            if marker in " ".join(proc.info["cmdline"] or ()):
-                try:
-                    t = proc.cpu_times()
-                    self.viewer_cpu = t.user + t.system
-                except psutil.Error:
-                    pass
+        if getattr(self, "_viewer", None) is None:
+            marker = f"view --port {self._port}"
+            self._viewer = next((p for p in psutil.process_iter(["cmdline"])
+                                 if marker in " ".join(p.info["cmdline"] or ())), None)
+        if self._viewer is not None:
+            try:
+                t = self._viewer.cpu_times()
+                self.viewer_cpu = t.user + t.system
+            except psutil.Error:
+                pass
 
     def stop(self) -> None:
         self._stop.set()
@@ -262,31 +272,72 @@ def mcap_write_cpu(run_dir: Path) -> tuple[float, int]:
         return time.process_time() - start, len(rows)
 
 
+class SpeedProbe:
+    """How fast this machine is right now: ms per ``compute_control`` call (infinite
+    horizon) on a fixed pentagon view, the agents' own kernel, best of ``batches``."""
+
+    def __init__(self, seed: int = 1) -> None:
+        from agents.config import from_mapping
+        from agents.view import LocalView, Neighbor
+        from protocol.scenario import load_scenario
+        from world import dynamics, sensing
+
+        sc = load_scenario(catalog.SCENARIO_DIR / "pentagon-infinite.toml").with_overrides(seed=seed)
+        states = dynamics.initial_states(sc)
+        own_speed, rows = sensing.observe(states, 0, [1, 2, 3, 4])
+        self.view = LocalView(own_speed, tuple(Neighbor(m, (rx, ry), rh, vm, 5.0) for m, rx, ry, rh, vm in rows))
+        params = {k: v for k, v in sc.controller_params.items() if k != "mode"}
+        self.config = from_mapping(params | {"dt": sc.world.dt})
+        self()   # compile / load the kernels
+
+    def __call__(self, batches: int = 5, calls: int = 20) -> float:
+        from agents.controller import compute_control
+
+        best = float("inf")
+        for _ in range(batches):
+            t = time.perf_counter()
+            for _ in range(calls):
+                compute_control(self.view, "infinite", self.config)
+            best = min(best, (time.perf_counter() - t) / calls)
+        return best * 1e3
+
+
 def viewing_cost(seed: int, duration: float, reps: int) -> dict:
     """Section 3 (see the module docstring): medians and ratios of one run."""
     plan = catalog.plan("pentagon-infinite", controller="infinite", duration=duration, seed=seed)
     walls: dict[str, list[float]] = {"no_mcap": [], "mcap": [], "viewer": []}
-    write_cpu, ws_messages, viewer_cpu = [], [], []
+    norm: dict[str, list[float]] = {k: [] for k in walls}
+    write_cpu, ws_messages, viewer_cpu, speeds = [], [], [], []
+    probe = SpeedProbe(seed)
     with tempfile.TemporaryDirectory(prefix="bench-view-") as tmp:
         for r in range(reps):
-            for name in walls:
+            for name in (list(walls) if r % 2 == 0 else list(walls)[::-1]):
                 run_dir = Path(tmp) / f"{name}-{r}"
                 extra = ["--no-mcap"] if name == "no_mcap" else []
+                before = probe()
                 ep = _viewing_episode(plan, duration, seed, extra, run_dir,
                                       view_port=free_port() if name == "viewer" else None)
+                speed = 0.5 * (before + probe())
+                speeds.append(speed)
                 walls[name].append(ep["stepping_wall"])
+                norm[name].append(ep["stepping_wall"] / speed)
                 if name == "mcap":
                     cpu, rows = mcap_write_cpu(run_dir)
                     write_cpu.append(cpu)
                 if name == "viewer":
                     ws_messages.append(ep["ws_messages"])
                     viewer_cpu.append(ep["viewer_cpu"] / ep["stepping_wall"])
-                print(f"  {name:8s} rep {r + 1}/{reps}: stepping wall {ep['stepping_wall']:.2f} s", flush=True)
+                print(f"  {name:8s} rep {r + 1}/{reps}: stepping wall {ep['stepping_wall']:.2f} s, "
+                      f"speed probe {speed:.3f} ms/call", flush=True)
     med = {k: float(np.median(v)) for k, v in walls.items()}
+    nmed = {k: float(np.median(v)) for k, v in norm.items()}
     return {"stepping_wall_s": med, "mcap_write_cpu_s": float(np.median(write_cpu)),
             "mcap_write_ratio": float(np.median(write_cpu)) / med["mcap"],
             "mcap_end_to_end_ratio": med["mcap"] / med["no_mcap"] - 1.0,
             "viewer_ratio": med["viewer"] / med["mcap"] - 1.0,
+            "mcap_end_to_end_ratio_normalised": nmed["mcap"] / nmed["no_mcap"] - 1.0,
+            "viewer_ratio_normalised": nmed["viewer"] / nmed["mcap"] - 1.0,
+            "speed_probe_ms": [float(min(speeds)), float(max(speeds))],
             "ws_messages_median": float(np.median(ws_messages)), "reps": reps,
             "viewer_cpu_share": float(np.median(viewer_cpu)),
             "rows": rows}
@@ -564,6 +615,10 @@ def main(argv=None) -> int:
         print(f"  viewer attached (WebSocket client on every channel, {v['ws_messages_median']:.0f} messages): "
               f"{100 * v['viewer_ratio']:+.1f} % stepping wall (target <= 5 %); the viewer process used "
               f"{100 * v['viewer_cpu_share']:.1f} % of one core over the episode (nice 10)")
+        lo, hi = v["speed_probe_ms"]
+        print(f"  speed-normalised (stepping wall / speed probe; the probe moved {lo:.3f}-{hi:.3f} ms/call, "
+              f"{100 * (hi / lo - 1):.0f} %): MCAP end to end {100 * v['mcap_end_to_end_ratio_normalised']:+.1f} %, "
+              f"viewer {100 * v['viewer_ratio_normalised']:+.1f} % (target <= 5 %)")
         if args.json:
             print(json.dumps(v))
         return 0

@@ -339,6 +339,41 @@ RECORD_STREAMS = ("step", "final", "event")
 MAX_RECORD_DEPTH = 6
 
 
+_JSON_ATOMS = frozenset((type(None), bool, int, str))
+
+
+def _json_plain(value: Any) -> bool:
+    """True if ``value`` is a JSON-like value built of exactly the plain types (dict, list,
+    tuple, str keys, None/bool/int/str, finite float) within MAX_RECORD_DEPTH: the fast check
+    of every record line (a step row of a large team is thousands of numbers), with no copy
+    and no path built. False sends the value to ``_json_value``, which accepts subclasses
+    (e.g. numpy floats) or raises the error naming the field."""
+    isfinite = math.isfinite
+    stack = [(value, 0)]
+    while stack:
+        v, d = stack.pop()
+        t = type(v)
+        if t is dict or t is list or t is tuple:
+            if d + 1 > MAX_RECORD_DEPTH and v:
+                return False
+            items = v.items() if t is dict else enumerate(v)
+            for k, x in items:
+                if t is dict and type(k) is not str:
+                    return False
+                tx = type(x)
+                if tx is float:
+                    if not isfinite(x):
+                        return False
+                elif tx not in _JSON_ATOMS:
+                    stack.append((x, d + 1))
+        elif t is float:
+            if not isfinite(v):
+                return False
+        elif t not in _JSON_ATOMS:
+            return False
+    return True
+
+
 def _json_value(where: str, value: Any, depth: int = 0) -> Any:
     """A JSON-like value (None, bool, int, finite float, str, list, str-keyed map), copied."""
     if depth > MAX_RECORD_DEPTH:
@@ -387,5 +422,6 @@ class RecordLine:
         _set(self, "collision_radius", _float("record_line.collision_radius", self.collision_radius))
         if not isinstance(self.body, dict):
             raise ProtocolError(f"record_line.body: expected a map, got {type(self.body).__name__}")
-        _set(self, "body", _json_value("record_line.body", self.body))
+        if not _json_plain(self.body):
+            _set(self, "body", _json_value("record_line.body", self.body))
 

@@ -271,6 +271,29 @@ class Node:
         self._declared.append(sub)
         self._pump_into_inbox(tag, sub)
 
+    def subscribe_polled(self, key: str, size: int = 4096) -> Any:
+        """A subscription read by ``drain`` instead of the inbox: samples wait in a ring of
+        the newest ``size`` and no thread wakes for them. For a consumer that looks a few
+        times a second at a stream that comes faster (a viewer at display pace): each
+        sample through the inbox wakes a Python thread, on cores the run needs."""
+        sub = self.session.declare_subscriber(key, _handler("ring", size))
+        self._declared.append(sub)
+        return sub
+
+    @staticmethod
+    def drain(sub: Any, limit: int = 100_000) -> list[Any]:
+        """The samples waiting on a ``subscribe_polled`` subscription, oldest first."""
+        out = []
+        try:
+            while len(out) < limit:
+                sample = sub.try_recv()
+                if sample is None:
+                    break
+                out.append(sample)
+        except Exception:  # the session closed
+            pass
+        return out
+
     def watch_liveliness(self, tag: str, key: str, history: bool = True, size: int = 1024) -> None:
         """Liveliness tokens matching ``key`` arrive as ``(tag, sample)``: ``appeared(sample)``
         is True on a join, False on a leave (clean undeclare, crash, or lease expiry)."""

@@ -106,3 +106,23 @@ def test_constructing_an_invalid_message_names_the_field():
         Observation(0, 0, 0.0, math.nan)
     with pytest.raises(ProtocolError, match="contains the agent itself"):
         Observation(1, 0, 0.0, 1.0, (ObservedNeighbor(1, (1.0, 0.0), 0.0, 1.0),))
+
+
+def test_record_line_bodies_are_checked_fast_and_named_when_bad():
+    import numpy as np
+    import pytest
+
+    from protocol.messages import MAX_RECORD_DEPTH, ProtocolError, RecordLine, _json_plain
+
+    ok = {"step": 1, "states": [[0.0, 1.5, -2.0, 1.0]] * 3, "fallback": [], "note": None, "x": (1, 2)}
+    assert _json_plain(ok) and RecordLine("step", 1, 0.2, ok).body == ok
+    assert RecordLine("step", 1, 0.2, {"v": np.float64(2.0)}).body == {"v": 2.0}   # slow path accepts
+    with pytest.raises(ProtocolError, match=r"record_line.body.states\[1\]\[2\]: must be finite"):
+        RecordLine("step", 1, 0.2, {"states": [[0.0] * 4, [0.0, 0.0, float("nan"), 0.0]]})
+    deep: list = []
+    for _ in range(MAX_RECORD_DEPTH):
+        deep = [deep, 1]
+    with pytest.raises(ProtocolError, match="nested deeper"):
+        RecordLine("event", 1, 0.2, {"d": deep})
+    with pytest.raises(ProtocolError, match="keys must be strings"):
+        RecordLine("event", 1, 0.2, {"m": {1: 2}})

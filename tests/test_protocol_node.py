@@ -46,3 +46,29 @@ def test_secure_names_the_missing_certificate(tmp_path):
 def test_a_bad_endpoint_names_the_option():
     with pytest.raises(ZConfigError, match="--connect"):
         Transport.from_args(parse("--connect", "nowhere"), identity="world")
+
+
+def test_a_polled_subscription_keeps_the_newest_in_order_and_wakes_no_thread():
+    import threading
+    import time
+
+    from protocol.node import Node
+    from protocol.zconfig import free_port
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    node = Node(Transport.from_args(parse("--listen", ep), identity="viewer"), "test")
+    with node:
+        threads = threading.active_count()
+        sub = node.subscribe_polled("t/polled", size=3)
+        assert threading.active_count() == threads and node.drain(sub) == []
+        pub = node.publisher("t/polled")
+        for i in range(5):
+            pub.put(str(i).encode())
+        deadline = time.monotonic() + 5
+        got = []
+        while len(got) < 3 and time.monotonic() < deadline:
+            got += [s.payload.to_bytes() for s in node.drain(sub)]
+            time.sleep(0.02)
+        assert got == [b"2", b"3", b"4"]          # the ring's newest three, oldest first
+        assert node.next(0.05) is None            # nothing went through the inbox
+    assert node.drain(sub) == []                  # a closed session drains nothing, raises nothing

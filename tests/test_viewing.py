@@ -494,3 +494,36 @@ def test_the_live_view_counts_bad_input_and_keeps_drawing():
     view.record(view.decode_record(encode(RecordLine("step", 1, 0.2, good))))
     assert view.rejected == {"malformed": 1, "field": 1}
     assert view.channels.rows == 1 and view.last_step == 4
+
+
+def test_the_live_view_draws_at_most_max_rate_rows_the_newest_first():
+    import foxglove
+
+    from protocol.codec import encode
+    from protocol.messages import RecordLine
+    from viewing.live import LiveView
+
+    def row(step):
+        body = {"step": step, "t": step / 10, "states": [[float(step), 0.0, 0.0, 1.0]] * 2,
+                "commands": [[0.0] * 4] * 2, "compute_ms": [0.1, 0.1], "fallback": [], "formation_version": 0}
+        return RecordLine("step", 1, 0.2, body)
+
+    view = LiveView(foxglove.Context(), max_rate=10.0)     # a row per 0.1 s of wall time
+    view.offer(row(0))
+    view.draw_due(100.0)
+    assert view.last_step == 0
+    for step in (1, 2, 3):                                             # rows faster than 10 Hz
+        view.offer(row(step))
+        view.draw_due(100.05)
+    assert view.last_step == 0 and view.skipped == 2                   # not yet; 1 and 2 replaced
+    view.draw_due(100.1)
+    assert view.last_step == 3 and view.channels.rows == 2             # the newest, once its time came
+    view.offer(row(4))
+    view.draw_due(100.12, force=True)                                  # an event comes: its row first
+    view.record(RecordLine("event", 1, 0.2, {"t": 0.4, "kind": "join", "robot": 0}))
+    assert view.last_step == 4 and view.channels.rows == 3
+    every = LiveView(foxglove.Context())                               # max_rate 0: every row
+    for step in range(5):
+        every.offer(row(step))
+        every.draw_due(0.0)
+    assert every.channels.rows == 5 and every.skipped == 0

@@ -19,8 +19,12 @@ the shipped layout (``viewing/foxglove_layout.json``).
 
 It may start before the world (it waits, saying so) or attach to a run already
 going, here or through a router on another machine (``--connect``, ``--client``).
-It runs at a lower CPU priority (``--nice``) and, when it falls behind, draws only
-the newest step row (events are all drawn, in order);
+It runs at a lower CPU priority (``--nice``) and draws at most ``--max-rate`` step
+rows per wall-clock second (default 30, a display's pace: a lockstep run steps
+faster than anyone watches, and every row drawn costs the run's two cores CPU).
+The newest row wins; rows in between are counted, not drawn (the run's
+``run.mcap`` has them all); events are all drawn, in order, each after the row
+before it;
 a late joiner asks for the formation in force and misses only the events before
 it came (e.g. the time to formation). When no record lines arrive (an older world,
 or lines dropped under congestion) the world state still moves the robots (rows
@@ -42,6 +46,7 @@ DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 WAIT_NOTE_S = 10.0     # s between "waiting for a world" lines
 STATE_FALLBACK = 2     # world-state steps without a record line before rows come from the state
 LOG_FIRST = 10         # log lines per rejection reason
+POLL_EVERY_ROW_S = 0.005   # --max-rate 0: how often the record lines are read
 
 
 def say(msg: str) -> None:
@@ -60,6 +65,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--nice", type=int, default=10,
                    help="lower this process's CPU priority by N (default 10: the run's processes come "
                         "first; a viewer that falls behind draws only the newest row)")
+    p.add_argument("--max-rate", type=float, default=30.0, metavar="HZ",
+                   help="draw at most HZ step rows per wall second, the newest first (default 30; "
+                        "0: every row). Events are always drawn")
     p.add_argument("--host", default="127.0.0.1",
                    help="address to serve on (default 127.0.0.1; 0.0.0.0 serves other machines)")
     add_transport_arguments(p, connect_help=f"the world's endpoint or a router (default {DEFAULT_CONNECT}); "
@@ -67,6 +75,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     args = p.parse_args(argv)
     if not 0 <= args.port < 65536:
         p.error(f"--port: expected 0..65535, got {args.port}")
+    if not args.max_rate >= 0 or args.max_rate == float("inf"):
+        p.error(f"--max-rate: expected a rate >= 0 (0: every row), got {args.max_rate}")
     return args
 
 
@@ -74,10 +84,15 @@ class LiveView:
     """Record lines, world states and formations in; Foxglove channels out (one Context).
 
     Not thread-safe: the viewer's loop calls it. Counts what it had to reject.
+    Step rows are paced: ``offer`` queues the newest, ``draw_due`` draws it once
+    ``1 / max_rate`` s have passed since the last drawn row (``max_rate`` 0: at once).
     """
 
-    def __init__(self, context: Any) -> None:
+    def __init__(self, context: Any, max_rate: float = 0.0) -> None:
         self.context = context
+        self.gap = 1.0 / max_rate if max_rate > 0 else 0.0
+        self.pending = None           # the newest step RecordLine not drawn yet
+        self.next_draw = 0.0          # time.monotonic() from which the next row may be drawn
         self.channels = None          # RunChannels of the current run (made at its first line)
         self.rejected: dict[str, int] = {}
         self.skipped = 0              # step rows not drawn because a newer one was queued
@@ -136,6 +151,21 @@ class LiveView:
             self.reject(exc.reason, f"record line: {exc}")
             return None
 
+    def offer(self, line) -> None:
+        """A step row: it replaces a queued one (counted as skipped)."""
+        self.skipped += self.pending is not None
+        self.pending = line
+        step = line.body.get("step")
+        if isinstance(step, int):   # record lines are arriving: no rows from the world state
+            self.last_record_step = step
+
+    def draw_due(self, now: float, force: bool = False) -> None:
+        """Draw the queued row if its time has come (or ``force``: before an event)."""
+        if self.pending is not None and (force or now >= self.next_draw):
+            line, self.pending = self.pending, None
+            self.next_draw = now + self.gap
+            self.record(line)
+
     def record(self, line) -> None:
         """Draw one decoded RecordLine."""
         body = line.body
@@ -156,7 +186,7 @@ class LiveView:
             self.last_step = body["step"]
 
     def handle(self, tag: str, item: Any, *, node: Any, keys: Any, url: str) -> None:
-        """A liveliness change of the world, a world state or a formation (put or reply)."""
+        """A liveliness change of the world or a formation (put or reply)."""
         from protocol.node import appeared, payload, reply_payload
 
         if tag == "world":
@@ -169,8 +199,6 @@ class LiveView:
             elif not appeared(item) and self.world_up:
                 self.world_up, self.ended = False, True
                 say(f"the world left after step {self.last_step}; waiting for the next run")
-        elif tag == "state":
-            self.world_state(payload(item))
         elif tag == "formation":
             self.formation(payload(item))
         elif tag == "formation-reply":
@@ -191,6 +219,11 @@ class LiveView:
         behind = self.last_record_step is None or ws.step - self.last_record_step > STATE_FALLBACK
         if not behind or (self.last_step is not None and ws.step <= self.last_step):
             return
+        now = time.monotonic()
+        if now < self.next_draw:
+            self.skipped += 1
+            return
+        self.next_draw = now + self.gap
         origin = time.time_ns() - int(round(ws.t * 1e9))
         row = {"step": ws.step, "t": ws.t, "states": [list(s) for s in ws.states], "commands": None,
                "compute_ms": None, "fallback": [], "formation_version": max(self._formations, default=0)}
@@ -229,7 +262,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     url = f"ws://{args.host}:{server.port}"
     say(f"serving {url} (Foxglove: Open connection -> Foxglove WebSocket -> {url}; "
         f"layout: viewing/foxglove_layout.json)")
-    view = LiveView(context)
+    view = LiveView(context, args.max_rate)
     node = Node(transport, "view", open_timeout=30.0, should_stop=stop.is_set)
     try:
         node.open()
@@ -238,29 +271,37 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_ERROR
     with node:
-        node.subscribe("record", keys.viewer_record, handler="ring", size=4096)
-        node.subscribe("state", keys.world_state, handler="ring", size=64)
+        # Record lines and world states are polled at display pace (no thread wakes per
+        # message, on the cores the run needs); liveliness and formations come through the inbox.
+        records = node.subscribe_polled(keys.viewer_record, size=4096)
+        states = node.subscribe_polled(keys.world_state, size=64)
         node.subscribe("formation", keys.formation)
         node.watch_liveliness("world", keys.alive_world)
         say(f"subscribed to {keys.namespace}/viewer/record, world/state, formation ({transport.describe()}); "
             f"waiting for a world on {keys.alive_world}")
         next_note = time.monotonic() + WAIT_NOTE_S
-        pending = None   # a step row not drawn yet: replaced by a newer one while more is queued
+        period = view.gap if view.gap > 0 else POLL_EVERY_ROW_S
+
+        def poll() -> None:
+            for sample in node.drain(records):
+                line = view.decode_record(payload(sample))
+                if line is None:
+                    continue
+                if line.stream == "step" and view.gap > 0:
+                    view.offer(line)
+                else:   # an event (after the row before it), or every row (--max-rate 0)
+                    view.draw_due(time.monotonic(), force=True)
+                    view.record(line)
+            for sample in node.drain(states):
+                view.world_state(payload(sample))
+            view.draw_due(time.monotonic())
+
         while not stop.is_set():
-            ev = node.next(0.25 if pending is None else 0.0)
-            line = view.decode_record(payload(ev[1])) if ev is not None and ev[0] == "record" else None
-            if line is not None and line.stream == "step":
-                view.skipped += pending is not None
-                pending = line
-                continue
-            if pending is not None:
-                view.record(pending)
-                pending = None
-            if line is not None:
-                view.record(line)
-            elif ev is not None and ev[0] != "record":
+            ev = node.next(period)
+            poll()   # before a liveliness change or a formation: what came before it
+            if ev is not None:
                 view.handle(*ev, node=node, keys=keys, url=url)
-            elif ev is None and not view.world_up and time.monotonic() >= next_note:
+            elif not view.world_up and time.monotonic() >= next_note:
                 say(f"still waiting for a world on {keys.alive_world} via {', '.join(transport.connect)} "
                     "(start a run, or check --connect and --namespace)")
                 next_note = time.monotonic() + WAIT_NOTE_S
@@ -268,7 +309,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if view.rejected:
         say(f"rejected {sum(view.rejected.values())} messages: {view.rejected}")
     if view.skipped:
-        say(f"{view.skipped} step rows not drawn (newer ones were queued: the viewer fell behind)")
+        say(f"{view.skipped} step rows not drawn (--max-rate {args.max_rate:g}, or the viewer fell behind; "
+            "run.mcap has every row)")
     say("stopped")
     return exit_process(EXIT_OK, node)
 
