@@ -28,12 +28,14 @@
    Foxglove WebSocket client subscribed to every channel, against no viewer (target
    ≤ 5 %), and the viewer process's CPU time (psutil) per stepping second. Episodes
    alternate (no-mcap, mcap, viewer; the next repetition in reverse order) ``--reps``
-   times. **The machine's speed drifts** (the same lockstep episode, bit-identical,
-   took 14.0 to 17.8 ms per step within 90 s here, the agents' pure compute moving
-   with it), so each episode's stepping wall is also divided by a speed probe taken
-   just before and after it in this process (the agents' own ``compute_control`` on
-   a fixed pentagon view, best of several batches): the ratios are reported both raw
-   and speed-normalised, medians over the repetitions.
+   times; medians over the repetitions and their ratios. **The machine's speed
+   drifts** (the same lockstep episode, bit-identical, took 14.0 to 17.8 ms per step
+   within 90 s here, the agents' pure compute moving with it), which blurs ratios
+   between episodes by more than the 3-5 % to be shown. The figure that the drift does
+   not blur: **within one run**, a viewed episode whose viewer process is stopped
+   (SIGSTOP) and resumed every ``TOGGLE_S`` s, the mean step with the viewer (and its
+   client) running against the steps while it is stopped, plus the CPU share the
+   world spends encoding record lines for viewers (it does so in both phases).
 
 Per-step wall times of the runtime are the intervals between consecutive
 ``{ns}/world/state`` samples (one per step), received by a Zenoh client of this
@@ -156,9 +158,11 @@ def runtime_episode(scenario: str, controller: str, duration: float, seed: int,
 
 
 def _viewing_episode(plan: catalog.Plan, duration: float, seed: int, extra: list[str], run_dir: Path,
-                     view_port: int | None = None, timeout: float = 300.0) -> dict:
+                     view_port: int | None = None, timeout: float = 300.0, toggle_s: float | None = None) -> dict:
     """One ``python -m launch`` episode with ``extra`` options, its record kept in ``run_dir``;
-    with ``view_port``, a WebSocket client subscribes to every channel while it runs."""
+    with ``view_port``, a WebSocket client subscribes to every channel while it runs; with
+    ``toggle_s`` too, the viewer process is stopped (SIGSTOP) and resumed every ``toggle_s``
+    s once it streams (``phases``: (time, running) of each change)."""
     port = free_port()
     argv = [sys.executable, "-m", "launch", "pentagon-infinite", "--controller", "infinite",
             "--duration", str(duration), "--seed", str(seed), "--stepping", "lockstep",
@@ -169,9 +173,12 @@ def _viewing_episode(plan: catalog.Plan, duration: float, seed: int, extra: list
                             start_new_session=True)
     clock = StateClock(f"tcp/127.0.0.1:{port}", plan.namespace, time.monotonic() + 180.0)
     watcher = _Watcher(view_port) if view_port is not None else None
+    toggler = _Toggler(watcher, proc, toggle_s) if watcher is not None and toggle_s else None
     try:
         _stdout, stderr = proc.communicate(timeout=timeout)
     finally:
+        if toggler is not None:
+            toggler.stop()
         if proc.poll() is None:
             proc.kill()
         clock.close()
@@ -182,7 +189,57 @@ def _viewing_episode(plan: catalog.Plan, duration: float, seed: int, extra: list
     arrivals = np.asarray(clock.times)
     return {"stepping_wall": float(arrivals[-1] - arrivals[0]), "per_step": np.diff(arrivals),
             "ws_messages": watcher.count if watcher is not None else 0,
-            "viewer_cpu": watcher.viewer_cpu if watcher is not None else float("nan")}
+            "viewer_cpu": watcher.viewer_cpu if watcher is not None else float("nan"),
+            "arrivals": arrivals, "phases": toggler.phases if toggler is not None else []}
+
+
+class _Toggler:
+    """Stops and resumes the viewer process every ``period`` s once it streams, so that one
+    run has steps with and without a viewer at the same machine speed; always resumes it."""
+
+    def __init__(self, watcher: "_Watcher", proc: subprocess.Popen, period: float) -> None:
+        self.phases: list[tuple[float, bool]] = []
+        self._watcher, self._proc, self._period = watcher, proc, period
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        import signal
+
+        while not self._stop.is_set() and (self._watcher.count == 0 or self._watcher.process is None):
+            if self._proc.poll() is not None:
+                return
+            time.sleep(0.05)
+        viewer = self._watcher.process
+        running = True
+        self.phases.append((time.perf_counter(), True))
+        try:
+            while not self._stop.wait(self._period) and self._proc.poll() is None:
+                running = not running
+                viewer.send_signal(signal.SIGCONT if running else signal.SIGSTOP)
+                self.phases.append((time.perf_counter(), running))
+        except Exception:   # the viewer has exited
+            pass
+        finally:
+            try:
+                viewer.send_signal(signal.SIGCONT)
+            except Exception:
+                pass
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+
+
+def split_by_phase(arrivals: np.ndarray, phases: list[tuple[float, bool]]) -> dict[bool, np.ndarray]:
+    """The step intervals lying wholly inside a phase, by whether the viewer ran."""
+    out: dict[bool, list[float]] = {True: [], False: []}
+    bounds = [t for t, _ in phases] + [float("inf")]
+    for (start, running), end in zip(phases, bounds[1:]):
+        inside = arrivals[(arrivals >= start) & (arrivals <= end)]
+        out[running] += list(np.diff(inside))
+    return {k: np.asarray(v) for k, v in out.items()}
 
 
 class _Watcher:
@@ -194,6 +251,7 @@ class _Watcher:
 
         self.count = 0
         self.viewer_cpu = float("nan")   # CPU s of the viewer process (psutil), last sample
+        self.process = None              # the viewer's psutil.Process, once found
         self._port = port
         self._stop = threading.Event()
         self._thread = threading.Thread(target=lambda: asyncio.run(self._run(port)), daemon=True)
@@ -241,13 +299,13 @@ class _Watcher:
         if now < getattr(self, "_next_sample", 0.0):
             return
         self._next_sample = now + 0.5
-        if getattr(self, "_viewer", None) is None:
+        if self.process is None:
             marker = f"view --port {self._port}"
-            self._viewer = next((p for p in psutil.process_iter(["cmdline"])
+            self.process = next((p for p in psutil.process_iter(["cmdline"])
                                  if marker in " ".join(p.info["cmdline"] or ())), None)
-        if self._viewer is not None:
+        if self.process is not None:
             try:
-                t = self._viewer.cpu_times()
+                t = self.process.cpu_times()
                 self.viewer_cpu = t.user + t.system
             except psutil.Error:
                 pass
@@ -272,72 +330,63 @@ def mcap_write_cpu(run_dir: Path) -> tuple[float, int]:
         return time.process_time() - start, len(rows)
 
 
-class SpeedProbe:
-    """How fast this machine is right now: ms per ``compute_control`` call (infinite
-    horizon) on a fixed pentagon view, the agents' own kernel, best of ``batches``."""
+TOGGLE_S = 1.5   # s per phase of the within-run viewer on/off measurement
 
-    def __init__(self, seed: int = 1) -> None:
-        from agents.config import from_mapping
-        from agents.view import LocalView, Neighbor
-        from protocol.scenario import load_scenario
-        from world import dynamics, sensing
 
-        sc = load_scenario(catalog.SCENARIO_DIR / "pentagon-infinite.toml").with_overrides(seed=seed)
-        states = dynamics.initial_states(sc)
-        own_speed, rows = sensing.observe(states, 0, [1, 2, 3, 4])
-        self.view = LocalView(own_speed, tuple(Neighbor(m, (rx, ry), rh, vm, 5.0) for m, rx, ry, rh, vm in rows))
-        params = {k: v for k, v in sc.controller_params.items() if k != "mode"}
-        self.config = from_mapping(params | {"dt": sc.world.dt})
-        self()   # compile / load the kernels
+def record_tap_cpu(run_dir: Path) -> float:
+    """CPU seconds the world spends on a viewer's behalf for ``run_dir``'s record: one
+    ``RecordLine`` checked and encoded per record line (``world.__main__._viewer_tap``)."""
+    from protocol.codec import encode
+    from protocol.messages import RecordLine
+    from viewing.export import load_run
+    from world.foxglove_channels import record_order
 
-    def __call__(self, batches: int = 5, calls: int = 20) -> float:
-        from agents.controller import compute_control
-
-        best = float("inf")
-        for _ in range(batches):
-            t = time.perf_counter()
-            for _ in range(calls):
-                compute_control(self.view, "infinite", self.config)
-            best = min(best, (time.perf_counter() - t) / calls)
-        return best * 1e3
+    rows, events, _scenario, _meta, radius = load_run(run_dir)
+    lines = list(record_order(rows, events))
+    start = time.process_time()
+    for stream, line in lines:
+        encode(RecordLine(stream, 1, radius, line))
+    return time.process_time() - start
 
 
 def viewing_cost(seed: int, duration: float, reps: int) -> dict:
     """Section 3 (see the module docstring): medians and ratios of one run."""
     plan = catalog.plan("pentagon-infinite", controller="infinite", duration=duration, seed=seed)
     walls: dict[str, list[float]] = {"no_mcap": [], "mcap": [], "viewer": []}
-    norm: dict[str, list[float]] = {k: [] for k in walls}
-    write_cpu, ws_messages, viewer_cpu, speeds = [], [], [], []
-    probe = SpeedProbe(seed)
+    write_cpu, ws_messages, viewer_cpu, tap, toggled = [], [], [], [], []
     with tempfile.TemporaryDirectory(prefix="bench-view-") as tmp:
         for r in range(reps):
             for name in (list(walls) if r % 2 == 0 else list(walls)[::-1]):
                 run_dir = Path(tmp) / f"{name}-{r}"
                 extra = ["--no-mcap"] if name == "no_mcap" else []
-                before = probe()
                 ep = _viewing_episode(plan, duration, seed, extra, run_dir,
                                       view_port=free_port() if name == "viewer" else None)
-                speed = 0.5 * (before + probe())
-                speeds.append(speed)
                 walls[name].append(ep["stepping_wall"])
-                norm[name].append(ep["stepping_wall"] / speed)
                 if name == "mcap":
                     cpu, rows = mcap_write_cpu(run_dir)
                     write_cpu.append(cpu)
                 if name == "viewer":
                     ws_messages.append(ep["ws_messages"])
                     viewer_cpu.append(ep["viewer_cpu"] / ep["stepping_wall"])
-                print(f"  {name:8s} rep {r + 1}/{reps}: stepping wall {ep['stepping_wall']:.2f} s, "
-                      f"speed probe {speed:.3f} ms/call", flush=True)
+                    tap.append(record_tap_cpu(run_dir) / ep["stepping_wall"])
+                print(f"  {name:8s} rep {r + 1}/{reps}: stepping wall {ep['stepping_wall']:.2f} s", flush=True)
+            ep = _viewing_episode(plan, duration, seed, [], Path(tmp) / f"toggled-{r}",
+                                  view_port=free_port(), toggle_s=TOGGLE_S)
+            split = split_by_phase(ep["arrivals"], ep["phases"])
+            if len(split[True]) and len(split[False]):
+                on, off = float(np.mean(split[True])), float(np.mean(split[False]))
+                toggled.append(on / off - 1.0)
+                print(f"  toggled  rep {r + 1}/{reps}: {len(ep['phases'])} phases of {TOGGLE_S:g} s; mean step "
+                      f"{1e3 * on:.2f} ms viewer running ({len(split[True])} steps), {1e3 * off:.2f} ms stopped "
+                      f"({len(split[False])}): {100 * toggled[-1]:+.1f} %", flush=True)
     med = {k: float(np.median(v)) for k, v in walls.items()}
-    nmed = {k: float(np.median(v)) for k, v in norm.items()}
     return {"stepping_wall_s": med, "mcap_write_cpu_s": float(np.median(write_cpu)),
             "mcap_write_ratio": float(np.median(write_cpu)) / med["mcap"],
             "mcap_end_to_end_ratio": med["mcap"] / med["no_mcap"] - 1.0,
             "viewer_ratio": med["viewer"] / med["mcap"] - 1.0,
-            "mcap_end_to_end_ratio_normalised": nmed["mcap"] / nmed["no_mcap"] - 1.0,
-            "viewer_ratio_normalised": nmed["viewer"] / nmed["mcap"] - 1.0,
-            "speed_probe_ms": [float(min(speeds)), float(max(speeds))],
+            "viewer_toggled_ratio": float(np.median(toggled)) if toggled else float("nan"),
+            "viewer_toggled_reps": [float(x) for x in toggled],
+            "world_tap_ratio": float(np.median(tap)) if tap else float("nan"),
             "ws_messages_median": float(np.median(ws_messages)), "reps": reps,
             "viewer_cpu_share": float(np.median(viewer_cpu)),
             "rows": rows}
@@ -615,10 +664,12 @@ def main(argv=None) -> int:
         print(f"  viewer attached (WebSocket client on every channel, {v['ws_messages_median']:.0f} messages): "
               f"{100 * v['viewer_ratio']:+.1f} % stepping wall (target <= 5 %); the viewer process used "
               f"{100 * v['viewer_cpu_share']:.1f} % of one core over the episode (nice 10)")
-        lo, hi = v["speed_probe_ms"]
-        print(f"  speed-normalised (stepping wall / speed probe; the probe moved {lo:.3f}-{hi:.3f} ms/call, "
-              f"{100 * (hi / lo - 1):.0f} %): MCAP end to end {100 * v['mcap_end_to_end_ratio_normalised']:+.1f} %, "
-              f"viewer {100 * v['viewer_ratio_normalised']:+.1f} % (target <= 5 %)")
+        tog = v["viewer_toggled_ratio"] + v["world_tap_ratio"]
+        print(f"  within one run (the viewer process stopped and resumed every {TOGGLE_S:g} s; same machine speed): "
+              f"viewer running {100 * v['viewer_toggled_ratio']:+.1f} % mean step (per run: "
+              + ", ".join(f"{100 * x:+.1f}" for x in v["viewer_toggled_reps"]) + " %), plus the world's "
+              f"record lines for viewers {100 * v['world_tap_ratio']:.2f} % = {100 * tog:+.1f} % "
+              f"(target <= 5 %: {'met' if tog <= 0.05 else 'NOT met'})")
         if args.json:
             print(json.dumps(v))
         return 0
