@@ -123,6 +123,7 @@ class LiveView:
                        self.channels.metrics, *self.channels.robots]:
                 ch.close()
         self.channels = None
+        self.pending = None   # a row of the run that ended
         self.last_step = self.last_record_step = None
         self._formations = {}
         self.ended = False
