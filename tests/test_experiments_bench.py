@@ -19,3 +19,16 @@ def test_bench_reports_overhead_and_episode_wall_time():
     assert figures["baseline_ms_median"] > 0 and figures["runtime_ms_median"] > 0
     assert 0 < figures["episode_stepping_wall_s"] < figures["episode_total_wall_s"]
     assert "transport overhead" in done.stdout
+
+
+def test_the_within_run_viewer_measure_splits_steps_by_phase():
+    import numpy as np
+
+    from experiments.bench import split_by_phase
+
+    arrivals = np.arange(0.0, 10.01, 0.5)                  # a step every 0.5 s
+    phases = [(1.0, True), (4.0, False), (7.0, True)]      # viewer running, stopped, running again
+    split = split_by_phase(arrivals, phases)
+    assert len(split[True]) == 6 + 6 and len(split[False]) == 6   # intervals wholly inside a phase
+    assert np.allclose(split[True], 0.5) and np.allclose(split[False], 0.5)
+    assert len(split_by_phase(arrivals, [])[True]) == 0    # never streamed: nothing to compare
