@@ -969,9 +969,64 @@ def sweep_section(r: Reproduction, sw: dict | None) -> tuple[str, str, str]:
                     + _img(r, key) + "\n\n" + (sweep_mod.markdown_table(mine) if mine else ""))
         if head:
             heads.append(f"{law} law: {head}")
-    headline = (f"**The sweep's main finding** (issue 12, point 4; {cfg['episodes_done']} of "
-                f"{cfg['episodes_planned']} episodes so far): " + "; ".join(heads) + ".") if heads else ""
-    return status, "\n\n".join(body), headline
+    done = (f"all {cfg['episodes_planned']} episodes" if cfg["episodes_done"] >= cfg["episodes_planned"] else
+            f"{cfg['episodes_done']} of {cfg['episodes_planned']} episodes so far")
+    headline = (f"**The sweep's main finding** (issue 12, point 4; {done}): " + "; ".join(heads) + ".") if heads else ""
+    return status, "\n\n".join(body + [_sweep_reading(cells, laws, sweep_mod)]), headline
+
+
+def _sweep_reading(cells: list[dict], laws: list[str], sweep_mod) -> str:
+    """The paragraph of what the sweep shows, every statement from its cells."""
+    def rate(law, mode, axis=None, value=None):
+        cs = [c for c in cells if c.get("law", "flocking") == law and c["mode"] == mode
+              and (axis is None or c[axis] == value)]
+        n = sum(c["seeds"] for c in cs)
+        return sum(c["successes"] for c in cs) / n if n else None
+
+    parts = []
+    for law in laws:
+        r = {m: rate(law, m) for m in ("reference", "infinite", "cuf")}
+        if any(v is None for v in r.values()):
+            continue
+        by_sigma = {sg: rate(law, "infinite", "sigma", sg) for sg in sweep_mod.SIGMAS}
+        by_size = {sz: rate(law, "infinite", "size", sz) for sz in sweep_mod.SIZES}
+        peak = max((sg for sg in by_sigma if by_sigma[sg] is not None), key=lambda sg: by_sigma[sg])
+        worse = [c for c in cells if c.get("law", "flocking") == law and c["mode"] != "reference" and any(
+            o["mode"] == "reference" and o.get("law", "flocking") == law and (o["sigma"], o["size"], o["speed"]) ==
+            (c["sigma"], c["size"], c["speed"]) and o["success_rate"] > c["success_rate"] for o in cells)]
+        sizes = [by_size[sz] for sz in sweep_mod.SIZES if by_size[sz] is not None]
+        falling = all(a >= b for a, b in zip(sizes, sizes[1:]))
+        parts.append(
+            f"With the {law} law the reference alone almost never reaches F ({100 * r['reference']:.0f} %), the "
+            f"infinite horizon does in {100 * r['infinite']:.0f} % and CUF in {100 * r['cuf']:.0f} % of the "
+            f"episodes; {'no' if not worse else len(worse)} controller-setting pair{'' if len(worse) == 1 else 's'} "
+            f"did worse than the reference. The infinite horizon's success peaks at σ = {peak:g} "
+            f"({', '.join(f'σ = {sg:g}: {100 * v:.0f} %' for sg, v in by_sigma.items() if v is not None)}) and "
+            + ("falls with the team size" if falling else "varies with the team size")
+            + f" ({', '.join(f'R = {sz}: {100 * v:.0f} %' for sz, v in by_size.items() if v is not None)}).")
+    if not parts:
+        return ""
+    ref = {(c.get("law", "flocking"), c["sigma"], c["size"], c["speed"]): c for c in cells if c["mode"] == "reference"}
+    err_worse = [c for c in cells if c["mode"] != "reference" and c["formation_error_final_median"] is not None
+                 and (r := ref.get((c.get("law", "flocking"), c["sigma"], c["size"], c["speed"]))) is not None
+                 and r["formation_error_final_median"] is not None
+                 and c["formation_error_final_median"] > r["formation_error_final_median"]]
+    lowest = min(sweep_mod.SIGMAS)
+    weakest_low = all(
+        (lo := rate(law, "infinite", "sigma", lowest)) is not None
+        and all((v := rate(law, "infinite", "sigma", sg)) is None or lo <= v for sg in sweep_mod.SIGMAS)
+        for law in laws)
+    tail = (" In no setting does a smoother-based controller end with a larger median final error than the "
+            "reference alone." if not err_worse else
+            f" In {len(err_worse)} controller-setting pairs a smoother-based controller ends with a larger median "
+            "final error than the reference alone (see the tables).")
+    return ("**What the sweep shows.** " + " ".join(parts) + tail
+            + (f" The infinite horizon helps least at the smallest noise, σ = {lowest:g}." if weakest_low else "")
+            + " Likely causes, from the method rather than the code (not measured separately here): (23)-(24) tie "
+            "the control cost to the noise, R = λ diag(σ⁻²), so a small σ makes control expensive and the "
+            "correction small, while a large σ keeps pushing pairs out of the band of the test (63); and a larger "
+            "team has more pairs that must all be in the band at once, each agent seeing the others only through "
+            "its own view.")
 
 
 def _law_findings(cells: list[dict], sweep_mod) -> tuple[list[str], str]:
@@ -1006,7 +1061,7 @@ def _law_findings(cells: list[dict], sweep_mod) -> tuple[list[str], str]:
                     ("cuf", "CUF (λ = 100)")):
         if m in rate and rate[m][0] is not None:
             out.append(f"{name} {rate[m][1]}/{rate[m][2]} ({100 * rate[m][0]:.0f} %)")
-    lines = [f"- Pooled over the settings run so far, F within 60 s: {'; '.join(out)}."]
+    lines = [f"- Pooled over the settings, F within 60 s: {'; '.join(out)}."]
     for m, name in (("infinite", "The infinite horizon"), ("cuf", "CUF")):
         lines.append(f"- {name} beats the reference's success rate in {len(better[m])} of {compared} settings, "
                      f"matches it in {compared - len(better[m]) - len(worse[m])}, and is **worse** in "
