@@ -202,6 +202,8 @@ class Reproduction:
             rd = self.run_dir / key / ctl / "seed1"
             if self.s.reuse and not rd.is_dir():
                 self.keep(f"{figs[0]}_{ctl}_trajectories", f"{figs[1]}_{ctl}_distances")
+                if (self.fig_dir / f"{figs[1]}_{ctl}_formation_error.png").is_file():
+                    self.keep(f"{figs[1]}_{ctl}_formation_error")
                 continue
             out = rd / "plots"
             plots.plot_run(rd, out_dir=out)

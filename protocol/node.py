@@ -56,6 +56,7 @@ from .keys import DEFAULT_NAMESPACE, check_namespace
 from .zconfig import DEFAULT_LEASE_MS, ZConfigError, build_config, check_endpoint, tls_identity
 
 PUMP_JOIN_S = 3.0   # how long leaving a node waits for its pump threads
+SESSION_CLOSE_S = 5.0   # how long leaving a node waits for zenoh's session close
 
 
 class NodeError(RuntimeError):
@@ -240,13 +241,28 @@ class Node:
         self.close()
 
     def close(self) -> None:
-        """Close the session (undeclaring everything) and join the pumps."""
+        """Close the session (undeclaring everything) and join the pumps. A close that has
+        not returned after ``SESSION_CLOSE_S`` is left behind (logged; ``clean`` turns False,
+        so that ``exit_process`` leaves at once): a process on its way out must not hang
+        in the middleware, least of all one that drives robots."""
         if self.session is not None:
-            try:
-                self.session.close()
-            except Exception as exc:  # zenoh #2492: a harmless error on close
-                print(f"{self.name}: error closing the session: {exc}", file=sys.stderr, flush=True)
-            self.session = None
+            session, self.session = self.session, None
+
+            def close_session() -> None:
+                try:
+                    session.close()
+                except Exception as exc:  # zenoh #2492: a harmless error on close
+                    print(f"{self.name}: error closing the session: {exc}", file=sys.stderr, flush=True)
+
+            closer = threading.Thread(target=close_session, daemon=True, name=f"{self.name}-close")
+            closer.start()
+            closer.join(SESSION_CLOSE_S)
+            if closer.is_alive():
+                print(f"{self.name}: the Zenoh session did not close within {SESSION_CLOSE_S:g} s; "
+                      "leaving without it", file=sys.stderr, flush=True)
+                self._declared.clear()
+                self.clean = False
+                return
         self._declared.clear()
         deadline = time.monotonic() + PUMP_JOIN_S
         for t in self._threads:

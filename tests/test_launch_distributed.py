@@ -224,7 +224,8 @@ def test_sigint_while_the_processes_come_up_stops_them_all(tmp_path):
     launcher = start(launch_argv("pentagon-infinite", "--controller", "reference", "--port", str(port),
                                  "--out", str(tmp_path / "run"), "--quiet"), log)
     try:
-        assert wait_for(lambda: "launch: started" in log.read_text(), 60), log.read_text()
+        # a fine poll: on a quick machine the processes are alive a few tenths of a second later
+        assert wait_for(lambda: "launch: started" in log.read_text(), 60, interval=0.005), log.read_text()
         assert "all 6 processes alive" not in log.read_text()
         launcher.send_signal(signal.SIGINT)
         code = launcher.wait(40)

@@ -15,6 +15,16 @@ from tests.launch_support import free_port, kill_group, launch_argv, pids_with, 
 from tests.test_launch_distributed import _events, _scenario, _trajectory_rows
 
 
+def _cmdlines(pids):
+    out = []
+    for pid in pids:
+        try:
+            out.append(open(f"/proc/{pid}/cmdline", "rb").read().replace(b"\0", b" ").decode()[:200])
+        except OSError:
+            pass
+    return out
+
+
 def test_a_sigkilled_launcher_leaves_no_process_of_the_run_within_2_s_and_a_readable_record(tmp_path):
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -31,11 +41,12 @@ def test_a_sigkilled_launcher_leaves_no_process_of_the_run_within_2_s_and_a_read
         killed = time.monotonic()
         gone = wait_for(lambda: not pids_with(endpoint), 10, interval=0.02)
         took = time.monotonic() - killed
+        left = _cmdlines(pids_with(endpoint))
     finally:
         kill_group(launcher)
         for pid in pids_with(endpoint):
             os.kill(pid, signal.SIGKILL)
-    assert gone and took <= 2.0, f"left after {took:.2f} s: {pids_with(endpoint)}"
+    assert gone and took <= 2.0, f"left after {took:.2f} s: {left}"
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert metrics["completed"] is False and metrics["completed_steps"] >= 10
     from world.record import read_record

@@ -72,3 +72,25 @@ def test_a_polled_subscription_keeps_the_newest_in_order_and_wakes_no_thread():
         assert got == [b"2", b"3", b"4"]          # the ring's newest three, oldest first
         assert node.next(0.05) is None            # nothing went through the inbox
     assert node.drain(sub) == []                  # a closed session drains nothing, raises nothing
+
+
+def test_a_session_close_that_hangs_is_left_behind_and_the_node_is_not_clean(monkeypatch):
+    import threading
+    import time
+
+    import protocol.node as node_mod
+    from protocol.node import Node
+
+    class Hanging:
+        released = threading.Event()
+
+        def close(self):
+            self.released.wait(30)
+
+    monkeypatch.setattr(node_mod, "SESSION_CLOSE_S", 0.2)
+    node = Node(Transport.from_args(parse(), identity="world"), "test")
+    node.session = Hanging()
+    start = time.monotonic()
+    node.close()
+    assert time.monotonic() - start < 2.0 and node.session is None and node.clean is False
+    Hanging.released.set()
