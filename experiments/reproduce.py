@@ -960,10 +960,10 @@ def sweep_section(r: Reproduction, sw: dict | None) -> tuple[str, str, str]:
               f"All {cfg['episodes_planned']} planned episodes ran.")
     status += (f" The tables and findings below use the {cfg.get('episodes_paired', cfg['episodes_done'])} episodes "
                "whose law, setting and seed ran under all three controllers (common random numbers).")
-    body, heads = [], []
+    body, heads, facts = [], [], {}
     for law in laws:
         mine = [c for c in cells if c.get("law", "flocking") == law]
-        lines, head = _law_findings(mine, sweep_mod)
+        lines, head, facts[law] = _law_findings(mine, sweep_mod)
         key = "sweep" if law == "flocking" else f"sweep_{law}"
         body.append(f"### Reference law `{law}` (`{sweep_mod.LAWS[law]}`)"
                     + (" — the paper's" if law == "flocking" else "") + "\n\n"
@@ -974,53 +974,37 @@ def sweep_section(r: Reproduction, sw: dict | None) -> tuple[str, str, str]:
     done = (f"all {cfg['episodes_planned']} episodes" if cfg["episodes_done"] >= cfg["episodes_planned"] else
             f"{cfg['episodes_done']} of {cfg['episodes_planned']} episodes so far")
     headline = (f"**The sweep's main finding** (issue 12, point 4; {done}): " + "; ".join(heads) + ".") if heads else ""
-    return status, "\n\n".join(body + [_sweep_reading(cells, laws, sweep_mod)]), headline
+    return status, "\n\n".join(body + [_sweep_reading(facts, sweep_mod)]), headline
 
 
-def _sweep_reading(cells: list[dict], laws: list[str], sweep_mod) -> str:
-    """The paragraph of what the sweep shows, every statement from its cells."""
-    def rate(law, mode, axis=None, value=None):
-        cs = [c for c in cells if c.get("law", "flocking") == law and c["mode"] == mode
-              and (axis is None or c[axis] == value)]
-        n = sum(c["seeds"] for c in cs)
-        return sum(c["successes"] for c in cs) / n if n else None
-
+def _sweep_reading(facts: dict[str, dict], sweep_mod) -> str:
+    """The paragraph of what the sweep shows, from each law's facts (``_law_findings``)."""
     parts = []
-    for law in laws:
-        r = {m: rate(law, m) for m in ("reference", "infinite", "cuf")}
-        if any(v is None for v in r.values()):
+    for law, f in facts.items():
+        r = f["rate"]
+        if any(r.get(m) is None for m in ("reference", "infinite", "cuf")):
             continue
-        by_sigma = {sg: rate(law, "infinite", "sigma", sg) for sg in sweep_mod.SIGMAS}
-        by_size = {sz: rate(law, "infinite", "size", sz) for sz in sweep_mod.SIZES}
-        peak = max((sg for sg in by_sigma if by_sigma[sg] is not None), key=lambda sg: by_sigma[sg])
-        worse = [c for c in cells if c.get("law", "flocking") == law and c["mode"] != "reference" and any(
-            o["mode"] == "reference" and o.get("law", "flocking") == law and (o["sigma"], o["size"], o["speed"]) ==
-            (c["sigma"], c["size"], c["speed"]) and o["success_rate"] > c["success_rate"] for o in cells)]
-        sizes = [by_size[sz] for sz in sweep_mod.SIZES if by_size[sz] is not None]
+        by_sigma, by_size = f["by"]["infinite"]["sigma"], f["by"]["infinite"]["size"]
+        peak = max(by_sigma, key=by_sigma.get)
+        sizes = [by_size[sz] for sz in sweep_mod.SIZES if sz in by_size]
         falling = all(a >= b for a, b in zip(sizes, sizes[1:]))
         parts.append(
-            f"With the {law} law the reference alone almost never reaches F ({100 * r['reference']:.0f} %), the "
-            f"infinite horizon does in {100 * r['infinite']:.0f} % and CUF in {100 * r['cuf']:.0f} % of the "
-            f"episodes; {'no' if not worse else len(worse)} controller-setting pair{'' if len(worse) == 1 else 's'} "
+            f"With the {law} law the reference alone reaches F in {100 * r['reference']:.0f} % of the episodes, "
+            f"the infinite horizon in {100 * r['infinite']:.0f} % and CUF in {100 * r['cuf']:.0f} %; "
+            f"{f['worse'] or 'no'} controller-setting pair{'' if f['worse'] == 1 else 's'} "
             f"did worse than the reference. The infinite horizon's success peaks at σ = {peak:g} "
-            f"({', '.join(f'σ = {sg:g}: {100 * v:.0f} %' for sg, v in by_sigma.items() if v is not None)}) and "
+            f"({', '.join(f'σ = {sg:g}: {100 * v:.0f} %' for sg, v in by_sigma.items())}) and "
             + ("falls with the team size" if falling else "varies with the team size")
-            + f" ({', '.join(f'R = {sz}: {100 * v:.0f} %' for sz, v in by_size.items() if v is not None)}).")
+            + f" ({', '.join(f'R = {sz}: {100 * v:.0f} %' for sz, v in by_size.items())}).")
     if not parts:
         return ""
-    ref = {(c.get("law", "flocking"), c["sigma"], c["size"], c["speed"]): c for c in cells if c["mode"] == "reference"}
-    err_worse = [c for c in cells if c["mode"] != "reference" and c["formation_error_final_median"] is not None
-                 and (r := ref.get((c.get("law", "flocking"), c["sigma"], c["size"], c["speed"]))) is not None
-                 and r["formation_error_final_median"] is not None
-                 and c["formation_error_final_median"] > r["formation_error_final_median"]]
+    err_worse = sum(f["err_worse"] for f in facts.values())
     lowest = min(sweep_mod.SIGMAS)
-    weakest_low = all(
-        (lo := rate(law, "infinite", "sigma", lowest)) is not None
-        and all((v := rate(law, "infinite", "sigma", sg)) is None or lo <= v for sg in sweep_mod.SIGMAS)
-        for law in laws)
+    weakest_low = all(lowest in (bs := f["by"]["infinite"]["sigma"]) and bs[lowest] == min(bs.values())
+                      for f in facts.values())
     tail = (" In no setting does a smoother-based controller end with a larger median final error than the "
             "reference alone." if not err_worse else
-            f" In {len(err_worse)} controller-setting pairs a smoother-based controller ends with a larger median "
+            f" In {err_worse} controller-setting pairs a smoother-based controller ends with a larger median "
             "final error than the reference alone (see the tables).")
     return ("**What the sweep shows.** " + " ".join(parts) + tail
             + (f" The infinite horizon helps least at the smallest noise, σ = {lowest:g}." if weakest_low else "")
@@ -1031,8 +1015,9 @@ def _sweep_reading(cells: list[dict], laws: list[str], sweep_mod) -> str:
             "its own view.")
 
 
-def _law_findings(cells: list[dict], sweep_mod) -> tuple[list[str], str]:
-    """The findings of one law's cells, and the one-sentence headline."""
+def _law_findings(cells: list[dict], sweep_mod) -> tuple[list[str], str, dict]:
+    """The findings of one law's cells, the one-sentence headline, and the facts behind them
+    (success rates pooled and by axis, how many settings did worse) for ``_sweep_reading``."""
     by = {}
     for c in cells:
         by.setdefault((c["sigma"], c["size"], c["speed"]), {})[c["mode"]] = c
@@ -1072,17 +1057,22 @@ def _law_findings(cells: list[dict], sweep_mod) -> tuple[list[str], str]:
             lines.append(f"- {name} ends with a larger median final error than the reference alone in: "
                          f"{'; '.join(err_worse[m])}.")
 
-    def trend(mode, axis, values):
-        parts = []
+    def by_axis(mode, axis, values) -> dict:
+        out = {}
         for v in values:
             cs = [c for c in cells if c["mode"] == mode and c[axis] == v]
             n = sum(c["seeds"] for c in cs)
             if n:
-                parts.append(f"{v:g}: {100 * sum(c['successes'] for c in cs) / n:.0f} %")
-        return ", ".join(parts)
+                out[v] = sum(c["successes"] for c in cs) / n
+        return out
+    axes = (("sigma", sweep_mod.SIGMAS), ("size", sweep_mod.SIZES), ("speed", sweep_mod.SPEEDS))
+    by = {m: {axis: by_axis(m, axis, values) for axis, values in axes} for m in ("infinite", "cuf", "reference")}
+
+    def trend(mode, axis):
+        return ", ".join(f"{v:g}: {100 * x:.0f} %" for v, x in by[mode][axis].items())
     for mode, name in (("infinite", "infinite horizon"), ("cuf", "CUF"), ("reference", "reference")):
-        lines.append(f"- Success of the {name} by σ ({trend(mode, 'sigma', sweep_mod.SIGMAS)}), by team size "
-                     f"({trend(mode, 'size', sweep_mod.SIZES)}), by initial speed ({trend(mode, 'speed', sweep_mod.SPEEDS)}).")
+        lines.append(f"- Success of the {name} by σ ({trend(mode, 'sigma')}), by team size "
+                     f"({trend(mode, 'size')}), by initial speed ({trend(mode, 'speed')}).")
     comp = {}
     for c in cells:
         if c["compute_ms_median"] is not None and c["mode"] != "reference":
@@ -1098,7 +1088,10 @@ def _law_findings(cells: list[dict], sweep_mod) -> tuple[list[str], str]:
                 f"{100 * rate['cuf'][0]:.0f} % of CUF's and {100 * rate['reference'][0]:.0f} % of the reference "
                 f"law's; the infinite horizon is worse than the reference in {len(worse['infinite'])} of "
                 f"{compared} settings, CUF in {len(worse['cuf'])}")
-    return lines, head
+    facts = {"rate": {m: v[0] for m, v in rate.items()}, "by": by,
+             "worse": len(worse["infinite"]) + len(worse["cuf"]),
+             "err_worse": len(err_worse["infinite"]) + len(err_worse["cuf"])}
+    return lines, head, facts
 
 
 def compute_budget(r: Reproduction) -> str:
