@@ -43,7 +43,9 @@ from __future__ import annotations
 import argparse
 import os
 import queue
+import select
 import signal
+import socket
 import sys
 import threading
 import time
@@ -157,12 +159,23 @@ class StopSignal:
 
     ``signum`` is the first signal received; ``count`` how many arrived (a second
     one lets a caller escalate).
+
+    The handler takes no lock. A ``threading.Event().set()`` in it deadlocks when a
+    second signal lands while the first handler is inside ``set`` (or while the main
+    thread is inside the event's ``wait``): the event's lock is not reentrant. That
+    happens: a launcher killed with SIGKILL sends each child its death signal once
+    per thread of the launcher (``PR_SET_PDEATHSIG``, ``launch.processes``). So the
+    handler only assigns attributes and writes a byte to a non-blocking socket pair
+    that ``wait`` selects on (the self-pipe pattern).
     """
 
     def __init__(self, signals: Iterable[int] = (signal.SIGINT, signal.SIGTERM)) -> None:
-        self._event = threading.Event()
+        self._stopped = False
         self.signum: int | None = None
         self.count = 0
+        self._wake_r, self._wake_w = socket.socketpair()
+        for end in (self._wake_r, self._wake_w):
+            end.setblocking(False)
         for s in signals:
             signal.signal(s, self._on_signal)
 
@@ -170,18 +183,38 @@ class StopSignal:
         self.count += 1
         if self.signum is None:
             self.signum = signum
-        self._event.set()
+        self.set()
 
     def set(self) -> None:
-        """Stop without a signal (e.g. the run ended)."""
-        self._event.set()
+        """Stop without a signal (e.g. the run ended); safe in a signal handler."""
+        if not self._stopped:
+            self._stopped = True
+            try:
+                self._wake_w.send(b"\0")
+            except OSError:  # full (cannot be, one byte) or closed: the flag is set anyway
+                pass
 
     def is_set(self) -> bool:
-        return self._event.is_set()
+        return self._stopped
 
     def wait(self, timeout: float) -> bool:
         """Sleep up to ``timeout`` s, waking at once on a stop; True if stopped."""
-        return self._event.wait(max(0.0, timeout))
+        if not self._stopped:
+            try:
+                select.select([self._wake_r], [], [], max(0.0, timeout))
+            except (OSError, ValueError):  # closed: fall back to a plain sleep
+                time.sleep(max(0.0, timeout))
+        return self._stopped
+
+    def close(self) -> None:
+        for end in (self._wake_r, self._wake_w):
+            end.close()
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:
+            pass
 
 
 # ----------------------------------------------------------------- node

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import time
 
 import pytest
 
@@ -94,3 +95,61 @@ def test_a_session_close_that_hangs_is_left_behind_and_the_node_is_not_clean(mon
     node.close()
     assert time.monotonic() - start < 2.0 and node.session is None and node.clean is False
     Hanging.released.set()
+
+
+_BURST_CHILD = r'''
+import queue
+from protocol.node import StopSignal
+stop = StopSignal()
+inbox = queue.Queue()
+print("ready", flush=True)
+while not stop.is_set():          # the world's loop: an inbox read, then a stop poll
+    try:
+        inbox.get(timeout=0.001)
+    except queue.Empty:
+        pass
+    stop.wait(0.001)
+print("stopped", stop.count, flush=True)
+'''
+
+
+def test_a_burst_of_stop_signals_stops_the_loop_and_never_deadlocks_it():
+    """A launcher killed with SIGKILL sends each child SIGTERM once per launcher thread
+    (PR_SET_PDEATHSIG): signals land inside the handler of the one before. A handler that
+    took a lock (``threading.Event.set``) hung the world in ~15 % of such bursts."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from tests.launch_support import REPO, env
+
+    for _ in range(8):
+        child = subprocess.Popen([sys.executable, "-c", _BURST_CHILD], stdout=subprocess.PIPE, text=True,
+                                 cwd=REPO, env=env())
+        try:
+            assert child.stdout.readline().strip() == "ready"
+            for _ in range(300):
+                os.kill(child.pid, signal.SIGTERM)
+            out, _ = child.communicate(timeout=5)
+        finally:
+            child.kill()
+            child.wait()
+        assert child.returncode == 0 and out.startswith("stopped"), out
+
+
+def test_a_stop_wakes_a_waiting_thread_at_once():
+    import threading
+
+    from protocol.node import StopSignal
+
+    stop = StopSignal(signals=())
+    woke = []
+    waiter = threading.Thread(target=lambda: woke.append((stop.wait(30.0), time.monotonic())))
+    waiter.start()
+    time.sleep(0.05)
+    asked = time.monotonic()
+    stop.set()
+    waiter.join(5)
+    assert woke and woke[0][0] is True and woke[0][1] - asked < 1.0
+    assert stop.is_set() and stop.wait(0.0) and stop.signum is None

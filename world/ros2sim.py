@@ -120,7 +120,21 @@ class CommandLog:
             self._f.close()
 
 
-def run(args: argparse.Namespace, node, codec, robot: Unicycle, stop, paused: threading.Event,
+class _Paused:
+    """Whether SIGUSR1 (pause) or SIGUSR2 (resume) came last: a plain attribute, set in a
+    signal handler with no lock taken (see ``protocol.node.StopSignal``)."""
+
+    def __init__(self) -> None:
+        self.on = False
+
+    def put(self, on: bool) -> None:
+        self.on = on
+
+    def is_set(self) -> bool:
+        return self.on
+
+
+def run(args: argparse.Namespace, node, codec, robot: Unicycle, stop, paused: "_Paused",
         note: CommandLog, tag: str) -> dict[str, int]:
     """Take commands, integrate, publish the pose at ``args.rate`` until ``stop``; returns rejections."""
     from protocol import ros2
@@ -175,9 +189,9 @@ def main(argv: list[str] | None = None) -> int:
 
     from .ros2link import RosNode
 
-    stop, paused = StopSignal(), threading.Event()
-    signal.signal(signal.SIGUSR1, lambda *_: paused.set())
-    signal.signal(signal.SIGUSR2, lambda *_: paused.clear())
+    stop, paused = StopSignal(), _Paused()
+    signal.signal(signal.SIGUSR1, lambda *_: paused.put(True))
+    signal.signal(signal.SIGUSR2, lambda *_: paused.put(False))
     tag = f"ros2sim {args.namespace}"
     codec = ros2.Codec()
     robot = Unicycle(args.x, args.y, args.theta, args.sigma_theta, args.sigma_v, args.seed)
