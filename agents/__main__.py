@@ -140,6 +140,8 @@ class Agent:
     skipped: int = 0
     stale: int = 0
     sessions: int = 0
+    compute_cpu_ms: float = 0.0   # thread CPU of the controller calls (not wall: time slices of others excluded)
+    computed: int = 0
     mpc_state: Any = None     # controller "mpc": its warm start (previous solution, shifted)
 
     def reject(self, reason: str, detail: str) -> None:
@@ -205,7 +207,10 @@ class Agent:
             if self.mpc_state is None and self.settings.controller == "mpc":
                 from agents.mpc import MPCController
                 self.mpc_state = MPCController(self.settings.config)
+            cpu = time.thread_time()
             result = compute_control(view, self.settings.controller, config, self.mpc_state)
+            self.compute_cpu_ms += (time.thread_time() - cpu) * 1e3
+            self.computed += 1
         except CONTROLLER_FAULTS as exc:
             if self.settings.controller == "reference":
                 self.skip(obs.step, f"controller failed: {exc}")
@@ -226,7 +231,8 @@ class Agent:
 
     def stats(self) -> dict:
         return {"agent": self.settings.id, "commands": self.commands, "skipped": self.skipped, "stale": self.stale,
-                "rejected": self.rejected, "sessions": self.sessions}
+                "rejected": self.rejected, "sessions": self.sessions,
+                "compute_cpu_ms_mean": self.compute_cpu_ms / self.computed if self.computed else None}
 
 
 def serve(node: Node, agent: Agent, stop: StopSignal, reopen_after: float) -> str:
@@ -234,10 +240,9 @@ def serve(node: Node, agent: Agent, stop: StopSignal, reopen_after: float) -> st
     gone for ``reopen_after`` s ("reopen": the caller opens a fresh session)."""
     s, keys = agent.settings, Keys(agent.settings.transport.namespace)
     agent.sessions += 1
-    realtime = s.stepping == "realtime"
-    node.subscribe("obs", keys.obs(s.id), handler="ring" if realtime else "fifo", size=1 if realtime else 256)
-    node.subscribe("formation", keys.formation, size=16)
-    node.watch_liveliness("world", keys.alive_world, size=16)
+    node.subscribe("obs", keys.obs(s.id))   # the loop answers the newest observation it drained
+    node.subscribe("formation", keys.formation)
+    node.watch_liveliness("world", keys.alive_world)
     commands = node.publisher(keys.cmd(s.id))
     for data in node.query(keys.formation):
         agent.take_formation(data, "query")

@@ -112,7 +112,7 @@ class StateClock:
         self.node = open_watch([endpoint], deadline, name="bench")
         if self.node is None:
             raise RuntimeError(f"bench: could not connect to {endpoint}")
-        self.node.subscribe("state", f"{namespace}/world/state", size=4096)
+        self.node.subscribe("state", f"{namespace}/world/state")
         self._thread = threading.Thread(target=self._drain, daemon=True)
         self._thread.start()
 
@@ -391,6 +391,111 @@ def viewing_cost(seed: int, duration: float, reps: int) -> dict:
             "viewer_cpu_share": float(np.median(viewer_cpu)),
             "rows": rows}
 
+# ----------------------------------------------------------------- inbox (issue 11, point 4)
+INBOX_PROCESSES = 30
+INBOX_SECONDS = 4.0
+
+# One agent-like process: a Zenoh session (loopback, listening nowhere) and the three
+# declarations an agent has (observations, formation, the world's liveliness), delivered
+# into one inbox either the project's way (``Node``: zenoh-python's indirect callback) or the
+# baseline way (a FifoChannel per declaration and a pump thread calling ``recv``, as the
+# node did until 2026-12-16). Its main thread does the agent's part: pure-Python work
+# (a stand-in for the controller) in a loop. Prints one JSON line: the work done per second,
+# the process's CPU per second and its threads' voluntary context switches per second.
+_INBOX_CHILD = r"""
+import json, os, queue, sys, threading, time
+import zenoh
+from protocol.node import Node, Transport
+mode, seconds = sys.argv[1], float(sys.argv[2])
+node = Node(Transport(), "bench").open()
+keys = ("bench/obs", "bench/formation", "bench/alive")
+if mode == "callback":
+    for k in keys:
+        node.subscribe(k, k)
+else:
+    inbox, subs = queue.SimpleQueue(), []
+    def pump(tag, sub):
+        try:
+            while True:
+                inbox.put((tag, sub.recv()))
+        except Exception:
+            return
+    for k in keys:
+        sub = node.session.declare_subscriber(k, zenoh.handlers.FifoChannel(256))
+        subs.append(sub)
+        threading.Thread(target=pump, args=(k, sub), daemon=True).start()
+def switches():
+    total = 0
+    for t in os.listdir("/proc/self/task"):
+        for line in open(f"/proc/self/task/{t}/status"):
+            if line.startswith("voluntary_ctxt_switches"):
+                total += int(line.split()[1])
+    return total
+print("ready", flush=True)
+sys.stdin.readline()
+c0, s0, t0, work = time.process_time(), switches(), time.monotonic(), 0
+while time.monotonic() - t0 < seconds:
+    x = 0
+    for i in range(2000):
+        x += i * i
+    work += 1
+dt = time.monotonic() - t0
+print(json.dumps({"work_per_s": work / dt, "cpu_per_s": (time.process_time() - c0) / dt,
+                  "switches_per_s": (switches() - s0) / dt}), flush=True)
+node.close()
+if mode != "callback":
+    os._exit(0)
+"""
+
+
+def inbox_round(mode: str, processes: int = INBOX_PROCESSES, seconds: float = INBOX_SECONDS) -> dict:
+    """``processes`` agent-like processes delivering their inbox ``mode``'s way ("callback"
+    or "pump"), all working at once for ``seconds``: medians over the processes."""
+    import os
+
+    repo = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(repo), os.environ.get("PYTHONPATH")]))}
+    procs = [subprocess.Popen([sys.executable, "-c", _INBOX_CHILD, mode, repr(seconds)], cwd=repo, env=env,
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True) for _ in range(processes)]
+    try:
+        for p in procs:
+            if p.stdout.readline().strip() != "ready":
+                raise RuntimeError("bench: an inbox process did not start")
+        for p in procs:
+            p.stdin.write("go\n")
+            p.stdin.flush()
+        rows = [json.loads(p.stdout.readline()) for p in procs]
+    finally:
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    return {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
+
+
+def inbox_section(rounds: int = 2) -> dict:
+    """The inbox's cost: callback against pump rounds, alternating (ABBA...) in this run."""
+    order = [m for i in range(rounds) for m in (("callback", "pump") if i % 2 == 0 else ("pump", "callback"))]
+    results: dict[str, list[dict]] = {"callback": [], "pump": []}
+    for mode in order:
+        results[mode].append(inbox_round(mode))
+    med = {m: {k: float(np.median([r[k] for r in rs])) for k in rs[0]} for m, rs in results.items()}
+    return {"processes": INBOX_PROCESSES, "seconds": INBOX_SECONDS, "rounds": rounds, **med,
+            "work_ratio": med["callback"]["work_per_s"] / med["pump"]["work_per_s"]}
+
+
+def print_inbox(r: dict) -> None:
+    print(f"inbox: {r['processes']} agent-like processes (3 declarations each, a pure-Python loop in the "
+          f"main thread) on the cores at once, {r['seconds']:g} s, {r['rounds']} rounds each way, alternating")
+    for m in ("pump", "callback"):
+        x = r[m]
+        print(f"  {m:<8}  work {x['work_per_s']:8.0f}/s per process  CPU {x['cpu_per_s']:.3f} s/s  "
+              f"voluntary switches {x['switches_per_s']:7.1f}/s per process")
+    print(f"  callback / pump: {r['work_ratio']:.3f}x the work done; voluntary switches per process "
+          f"{r['pump']['switches_per_s']:.1f}/s -> {r['callback']['switches_per_s']:.1f}/s")
+
+
 # ----------------------------------------------------------------- swarm (issue 11, points 3-4)
 SWARM_SIZES = (5, 30, 100)
 SWARM_STEPS = 20
@@ -493,6 +598,23 @@ def compute_cpu_per_step(run_dir: Path, plan: catalog.Plan) -> np.ndarray:
     return np.asarray(out)
 
 
+def inrun_compute_cpu_per_step(run_dir: Path) -> float | None:
+    """CPU seconds per step of all agents' controller calls as the agents measured them in the
+    run (``time.thread_time`` around each ``compute_control``; each agent prints the mean in
+    its exit line, kept in RUN_DIR/logs/agent-N.log); None if an agent's line is missing."""
+    total = 0.0
+    logs = sorted((run_dir / "logs").glob("agent-*.log"))
+    for path in logs:
+        stats = None
+        for line in path.read_text(encoding="utf-8").splitlines():
+            if line.startswith("{") and "compute_cpu_ms_mean" in line:
+                stats = json.loads(line)
+        if stats is None or stats["compute_cpu_ms_mean"] is None:
+            return None
+        total += stats["compute_cpu_ms_mean"] / 1e3
+    return total if logs else None
+
+
 def swarm_episode(scenario: Path, robots: int, zygote: bool = True, timeout: float = 600.0) -> dict:
     """One ``python -m launch`` of ``scenario``: start-up (launch to every token seen here),
     PSS per agent (psutil ``memory_full_info().pss``, sampled at the second step), per-step
@@ -593,6 +715,10 @@ def swarm_section(sizes=SWARM_SIZES, repeats: int = 1, exec_baseline: tuple[int,
             row["compute_cpu_per_step_s"] = float(np.median(compute))
             row["ideal_step_s"] = row["compute_cpu_per_step_s"] / cores
             row["step_over_ideal"] = row["step_s_median"] / row["ideal_step_s"]
+            inrun = [inrun_compute_cpu_per_step(e["run_dir"]) for e in eps]
+            row["inrun_compute_cpu_per_step_s"] = float(np.median(inrun)) if None not in inrun else None
+            row["step_over_inrun_ideal"] = (row["step_s_median"] * cores / row["inrun_compute_cpu_per_step_s"]
+                                            if row["inrun_compute_cpu_per_step_s"] else None)
             # load-independent: all the CPU the run's processes spent per step over the compute
             row["cpu_over_compute"] = ((row["world_cpu_per_step_s"] + row["agents_cpu_per_step_s"])
                                        / row["compute_cpu_per_step_s"])
@@ -637,12 +763,20 @@ def main(argv=None) -> int:
     p.add_argument("--viewing", action="store_true",
                    help="only section 3: what run.mcap and a live viewer cost the pentagon-infinite episode")
     p.add_argument("--reps", type=int, default=3, help="--viewing: episodes per configuration (default 3)")
+    p.add_argument("--inbox", action="store_true",
+                   help="only the inbox section: zenoh callbacks against channel pumps in agent-like processes")
     p.add_argument("--swarm", action="store_true",
                    help="only the swarm section: start-up, PSS and per-step cost at 5, 30, 100 agents")
     p.add_argument("--sizes", default=",".join(map(str, SWARM_SIZES)), metavar="N,N,...",
                    help="team sizes of the swarm section")
     p.add_argument("--repeats", type=int, default=1, help="episodes per size in the swarm section")
     args = p.parse_args(argv)
+    if args.inbox:
+        section = inbox_section()
+        print_inbox(section)
+        if args.json:
+            print(json.dumps(section))
+        return 0
     if args.swarm:
         section = swarm_section(tuple(int(x) for x in args.sizes.split(",")), args.repeats)
         print_swarm(section)

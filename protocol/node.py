@@ -1,4 +1,4 @@
-"""The process skeleton: transport options, one Zenoh session, its receive pump, liveliness, stop.
+"""The process skeleton: transport options, one Zenoh session, its inbox, liveliness, stop.
 
 Every process of the runtime (world, agents, the launcher's watch, the router,
 viewers, robot backends) is a short main in the shape of zenoh-python's
@@ -21,15 +21,16 @@ What it takes care of, once for every process (ZENOH_NOTES.md):
   scouting off, explicit endpoints; ``--client`` and ``--secure`` (mutual TLS as
   this process's identity) make the process a client of a router.
 - **One inbox.** Every subscription, liveliness watch, queryable and
-  asynchronous query is a zenoh channel drained by a daemon pump thread into one
-  queue that the main loop reads with ``next``. Nothing runs inside a zenoh
-  callback (the docs disallow zenoh calls and blocking there), and the loop
-  sees events in the order they arrived.
+  asynchronous query delivers into one queue that the main loop reads with
+  ``next``, through zenoh-python's indirect callback (a Python thread of zenoh's
+  per declaration, blocked until an item comes; it only puts the item in the
+  queue). Nothing else runs inside a zenoh callback (the docs disallow zenoh
+  calls and blocking there), and the loop sees events in the order they arrived.
 - **Clean shutdown.** Leaving the ``with`` block closes the session (a process
-  with an open session hangs at exit), which ends the pumps' ``recv``;
-  ``exit_process`` then leaves through ``os._exit`` only if a pump is still
-  stuck in ``recv`` (a thread inside zenoh at interpreter shutdown aborts the
-  process with "exception not rethrown").
+  with an open session hangs at exit), which ends the callback threads;
+  ``exit_process`` then leaves through ``os._exit`` only if one is still
+  alive (a thread inside zenoh at interpreter shutdown aborts the process with
+  "exception not rethrown", or hangs it: they are not daemon threads).
 - **Stop.** ``StopSignal`` turns SIGINT/SIGTERM into an event the loop polls;
   the loop finishes what it is doing and leaves.
 
@@ -57,7 +58,7 @@ import zenoh
 from .keys import DEFAULT_NAMESPACE, check_namespace
 from .zconfig import DEFAULT_LEASE_MS, ZConfigError, build_config, check_endpoint, tls_identity
 
-PUMP_JOIN_S = 3.0   # how long leaving a node waits for its pump threads
+THREAD_JOIN_S = 3.0   # how long leaving a node waits for its callback threads
 SESSION_CLOSE_S = 5.0   # how long leaving a node waits for zenoh's session close
 
 
@@ -218,20 +219,6 @@ class StopSignal:
 
 
 # ----------------------------------------------------------------- node
-def _pump(tag: str, receiver: Any, inbox: "queue.Queue[tuple[str, Any]]") -> None:
-    try:
-        while True:
-            inbox.put((tag, receiver.recv()))
-    except Exception:  # the channel closes with the session (or the query completes)
-        return
-
-
-def _handler(kind: str, size: int):
-    if kind == "ring":
-        return zenoh.handlers.RingChannel(size)
-    if kind == "fifo":
-        return zenoh.handlers.FifoChannel(size)
-    raise ValueError(f"handler: expected 'fifo' or 'ring', got {kind!r}")
 
 
 class Node:
@@ -246,10 +233,10 @@ class Node:
         self.transport, self.name = transport, name
         self._open_timeout, self._should_stop = open_timeout, should_stop
         self.session: "zenoh.Session | None" = None
-        self._inbox: "queue.Queue[tuple[str, Any]]" = queue.Queue()
+        self._inbox: "queue.SimpleQueue[tuple[str, Any]]" = queue.SimpleQueue()
         self._declared: list[Any] = []      # kept referenced: a dropped channel subscriber is undeclared
         self._threads: list[threading.Thread] = []
-        self.clean = True                   # False once leaving found a pump stuck in recv
+        self.clean = True                   # False once leaving found a callback thread still alive
 
     # -- life
     def __enter__(self) -> "Node":
@@ -274,7 +261,7 @@ class Node:
         self.close()
 
     def close(self) -> None:
-        """Close the session (undeclaring everything) and join the pumps. A close that has
+        """Close the session (undeclaring everything) and join the callback threads. A close that has
         not returned after ``SESSION_CLOSE_S`` is left behind (logged; ``clean`` turns False,
         so that ``exit_process`` leaves at once): a process on its way out must not hang
         in the middleware, least of all one that drives robots."""
@@ -297,35 +284,45 @@ class Node:
                 self.clean = False
                 return
         self._declared.clear()
-        deadline = time.monotonic() + PUMP_JOIN_S
+        deadline = time.monotonic() + THREAD_JOIN_S
         for t in self._threads:
             t.join(max(0.0, deadline - time.monotonic()))
         self.clean = not any(t.is_alive() for t in self._threads)
 
     # -- declarations
-    def _pump_into_inbox(self, tag: str, receiver: Any) -> None:
-        t = threading.Thread(target=_pump, args=(tag, receiver, self._inbox), daemon=True,
-                             name=f"{self.name}-{tag}")
-        self._threads = [x for x in self._threads if x.is_alive()]
-        self._threads.append(t)
-        t.start()
+    def _into_inbox(self, tag: str, declare: Callable[[Any], Any]) -> Any:
+        """``declare(handler)`` with a handler that puts each item into the inbox as
+        ``(tag, item)``; returns what ``declare`` returned.
 
-    def subscribe(self, tag: str, key: str, handler: str = "fifo", size: int = 256) -> None:
-        """Samples on ``key`` arrive in the inbox as ``(tag, sample)``.
+        The handler is zenoh-python's indirect callback: a Python thread of zenoh's that
+        blocks in its channel until an item comes (or the declaration ends with the
+        session) and calls ``SimpleQueue.put`` (C, no lock of ours). Not a channel and a
+        pump of our own: a channel's ``recv`` wakes every 100 ms to check for signals and
+        takes the GIL to do so (zenoh-python ``src/handlers.rs``, CHECK_SIGNALS_INTERVAL).
+        Three such pumps in each of 100 agents woke 3,000 times a second on two cores and
+        cut into every controller call. The thread is found by what it adds to
+        ``threading.enumerate()`` (zenoh starts it before ``declare`` returns) and joined
+        on ``close``."""
+        inbox = self._inbox
+        before = set(threading.enumerate())
+        declared = declare(zenoh.handlers.Callback(lambda item: inbox.put((tag, item)), indirect=True))
+        started = [t for t in threading.enumerate() if t not in before]
+        for t in started:
+            t.name = f"{self.name}-{tag}"
+        self._threads = [t for t in self._threads if t.is_alive()] + started
+        return declared
 
-        ``handler``: "fifo" (keeps up to ``size``, blocks the network when full) or
-        "ring" (keeps only the newest ``size``: right for real-time consumers).
-        """
-        sub = self.session.declare_subscriber(key, _handler(handler, size))
-        self._declared.append(sub)
-        self._pump_into_inbox(tag, sub)
+    def subscribe(self, tag: str, key: str) -> None:
+        """Samples on ``key`` arrive in the inbox as ``(tag, sample)``, in order, all of them
+        (a consumer that wants only the newest takes the last one it drained)."""
+        self._declared.append(self._into_inbox(tag, lambda h: self.session.declare_subscriber(key, h)))
 
     def subscribe_polled(self, key: str, size: int = 4096) -> Any:
         """A subscription read by ``drain`` instead of the inbox: samples wait in a ring of
         the newest ``size`` and no thread wakes for them. For a consumer that looks a few
         times a second at a stream that comes faster (a viewer at display pace): each
         sample through the inbox wakes a Python thread, on cores the run needs."""
-        sub = self.session.declare_subscriber(key, _handler("ring", size))
+        sub = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(size))
         self._declared.append(sub)
         return sub
 
@@ -343,18 +340,15 @@ class Node:
             pass
         return out
 
-    def watch_liveliness(self, tag: str, key: str, history: bool = True, size: int = 1024) -> None:
+    def watch_liveliness(self, tag: str, key: str, history: bool = True) -> None:
         """Liveliness tokens matching ``key`` arrive as ``(tag, sample)``: ``appeared(sample)``
         is True on a join, False on a leave (clean undeclare, crash, or lease expiry)."""
-        sub = self.session.liveliness().declare_subscriber(key, _handler("fifo", size), history=history)
-        self._declared.append(sub)
-        self._pump_into_inbox(tag, sub)
+        self._declared.append(self._into_inbox(
+            tag, lambda h: self.session.liveliness().declare_subscriber(key, h, history=history)))
 
-    def queryable(self, tag: str, key: str, size: int = 256) -> None:
+    def queryable(self, tag: str, key: str) -> None:
         """Queries on ``key`` arrive as ``(tag, query)``; answer with ``answer``."""
-        q = self.session.declare_queryable(key, _handler("fifo", size))
-        self._declared.append(q)
-        self._pump_into_inbox(tag, q)
+        self._declared.append(self._into_inbox(tag, lambda h: self.session.declare_queryable(key, h)))
 
     def publisher(self, key: str, *, express: bool = True, block: bool = True):
         """A publisher on ``key``. ``block``: congestion control BLOCK (a message the
@@ -384,7 +378,7 @@ class Node:
         """Send a query on ``key``; its replies arrive as ``(tag, reply)``; ``reply_payload``
         gives an OK reply's bytes (None for an error reply). Never blocks the loop."""
         try:
-            self._pump_into_inbox(tag, self.session.get(key, _handler("fifo", 64), timeout=timeout))
+            self._into_inbox(tag, lambda h: self.session.get(key, h, timeout=timeout))
         except Exception as exc:
             print(f"{self.name}: query {key} failed: {exc}", file=sys.stderr, flush=True)
 
@@ -422,8 +416,7 @@ class Node:
 
 def exit_process(code: int, nodes: "Node | Iterable[Node]" = ()) -> int:
     """``code``, to return from ``main``; or leave at once through ``os._exit(code)`` when a
-    node's pump thread is still inside zenoh's ``recv`` (which would abort the interpreter's
-    shutdown)."""
+    node's callback thread is still alive (it would abort or hang the interpreter's shutdown)."""
     nodes = [nodes] if isinstance(nodes, Node) else list(nodes)
     if all(n.clean for n in nodes):
         return code

@@ -32,3 +32,16 @@ def test_the_within_run_viewer_measure_splits_steps_by_phase():
     assert len(split[True]) == 6 + 6 and len(split[False]) == 6   # intervals wholly inside a phase
     assert np.allclose(split[True], 0.5) and np.allclose(split[False], 0.5)
     assert len(split_by_phase(arrivals, [])[True]) == 0    # never streamed: nothing to compare
+
+
+def test_the_inbox_measure_runs_both_deliveries_and_counts_their_wakeups():
+    """Two agent-like processes each way, briefly: the figures exist and the channel pumps,
+    which wake every 100 ms each to check for signals, switch more than the callbacks."""
+    from experiments.bench import inbox_round
+
+    pump = inbox_round("pump", processes=2, seconds=1.0)
+    callback = inbox_round("callback", processes=2, seconds=1.0)
+    for r in (pump, callback):
+        assert r["work_per_s"] > 0 and r["cpu_per_s"] > 0
+    # 3 pumps x 10 wake-ups/s each, against threads that sleep until an item comes
+    assert pump["switches_per_s"] >= 20 > callback["switches_per_s"]

@@ -78,7 +78,7 @@ class RosNode:
 
     @property
     def clean(self) -> bool:
-        """False when a pump thread was left inside zenoh (see ``protocol.node.exit_process``)."""
+        """False when a callback thread was left inside zenoh (see ``protocol.node.exit_process``)."""
         return self._node.clean
 
     def _read(self) -> None:
@@ -106,7 +106,7 @@ class RosNode:
     def subscribe(self, topic: ros2.Topic, tag: Any, qos: str = ros2.QOS_DEFAULT) -> None:
         """Queue every sample on ``topic`` as ``(tag, payload, attachment | None, arrival)``."""
         self._endpoint("MS", topic, qos)
-        self._node.subscribe(tag, topic.key(self.domain), handler="ring", size=256)
+        self._node.subscribe(tag, topic.key(self.domain))
 
     def drain(self) -> list[tuple[Any, bytes, bytes | None, float]]:
         """Everything that arrived since the last call, oldest first."""

@@ -19,9 +19,6 @@ from typing import Any
 from protocol.keys import Keys
 from protocol.node import Node, appeared, key, payload
 
-CMD_QUEUE = 4096      # commands of every agent for a few steps: the world drains it each step
-LIVE_QUEUE = 1024
-
 
 class WorldLink:
     """Publish observations/state/formation, and poll commands and liveliness events."""
@@ -37,8 +34,8 @@ class WorldLink:
         self._state = node.publisher(keys.world_state, block=False)
         self._form = node.publisher(keys.formation, express=False)
         self._record = node.publisher(keys.viewer_record, block=False)
-        node.subscribe("cmd", keys.all_cmds, size=CMD_QUEUE)
-        node.watch_liveliness("live", keys.all_alive_agents, size=LIVE_QUEUE)
+        node.subscribe("cmd", keys.all_cmds)
+        node.watch_liveliness("live", keys.all_alive_agents)
         node.queryable("query", keys.formation)
 
     def announce(self) -> None:
