@@ -13,11 +13,21 @@
    k = 6, infinite, 20 lockstep steps), the start-up (from ``python -m launch`` to
    every liveliness token seen by a client here), the PSS of each agent
    (``psutil`` ``memory_full_info().pss``, sampled at the second step), the
-   per-step wall time against the ideal (the agents' compute CPU per step, replayed
-   from the record in this process with ``time.process_time``, divided by the
-   cores), and the CPU the world and the agents used per step (where the rest
-   goes). Baseline in the same run: each agent started by its own ``exec``
-   (``--no-zygote``) at 5 and 30 agents.
+   per-step wall time against the ideal (the agents' compute CPU per step divided by
+   the cores) measured two ways: replayed from the record in this process after the
+   run (``time.process_time``: the controller hot in one process, at another moment
+   of a machine whose speed drifts), and in the run (each agent's own
+   ``time.thread_time`` around its controller calls, printed in its exit line: the
+   same moments as the wall time, in processes that share the cores), and the CPU
+   the world and the agents used per step (where the rest goes). Baseline in the
+   same run: each agent started by its own ``exec`` (``--no-zygote``) at 5 and 30
+   agents.
+4. **Inbox** (``--inbox``, this section only): 30 agent-like processes (a session,
+   an agent's three declarations, a pure-Python loop in the main thread) deliver
+   their inbox through zenoh-python's indirect callbacks (``protocol.node``) or,
+   the baseline, through a channel and a pump thread per declaration; rounds
+   alternate in one run; the work done per second and the voluntary context
+   switches per second.
 
 3. **Viewing cost** (``--viewing``, this section only): what ``run.mcap`` and a live
    viewer cost the 60 s ``pentagon-infinite`` lockstep episode. MCAP writing: the CPU
@@ -734,8 +744,9 @@ def swarm_section(sizes=SWARM_SIZES, repeats: int = 1, exec_baseline: tuple[int,
 def print_swarm(section: dict) -> None:
     print(f"swarm: lattice, k-nearest (k = 6), infinite, lockstep, {SWARM_STEPS} steps, "
           f"{section['cores']} cores; start-up = launch to every token; PSS per agent; "
-          "ideal step = the agents' compute CPU / cores")
-    print("  robots  start    up, s  PSS/agent MB (max)  step ms  ideal ms  ratio  "
+          "ideal step = the agents' compute CPU / cores: replayed here after the run (hot, one "
+          "process), and in-run (each agent's own thread CPU of its controller calls, same moments)")
+    print("  robots  start    up, s  PSS/agent MB (max)  step ms  ideal ms  ratio  in-run ideal ms  ratio  "
           "CPU/step s: world, agents (compute), all/compute  load")
     by = {(r["robots"], r["zygote"]): r for r in section["rows"]}
     for r in section["rows"]:
@@ -746,9 +757,15 @@ def print_swarm(section: dict) -> None:
         print(f"  {r['robots']:>6}  {'zygote' if r['zygote'] else 'exec':<6} {r['startup_s']:>7.1f}  "
               f"{r['pss_mb_median']:>9.1f} ({r['pss_mb_max']:.1f})  {r['step_s_median'] * 1e3:>8.1f}  "
               f"{r['ideal_step_s'] * 1e3:>8.1f}  {r['step_over_ideal']:>5.2f}  "
+              f"{_or_dash(r['inrun_compute_cpu_per_step_s'], 1e3 / section['cores'], 15, 1)}  "
+              f"{_or_dash(r['step_over_inrun_ideal'], 1.0, 5, 2)}  "
               f"{r['world_cpu_per_step_s']:.3f}, {r['agents_cpu_per_step_s']:.3f} "
               f"({r['compute_cpu_per_step_s']:.3f}), {r['cpu_over_compute']:.2f}  "
               f"{r['load_average_1min']:.0f}{vs}")
+
+
+def _or_dash(x: float | None, scale: float, width: int, digits: int) -> str:
+    return f"{'-':>{width}}" if x is None else f"{x * scale:>{width}.{digits}f}"
 
 
 def _ms(x: np.ndarray, q: float) -> float:
