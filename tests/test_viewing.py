@@ -337,38 +337,52 @@ def test_animate_of_a_missing_run_directory_is_exit_2(tmp_path, capsys):
 
 # ----------------------------------------------------------------- the live view
 async def _watch(port: int, deadline: float) -> dict:
-    """Connect as a Foxglove client; subscribe to /tf once advertised; return what came."""
+    """Connect as a Foxglove client; subscribe to /tf once advertised; return what came.
+
+    A connection the server closes is opened again, as Foxglove's app does (foxglove-sdk
+    drops a client whose queue is full, e.g. a test process starved of CPU for a moment);
+    ``reconnects`` counts them."""
     import websockets
 
-    seen: dict = {"ops": [], "topics": set(), "tf_frames": 0, "subprotocol": None}
-    while True:
+    seen: dict = {"ops": [], "topics": set(), "tf_frames": 0, "subprotocol": None, "reconnects": -1}
+    want = set(TOPICS_FIXED) | {state_topic(i) for i in range(ROBOTS)}
+    while seen["tf_frames"] < 5 or not want <= seen["topics"]:
+        seen["reconnects"] += 1
+        while True:
+            try:
+                ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"])
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                await asyncio.sleep(0.2)
         try:
-            ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"])
-            break
-        except OSError:
-            if time.monotonic() > deadline:
+            async with ws:
+                await _read_view(ws, seen, want, deadline)
+        except websockets.ConnectionClosed:
+            if time.monotonic() > deadline or seen["reconnects"] >= 3:
                 raise
-            await asyncio.sleep(0.2)
-    async with ws:
-        seen["subprotocol"] = ws.subprotocol
-        channels: dict[str, int] = {}
-        subscribed: set[int] = set()   # /tf channel ids subscribed to (a new run re-advertises)
-        want = set(TOPICS_FIXED) | {state_topic(i) for i in range(ROBOTS)}
-        while seen["tf_frames"] < 5 or not want <= seen["topics"]:
-            msg = await asyncio.wait_for(ws.recv(), max(0.1, deadline - time.monotonic()))
-            if isinstance(msg, str):
-                body = json.loads(msg)
-                seen["ops"].append(body["op"])
-                for ch in body.get("channels", []) if body["op"] == "advertise" else []:
-                    channels[ch["topic"]] = ch["id"]
-                    seen["topics"].add(ch["topic"])
-                if "/tf" in channels and channels["/tf"] not in subscribed:
-                    subscribed.add(channels["/tf"])
-                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                        {"id": 6 + len(subscribed), "channelId": channels["/tf"]}]}))
-            elif msg[0] == 1 and struct.unpack("<I", msg[1:5])[0] > 6:   # message data, our subscription
-                seen["tf_frames"] += 1
     return seen
+
+
+async def _read_view(ws, seen: dict, want: set, deadline: float) -> None:
+    seen["subprotocol"] = ws.subprotocol
+    channels: dict[str, int] = {}
+    subscribed: set[int] = set()   # /tf channel ids subscribed to (a new run re-advertises)
+    while seen["tf_frames"] < 5 or not want <= seen["topics"]:
+        msg = await asyncio.wait_for(ws.recv(), max(0.1, deadline - time.monotonic()))
+        if isinstance(msg, str):
+            body = json.loads(msg)
+            seen["ops"].append(body["op"])
+            for ch in body.get("channels", []) if body["op"] == "advertise" else []:
+                channels[ch["topic"]] = ch["id"]
+                seen["topics"].add(ch["topic"])
+            if "/tf" in channels and channels["/tf"] not in subscribed:
+                subscribed.add(channels["/tf"])
+                await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                    {"id": 6 + len(subscribed), "channelId": channels["/tf"]}]}))
+        elif msg[0] == 1 and struct.unpack("<I", msg[1:5])[0] > 6:   # message data, our subscription
+            seen["tf_frames"] += 1
 
 
 @pytest.fixture(scope="module")
@@ -396,6 +410,7 @@ def test_live_view_serves_server_info_channels_and_transforms(viewed_run):
     seen = viewed_run["seen"]
     assert seen["subprotocol"] == "foxglove.sdk.v1"
     assert seen["ops"][0] == "serverInfo" and "advertise" in seen["ops"]
+    assert seen["reconnects"] <= 1, seen
     assert set(TOPICS_FIXED) | {state_topic(i) for i in range(ROBOTS)} <= seen["topics"]
     assert seen["tf_frames"] >= 5
 
