@@ -10,7 +10,7 @@ from __future__ import annotations
 import sys
 from typing import Sequence
 
-from protocol.node import Node, NodeError, StopSignal, Transport
+from protocol.node import Node, NodeError, StopSignal, Transport, exit_process
 from protocol.zconfig import tls_identity
 
 
@@ -43,4 +43,4 @@ def serve(listen: Sequence[str], connect: Sequence[str] = (), secure: str | None
         while not stop.wait(0.2):
             pass
     print("router stopped", flush=True)
-    return 0
+    return exit_process(0, node)

@@ -33,6 +33,7 @@ import time
 from pathlib import Path
 from typing import Sequence
 
+from protocol.node import exit_process
 from protocol.zconfig import free_port, tls_identity
 
 from . import catalog, processes
@@ -397,7 +398,8 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
     if run_dir.is_dir():
         print(f"run directory: {run_dir}")
         print(f"next: python -m launch plot {run_dir}")
-    return status
+    # the watch's zenoh threads are not daemon threads: one left by a hung close would hang the exit
+    return exit_process(status, [node] if node is not None else [])
 
 
 def _launch_event(run_dir: Path, kind: str, **data) -> None:
