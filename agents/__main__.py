@@ -17,8 +17,7 @@ peers it connects to; the world, a peer, does not route between others).
 over mutual TLS as ``agent-I`` (``launch.secure``).
 
 Loop (``protocol.node``): warm the controller up (numba kernels); open the
-session; subscribe to {ns}/agent/I/obs (FIFO in lockstep, newest-only ring in
-real-time), to {ns}/formation and to the world's liveliness; query the
+session; subscribe to {ns}/agent/I/obs, to {ns}/formation and to the world's liveliness; query the
 formation; declare the liveliness token {ns}/alive/agent/I; then take every
 event that has arrived, in order (a backlog of observations is skipped to the
 newest, every payload still decoded so bad ones are counted), and answer the
@@ -41,7 +40,9 @@ it returns; after ``max(3 s, 3 × lease)`` without a world it reopens its sessio
 expiry, e.g. after this process was SIGSTOPped).
 
 Exit status: 0 on SIGINT/SIGTERM (session closed), 1 configuration error,
-2 bad command line. On exit one line of JSON stats goes to stdout.
+2 bad command line. On exit one line of JSON stats goes to stdout (commands sent, steps
+skipped, stale observations, rejections by reason, sessions, and the controller's mean
+thread CPU per call, ``compute_cpu_ms_mean``).
 """
 
 from __future__ import annotations

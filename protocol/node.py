@@ -219,8 +219,6 @@ class StopSignal:
 
 
 # ----------------------------------------------------------------- node
-
-
 class Node:
     """One process's Zenoh session, its declarations and its inbox (a context manager).
 
@@ -234,7 +232,7 @@ class Node:
         self._open_timeout, self._should_stop = open_timeout, should_stop
         self.session: "zenoh.Session | None" = None
         self._inbox: "queue.SimpleQueue[tuple[str, Any]]" = queue.SimpleQueue()
-        self._declared: list[Any] = []      # kept referenced: a dropped channel subscriber is undeclared
+        self._declared: list[Any] = []      # kept referenced until close (a dropped channel subscriber is undeclared)
         self._threads: list[threading.Thread] = []
         self.clean = True                   # False once leaving found a callback thread still alive
 
