@@ -107,10 +107,14 @@ def _drain(stream: IO[bytes], child: Child, echo: IO[str] | None, keep_all: bool
     stream.close()
 
 
-# Six single-threaded processes share two cores: BLAS thread pools per process
-# would only oversubscribe them (set the variables yourself to override).
+# Six (or a hundred) single-threaded processes share two cores: BLAS thread pools per
+# process would only oversubscribe them, and so would Zenoh's receive pool of two worker
+# threads per session (one each here: 301 against 326 ms per step at 100 agents, medians
+# of 5 alternating runs each, 2026-12-16; README, "Per-step cost at 100 agents"). Set the
+# variables yourself to override.
 SINGLE_THREADED = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
-                   "NUMBA_NUM_THREADS": "1"}
+                   "NUMBA_NUM_THREADS": "1",
+                   "ZENOH_RUNTIME": "(rx: (worker_threads: 1), net: (worker_threads: 1))"}
 
 
 def child_env(env: dict[str, str] | None = None) -> dict[str, str]:
