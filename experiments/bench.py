@@ -461,11 +461,8 @@ if mode != "callback":
 def inbox_round(mode: str, processes: int = INBOX_PROCESSES, seconds: float = INBOX_SECONDS) -> dict:
     """``processes`` agent-like processes delivering their inbox ``mode``'s way ("callback"
     or "pump"), all working at once for ``seconds``: medians over the processes."""
-    import os
-
-    repo = Path(__file__).resolve().parents[1]
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(repo), os.environ.get("PYTHONPATH")]))}
-    procs = [subprocess.Popen([sys.executable, "-c", _INBOX_CHILD, mode, repr(seconds)], cwd=repo, env=env,
+    repo = Path(__file__).resolve().parents[1]   # ``python -c`` imports from its working directory
+    procs = [subprocess.Popen([sys.executable, "-c", _INBOX_CHILD, mode, repr(seconds)], cwd=repo,
                               stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True) for _ in range(processes)]
     try:
         for p in procs:

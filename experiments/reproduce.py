@@ -383,7 +383,7 @@ class Reproduction:
         self.data["sweep"] = sweep.run_sweep(d, 1 if self.s.quick else self.s.seeds, self.s.quick,
                                              progress=sys.stderr.isatty(), budget_s=self.s.sweep_budget_s)
         for law in self.data["sweep"]["config"]["laws"]:
-            self.fig("sweep" if law == "flocking" else f"sweep_{law}", d / sweep.figure_name(law))
+            self.fig(Path(sweep.figure_name(law)).stem, d / sweep.figure_name(law))
 
     def terminal(self) -> None:
         from analysis import sweep
@@ -964,7 +964,7 @@ def sweep_section(r: Reproduction, sw: dict | None) -> tuple[str, str, str]:
     for law in laws:
         mine = [c for c in cells if c.get("law", "flocking") == law]
         lines, head, facts[law] = _law_findings(mine, sweep_mod)
-        key = "sweep" if law == "flocking" else f"sweep_{law}"
+        key = Path(sweep_mod.figure_name(law)).stem
         body.append(f"### Reference law `{law}` (`{sweep_mod.LAWS[law]}`)"
                     + (" — the paper's" if law == "flocking" else "") + "\n\n"
                     + ("\n".join(lines) if mine else "*(no paired episodes yet)*") + "\n\n"
