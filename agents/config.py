@@ -122,22 +122,10 @@ class ControllerConfig:
         for name in ("use_reference", "fixed_speed"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name}: expected true or false")
-        self._check_reference()
+        if not isinstance(self.reference, str):
+            raise ConfigError(f"reference: expected \"module:function\", got {type(self.reference).__name__}")
         if self.backend not in BACKENDS:
             raise ConfigError(f"backend: expected one of {BACKENDS}, got {self.backend!r}")
-
-    def _check_reference(self) -> None:
-        spec = self.reference
-        if not isinstance(spec, str):
-            raise ConfigError(f"reference: expected \"module:function\", got {type(spec).__name__}")
-        if spec == DEFAULT_LAW:
-            return
-        # Imported here: only a non-default law pays for loading numba and the law's module.
-        from .reference import LawError, resolve
-        try:
-            resolve(spec)
-        except LawError as exc:
-            raise ConfigError(f"reference: {exc}") from None
 
     def _check_taus(self) -> None:
         taus = self.taus
@@ -203,11 +191,8 @@ def from_mapping(values: Mapping[str, Any], base: ControllerConfig | None = None
 
 
 def parse_override(text: str) -> tuple[str, Any]:
-    """``NAME=VALUE`` of a command-line override, VALUE in TOML syntax (a bare word is a string).
-
-    ``lam=50`` → ("lam", 50), ``taus=[1, 2]`` → ("taus", [1, 2]),
-    ``use_reference=false`` → ("use_reference", False), ``backend=fast`` → ("backend", "fast").
-    """
+    """``NAME=VALUE`` of a command-line override: ``protocol.scenario.parse_param`` (the one parser),
+    its error as a ``ConfigError``."""
     from protocol.scenario import ScenarioError, parse_param
 
     try:

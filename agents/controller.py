@@ -166,3 +166,62 @@ def warm_up(mode: str, config: ControllerConfig, neighbors: int = 2) -> float:
     compute_control(view, mode, config)
     return time.perf_counter() - start
 
+
+
+CONTROLLER_FAULTS = (ViewError, FloatingPointError, ValueError, ArithmeticError)
+"""What a controller may raise on a view it cannot use (the agent never crashes on them)."""
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What one agent decided for one observation.
+
+    result  the command's parts, or None when not even the reference law could use the view.
+    fault   None, or why ``mode`` failed: then ``result`` is the reference part only
+            (correction zero) and ``fell_back`` is True; with ``result`` None, why nothing
+            could be computed.
+    """
+
+    result: ControlResult | None
+    fault: str | None = None
+    fell_back: bool = False
+
+
+class Decider:
+    """The one owner of "decide a command, falling back to the reference law".
+
+    Used by the agent process (``agents.node``) and the in-process runner, so both
+    answer the same observation with the same command. Holds what one agent keeps
+    between steps: its config for each formation's ``use_reference`` (a copy, never
+    recompiled) and the MPC baseline's warm start.
+    """
+
+    def __init__(self, mode: str, config: ControllerConfig) -> None:
+        if mode not in CONTROLLERS:
+            raise ConfigError(f"mode: expected one of {CONTROLLERS}, got {mode!r}")
+        self.mode, self.config = mode, config
+        self._configs = {config.use_reference: config}
+        self._mpc = None
+
+    def config_for(self, use_reference: bool) -> ControllerConfig:
+        """The config with the formation's ``use_reference`` (Fig. 9 drops the law)."""
+        c = self._configs.get(use_reference)
+        if c is None:
+            c = self._configs[use_reference] = self.config.replace(use_reference=use_reference)
+        return c
+
+    def __call__(self, view: LocalView, use_reference: bool = True) -> Decision:
+        config = self.config_for(use_reference)
+        try:
+            if self.mode == "mpc" and self._mpc is None:
+                from .mpc import MPCController
+                self._mpc = MPCController(self.config)
+            return Decision(compute_control(view, self.mode, config, self._mpc))
+        except CONTROLLER_FAULTS as exc:
+            fault = str(exc)
+            if self.mode == "reference":
+                return Decision(None, fault)
+        try:
+            return Decision(compute_control(view, "reference", config), fault, fell_back=True)
+        except CONTROLLER_FAULTS as exc2:
+            return Decision(None, f"{fault}; the reference law failed too ({exc2})")

@@ -27,7 +27,8 @@ import json
 import sys
 from typing import Any, TextIO
 
-from .config import CONTROLLERS, ConfigError, ControllerConfig, from_mapping
+from .config import CONTROLLERS, ConfigError
+from .recipe import run_config
 from .controller import compute_control
 from .view import LocalView, Neighbor, ViewError
 
@@ -93,7 +94,7 @@ def answer(line: str, configs: dict) -> dict:
         view, mode, params = parse_query(line)
         key = json.dumps(params, sort_keys=True)
         if key not in configs:
-            configs[key] = from_mapping(params, base=ControllerConfig())
+            configs[key] = run_config(None, params)
         cmd = compute_control(view, mode, configs[key])
     except (QueryError, ViewError, ConfigError) as exc:
         return {"error": str(exc)}

@@ -315,9 +315,8 @@ def run_batch(scenario: str, seeds: int | Sequence[int], controllers: Sequence[s
     # Compile the kernels once here (cached on disk) so parallel launches do not all compile.
     for c in dict.fromkeys(controllers):
         if c in ("cuf", "infinite"):
-            from agents.config import from_mapping
             from agents.controller import warm_up
-            warm_up(c, from_mapping(dict(catalog.with_params(plan, list(params)).controller_table)))
+            warm_up(c, catalog.with_params(plan, list(params)).config)
 
     results: dict[Episode, dict] = {}
     failures: list[str] = []

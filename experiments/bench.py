@@ -71,7 +71,6 @@ from protocol.zconfig import free_port
 
 def in_process_steps(plan: catalog.Plan, mode: str, steps: int) -> np.ndarray:
     """(steps,) wall seconds per step of the world + controllers in one process, no transport."""
-    from agents.config import from_mapping
     from agents.controller import compute_control
     from agents.view import LocalView, Neighbor
     from world.dynamics import initial_states, noise_rng, step
@@ -81,7 +80,7 @@ def in_process_steps(plan: catalog.Plan, mode: str, steps: int) -> np.ndarray:
     from world.record import RunWriter
 
     sc = plan.scenario
-    config = from_mapping(dict(plan.controller_table))
+    config = plan.config
     tmp = tempfile.TemporaryDirectory(prefix="bench-baseline-")
     writer = RunWriter(Path(tmp.name) / "run", "", {})
     states = initial_states(sc)
@@ -578,7 +577,6 @@ def compute_cpu_per_step(run_dir: Path, plan: catalog.Plan) -> np.ndarray:
     """(K,) CPU seconds of all agents' controller calls per recorded step, replayed in this
     process on the record's states (``time.process_time`` per call: the work the run's agents
     did, measured without their scheduling and transport)."""
-    from agents.config import from_mapping
     from agents.controller import compute_control, warm_up
     from agents.view import LocalView, Neighbor
     from world.formation import formation_matrix
@@ -586,7 +584,7 @@ def compute_cpu_per_step(run_dir: Path, plan: catalog.Plan) -> np.ndarray:
     from world.sensing import neighbor_sets, observe
 
     sc = plan.scenario
-    config = from_mapping(dict(plan.controller_table))
+    config = plan.config
     warm_up(plan.controller, config)
     record = read_record(run_dir)
     deltas, _ = formation_matrix(sc.formation, record.states[0][:, :2])

@@ -257,11 +257,10 @@ def run(argv: Sequence[str]) -> int:
         connect = list(args.connect) if args.connect else [listen.replace("0.0.0.0", "127.0.0.1")]
 
     if args.no_zygote and not args.no_warmup and ids and plan.controller != "reference":
-        from agents.config import from_mapping
         from agents.controller import warm_up
         _say(f"warming the {plan.controller} controller kernels ...")
         try:
-            took = warm_up(plan.controller, from_mapping(dict(plan.controller_table)))
+            took = warm_up(plan.controller, plan.config)
         except KeyboardInterrupt:  # nothing is started yet: just leave
             _say("interrupted during the warm-up; nothing was started")
             return 128 + signal.SIGINT

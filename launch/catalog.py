@@ -3,9 +3,10 @@
 ``SCENARIO`` on the command line is a path to a TOML file or the name of a
 shipped one under ``launch/scenarios/`` (``pentagon-cuf`` or
 ``pentagon-cuf.toml``). Parsing and validation of the file belong to
-``protocol.scenario``; the ``[controller]`` table is validated here with
-``agents.config.from_mapping`` so that an agent never starts with a table it
-would reject.
+``protocol.scenario``; the run's controller config is built here by the one
+recipe the agents run (``agents.recipe.run_config``: defaults, ``world.dt``, the
+``[controller]`` table, ``--param``), so that an agent never starts with a
+config it would refuse.
 """
 
 from __future__ import annotations
@@ -44,7 +45,9 @@ class Plan:
     name        scenario name (run directory names).
     seed, duration (s), controller mode, stepping, robot count, namespace,
     endpoint    the world's listening endpoint named by the scenario.
-    controller_table  the scenario's ``[controller]`` table (validated).
+    controller_table  the scenario's ``[controller]`` table with the ``--param``
+                overrides merged (what the world records as run).
+    config      the agents' ``ControllerConfig`` (``agents.recipe.run_config``).
     scenario    the object returned by ``protocol.scenario`` (opaque here).
     """
 
@@ -58,6 +61,7 @@ class Plan:
     namespace: str
     endpoint: str
     controller_table: dict[str, Any]
+    config: Any
     scenario: Any
 
 
@@ -91,11 +95,7 @@ def plan(spec: str, *, seed: int | None = None, duration: float | None = None,
         raise ScenarioError(f"override: {exc}") from None
 
     table = dict(scenario.controller_params)
-    from agents.config import ConfigError, from_mapping
-    try:
-        from_mapping(table)
-    except ConfigError as exc:
-        raise ScenarioError(f"{path.name}: controller.{exc}") from None
+    config = _config(scenario, {}, path.name)
 
     return Plan(
         path=path,
@@ -108,8 +108,20 @@ def plan(spec: str, *, seed: int | None = None, duration: float | None = None,
         namespace=scenario.network.namespace,
         endpoint=scenario.network.endpoint,
         controller_table=table,
+        config=config,
         scenario=scenario,
     )
+
+
+def _config(scenario, params, where: str):
+    """The agents' config of the run (``agents.recipe.run_config``), its error as a ScenarioError."""
+    from agents.config import ConfigError
+    from agents.recipe import run_config
+
+    try:
+        return run_config(scenario, params)
+    except ConfigError as exc:
+        raise ScenarioError(f"{where}: {exc}") from None
 
 
 def parse_param(text: str) -> tuple[str, Any]:
@@ -120,19 +132,17 @@ def parse_param(text: str) -> tuple[str, Any]:
 
 
 def with_params(p: Plan, params: list[str]) -> Plan:
-    """The plan with ``--param`` overrides merged into the controller table (validated)."""
+    """The plan with ``--param`` overrides merged into the controller table and its config (validated)."""
     if not params:
         return p
     import dataclasses
 
-    from agents.config import ConfigError, from_mapping
+    from agents.config import ConfigError
+    from agents.recipe import overrides
 
-    table = dict(p.controller_table)
-    for text in params:
-        name, value = parse_param(text)
-        table[name] = value
     try:
-        from_mapping(table)
+        extra = overrides(params)
     except ConfigError as exc:
         raise ScenarioError(f"--param: {exc}") from None
-    return dataclasses.replace(p, controller_table=table)
+    table = {**p.controller_table, **extra}
+    return dataclasses.replace(p, controller_table=table, config=_config(p.scenario, table, "--param"))

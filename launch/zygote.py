@@ -5,7 +5,7 @@ controller and loads the compiled kernels on its own (≈ 1-3 s of CPU each, and
 ≈ 80 MB PSS each, measured at 64 agents). The zygote does that once, then forks
 each agent: the child shares the zygote's pages copy-on-write (so its PSS is its
 own dirty pages plus a 1/N share of the rest) and starts at the first line of
-``agents.__main__.main``. Each agent is still its own OS process with its own
+``agents.process.main``. Each agent is still its own OS process with its own
 Zenoh session, computing from its own observations only.
 
 Fork safety (``shared/design/ZENOH_NOTES.md``: never fork after opening a
@@ -54,8 +54,8 @@ from .processes import Child
 PR_SET_PDEATHSIG = 1   # prctl(2)
 CMDLINE_RESERVE = 4096  # bytes of argument area reserved for the agents' command lines
 # What the agent imports lazily, imported here once before any fork.
-# (agents.__main__ imports most at module level; a name that does not exist is skipped.)
-PRELOAD = ("zenoh", "numpy", "msgpack", "agents.__main__", "agents.controller", "agents.config",
+# (agents.process imports most at module level; a name that does not exist is skipped.)
+PRELOAD = ("zenoh", "numpy", "msgpack", "agents.process", "agents.controller", "agents.config",
            "agents.view", "agents.wire", "agents.model", "agents.smoother", "agents.reference",
            "protocol.node", "protocol.codec", "protocol.messages", "protocol.keys", "protocol.scenario",
            "protocol.zconfig")
@@ -123,7 +123,7 @@ def _child(sock: socket.socket, fds: list[int], argv: list[str], zygote_pid: int
         _set_cmdline([sys.executable, "-u", "-m", *argv])
         module, args = argv[0], argv[1:]
         sys.argv = [module, *args]
-        from agents.__main__ import main
+        from agents.process import main
         try:
             code = main(args)
         except SystemExit as exc:
@@ -152,14 +152,12 @@ def serve(fd: int, mode: str, scenario: str | None, params: Sequence[str]) -> in
             except ModuleNotFoundError as exc:
                 if exc.name != name:   # the module exists but an import inside it failed
                     raise
-        from agents.config import from_mapping
         from agents.controller import warm_up
+        from agents.recipe import run_config
         from . import catalog
-        table = {}
-        if scenario is not None:
-            table = dict(catalog.with_params(catalog.plan(scenario, controller=mode), list(params))
-                         .controller_table)
-        warm_up(mode, from_mapping(table))
+        config = (run_config(None, list(params)) if scenario is None else
+                  catalog.with_params(catalog.plan(scenario, controller=mode), list(params)).config)
+        warm_up(mode, config)
     except Exception as exc:
         _send(sock, {"error": f"{type(exc).__name__}: {exc}"})
         return 1

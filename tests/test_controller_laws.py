@@ -9,6 +9,7 @@ import pytest
 
 from agents import controller, reference
 from agents.config import ConfigError, ControllerConfig, from_mapping
+from agents.recipe import run_config
 from agents.controller import compute_control
 from agents.model import build_problem, drift_of
 from tests.controller_cases import polygon, polygon_deltas, random_view, view_from_scene
@@ -104,8 +105,9 @@ def test_a_user_law_matches_the_filterpy_oracle():
     (3, "module:function"),
 ])
 def test_a_bad_reference_is_a_config_error_naming_the_field(value, says):
+    # resolved once, at the edge (agents.recipe), not by the config's constructor
     with pytest.raises(ConfigError) as err:
-        from_mapping({"reference": value})
+        run_config(None, {"reference": value})
     assert str(err.value).startswith("reference: ")
     if says:
         assert says in str(err.value)

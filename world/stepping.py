@@ -88,8 +88,12 @@ class Stepper:
 
     def __init__(self, scenario: Scenario, link: Any, writer: RunWriter, *, wait_agents: float = 60.0,
                  clock: Callable[[], float] = time.monotonic, should_stop: Callable[[], bool] = lambda: False,
-                 plant: Any = None, pace: float | None = None):
+                 plant: Any = None, pace: float | None = None,
+                 on_step: Callable[[int, float, np.ndarray, np.ndarray, np.ndarray], None] | None = None):
         self.sc = scenario
+        # A study's per-step hook: on_step(k, t, states (R, 4) before the step, commanded (R, 2)
+        # totals (ω, a), applied (R, 2) as the plant applied them); costs come from here or the record.
+        self.on_step = on_step
         self.link = link
         self.writer = writer
         self.wait_agents = wait_agents
@@ -415,6 +419,8 @@ class Stepper:
             self._event("fallback", agents=fallback, reasons={str(i): reasons[i] for i in fallback},
                         command=self.plant.fallback)
         applied = self.plant.actuate(total[:, 0], total[:, 1], fallback)
+        if self.on_step is not None:
+            self.on_step(k, t, self.states, total, applied)
         self.writer.step(k, t, self.states, cmds, applied, compute, fallback, self.formation.version,
                          metrics=self.step_metrics.row(self.states), solver=solver if any(solver) else None,
                          in_formation=inside)
