@@ -314,6 +314,3 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps(agent.stats()), flush=True)
     return exit_process(EXIT_OK, nodes)
 
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,6 +1,6 @@
-"""``python -m launch batch``: N seeded episodes per controller through the runtime, and a table.
+"""``python -m experiments.batch`` (``formation batch``): N seeded episodes per controller through the runtime, and a table.
 
-    python -m launch batch SCENARIO --seeds N [--controllers reference,cuf,infinite]
+    python -m experiments.batch SCENARIO --seeds N [--controllers reference,cuf,infinite]
                            [--out DIR] [--jobs J] [--duration S] [--param NAME=VALUE ...]
                            [--executor local|dask] [--scheduler tcp://HOST:8786] [--workers N]
 
@@ -363,7 +363,7 @@ def run_batch(scenario: str, seeds: int | Sequence[int], controllers: Sequence[s
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="python -m launch batch",
+        prog="python -m experiments.batch",
         description="Run N seeded episodes per controller through the runtime (one 'python -m "
                     "launch' per episode) and write a table: batch.md, batch.csv, batch.json. "
                     "Resumable: a finished seed's run directory is not rerun.")
@@ -406,3 +406,7 @@ def main(argv: Sequence[str]) -> int:
         print(f"failed: {f}", file=sys.stderr)
     print(f"tables: {out / 'batch.md'}, {out / 'batch.csv'}, {out / 'batch.json'}")
     return 0 if not res["meta"]["failures"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

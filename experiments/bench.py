@@ -344,7 +344,7 @@ TOGGLE_S = 1.5   # s per phase of the within-run viewer on/off measurement
 
 def record_tap_cpu(run_dir: Path) -> float:
     """CPU seconds the world spends on a viewer's behalf for ``run_dir``'s record: one
-    ``RecordLine`` checked and encoded per record line (``world.__main__._viewer_tap``)."""
+    ``RecordLine`` checked and encoded per record line (``world.process``'s viewer tap)."""
     from protocol.codec import encode
     from protocol.messages import RecordLine
     from viewing.export import load_run

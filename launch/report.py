@@ -1,5 +1,5 @@
 """What a run's end looks like to a person and to a shell: the launcher's exit
-codes, the metrics file, and the summary table. A leaf module: ``launch.__main__``,
+codes, the metrics file, and the summary table. A leaf module: ``launch.cli``,
 ``launch.runner`` and the experiments all import it; it imports nothing of theirs.
 """
 

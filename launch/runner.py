@@ -165,7 +165,7 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
             verbose: bool = False, secure: Path | None = None, client: bool = False,
             respawn: int = 0, zygote: bool = True, ros2_sim: bool = False,
             pace: float | None = None, mcap: bool = True, view_port: int | None = None) -> int:
-    """Run and return the launcher's exit status (see ``launch.__main__``).
+    """Run and return the launcher's exit status (see ``launch.cli``).
 
     ``view_port``: also start a live viewer (``viewing.live``) serving that port; it is
     not waited for, and its death changes nothing in the run.

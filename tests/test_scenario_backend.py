@@ -66,7 +66,7 @@ def test_a_lockstep_override_of_a_ros2_scenario_is_refused():
     (["pentagon-ros2", "--stepping", "lockstep"], "stepping: must be \"realtime\""),
 ])
 def test_the_launcher_starts_nothing_for_a_bad_ros2_request(tmp_path, monkeypatch, capsys, argv, message):
-    from launch import __main__ as launch_main, processes
+    from launch import cli as launch_main, processes
 
     def no_spawn(*_a, **_k):
         raise AssertionError("a process was started")
@@ -77,7 +77,7 @@ def test_the_launcher_starts_nothing_for_a_bad_ros2_request(tmp_path, monkeypatc
 
 
 def test_ros2_sim_with_odometry_needs_the_start_poses(tmp_path, monkeypatch, capsys):
-    from launch import __main__ as launch_main, processes
+    from launch import cli as launch_main, processes
 
     monkeypatch.setattr(processes, "spawn", lambda *_a, **_k: (_ for _ in ()).throw(AssertionError("started")))
     path = tmp_path / "odom.toml"

@@ -97,7 +97,7 @@ def test_a_bad_value_names_the_field(text, where, what):
 
 @pytest.mark.parametrize("text, where, what", CASES[::3], ids=[f"{w}-{k}" for _, w, k in CASES[::3]])
 def test_the_launcher_starts_nothing_on_a_bad_value(tmp_path, monkeypatch, capsys, text, where, what):
-    from launch import __main__ as launch_main, processes
+    from launch import cli as launch_main, processes
 
     def no_spawn(*_a, **_k):
         raise AssertionError("a process was started for an invalid scenario")
