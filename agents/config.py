@@ -1,7 +1,7 @@
 """Controller configuration: one immutable, validated record.
 
-Defaults are the paper's section 5 (see ``shared/design/CONTROL.md`` section 5);
-values the paper leaves open are decided in CONTROL.md and say so below.
+Defaults are the paper's section 5 (see ``docs/controller.md`` §5);
+values the paper leaves open are decided in docs/controller.md and say so below.
 Units: metres, seconds, radians.
 """
 
@@ -42,9 +42,9 @@ class ControllerConfig:
     eps_r, eps_theta, eps_v  tolerances of the formation set F (63)
                     (paper: 0.1 m, 10° = 0.1745 rad, 0.1 m/s).
     ut_alpha, ut_beta, ut_kappa  unscented-transform parameters; kappa None
-                    means 3 − n (decided in CONTROL.md: the EKF/UKF toolbox
+                    means 3 − n (docs/controller.md §5: the EKF/UKF toolbox
                     defaults α = 1, β = 0, κ = 3 − n).
-    k_v, k_p, v_min reference-law gains and speed floor (CONTROL.md section 2).
+    k_v, k_p, v_min reference-law gains and speed floor (docs/controller.md §2).
     rho_min         distance floor of the reference law inside the smoother's
                     sigma points, m (a documented guard: ∇V grows as 1/ρ³).
     terminal_iters  at most this many Newton steps take each CUF horizon's
@@ -111,9 +111,9 @@ class ControllerConfig:
             object.__setattr__(self, "ut_kappa", float(k))
         if self.sigma_theta_nb < self.sigma_theta:
             raise ConfigError("sigma_theta_nb: must be >= sigma_theta (a neighbour's unknown "
-                              "control is extra noise, CONTROL.md section 3)")
+                              "control is extra noise, docs/controller.md §3)")
         if self.sigma_v_nb < self.sigma_v:
-            raise ConfigError("sigma_v_nb: must be >= sigma_v (CONTROL.md section 3)")
+            raise ConfigError("sigma_v_nb: must be >= sigma_v (docs/controller.md §3)")
         self._check_taus()
         self._steps_of("horizon_T", self.horizon_T)
         ti = self.terminal_iters

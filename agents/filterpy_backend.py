@@ -3,7 +3,7 @@
 Slow (per-sigma-point Python loops) but independent of the compiled kernel:
 the test oracle and a user's cross-check (``backend = "filterpy"``).
 
-filterpy is driven correctly for this problem (see shared/design/ZENOH_NOTES.md):
+filterpy is driven correctly for this problem (see docs/zenoh.md §4):
 
 * the process noise changes every step (e^{β t_k}, (58)), so ``ukf.Q`` is set
   before every predict, and the backward pass is written here with filterpy's

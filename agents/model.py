@@ -1,6 +1,6 @@
 """The agent's stochastic model (6)-(12) and cost (14)-(16), seen from agent i.
 
-State layout of this package (CONTROL.md section 3 leaves the order free):
+State layout of this package (docs/controller.md §3 leaves the order free):
 
     x = (Δx_1..Δx_M, Δy_1..Δy_M, θ, v, θ_1..θ_M, v_1..v_M),   n = 4M + 2
     Δx_m = x − x_m, Δy_m = y − y_m   (own position minus the neighbour's)

@@ -12,7 +12,7 @@ order::
        "neighbors": [{"id": 1, "omega_corr": …, "accel_corr": …}],
        "in_formation": false, "compute_ms": …}
 
-All quantities are in the agent's body frame (CONTROL.md section 6); ``params``
+All quantities are in the agent's body frame (docs/controller.md §6); ``params``
 takes any controller config field by name, among them the reference law under
 test: ``"params": {"reference": "mypackage.laws:my_law"}`` (signature in
 ``agents.reference``; the paper's closing proposal: test your own law). A bad query answers
@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m agents.probe",
         description="Evaluate the controller's correction pointwise: JSON Lines queries on stdin, "
-                    "one JSON answer per line on stdout (see the module docstring or README).",
+                    "one JSON answer per line on stdout (see the module docstring or docs/controller.md §10).",
         epilog='example: echo \'{"mode": "infinite", "own_speed": 1.0, "neighbors": [{"id": 1, '
                '"rel_pos": [8.0, 0.0], "rel_heading": 0.0, "speed": 1.0, "delta": 5.0}]}\' '
                "| python -m agents.probe")

@@ -1,4 +1,4 @@
-"""Reference laws (CONTROL.md section 2): the shipped ones and the plug-in contract.
+"""Reference laws (docs/controller.md §2): the shipped ones and the plug-in contract.
 
 A reference law gives one agent's (ω_R, a_R) of (8)-(9) from what it sees of
 its neighbours. The agent's model also applies it to every neighbour, with the

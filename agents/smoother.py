@@ -1,6 +1,6 @@
 """Unscented Kalman filter and mean-only unscented RTS smoother (fast backend).
 
-The smoothing problem is CONTROL.md section 4 (the paper's (54)-(59)):
+The smoothing problem is docs/controller.md §4 (the paper's (54)-(59)):
 
     x̃_{k+1} = x̃_k + Δt f(x̃_k) + ε_k,    y_k = h(x̃_k) + η_k = μ,    x̃_0 = x, P_0 = 0
 
@@ -93,7 +93,7 @@ def _cholesky_semidefinite(a, out, tol):
 
     The row form (dot products over k): measured faster here than a
     column-oriented form with vectorised row updates, and than LAPACK up to
-    n = 66 (1.0 µs at n = 18, 22 µs at n = 66, against 5 and 20 µs).
+    n = 66 (docs/benchmarks.md §2).
     """
     n = a.shape[0]
     for j in range(n):

@@ -1,6 +1,6 @@
 """What an agent knows (its local view) and what it decides (its command).
 
-These are the controller's public input and output (CONTROL.md section 6).
+These are the controller's public input and output (docs/controller.md §6).
 Everything is in the agent's body frame: the agent sits at the origin with
 heading 0. Plain values only: no numpy arrays cross this API.
 """

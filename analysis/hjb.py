@@ -6,7 +6,7 @@ Two agents at fixed speed v = v_1 = 1, nominal distance δ = 5, state
     dΔx = (cos θ − cos θ_1) dt,          dΔy = (sin θ − sin θ_1) dt          (6)-(7)
     dθ   = (ω_R + ω) dt + σ_θ dW,        dθ_1 = (ω_R,1 + ω_1) dt + σ_θ,1 dW   (8), (10)
 
-with (ω_R, ω_R,1) the reference law of CONTROL.md section 2, each agent with
+with (ω_R, ω_R,1) the reference law of docs/controller.md §2, each agent with
 the other as its only neighbour (``agents.reference.pair_reference_law_cs``;
 the reference acceleration is dropped at fixed speed). Discounted cost (17):
 ½ (k + uᵀRu), k = q_r (r − δ)² + q_θ (θ − θ_1)² (no speed term at fixed
@@ -31,7 +31,7 @@ dynamics do not make. The angle axes are therefore reflecting by default
 offered, and is only physical when n·step = 2π (e.g. 8 × π/4).
 (θ − θ_1) in k is wrapped to (−π, π].
 
-The smoother's state in agent 0's body frame (CONTROL.md section 6): rel_pos =
+The smoother's state in agent 0's body frame (docs/controller.md §6): rel_pos =
 Rot(−θ)(p_1 − p_0) = Rot(−θ)(−Δx, −Δy), rel_heading = θ_1 − θ.
 """
 

@@ -209,7 +209,7 @@ def pentagon_states(count_per_tier: int, rng: np.random.Generator) -> list[tuple
     """[(tier, states (5, 4), robot deltas (5, 5)), ...] at common speed 1 m/s (Figs. 6-7).
 
     near/mid: a regular pentagon (side 5) at a random place and heading, every
-    robot perturbed; far: CONTROL.md section 5's random start (box ±10 m,
+    robot perturbed; far: docs/controller.md §5's random start (box ±10 m,
     pairs ≥ 2 m apart, headings in ±π/3) with slots assigned.
     """
     radius = 5.0 / (2 * math.sin(math.pi / 5))

@@ -12,11 +12,9 @@ start again). Seeds are 1..N, the same for every controller.
 
 Parallel episodes (``--jobs``): default 1. Lockstep makes the trajectories
 independent of scheduling (two episodes at once gave bit-identical metrics), so
-the choice is only about wall time and the compute-time columns. Measured on 2
-cores (other work running): 4 episodes (infinite and reference, 20 s each) took
-35 s with ``--jobs 1`` and 31 s with ``--jobs 2`` (the overlap is mostly the ≈ 5 s
-start-up of each episode: one smoother episode already keeps both cores busy
-with five agents), while the agents' compute p99 doubled (11 → 21 ms). So 1 by
+the choice is only about wall time and the compute-time columns. On 2 cores
+``--jobs 2`` saves little (one smoother episode already keeps both cores busy
+with five agents) and doubles the agents' compute p99 (docs/benchmarks.md §3). So 1 by
 default, keeping the compute column honest; 2 is fine for short or reference
 runs (``reproduce --quick`` uses 2).
 

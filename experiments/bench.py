@@ -39,8 +39,8 @@
    ≤ 5 %), and the viewer process's CPU time (psutil) per stepping second. Episodes
    alternate (no-mcap, mcap, viewer; the next repetition in reverse order) ``--reps``
    times; medians over the repetitions and their ratios. **The machine's speed
-   drifts** (the same lockstep episode, bit-identical, took 14.0 to 17.8 ms per step
-   within 90 s here, the agents' pure compute moving with it), which blurs ratios
+   drifts** (the same bit-identical lockstep episode by tens of per cent within
+   minutes, docs/benchmarks.md, the agents' pure compute moving with it), which blurs ratios
    between episodes by more than the 3-5 % to be shown. The figure that the drift does
    not blur: **within one run**, a viewed episode whose viewer process is stopped
    (SIGSTOP) and resumed every ``TOGGLE_S`` s, the mean step with the viewer (and its
@@ -409,7 +409,7 @@ INBOX_SECONDS = 4.0
 # declarations an agent has (observations, formation, the world's liveliness), delivered
 # into one inbox either the project's way (``Node``: zenoh-python's indirect callback) or the
 # baseline way (a FifoChannel per declaration and a pump thread calling ``recv``, as the
-# node did until 2026-12-16). Its main thread does the agent's part: pure-Python work
+# node did before the inbox change). Its main thread does the agent's part: pure-Python work
 # (a stand-in for the controller) in a loop. Prints one JSON line: the work done per second,
 # the process's CPU per second and its threads' voluntary context switches per second.
 _INBOX_CHILD = r"""

@@ -12,7 +12,7 @@ velocity command leaving, measured in one run.
                       round trip (transport both ways + its compute), clip, CDR, put
      agent compute    the agents' own compute (``compute_ms`` of the record)
      backend added    step -> cmd minus agent compute: what the backend and the two Zenoh
-                      hops to the agent add (the figure the README quotes)
+                      hops to the agent add (the figure docs/benchmarks.md §6 quotes)
      pose -> cmd      pose age + step -> cmd, end to end
 2. **Baseline in the same run**: the floor of "a pose arrives, a Twist leaves" on this
    machine with the same stack: one process, two ROS nodes through a router child, one

@@ -7,7 +7,7 @@ Writes into DIR (default ``results/``):
 
     RESULTS.md                 experiments/results_template.md with its placeholders
                                filled from the run's data: tables, each figure beside
-                               the paper's numbers (CONTROL.md section 7), a verdict per
+                               the paper's numbers (docs/controller.md §7), a verdict per
                                figure at λ = 100 and λ = 1 by the rules stated in this
                                module (never a finding written into the prose)
     figures/*.png              Figs. 3-9 and the batch / λ-sweep statistics
@@ -51,7 +51,7 @@ import numpy as np
 from launch import catalog
 from . import batch
 
-PAPER = {   # CONTROL.md section 7 (the paper's section 5)
+PAPER = {   # docs/controller.md §7 (the paper's section 5)
     "fig3": "MCA (3.7 h in Matlab) and smoother (37.26 s) maps look alike: little correction for r ≤ 5, "
             "larger as the agents separate",
     "fig45": "CUF: pentagon (F) reached at τ ≈ 16.1 s, no collision; the reference alone does not reach F "

@@ -4,7 +4,7 @@ Every child is started with ``subprocess`` (fork + exec in C, no Python runs in
 the child before ``exec``), in its own session and process group, so a Ctrl-C
 at the terminal reaches only the launcher, which then stops the children in
 order. Never start a child from a process that holds an open Zenoh session
-with a Python ``preexec_fn``: see ``shared/design/ZENOH_NOTES.md``.
+with a Python ``preexec_fn``: see ``docs/zenoh.md`` §3.
 
 Children's stdout and stderr are drained by one thread each (a full pipe would
 block the child) into a bounded tail kept for error messages, optionally echoed
@@ -109,8 +109,7 @@ def _drain(stream: IO[bytes], child: Child, echo: IO[str] | None, keep_all: bool
 
 # Six (or a hundred) single-threaded processes share two cores: BLAS thread pools per
 # process would only oversubscribe them, and so would Zenoh's receive pool of two worker
-# threads per session (one each here: 301 against 326 ms per step at 100 agents, medians
-# of 5 alternating runs each, 2026-12-16; README, "Per-step cost at 100 agents"). Set the
+# threads per session (one each here: faster at 100 agents, docs/benchmarks.md §5.3). Set the
 # variables yourself to override.
 SINGLE_THREADED = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
                    "NUMBA_NUM_THREADS": "1",

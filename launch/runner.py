@@ -1,6 +1,6 @@
 """One run: start the world and the agents, wait until alive, run, stop, report.
 
-Order matters for Zenoh (``ZENOH_NOTES.md``): every child is started before
+Order matters for Zenoh (``docs/zenoh.md``): every child is started before
 the launcher opens its own (client) session. After that the launcher starts
 processes only for a respawn: through the zygote (``launch.zygote``, which never
 opens a session), or with ``--no-zygote`` by ``subprocess``'s fork + exec, where

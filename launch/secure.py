@@ -35,7 +35,7 @@ declare, egress = what the router forwards to it):
 
 Declarations (who subscribes, who answers) are forwarded within {ns}/** to
 everyone so that routing works; data (put, reply, query) only as listed. A
-denied message is dropped silently by the router (ZENOH_NOTES.md).
+denied message is dropped silently by the router (docs/zenoh.md §3).
 """
 
 from __future__ import annotations

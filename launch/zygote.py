@@ -8,7 +8,7 @@ own dirty pages plus a 1/N share of the rest) and starts at the first line of
 ``agents.__main__.main``. Each agent is still its own OS process with its own
 Zenoh session, computing from its own observations only.
 
-Fork safety (``shared/design/ZENOH_NOTES.md``: never fork after opening a
+Fork safety (``docs/zenoh.md`` §3: never fork after opening a
 session): the zygote imports ``zenoh`` but never opens a session, is
 single-threaded when it forks (checked; the math libraries are held to one
 thread by ``launch.processes.child_env``), and every agent opens its session

@@ -111,7 +111,7 @@ def _set(obj: Any, name: str, value: Any) -> None:
 
 @dataclass(frozen=True)
 class ObservedNeighbor:
-    """Neighbour m as seen by agent i (CONTROL.md section 6).
+    """Neighbour m as seen by agent i (docs/controller.md §6).
 
     id           m's robot id.
     rel_pos      (x, y) of p_m − p_i in i's body frame, m.

@@ -16,7 +16,7 @@ loop, leave)::
             ...
     return exit_process(0, node)
 
-What it takes care of, once for every process (ZENOH_NOTES.md):
+What it takes care of, once for every process (docs/zenoh.md §3):
 - **Loopback-safe configuration** (``protocol.zconfig.build_config``): multicast
   scouting off, explicit endpoints; ``--client`` and ``--secure`` (mutual TLS as
   this process's identity) make the process a client of a router.

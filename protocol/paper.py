@@ -1,6 +1,6 @@
 """The paper's section-5 parameters: the one place they are written down.
 
-Anderson & Milutinović, section 5 (``shared/design/CONTROL.md`` section 5).
+Anderson & Milutinović, section 5 (``docs/controller.md`` §5).
 ``agents.config.ControllerConfig`` takes its defaults from here, and the world
 prices a run's cost (13)/(17) with them where the scenario's ``[controller]``
 table does not override them (``world.metrics``, which may not import the

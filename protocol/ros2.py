@@ -2,7 +2,7 @@
 
 The one module where ROS 2 bytes become typed values. Sources: ros2/rmw_zenoh
 ``docs/design.md`` (key expressions, liveliness tokens, attachment) and
-``shared/design/ROS2.md``; CDR and type hashes come from ``rosbags`` (Jazzy
+``docs/ros2.md`` (Wire format); CDR and type hashes come from ``rosbags`` (Jazzy
 store), so only what no library does is written here: key expressions, the
 attachment, liveliness token keys, the QoS field and the GID.
 

@@ -37,7 +37,7 @@ Format and defaults (every key optional except where marked)::
     size = [40.0, 30.0]        # lattice, rect: [width, height], m (no default: the
                                # smallest square around 0 that holds count sites)
     points = [[x, y], ...]     # points: count distinct target positions, m; δ_ab = |q_a − q_b|
-    slots = "assigned"         # assigned | by_id (CONTROL.md section 5; world.formation)
+    slots = "assigned"         # assigned | by_id (docs/controller.md §5; world.formation)
     use_reference = true       # false drops the reference law (Fig. 9)
     # a lattice keeps its `count` sites nearest the centre (world.formation.lattice_points);
     # a region that holds fewer is an error naming formation.radius / formation.size

@@ -1,6 +1,6 @@
 """A ``zenoh.Config`` from (mode, listen endpoints, connect endpoints, lease).
 
-Defaults are loopback-safe (ZENOH_NOTES.md): multicast scouting off, and the
+Defaults are loopback-safe (docs/zenoh.md §1): multicast scouting off, and the
 session listens only on the endpoints given (none by default, instead of all
 interfaces). The world listens on ``DEFAULT_ENDPOINT``; agents connect to it.
 Endpoints are plain configuration (``tcp/HOST:PORT``, ``tls/HOST:PORT``...), so

@@ -10,7 +10,7 @@ from world import sensing
 
 def random_scene(rng: np.random.Generator, robots: int, box: float = 10.0, min_sep: float = 2.0
                  ) -> np.ndarray:
-    """(robots, 4) global states [x, y, θ, v]: CONTROL.md section 5's default draw,
+    """(robots, 4) global states [x, y, θ, v]: docs/controller.md §5's default draw,
     with headings over the whole circle and speeds in [0.5, 3] m/s (the general case)."""
     while True:
         p = rng.uniform(-box, box, size=(robots, 2))

@@ -78,7 +78,7 @@ def wait_for(predicate, timeout: float, interval: float = 0.1) -> bool:
 
 
 def fake_run_dir(path: Path, steps: int = 80, robots: int = 5, dt: float = 0.1) -> Path:
-    """A small run directory in the world's record layout (RUNTIME.md, Records):
+    """A small run directory in the world's record layout (docs/runtime.md §5):
     robots spiral from random starts onto a pentagon of side 5 m."""
     rng = np.random.default_rng(0)
     path.mkdir(parents=True, exist_ok=True)

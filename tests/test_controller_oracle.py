@@ -1,6 +1,6 @@
 """The fast smoother against filterpy used correctly (the oracle).
 
-Both backends solve the same smoothing problem (CONTROL.md section 4) with the
+Both backends solve the same smoothing problem (docs/controller.md §4) with the
 same sigma points (α = 1, β = 0, κ = 3 − n) and the same square root, so they
 must agree to rounding. Tolerance: the kernels sum in different orders, so they
 differ by ~1e-16 relative per operation; the backward gains multiply that by

@@ -1,4 +1,4 @@
-"""Behaviour of the corrections that CONTROL.md and the controller issue specify."""
+"""Behaviour of the corrections that docs/controller.md and the controller issue specify."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """Golden vectors of the rmw_zenoh wire format (protocol.ros2); malformed input is rejected, never a crash.
 
 Sources of the vectors: the type hashes and the key/token examples are those of
-shared/design/ROS2.md and ros2/rmw_zenoh docs/design.md (the design document's
+docs/ros2.md (Wire format) and ros2/rmw_zenoh docs/design.md (the design document's
 std_msgs/String hash is also what rosbags computes: the two agree); the
 attachment and CDR bytes are written out from their layouts, independently of
 the code under test.

@@ -1,7 +1,7 @@
 """Faults with real processes and real Zenoh sessions on 127.0.0.1: frozen agents, a killed
 world, injected loss and delay, signals to the launcher while it shuts down, a router restart.
 
-The slower ones carry the ``slow`` marker (second CI stage). Each test prints one ``FAULT {json}`` line on stderr with its figures (README, Reliability).
+The slower ones carry the ``slow`` marker (second CI stage). Each test prints one ``FAULT {json}`` line on stderr with its figures (docs/reliability.md).
 (Agent SIGKILL + restart, and SIGINT/SIGTERM to launch at start-up and mid-run, are in
 tests/test_launch_distributed.py.)
 """

@@ -7,7 +7,7 @@
   0 lost messages (no fallback, no timeout, 30,000 commands), per-step wall time.
 - Real time at 10 Hz with 10 agents: deadline misses and command age.
 
-Each test prints one ``LOAD {json}`` line on stderr with its figures (README, Reliability).
+Each test prints one ``LOAD {json}`` line on stderr with its figures (docs/reliability.md).
 """
 
 from __future__ import annotations

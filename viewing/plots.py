@@ -108,7 +108,7 @@ def formation_vertices(spec: dict, count: int) -> tuple[np.ndarray | None, np.nd
 
 def assign_slots(p0: np.ndarray, delta: np.ndarray) -> list[int]:
     """Vertex of each robot: the permutation π minimising Σ_{i<j} (|p_i − p_j| − δ_π(i)π(j))²
-    (CONTROL.md section 5, "Formation slots"; exact search, used here for R ≤ 8 only)."""
+    (docs/controller.md §5, "Formation slots"; exact search, used here for R ≤ 8 only)."""
     count = len(p0)
     r = np.linalg.norm(p0[:, None] - p0[None], axis=-1)
     iu = np.triu_indices(count, 1)

@@ -1,4 +1,4 @@
-"""Euler–Maruyama integration of the stochastic unicycles (CONTROL.md section 1).
+"""Euler–Maruyama integration of the stochastic unicycles (docs/controller.md §1).
 
 State of robot r: (x, y, θ, v); arrays are (R, 4), one row per robot id.
 

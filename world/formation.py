@@ -1,4 +1,4 @@
-"""Formations and slot assignment (CONTROL.md section 5, "Formation slots").
+"""Formations and slot assignment (docs/controller.md §5, "Formation slots").
 
 A formation is a vertex-indexed matrix V (n, n) of nominal distances and, for
 every shape but ``explicit``, the vertices' target coordinates Q (n, 2):

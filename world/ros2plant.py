@@ -31,7 +31,7 @@ The record's ``applied`` holds (ω sent, (v sent − v measured)/Δt).
 halt(): zero to every robot, ``HALT_REPEATS`` times, and nothing after it; the
 world calls it on every way out (end of run, SIGINT/SIGTERM, a crash of the
 loop: it is the context manager's exit). A SIGKILLed world can send nothing:
-real robots need their own command watchdog (README, On real robots).
+real robots need their own command watchdog (docs/ros2.md, Stopping).
 """
 
 from __future__ import annotations

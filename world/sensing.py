@@ -12,7 +12,7 @@ step); the candidates' distances are then recomputed exactly as
 (k+1)-th candidates are tied within 1e-9 relative is resolved by the exact
 all-robots rule, so the sets equal the brute-force definition above.
 
-Observation of m by i (CONTROL.md section 6): rel_pos = Rot(−θ_i)(p_m − p_i),
+Observation of m by i (docs/controller.md §6): rel_pos = Rot(−θ_i)(p_m − p_i),
 rel_heading = wrap(θ_m − θ_i), speed v_m, own speed v_i. Optional noise (a
 fault): Gaussian on rel_pos (std ``pos_std`` per axis) and rel_heading
 (``heading_std``), drawn as one (R, R, 3) block per step so the stream does not
