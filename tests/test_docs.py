@@ -1,7 +1,7 @@
 """The repository documents itself: a short README, docs/ that resolve, no outside notes cited.
 
 Every tracked file is checked (pyproject.toml included): a clone has no ``shared/`` folder,
-so no file may send a reader to ``shared/design/...`` or ``shared/paper...``.
+so no file may send a reader to the team's design notes or the paper's copy there.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ README = ROOT / "README.md"
 MAX_README_LINES = 300
 # Written by another branch; linked already, allowed to be missing until it lands.
 PENDING = {"docs/ros2-compat.md"}
-CITATION = re.compile(r"shared/(design|paper)")
+CITATION = re.compile("shared" + r"/(design|paper)")   # split: this file must not match itself
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)")
 
 
