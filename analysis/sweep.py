@@ -23,7 +23,7 @@ for every command, in the world's order (test F, observe, command, integrate).
 In lockstep the runtime's trajectory is a function of scenario and seed only,
 so this loop gives the same trajectory; checked on ``pentagon-cuf`` seed 1,
 where the runtime record reaches F at 25.2 s (``check_against_runtime``).
-The runtime path stays for the records (``python -m launch batch``).
+The runtime path stays for the records (``python -m experiments.batch``).
 
 Per episode: success, time to F, final formation error Σ_{i<j}|r_ij − δ_ij| at
 60 s, minimum distance and collisions (< 0.2 m), **state cost** ∫ Σ_i k_i dt of

@@ -1272,3 +1272,7 @@ def main(argv) -> int:
     for e in errors:
         print(f"failed: {e}", file=sys.stderr)
     return 1 if errors else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

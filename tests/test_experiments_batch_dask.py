@@ -1,4 +1,4 @@
-"""Sweeps on Dask distributed (``launch batch --executor dask``): same rows as the sequential
+"""Sweeps on Dask distributed (``experiments.batch --executor dask``): same rows as the sequential
 runner, resumable, and a clear error, with nothing written, when the scheduler is away."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""``python -m launch reproduce --quick`` produces every figure and table (the CI smoke run).
+"""``python -m experiments.reproduce --quick`` produces every figure and table (the CI smoke run).
 
 Real runtime episodes (world and agents as processes over Zenoh), the quick
 grids of the analyses; a few minutes on 2 cores (its duration: docs/benchmarks.md §1). It checks the pipeline,
@@ -29,7 +29,7 @@ TABLES = ["batch-pentagon-cuf", "batch-pentagon-infinite", "lam-sweep-lam1", "ba
 
 def test_reproduce_quick_writes_every_figure_and_table(tmp_path):
     out = tmp_path / "results"
-    proc = subprocess.run([sys.executable, "-m", "launch", "reproduce", "--quick", "--out", str(out)],
+    proc = subprocess.run([sys.executable, "-m", "experiments.reproduce", "--quick", "--out", str(out)],
                           cwd=ROOT, capture_output=True, text=True, timeout=1800)   # a hang guard; CI figure: docs/benchmarks.md
     assert proc.returncode == 0, proc.stderr[-3000:]
     for name in FIGURES:
