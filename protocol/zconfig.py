@@ -10,6 +10,15 @@ Connect retries are shortened (first retry after 200 ms, at most every 1 s) so
 an agent started before the world, or left behind by a world that restarts,
 connects within about a second.
 
+On loopback (every endpoint on 127.0.0.1, ``localhost`` or ``[::1]``, the
+default of a run on one machine) ``scouting/delay`` is 0: a peer's open then
+returns at once instead of waiting zenoh's 500 ms for peers to scout (measured:
+502 ms against 2 ms per open, docs/benchmarks.md). Nothing is lost by it: the
+world waits for every agent's liveliness token, which an agent declares after its
+subscriptions, and an agent queries the formation again when the world appears.
+Across machines the delay keeps zenoh's default, so a session reaches its remote
+peers before it declares.
+
 ``lease_ms`` sets ``transport/link/tx/lease``: a frozen peer is seen gone
 after about this long (zenoh's default is 10 000 ms).
 """
@@ -47,6 +56,12 @@ def check_endpoint(where: str, endpoint: str) -> str:
     return endpoint
 
 
+def is_loopback(endpoint: str) -> bool:
+    """``endpoint`` names a loopback address (``tcp/127.0.0.1:7447``, ``tls/localhost:1``, ``tcp/[::1]:7``)."""
+    host = endpoint.partition("/")[2].rpartition(":")[0].strip("[]")
+    return host == "localhost" or host == "::1" or host.startswith("127.")
+
+
 def tls_identity(directory, name: str) -> dict[str, str]:
     """The PEM files of identity ``name`` in a certificate directory (``launch.secure``):
     ``ca.pem``, ``<name>.pem``, ``<name>-key.pem``; ``ZConfigError`` names a missing one."""
@@ -81,6 +96,8 @@ def build_config(mode: str = "peer", listen: Iterable[str] = (), connect: Iterab
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("listen/endpoints", json.dumps(listen))
     conf.insert_json5("connect/endpoints", json.dumps(connect))
+    if listen + connect and all(is_loopback(e) for e in listen + connect):
+        conf.insert_json5("scouting/delay", "0")
     conf.insert_json5("connect/retry", "{period_init_ms: 200, period_max_ms: 1000, period_increase_factor: 2}")
     if lease_ms is not None:
         if isinstance(lease_ms, bool) or not isinstance(lease_ms, int) or lease_ms < 100:
