@@ -118,6 +118,7 @@ class Stepper:
         # realtime: newest usable command per robot
         self._newest: dict[int, Command] = {}
         self._got: dict[int, Command] = {}
+        self._pending: Callable[[], None] | None = None   # the last step's record line, not yet written
 
     # control -----------------------------------------------------------
     def stop(self) -> None:
@@ -354,6 +355,8 @@ class Stepper:
                 break
             t = k * self.dt
             self._step, self._t = k, t
+            if events and events[0].t <= t + 1e-9:
+                self._flush()   # the last step's metrics row is of the formation it ran under
             while events and events[0].t <= t + 1e-9:
                 ev = events.pop(0)
                 self._set_formation(ev.formation, self.formation.version + 1)
@@ -369,6 +372,7 @@ class Stepper:
             step_start = self.clock()
             history.append(self.states.copy())
             dropped = self._observations(k, t, history, graph)
+            self._flush()
             if realtime:
                 deadline = t0_wall + (k + 1) * self.dt
                 if step_start > deadline:
@@ -384,12 +388,19 @@ class Stepper:
             if self.pace and not realtime:
                 self._sleep_until(t0_wall + (k + 1) * self.dt / self.pace)
             k += 1
+        self._flush()
         self._step, self._t = k, k * self.dt
         self.writer.final(k, k * self.dt, self.states, self.formation.version)
         completed = reason != "signal"
         self._event("stop", reason=reason, completed=completed)
         log(f"stopped at step {k} (t = {k * self.dt:.2f} s): {reason}")
         return completed
+
+    def _flush(self) -> None:
+        """Write the previous step's record line, if one is waiting."""
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            pending()
 
     def _sleep_until(self, wall: float) -> None:
         """--pace: sleep until ``wall`` (this clock), waking early on stop()."""
@@ -421,9 +432,14 @@ class Stepper:
         applied = self.plant.actuate(total[:, 0], total[:, 1], fallback)
         if self.on_step is not None:
             self.on_step(k, t, self.states, total, applied)
-        self.writer.step(k, t, self.states, cmds, applied, compute, fallback, self.formation.version,
-                         metrics=self.step_metrics.row(self.states), solver=solver if any(solver) else None,
-                         in_formation=inside)
+        # Written after the next step's observations are out (``_flush``): the record line, its
+        # metrics row and its MCAP messages (≈ 2 ms of the step) then overlap the agents' compute.
+        # The arrays are this step's own (the plant's measure returns new ones), so the line is
+        # the same whenever it is written.
+        states, version, solver_ = self.states, self.formation.version, solver if any(solver) else None
+        self._pending = lambda: self.writer.step(k, t, states, cmds, applied, compute, fallback, version,
+                                                 metrics=self.step_metrics.row(states), solver=solver_,
+                                                 in_formation=inside)
         unseen = self.unseen
         self.states, self.unseen = self.plant.measure()
         for kind, ids in (("unseen", sorted(self.unseen - unseen)), ("seen_again", sorted(unseen - self.unseen))):
