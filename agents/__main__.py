@@ -59,6 +59,7 @@ from protocol.keys import Keys
 from protocol.messages import Formation, Observation, ProtocolError
 from protocol.node import (Node, NodeError, StopSignal, Transport, add_transport_arguments, appeared,
                            exit_process, payload, reply_payload)
+from protocol import extras
 from protocol.scenario import CONTROLLERS, STEPPINGS, load_scenario
 from protocol.zconfig import DEFAULT_ENDPOINT
 
@@ -125,6 +126,7 @@ class Settings:
         transport = Transport.from_args(
             args, identity=f"agent-{args.id}", default_connect=[sc.network.endpoint if sc else DEFAULT_ENDPOINT],
             lease_ms=sc.network.lease_ms if sc else None, namespace=sc.network.namespace if sc else None)
+        extras.require_controller(args.controller or (sc.controller if sc else "reference"))
         return cls(args.id, args.controller or (sc.controller if sc else "reference"),
                    args.stepping or (sc.stepping if sc else "lockstep"), config, transport,
                    sc.robots.count if sc else None)
@@ -297,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
         s = Settings.from_args(args)
     except Exception as exc:  # ScenarioError, ConfigError, ZConfigError, ValueError...
         print(f"agent {args.id}: error: {exc}", file=sys.stderr)
-        return EXIT_CONFIG
+        return EXIT_USAGE if isinstance(exc, extras.MissingExtra) else EXIT_CONFIG
     log(s.id, f"warming up the {s.controller} controller (numba kernels compile on first use)")
     took = warm_up(s.controller, s.config, s.robots - 1 if s.controller == "mpc" and s.robots else 1)
     log(s.id, f"controller warmed up in {took * 1e3:.0f} ms")

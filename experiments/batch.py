@@ -69,6 +69,7 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 
 from launch import catalog
+from protocol import extras
 from launch.catalog import ScenarioError
 
 SUCCESS_WITHIN = 60.0     # s: "F reached within 60 s" (paper, Figs. 4-7)
@@ -303,6 +304,10 @@ def run_batch(scenario: str, seeds: int | Sequence[int], controllers: Sequence[s
         raise ScenarioError(f"--jobs: expected >= 1, got {jobs}")
     if executor not in EXECUTORS:
         raise ScenarioError(f"--executor: {executor!r} is not one of {EXECUTORS}")
+    for c in controllers:
+        extras.require_controller(c, "--controllers")       # MissingExtra is a ScenarioError: exit 2
+    if executor == "dask":
+        extras.require("cluster", "--executor dask")
     if executor != "dask" and (scheduler is not None or workers is not None):
         raise ScenarioError("--scheduler/--workers: only with --executor dask")
     if workers is not None and workers < 1:

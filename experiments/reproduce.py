@@ -49,6 +49,7 @@ from typing import Any, Callable
 import numpy as np
 
 from launch import catalog
+from protocol import extras
 from . import batch
 
 PAPER = {   # CONTROL.md section 7 (the paper's section 5)
@@ -1265,6 +1266,12 @@ def main(argv) -> int:
                    help="start no new sweep episode after S seconds (the sweep resumes at the next run); "
                         "default: run it to the end (hours on 2 cores)")
     args = p.parse_args(argv)
+    if not args.report_only:   # Fig. 8's MPC steps: checked before any step starts
+        try:
+            extras.require("mpc", "reproduce (the MPC steps of Fig. 8)")
+        except extras.MissingExtra as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
     path, errors = run_reproduce(args.out, args.quick, args.seeds, args.jobs,
                                  quick_analyses=args.quick_analyses, sweep_budget_s=args.sweep_budget,
                                  reuse=args.reuse, report_only=args.report_only)

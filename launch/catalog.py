@@ -96,6 +96,9 @@ def plan(spec: str, *, seed: int | None = None, duration: float | None = None,
         from_mapping(table)
     except ConfigError as exc:
         raise ScenarioError(f"{path.name}: controller.{exc}") from None
+    from protocol.extras import require_scenario
+    require_scenario(scenario)   # MissingExtra (a ScenarioError: exit 2) with the pip command
+
 
     return Plan(
         path=path,

@@ -44,6 +44,7 @@ from pathlib import Path
 
 from protocol.keys import Keys
 from protocol.node import Node, NodeError, StopSignal, Transport, add_transport_arguments, exit_process
+from protocol import extras
 from protocol.scenario import (CONTROLLERS, STEPPINGS, Scenario, ScenarioError, dump_scenario, load_scenario,
                                parse_param)
 from protocol.zconfig import ZConfigError, check_endpoint
@@ -121,7 +122,9 @@ def configure(args: argparse.Namespace) -> tuple[Scenario, Transport]:
                                     lease_ms=sc.network.lease_ms, namespace=sc.network.namespace)
     network = replace(sc.network, namespace=transport.namespace, lease_ms=transport.lease_ms,
                       endpoint=transport.listen[0] if transport.listen else sc.network.endpoint)
-    return sc.with_overrides(network=network, **changes), transport
+    sc = sc.with_overrides(network=network, **changes)
+    extras.require_scenario(sc, controller=False)   # a ros2 backend needs the ros2 extra (exit 2)
+    return sc, transport
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -131,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
         sc, transport = configure(args)
     except (ScenarioError, ZConfigError, ValueError) as exc:
         print(f"world: error: {exc}", file=sys.stderr)
-        return EXIT_ERROR
+        return EXIT_USAGE if isinstance(exc, extras.MissingExtra) else EXIT_ERROR
     run_dir = Path(args.out) if args.out else Path("runs") / f"{sc.name}-s{sc.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
     writer = RunWriter(run_dir, dump_scenario(sc), {"seed": sc.seed, "scenario_file": str(args.scenario),
                                                    "endpoint": sc.network.endpoint,
