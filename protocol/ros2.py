@@ -1,10 +1,15 @@
-"""ROS 2 over Zenoh as ``rmw_zenoh_cpp`` (Jazzy, 0.2.5 and later) puts it on the wire.
+"""ROS 2 over Zenoh as ``rmw_zenoh_cpp`` (Jazzy, 0.2.4 and later) puts it on the wire.
 
 The one module where ROS 2 bytes become typed values. Sources: ros2/rmw_zenoh
-``docs/design.md`` (key expressions, liveliness tokens, attachment) and
-``shared/design/ROS2.md``; CDR and type hashes come from ``rosbags`` (Jazzy
-store), so only what no library does is written here: key expressions, the
-attachment, liveliness token keys, the QoS field and the GID.
+``docs/design.md`` (key expressions, liveliness tokens, attachment) and its
+source (``liveliness_utils.cpp``, ``attachment_helpers.cpp``); CDR and type
+hashes come from ``rosbags`` (Jazzy store), the GID's hash from ``xxhash``, so
+only what no library does is written here: key expressions, the attachment,
+liveliness token keys, the QoS field. The suite checks all of it against the
+real ROS 2 Jazzy packages (``rclpy.serialization``, docs/ros2-compat.md).
+Both libraries come with the ``ros2`` extra and are imported when first used,
+so ``import protocol.ros2`` works in the core install; ``Codec()`` and
+``gid_of`` raise ``protocol.extras.MissingExtra`` (with the pip command) there.
 
 Data key expression of a topic (no leading slash on the topic)::
 
@@ -22,6 +27,14 @@ Attachment on every sample: 33 bytes, little-endian::
     int64 sequence number | int64 source timestamp, ns since the Unix epoch |
     uint8 GID length (16) | 16-byte publisher GID           struct "<qqB16s"
 
+rmw_zenoh 0.2.0 to 0.2.3 wrote another attachment: each value after its name,
+``"sequence_number" int64 "source_timestamp" int64 "source_gid" bytes`` in
+zenoh-ext's serialisation (77 bytes), and their parser throws, uncaught, on
+the 33-byte one. ``Attachment.decode`` recognises that layout (``Ros2Error``
+reason "attachment_legacy", with the decoded ``legacy`` values), and
+``Attachment.encode_legacy`` writes it, so the world can stop such a robot
+without sending it bytes that abort its node (``world.ros2plant``).
+
 Liveliness tokens (graph only: ``ros2 node list`` / ``ros2 topic list``; data
 flows whenever keys match, tokens or not). A mangled name has every ``/``
 written as ``%``; an empty enclave or namespace is ``%``::
@@ -36,19 +49,18 @@ an empty component is rmw_zenoh's default, e.g. ``::,10:,:,:,,`` is reliable,
 volatile, keep-last 10. Reliability 1 = reliable, 2 = best effort; durability
 1 = transient local, 2 = volatile; history 1 = keep last, 2 = keep all.
 
-GID: rmw_zenoh derives it from the XXH3-128 hash of the entity's liveliness
-key. This module uses BLAKE2b-128 of the same key (standard library; XXH3 is
-not): as unique and as stable, but not bit-equal to what rmw_zenoh would
-derive. Subscribers on the ROS side use the GID as an opaque publisher id.
+GID: as rmw_zenoh derives it (``Entity`` constructor, ``liveliness_utils.cpp``):
+the XXH3-128 hash of the entity's liveliness key, its low 64 bits then its high
+64 bits, each little-endian (``memcpy`` of the two ``uint64_t`` halves).
 
 Rejections raise ``Ros2Error`` with a ``reason`` for the caller's counters:
-"attachment" (missing, wrong size or GID length), "cdr" (rosbags cannot parse
+"attachment" (missing, wrong size or GID length), "attachment_legacy" (the
+string-keyed attachment of rmw_zenoh 0.2.0-0.2.3), "cdr" (rosbags cannot parse
 it, or bytes are left over), "non_finite", "quaternion" (zero norm).
 """
 
 from __future__ import annotations
 
-import hashlib
 import math
 import re
 import struct
@@ -67,6 +79,7 @@ ATTACHMENT = struct.Struct("<qqB16s")
 GID_LEN = 16
 QOS_DEFAULT = "::,10:,:,:,,"          # reliable, volatile, keep last 10 (rmw_zenoh's example)
 MAX_CDR_PADDING = 3                   # trailing alignment bytes a CDR writer may leave
+LEGACY_KEYS = ("sequence_number", "source_timestamp", "source_gid")   # rmw_zenoh 0.2.0-0.2.3
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
@@ -143,8 +156,15 @@ def endpoint_token(domain: int, zid: str, nid: int, eid: int, kind: str, namespa
 
 
 def gid_of(token_key: str) -> bytes:
-    """16-byte GID of an entity from its liveliness key (BLAKE2b-128; see the module docstring)."""
-    return hashlib.blake2b(token_key.encode(), digest_size=GID_LEN).digest()
+    """16-byte GID of an entity from its liveliness key, as rmw_zenoh derives it: XXH3-128 of the
+    key, low 64 bits then high 64 bits, little-endian (``ros2`` extra: ``xxhash``)."""
+    try:
+        import xxhash
+    except ImportError:
+        from .extras import require
+        require("ros2", "the ROS 2 publisher GID (protocol.ros2.gid_of)")
+        raise
+    return xxhash.xxh3_128_intdigest(token_key.encode()).to_bytes(GID_LEN, "little")
 
 
 # Attachment ------------------------------------------------------------------
@@ -160,16 +180,52 @@ class Attachment:
     def encode(self) -> bytes:
         return ATTACHMENT.pack(self.sequence, self.time_ns, GID_LEN, self.gid)
 
+    def encode_legacy(self) -> bytes:
+        """The string-keyed attachment of rmw_zenoh 0.2.0-0.2.3 (zenoh-ext serialisation)."""
+        from zenoh.ext import Int64, z_serialize
+
+        return z_serialize(("sequence_number", Int64(self.sequence), "source_timestamp", Int64(self.time_ns),
+                            "source_gid", bytes(self.gid))).to_bytes()
+
+    @staticmethod
+    def decode_legacy(data: bytes) -> "Attachment | None":
+        """The values of a string-keyed (rmw_zenoh 0.2.0-0.2.3) attachment, or None if it is not one."""
+        if not data or data[0] != len(LEGACY_KEYS[0]) or not data[1:].startswith(LEGACY_KEYS[0].encode()):
+            return None
+        from zenoh import ZBytes
+        from zenoh.ext import Int64, ZDeserializeError, z_deserialize
+
+        try:
+            k1, seq, k2, time_ns, k3, gid = z_deserialize(tuple[str, Int64, str, Int64, str, bytes], ZBytes(data))
+        except (ZDeserializeError, ValueError, TypeError):
+            return None
+        if (k1, k2, k3) != LEGACY_KEYS or len(gid) != GID_LEN:
+            return None
+        return Attachment(int(seq), int(time_ns), bytes(gid))
+
     @staticmethod
     def decode(data: bytes | None) -> "Attachment":
         if data is None:
-            raise Ros2Error("attachment: missing (rmw_zenoh before 0.2.5 sends another layout)", "attachment")
+            raise Ros2Error("attachment: missing (rmw_zenoh before 0.2.4 sends another layout)", "attachment")
         if len(data) != ATTACHMENT.size:
+            legacy = Attachment.decode_legacy(data)
+            if legacy is not None:
+                raise LegacyAttachment(legacy)
             raise Ros2Error(f"attachment: expected {ATTACHMENT.size} bytes, got {len(data)}", "attachment")
         seq, time_ns, n, gid = ATTACHMENT.unpack(data)
         if n != GID_LEN:
             raise Ros2Error(f"attachment: GID length byte is {n}, expected {GID_LEN}", "attachment")
         return Attachment(seq, time_ns, gid)
+
+
+class LegacyAttachment(Ros2Error):
+    """The sender runs rmw_zenoh 0.2.0-0.2.3 (string-keyed attachment); ``legacy`` holds its values."""
+
+    def __init__(self, legacy: Attachment) -> None:
+        super().__init__("attachment: string-keyed, as rmw_zenoh 0.2.0-0.2.3 writes it (this backend needs "
+                         "rmw_zenoh >= 0.2.4, whose 33-byte attachment those versions cannot parse)",
+                         "attachment_legacy")
+        self.legacy = legacy
 
 
 # Messages --------------------------------------------------------------------
@@ -207,6 +263,9 @@ class Codec:
     """CDR of the five message types, through one ``rosbags`` Jazzy typestore (build once per process)."""
 
     def __init__(self) -> None:
+        from .extras import require
+
+        require("ros2", "the ROS 2 codec (protocol.ros2.Codec)")
         from rosbags.typesys import Stores, get_typestore
 
         self.store = get_typestore(Stores.ROS2_JAZZY)
