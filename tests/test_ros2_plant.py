@@ -25,6 +25,7 @@ class FakeNode:
 
     def __init__(self) -> None:
         self.sent: list[tuple[str, bytes]] = []
+        self.legacy: list[str] = []   # namespaces of the commands put in the old attachment format
         self.queue: list = []
         self.subscribed: list[ros2.Topic] = []
 
@@ -32,8 +33,10 @@ class FakeNode:
         node = self
 
         class Pub:
-            def put(self, payload):
+            def put(self, payload, legacy=False):
                 node.sent.append((topic.namespace, payload))
+                if legacy:
+                    node.legacy.append(topic.namespace)
         return Pub()
 
     def subscribe(self, topic, tag, qos=ros2.QOS_DEFAULT):
@@ -169,3 +172,24 @@ def test_a_command_that_arrives_is_sent_at_once_and_not_again_at_the_steps_end(c
     applied = plant.actuate(np.array([0.4, 0.2]), np.array([0.5, 0.0]), idle=[])
     assert [c for _, c in sent_commands(codec, node)][1:] == [(pytest.approx(0.1), 0.2)]
     np.testing.assert_allclose(applied[0], [0.4, 0.5])
+
+
+def test_a_robot_on_rmw_zenoh_before_0_2_4_is_refused_named_and_sent_only_zeros_in_its_format(codec, capsys):
+    plant, node, _ = make(codec)
+    old = sample(codec, 0, 1, "odom", 0, 0, 0, speed=0.2)
+    old = (0, old[1], ros2.Attachment(1, 0, b"g" * 16).encode_legacy(), old[3])
+    node.queue = [old, sample(codec, 1, 1, "odom", 1, 0, 0, speed=0.2)]
+    states, unseen = plant.measure()
+    assert not unseen and plant.refused == {0} and states[0][3] == pytest.approx(0.2)   # its pose still counts
+    err = capsys.readouterr().err
+    assert "robot 0 (r0) refused" in err and "rmw_zenoh 0.2.0-0.2.3" in err and ">= 0.2.4" in err
+    plant.ready(0, 0.5, 0.1)                      # its agent's command is not sent ...
+    plant.actuate(np.array([0.5, 0.5]), np.array([0.1, 0.1]), idle=[])
+    plant.halt()
+    cmds = sent_commands(codec, node)
+    assert all(c == (0.0, 0.0) for ns, c in cmds if ns == "r0") and ("r1", (0.2 + 0.1 * 0.1, 0.5)) in cmds
+    assert node.legacy == ["r0"] * (1 + HALT_REPEATS)   # ... only zeros, each in the old attachment
+    node.queue = [(0, old[1], ros2.Attachment(2, 0, b"g" * 16).encode_legacy(), old[3])]
+    plant.measure()
+    assert "refused" not in capsys.readouterr().err  # logged once
+    assert plant.summary()["ros2_refused"] == ["r0"]

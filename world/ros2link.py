@@ -25,15 +25,17 @@ INBOX = 8192  # samples queued between two drains at most (the oldest are droppe
 
 
 class RosPublisher:
-    """A ROS publisher: ``put(cdr)`` adds the attachment with the next sequence number."""
+    """A ROS publisher: ``put(cdr)`` adds the attachment with the next sequence number
+    (``legacy=True``: in the string-keyed layout of rmw_zenoh 0.2.0-0.2.3)."""
 
     def __init__(self, publisher: Any, gid: bytes, clock_ns: Callable[[], int] = time.time_ns) -> None:
         self._pub, self.gid, self._clock_ns = publisher, gid, clock_ns
         self.sequence = 0
 
-    def put(self, payload: bytes) -> None:
+    def put(self, payload: bytes, legacy: bool = False) -> None:
         self.sequence += 1
-        self._pub.put(payload, attachment=ros2.Attachment(self.sequence, self._clock_ns(), self.gid).encode())
+        att = ros2.Attachment(self.sequence, self._clock_ns(), self.gid)
+        self._pub.put(payload, attachment=att.encode_legacy() if legacy else att.encode())
 
 
 class RosNode:

@@ -12,7 +12,12 @@ per publisher GID, CDR, finiteness; a bad one is rejected, counted by reason
 and logged, never fatal) and the newest pose of each robot kept, in the common
 frame: odom poses are moved by the robot's measured odom origin
 ``offsets[i] = (x0, y0, θ0)``: p = Rot(θ0) p_odom + (x0, y0), θ = θ_odom + θ0.
-The heading is unwrapped (continuous, as in the simulator). Speed: Odometry's
+The heading is unwrapped (continuous, as in the simulator).
+A robot whose poses carry the string-keyed attachment of rmw_zenoh 0.2.0-0.2.3
+is *refused* (logged once, naming the robot and why): those versions throw,
+uncaught, on the 33-byte attachment, so a command in it could abort the robot's
+node. Its poses still count (it is there, and stopped), but it is driven no
+more: only zeros, each with the attachment in its own old format. Speed: Odometry's
 twist.linear.x, or for PoseStamped the finite difference of positions over at
 least ``SPEED_WINDOW`` s, projected on the heading. A robot whose newest pose
 arrived more than ``pose_timeout`` s ago (backend clock) is *unseen*.
@@ -100,6 +105,7 @@ class Ros2Plant:
         self._early: dict[int, tuple[float, float, float]] = {}   # robot -> (v, ω, v measured) sent this step
         self._unseen: frozenset[int] = frozenset(range(self.n))
         self.rejected: dict[str, int] = {}
+        self.refused: set[int] = set()         # robots on rmw_zenoh 0.2.0-0.2.3: zeros only, old attachment
         self.superseded = 0
         self.halted = False
         self.latency_ms: list[float] = []      # pose arrival -> velocity command out, per robot-step
@@ -119,9 +125,22 @@ class Ros2Plant:
             log(f"rejected ({reason}) on {self.pose_topics[i].key(self.spec.domain)}: {detail}"
                 + (f" [{n} so far]" if n > LOG_FIRST else ""))
 
+    def _refuse(self, i: int, exc: ros2.LegacyAttachment) -> ros2.Attachment:
+        """Robot i speaks rmw_zenoh 0.2.0-0.2.3: from now on zeros only, in its attachment format."""
+        if i not in self.refused:
+            self.refused.add(i)
+            log(f"robot {i} ({self.spec.namespaces[i]}) refused: the poses on {self.pose_topics[i].key(self.spec.domain)} "
+                "carry the string-keyed attachment of rmw_zenoh 0.2.0-0.2.3, whose parser throws, uncaught, on "
+                "the 33-byte attachment this backend writes (it would abort the robot's node); it gets zero "
+                "velocity, in its own attachment format, until it runs rmw_zenoh >= 0.2.4")
+        return exc.legacy
+
     def _take(self, i: int, payload: bytes, attachment: bytes | None, arrival: float) -> None:
         try:
-            att = ros2.Attachment.decode(attachment)
+            try:
+                att = ros2.Attachment.decode(attachment)
+            except ros2.LegacyAttachment as exc:
+                att = self._refuse(i, exc)
             last = self._tracks[i].sequences.get(att.gid)
             if last is not None and att.sequence <= last:
                 raise ros2.Ros2Error(f"sequence number {att.sequence} after {last}", "out_of_order")
@@ -185,8 +204,13 @@ class Ros2Plant:
 
     # output ------------------------------------------------------------------
     def _send(self, i: int, v: float, omega: float) -> None:
+        if i in self.refused:
+            v, omega = 0.0, 0.0   # never driven; the old format is the only one it parses
         payload = self.codec.encode_cmd(self.spec.cmd, v, omega, time.time_ns(), "base_link")
-        self._pubs[i].put(payload)
+        if i in self.refused:
+            self._pubs[i].put(payload, legacy=True)
+        else:
+            self._pubs[i].put(payload)
         self.sent += 1
 
     def _drive(self, i: int, omega: float, accel: float) -> tuple[float, float, float]:
@@ -205,7 +229,7 @@ class Ros2Plant:
 
     def ready(self, i: int, omega: float, accel: float) -> None:
         """Robot i's command for this step arrived: send it now (once per step)."""
-        if not self.halted and i not in self._early and i not in self._unseen:
+        if not self.halted and i not in self._early and i not in self._unseen and i not in self.refused:
             self._early[i] = self._drive(i, omega, accel)
 
     def actuate(self, omega: np.ndarray, accel: np.ndarray, idle: list[int]) -> np.ndarray:
@@ -213,7 +237,7 @@ class Ros2Plant:
         applied = np.zeros((self.n, 2))
         if self.halted:
             return applied
-        stop = set(idle) | self._unseen
+        stop = set(idle) | self._unseen | self.refused
         for i in range(self.n):
             if i in stop:
                 v_meas = float(self._tracks[i].state[3])
@@ -242,7 +266,8 @@ class Ros2Plant:
         def p99(xs: list[float]) -> float | None:
             return float(np.percentile(xs, 99)) if xs else None
 
-        return {"backend": "ros2", "ros2_commands_sent": self.sent, "ros2_superseded": self.superseded,
+        return {"backend": "ros2", "ros2_refused": [self.spec.namespaces[i] for i in sorted(self.refused)],
+                "ros2_commands_sent": self.sent, "ros2_superseded": self.superseded,
                 "ros2_pose_to_cmd_ms_median": med(self.latency_ms), "ros2_pose_to_cmd_ms_p99": p99(self.latency_ms),
                 "ros2_pose_age_ms_median": med(self.age_ms), "ros2_step_to_cmd_ms_median": med(self.step_ms),
                 "ros2_step_to_cmd_ms_p99": p99(self.step_ms), "ros2_measure_ms_median": med(self.measure_ms),

@@ -2,7 +2,7 @@
 
     python -m world.ros2sim --router EP --namespace tb3_0 [--pose odom|pose] [--cmd twist|twist_stamped]
                             [--seed N] [--x X --y Y --theta TH] [--domain D] [--rate HZ]
-                            [--sigma-theta S] [--sigma-v S] [--log FILE]
+                            [--sigma-theta S] [--sigma-v S] [--log FILE] [--attachment current|legacy]
 
 The robot side of the ROS 2 backend, without ROS 2: one node ``ros2sim`` in
 namespace ``<ns>`` (liveliness tokens for the node, its subscription and its
@@ -26,6 +26,12 @@ listening), SIGUSR2 resumes. ``--log FILE``: one JSON line per received
 command ``{"t": monotonic s, "v": …, "omega": …}`` and per pause/resume.
 Bad commands are rejected, counted and logged (never fatal). SIGINT/SIGTERM
 stop it; exit status 0, 1 when the router cannot be reached, 2 usage.
+
+``--attachment legacy`` plays a robot on rmw_zenoh 0.2.0-0.2.3: its poses carry
+the string-keyed attachment, and it parses commands as those versions do,
+which throw, uncaught, on any other attachment: on the 33-byte one it exits
+at once with status ``ABORTED`` (as the real node would abort), logging
+``{"aborted": ...}``.
 """
 
 from __future__ import annotations
@@ -41,6 +47,7 @@ import time
 import numpy as np
 
 SPEED_LAG = 0.1   # s, first-order lag of the speed towards its command
+ABORTED = 134     # exit status of --attachment legacy on a 33-byte attachment (as SIGABRT would give)
 SUBSTEP = 0.005   # s, integration step
 
 
@@ -62,6 +69,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--sigma-theta", type=float, default=0.1, help="heading noise, rad/√s (default 0.1)")
     p.add_argument("--sigma-v", type=float, default=0.1, help="speed noise, m/s/√s (default 0.1)")
     p.add_argument("--log", metavar="FILE", help="append received commands as JSON lines")
+    p.add_argument("--attachment", choices=("current", "legacy"), default="current",
+                   help="current: the 33-byte attachment of rmw_zenoh >= 0.2.4 (default); legacy: the "
+                        "string-keyed one of 0.2.0-0.2.3, aborting on any other (an old robot)")
     args = p.parse_args(argv)
     from protocol.ros2 import check_namespace
 
@@ -120,6 +130,10 @@ class CommandLog:
             self._f.close()
 
 
+class Aborted(Exception):
+    """--attachment legacy got an attachment rmw_zenoh 0.2.0-0.2.3 cannot parse: the node would abort."""
+
+
 class _Paused:
     """Whether SIGUSR1 (pause) or SIGUSR2 (resume) came last: a plain attribute, set in a
     signal handler with no lock taken (see ``protocol.node.StopSignal``)."""
@@ -152,7 +166,13 @@ def run(args: argparse.Namespace, node, codec, robot: Unicycle, stop, paused: "_
     while not stop.is_set():
         for _, payload, attachment, arrival in node.drain():
             try:
-                ros2.Attachment.decode(attachment)
+                if args.attachment == "legacy":
+                    if ros2.Attachment.decode_legacy(attachment or b"") is None:
+                        note(t=arrival, aborted=f"{len(attachment or b'')}-byte attachment without string keys")
+                        raise Aborted(f"a {len(attachment or b'')}-byte attachment without its string keys: "
+                                      "rmw_zenoh 0.2.0-0.2.3 throws here, uncaught")
+                else:
+                    ros2.Attachment.decode(attachment)
                 v, w = codec.decode_cmd(args.cmd, payload)
             except ros2.Ros2Error as exc:
                 rejected[exc.reason] = rejected.get(exc.reason, 0) + 1
@@ -174,7 +194,8 @@ def run(args: argparse.Namespace, node, codec, robot: Unicycle, stop, paused: "_
                 px, py, yaw, frame = c * dx + s * dy, -s * dx + c * dy, th - origin[2], "odom"
             else:
                 px, py, yaw, frame = x, y, th, "map"
-            pub.put(codec.encode_pose(args.pose, px, py, yaw, v, w, time.time_ns(), frame))
+            pub.put(codec.encode_pose(args.pose, px, py, yaw, v, w, time.time_ns(), frame),
+                    legacy=args.attachment == "legacy")
         next_t += period
         time.sleep(max(0.0, next_t - time.monotonic()))
         if time.monotonic() - next_t > 1.0:
@@ -204,6 +225,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with node:
             rejected = run(args, node, codec, robot, stop, paused, note, tag)
+    except Aborted as exc:
+        print(f"{tag}: aborted: {exc}", file=sys.stderr, flush=True)
+        return exit_process(ABORTED, [node])
     finally:
         note.close()
     print(f"{tag}: stopped; last command v = {robot.cmd[0]:g}, ω = {robot.cmd[1]:g}; rejected {rejected or 0}",
