@@ -96,6 +96,8 @@ def plan(spec: str, *, seed: int | None = None, duration: float | None = None,
 
     table = dict(scenario.controller_params)
     config = _config(scenario, {}, path.name)
+    from protocol.extras import require_scenario
+    require_scenario(scenario)   # MissingExtra (a ScenarioError: exit 2) with the pip command
 
     return Plan(
         path=path,

@@ -120,6 +120,8 @@ from .messages import MAX_MATRIX_ROBOTS, MAX_NEIGHBORS, MAX_ROBOTS
 from .ros2 import CMD_TYPES, POSE_TYPES, check_namespace as ros_namespace
 from .zconfig import DEFAULT_ENDPOINT, DEFAULT_LEASE_MS, ZConfigError, check_endpoint
 
+from .errors import ScenarioError  # noqa: E402  (defined in the leaf, re-exported here)
+
 CONTROLLERS = ("reference", "cuf", "infinite", "mpc")
 STEPPINGS = ("lockstep", "realtime")
 SHAPES = ("polygon", "line", "explicit", "lattice", "points")
@@ -150,10 +152,6 @@ def parse_param(text: str) -> tuple[str, Any]:
         return name, tomllib.loads(f"v = {value.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         return name, value.strip()
-
-
-class ScenarioError(ValueError):
-    """A scenario is invalid; the message names the field."""
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 MAX_README_LINES = 300
 # Written by another branch; linked already, allowed to be missing until it lands.
-PENDING = {"docs/ros2-compat.md"}
+PENDING: set[str] = set()
 CITATION = re.compile("shared" + r"/(design|paper)")   # split: this file must not match itself
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)")
 
