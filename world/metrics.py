@@ -47,16 +47,34 @@ def pairwise(states: np.ndarray) -> np.ndarray:
     return np.linalg.norm(p[:, :, None, :] - p[:, None, :, :], axis=-1)
 
 
+CHUNK_PAIRS = 1 << 22   # pair distances held at once by the per-run metrics (rows × pairs), ≈ 32 MB
+
+
+def _pair_rows(states: np.ndarray):
+    """Yield (first row, (rows, P) distances r_ij of the condensed i<j pairs) in chunks of rows.
+
+    The same arithmetic as ``scipy.spatial.distance.pdist`` (sqrt of the summed squared
+    differences, in pdist's i<j order), vectorised over the rows of a run.
+    """
+    p = np.asarray(states, dtype=float)[:, :, :2]
+    k, n = p.shape[:2]
+    iu, ju = np.triu_indices(n, 1)
+    step = max(1, CHUNK_PAIRS // max(1, len(iu)))
+    for a in range(0, k, step):
+        d = p[a:a + step, iu] - p[a:a + step, ju]
+        yield a, np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
+
+
 def formation_error(states: np.ndarray, deltas: np.ndarray) -> np.ndarray:
     """(K,) Σ_{i<j} |r_ij − δ_ij|; states (K, R, ≥2), deltas (K, R, R) or (R, R)."""
     states = np.asarray(states, dtype=float)
     k, n = states.shape[:2]
     iu, ju = np.triu_indices(n, 1)
-    fixed = deltas[iu, ju] if deltas.ndim == 2 else None
     out = np.zeros(k)
-    for row in range(k):
-        d = fixed if fixed is not None else deltas[row, iu, ju]
-        out[row] = np.sum(np.abs(pdist(states[row, :, :2]) - d))
+    for a, r in _pair_rows(states):
+        d = deltas[iu, ju][None] if deltas.ndim == 2 else deltas[a:a + len(r), iu, ju]
+        # C order: each row is then summed as pdist's 1-D row was (numpy's pairwise sum), bit for bit
+        out[a:a + len(r)] = np.sum(np.ascontiguousarray(np.abs(r - d)), axis=1)
     return out
 
 
@@ -92,17 +110,18 @@ def min_distance(states: np.ndarray) -> float:
     states = np.asarray(states, dtype=float)
     if states.shape[1] < 2 or not len(states):
         return math.inf
-    return float(min(np.min(pdist(s[:, :2])) for s in states))
+    return float(min(np.min(r) for _, r in _pair_rows(states)))
 
 
 def collisions(states: np.ndarray, radius: float = 0.2) -> int:
     """Number of contact episodes (pair distance falling below ``radius``)."""
     states = np.asarray(states, dtype=float)
     onsets, prev = 0, None
-    for s in states:
-        close = pdist(s[:, :2]) < radius
-        onsets += int(np.sum(close if prev is None else close & ~prev))
-        prev = close
+    for _, r in _pair_rows(states):
+        close = r < radius
+        before = np.concatenate([close[:1] & False if prev is None else prev[None], close[:-1]])
+        onsets += int(np.sum(close & ~before))
+        prev = close[-1]
     return onsets
 
 
@@ -123,6 +142,17 @@ def team_in_formation(state: np.ndarray, delta: np.ndarray, neighbors: list[list
 def formation_mask(states: np.ndarray, deltas: np.ndarray, eps: tuple[float, float, float],
                    graph=None) -> np.ndarray:
     """(K,) team-in-F flags; graph as in ``accumulated_cost`` (complete by default)."""
+    if graph is None and len(states):      # one pair set for every row: vectorised over the rows
+        ii, mm = neighbor_pairs(neighbor_sets(states[0]))
+        if not len(ii):
+            return np.ones(len(states), dtype=bool)
+        eps_r, eps_th, eps_v = eps
+        s = np.asarray(states, dtype=float)
+        dd = s[:, mm, :2] - s[:, ii, :2]
+        d = np.sqrt(dd[..., 0] * dd[..., 0] + dd[..., 1] * dd[..., 1])
+        return (np.all(np.abs(d - deltas[:, ii, mm]) <= eps_r, axis=1)
+                & np.all(np.abs(wrap(s[:, ii, 2] - s[:, mm, 2])) <= eps_th, axis=1)
+                & np.all(np.abs(s[:, ii, 3] - s[:, mm, 3]) <= eps_v, axis=1))
     graph = _graph_of(graph)
     return np.array([team_in_formation(states[k], deltas[k], graph(k, states[k]), eps)
                      for k in range(len(states))], dtype=bool)
@@ -151,10 +181,25 @@ def accumulated_cost(t: np.ndarray, states: np.ndarray, commands: np.ndarray, de
     neighbour sets per row.
     """
     p = {**DEFAULTS, **{k: v for k, v in params.items() if k in DEFAULTS}}
-    graph = _graph_of(graph)
     r_w = p["lam"] * np.array([p["sigma_theta"] ** -2, p["sigma_v"] ** -2])
     n = states.shape[1]
     total = np.zeros(n)
+    if graph is None and len(t):     # one pair set for every row: the rows' terms vectorised,
+        ii, mm = neighbor_pairs(neighbor_sets(states[0]))   # summed row by row as below
+        s = np.asarray(states, dtype=float)
+        dd = s[:, ii, :2] - s[:, mm, :2]
+        d = np.sqrt(dd[..., 0] * dd[..., 0] + dd[..., 1] * dd[..., 1])
+        terms = (p["q_r"] * (d - deltas[:, ii, mm]) ** 2 + p["q_theta"] * wrap(s[:, ii, 2] - s[:, mm, 2]) ** 2
+                 + p["q_v"] * (s[:, ii, 3] - s[:, mm, 3]) ** 2)
+        for k in range(len(t)):
+            u = commands[k, :, 2:4]
+            if not np.all(np.isfinite(u)):
+                continue
+            kx = np.bincount(ii, weights=terms[k], minlength=n)
+            w = math.exp(-p["beta"] * t[k]) if discounted else 1.0
+            total += w * dt * 0.5 * (kx + np.einsum("ij,j,ij->i", u, r_w, u))
+        return total
+    graph = _graph_of(graph)
     for k in range(len(t)):
         u = commands[k, :, 2:4]
         if not np.all(np.isfinite(u)):
@@ -227,7 +272,9 @@ def run_metrics(rec, scenario, *, completed: bool, rejected: Mapping[str, int],
     sens = scenario.sensing
     have = np.all(np.isfinite(rec.deltas.reshape(len(rec.t), -1)), axis=1) if len(rec.t) else np.zeros(0, bool)
     states, deltas, t = rec.states[have], rec.deltas[have], rec.t[have]
-    graphs = [neighbor_sets(s, sens.graph, sens.k, sens.radius, sens.max_neighbors) for s in states]
+    # The complete graph is the same at every row (None: the vectorised paths); others per row.
+    graphs = None if sens.graph == "complete" else [
+        neighbor_sets(s, sens.graph, sens.k, sens.radius, sens.max_neighbors) for s in states]
     err = formation_error(states, deltas) if len(t) else np.zeros(0)
     mask = formation_mask(states, deltas, scenario.eps(), graphs) if len(t) else np.zeros(0, bool)
     cost = accumulated_cost(t, states, rec.commands[have], deltas, scenario.controller_params,
