@@ -427,5 +427,8 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+load_results = _load   # the public name the studies branch adds (experiments branch: alias only)
+
+
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -1,0 +1,7 @@
+"""``python -m experiments.reproduce [flags]`` (the same as ``python -m launch reproduce``)."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main(sys.argv[1:]))
