@@ -15,7 +15,7 @@ from agents.model import build_problem, drift_of
 from tests.controller_cases import polygon, polygon_deltas, random_view, view_from_scene
 
 CONSENSUS = "agents.reference:consensus"
-USER_COPY = "agents.bench:user_flocking"       # the default law's equations, plugged in as a user would
+USER_COPY = "experiments.bench.kernel:user_flocking"       # the default law's equations, plugged in as a user would
 
 
 def _pentagon_view(heading=0.3, speed=1.0):

@@ -24,7 +24,7 @@ def test_bench_reports_overhead_and_episode_wall_time():
 def test_the_within_run_viewer_measure_splits_steps_by_phase():
     import numpy as np
 
-    from experiments.bench import split_by_phase
+    from experiments.bench.viewer import split_by_phase
 
     arrivals = np.arange(0.0, 10.01, 0.5)                  # a step every 0.5 s
     phases = [(1.0, True), (4.0, False), (7.0, True)]      # viewer running, stopped, running again
@@ -37,7 +37,7 @@ def test_the_within_run_viewer_measure_splits_steps_by_phase():
 def test_the_inbox_measure_runs_both_deliveries_and_counts_their_wakeups():
     """Two agent-like processes each way, briefly: the figures exist and the channel pumps,
     which wake every 100 ms each to check for signals, switch more than the callbacks."""
-    from experiments.bench import inbox_round
+    from experiments.bench.inbox import inbox_round
 
     pump = inbox_round("pump", processes=2, seconds=1.0)
     callback = inbox_round("callback", processes=2, seconds=1.0)

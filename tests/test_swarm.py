@@ -259,7 +259,7 @@ def test_the_lattice_run_records_targets_pairs_and_per_step_shape_metrics(tmp_pa
 
 
 def test_the_world_bench_prints_per_step_figures(capsys):
-    from experiments import bench_world
+    from experiments.bench import world_step as bench_world
 
     assert bench_world.main(["--robots", "12", "--steps", "3", "--reps", "1", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
