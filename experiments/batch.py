@@ -292,7 +292,7 @@ def run_batch(scenario: str, seeds: int | Sequence[int], controllers: Sequence[s
                LocalCluster of ``workers`` processes, default ``jobs``); see the module docstring.
     """
     plan = catalog.plan(scenario)                 # validates the scenario (and names the field)
-    catalog.with_params(plan, list(params))       # ... and the parameters, before anything runs
+    config = catalog.with_params(plan, list(params)).config   # ... and the parameters, before anything runs
     for c in controllers:
         if c not in catalog.CONTROLLERS:
             raise ScenarioError(f"--controllers: {c!r} is not one of {catalog.CONTROLLERS}")
@@ -316,7 +316,7 @@ def run_batch(scenario: str, seeds: int | Sequence[int], controllers: Sequence[s
     for c in dict.fromkeys(controllers):
         if c in ("cuf", "infinite"):
             from agents.controller import warm_up
-            warm_up(c, catalog.with_params(plan, list(params)).config)
+            warm_up(c, config)
 
     results: dict[Episode, dict] = {}
     failures: list[str] = []
