@@ -42,7 +42,7 @@ before; ``points`` for lattice, points and larger polygons/lines, O(n) bytes).
               and only the REFINE_LARGE best get the Hungarian assignment and
               at most REFINE_ITERS_LARGE refinement rounds. The lowest matching
               cost wins (ties: the first pose). Measured by
-              ``python -m experiments.bench_world`` (slots row).
+              ``python -m experiments.bench.world_step`` (slots row).
               Explicit matrices (no coordinates, n ≤ 128): the centred,
               scale-matched classical-MDS embedding of V in the same rotation
               search (72 × 2), the best by the stress, then pairwise swaps

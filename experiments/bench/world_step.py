@@ -1,4 +1,4 @@
-"""``python -m experiments.bench_world``: the world's per-step cost at 100 and 1,000 robots, in process.
+"""``python -m experiments.bench.world_step``: the world's per-step cost at 100 and 1,000 robots, in process.
 
 No Zenoh and no agent processes: the world's own ``Stepper`` runs against an
 in-memory link whose agents answer every observation at once with a command
@@ -41,7 +41,7 @@ import numpy as np
 
 from protocol.codec import decode, encode
 from protocol.messages import Command, ObservedNeighbor, Observation, WorldState
-from protocol.scenario import Scenario, parse_scenario
+from protocol.scenario import FormationSpec, RobotsSpec, Scenario, SensingSpec, WorldSpec
 from world import dynamics, formation, metrics, sensing
 from world.record import RunWriter
 from world.stepping import Stepper
@@ -50,13 +50,13 @@ from world.stepping import Stepper
 def scenario(n: int, steps: int) -> Scenario:
     """The benchmark scenario of n robots (5: the pentagon with complete sensing)."""
     if n <= 5:
-        body = f"[robots]\ncount = {n}\n[formation]\nshape = 'polygon'\n[sensing]\ngraph = 'complete'\n"
+        robots, form, sensing = RobotsSpec(count=n), FormationSpec(shape="polygon"), SensingSpec(graph="complete")
     else:
-        body = (f"[robots]\ncount = {n}\nbox = {2.5 * math.sqrt(n):.1f}\n"
-                "[formation]\nshape = 'lattice'\nlattice = 'hex'\nspacing = 5.0\n"
-                "[sensing]\ngraph = 'knearest'\nk = 6\n")
-    return parse_scenario(f"name = 'bench-world'\nseed = 1\nduration = {steps * 0.1:.1f}\n"
-                          f"[world]\ncommand_timeout = 5.0\n{body}")
+        robots = RobotsSpec(count=n, box=round(2.5 * math.sqrt(n), 1))
+        form = FormationSpec(shape="lattice", lattice="hex", spacing=5.0)
+        sensing = SensingSpec(graph="knearest", k=6)
+    return Scenario(name="bench-world", seed=1, duration=round(steps * 0.1, 1), robots=robots, formation=form,
+                    sensing=sensing, world=WorldSpec(command_timeout=5.0)).with_overrides()   # validated
 
 
 class InstantLink:
@@ -163,7 +163,7 @@ def phases(sc: Scenario, reps: int, before: bool) -> dict[str, float]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m experiments.bench_world", description=__doc__.split("\n\n")[0],
+    p = argparse.ArgumentParser(prog="python -m experiments.bench.world_step", description=__doc__.split("\n\n")[0],
                                 epilog="Run it under `nice -n 15` on a shared machine.")
     p.add_argument("--robots", default="100,1000", help="comma-separated team sizes (default 100,1000)")
     p.add_argument("--steps", type=int, default=40, help="steps of the loop per size (default 40)")

@@ -1,5 +1,5 @@
-"""``python -m experiments.bench_ros2``: the ROS 2 backend's delay from a pose arriving to the
-velocity command leaving, measured in one run.
+"""``python -m experiments.bench.ros2_delay``: the ROS 2 backend's delay from a pose arriving to the velocity
+command leaving, measured in one run.
 
 1. **The backend in the loop**: ``python -m launch pentagon-ros2 --ros2-sim`` (a router,
    five simulated robots publishing PoseStamped at 30 Hz, the world, five agents with the
@@ -35,18 +35,18 @@ from pathlib import Path
 import numpy as np
 
 from launch import processes
+from protocol.scenario import dump_scenario
 from protocol.zconfig import free_port
 
 
 def in_loop(duration: float, out: Path) -> dict:
     """Run the backend with simulated robots and reference agents; the world's metrics."""
-    from launch.catalog import resolve
+    from launch.catalog import plan
 
-    text = resolve("pentagon-ros2").read_text()
-    text = text.replace("stop_when_formed = true", "stop_when_formed = false").replace(
-        'mode = "cuf"', 'mode = "reference"').replace("duration = 60.0", f"duration = {duration!r}")
+    sc = plan("pentagon-ros2").scenario.with_overrides(stop_when_formed=False, controller="reference",
+                                                       duration=duration)
     scenario = out / "bench-ros2.toml"
-    scenario.write_text(text)
+    scenario.write_text(dump_scenario(sc), encoding="utf-8")
     run = out / "run"
     code = subprocess.call(processes.python_module("launch", str(scenario), "--ros2-sim", "--out", str(run),
                                                    "--quiet", "--no-warmup"),
@@ -94,7 +94,7 @@ def echo_baseline(seconds: float = 5.0) -> np.ndarray:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m experiments.bench_ros2", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m experiments.bench.ros2_delay", description=__doc__.split("\n\n")[0])
     p.add_argument("--duration", type=float, default=20.0, help="seconds of the run in the loop (default 20)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = p.parse_args(argv)

@@ -1,4 +1,4 @@
-"""Benchmark of one correction: ``python -m agents.bench``.
+"""Benchmark of one correction: ``python -m experiments.bench.kernel``.
 
 Prints, for M = 1, 2, 4, 8, 16 neighbours and both smoother modes, the median
 (and the minimum) wall time of one ``compute_control`` (fast backend) over
@@ -11,15 +11,21 @@ noisy (compare ratios, not absolute figures across runs):
   ``agents`` from DIR; the rounds alternate between the two trees, and the
   table gains the baseline's median and the ratio baseline / this tree.
 * the reference laws at M = 4 (``--laws``, default on): the default law, the
-  shipped ``consensus`` and a user law (``agents.bench:user_flocking``, the
+  shipped ``consensus`` and a user law (``experiments.bench.kernel:user_flocking``, the
   default law's code as a user would plug it in): all compile the same way,
   so their times should agree to noise.
 * the filterpy backend at M = 4 (``--no-filterpy`` skips it): same states,
   ratio filterpy / fast.
 
+The states are world states (positions, headings, speeds of M + 1 robots), each seen by
+robot 0 through ``analysis.closedloop.local_view`` (the world's sensing, the wire's
+Observation, the agent's view), as in a run.
+
 One core: BLAS threads are limited to 1 before numpy loads. This file also
-runs as a script (``--serve``, the child of ``--against``), so it imports
-``agents`` absolutely.
+runs as a script (``--serve``, the child of ``--against``, with the other tree's
+``agents`` first on its path): it imports only ``agents`` at the top, and the views
+reach the child as their fields (one JSON request a line), so both trees time the
+very same views.
 """
 
 from __future__ import annotations
@@ -45,7 +51,7 @@ from agents.controller import compute_control  # noqa: E402
 from agents.view import LocalView, Neighbor  # noqa: E402
 
 BENCHED_MODES = ("infinite", "cuf")
-LAWS = ("agents.reference:flocking", "agents.reference:consensus", "agents.bench:user_flocking")
+LAWS = ("agents.reference:flocking", "agents.reference:consensus", "experiments.bench.kernel:user_flocking")
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -67,8 +73,10 @@ def user_flocking(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho
 
 
 def scene_views(m: int, count: int, seed: int) -> list[LocalView]:
-    """Views of one robot over m neighbours drawn as scenario starts are
-    (positions in [−10, 10]², pairs ≥ 2 m apart, headings ±π/3, 1-2.5 m/s)."""
+    """Views of robot 0 over m neighbours in world states drawn as scenario starts are
+    (positions in [−10, 10]², pairs ≥ 2 m apart, headings ±π/3, 1-2.5 m/s; δ_0j in [4, 9] m)."""
+    from analysis.closedloop import formation_of, local_view
+
     rng = np.random.default_rng(seed)
     box = max(10.0, 2.0 * np.sqrt(m + 1))
     views = []
@@ -79,14 +87,24 @@ def scene_views(m: int, count: int, seed: int) -> list[LocalView]:
             continue
         th = rng.uniform(-np.pi / 3, np.pi / 3, m + 1)
         v = rng.uniform(1.0, 2.5, m + 1)
-        c, s = np.cos(th[0]), np.sin(th[0])
-        nbs = []
-        for j in range(1, m + 1):
-            dx, dy = p[j] - p[0]
-            nbs.append(Neighbor(j, (c * dx + s * dy, -s * dx + c * dy), th[j] - th[0], v[j],
-                                float(rng.uniform(4.0, 9.0))))
-        views.append(LocalView(float(v[0]), tuple(nbs)))
+        deltas = np.full((m + 1, m + 1), 5.0)       # robot 0 sees only row 0; the rest need only be valid
+        np.fill_diagonal(deltas, 0.0)
+        deltas[0, 1:] = deltas[1:, 0] = [rng.uniform(4.0, 9.0) for _ in range(m)]
+        states = np.column_stack([p, th, v])
+        views.append(local_view(states, 0, range(1, m + 1), formation_of(deltas)))
     return views
+
+
+def view_fields(view: LocalView) -> list:
+    """A view as JSON-able fields (the request to a ``--serve`` child)."""
+    return [view.own_speed,
+            [[nb.id, list(nb.rel_pos), nb.rel_heading, nb.speed, nb.delta] for nb in view.neighbors]]
+
+
+def view_from_fields(fields: list) -> LocalView:
+    """The view of ``view_fields`` (in a ``--serve`` child, with the other tree's ``agents``)."""
+    own, nbs = fields
+    return LocalView(own, tuple(Neighbor(i, tuple(pos), rh, sp, delta) for i, pos, rh, sp, delta in nbs))
 
 
 def time_round(views: list[LocalView], mode: str, config: ControllerConfig) -> list[float]:
@@ -107,7 +125,7 @@ def serve(stdin, stdout) -> int:
     """The child of ``--against``: one JSON request a line, one list of ms a line."""
     for line in stdin:
         req = json.loads(line)
-        views = scene_views(req["m"], req["states"], req["seed"])
+        views = [view_from_fields(f) for f in req["views"]]
         config = config_of(req.get("law"))
         if req.get("warm"):
             compute_control(views[0], req["mode"], config)
@@ -149,7 +167,7 @@ def measure(m: int, mode: str, states: int, rounds: int, baseline: Baseline | No
     for r in range(rounds):
         here += time_round(views, mode, config)
         if baseline is not None:
-            there += baseline.round(m=m, mode=mode, states=states, seed=m, warm=(r == 0), law=law)
+            there += baseline.round(views=[view_fields(v) for v in views], mode=mode, warm=(r == 0), law=law)
     return here, there
 
 
@@ -158,9 +176,9 @@ def _fmt(samples: list[float]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m agents.bench", description=__doc__.split("\n\n")[0],
+    parser = argparse.ArgumentParser(prog="python -m experiments.bench.kernel", description=__doc__.split("\n\n")[0],
                                      epilog="e.g. git worktree add /tmp/base HEAD~3 && "
-                                            "python -m agents.bench --against /tmp/base")
+                                            "python -m experiments.bench.kernel --against /tmp/base")
     parser.add_argument("--sizes", default="1,2,4,8,16", help="neighbour counts M (default 1,2,4,8,16)")
     parser.add_argument("--states", type=int, default=5, help="random states per size (default 5)")
     parser.add_argument("--rounds", type=int, default=5, help="rounds over the states (default 5; M >= 8: half)")
@@ -213,7 +231,7 @@ def main(argv: list[str] | None = None) -> int:
                     per_law[law] += measure(4, mode, args.states, 1, None, law)[0]
             ref = statistics.median(per_law[LAWS[0]])
             for law in LAWS:
-                print(f"  {mode:>8} {law:32s} {_fmt(per_law[law])}  {statistics.median(per_law[law]) / ref:5.2f}x")
+                print(f"  {mode:>8} {law:40s} {_fmt(per_law[law])}  {statistics.median(per_law[law]) / ref:5.2f}x")
 
     if not args.no_filterpy and 4 in sizes:
         slow = ControllerConfig(backend="filterpy")
