@@ -19,6 +19,11 @@ one msgpack value or use extension types (malformed), a missing or wrong
 schema version (schema), an unknown or unexpected kind (kind), missing,
 unknown, mistyped or mis-sized fields (field) and NaN / inf (non_finite).
 The message always names the field.
+
+Optional fields (``OPTIONAL``, added after schema 1 was fixed): written only when
+not at their default and decoded as the default when absent, so a peer of an older
+version reads these messages and its messages are read here
+(``Command.clamped_neighbors``).
 """
 
 from __future__ import annotations
@@ -43,6 +48,7 @@ KINDS: dict[str, type] = {
 }
 _KIND_OF = {cls: kind for kind, cls in KINDS.items()}
 _FIELDS = {cls: tuple(f.name for f in dataclasses.fields(cls)) for cls in KINDS.values()}
+OPTIONAL: dict[type, dict[str, Any]] = {Command: {"clamped_neighbors": ()}}   # field -> default (absent)
 
 M = TypeVar("M")
 
@@ -59,13 +65,19 @@ def encode(message: Any) -> bytes:
     """Bytes of a (valid) message."""
     kind = kind_of(message)
     body: dict[str, Any] = {"schema": SCHEMA_VERSION, "kind": kind}
+    optional = OPTIONAL.get(type(message), {})
     for name in _FIELDS[type(message)]:
-        body[name] = getattr(message, name)
+        value = getattr(message, name)
+        if name in optional and value == optional[name]:
+            continue
+        body[name] = value
     if kind == "observation":
         body["neighbors"] = [[nb.id, list(nb.rel_pos), nb.rel_heading, nb.speed] for nb in message.neighbors]
     elif kind == "command":
         body["neighbor_corrections"] = [[nc.id, nc.omega_corr, nc.accel_corr]
                                         for nc in message.neighbor_corrections]
+        if "clamped_neighbors" in body:
+            body["clamped_neighbors"] = list(message.clamped_neighbors)
     elif kind == "world_state":
         body["ids"] = list(message.ids)
         body["states"] = [list(s) for s in message.states]
@@ -107,10 +119,11 @@ def decode(data: bytes | bytearray | memoryview, expect: type[M] | None = None) 
     unknown = sorted(str(k) for k in body if k not in fields and k not in ("schema", "kind"))
     if unknown:
         raise ProtocolError(f"{kind}: unknown field(s) {', '.join(unknown)}")
-    missing = [f for f in fields if f not in body]
+    optional = OPTIONAL.get(cls, {})
+    missing = [f for f in fields if f not in body and f not in optional]
     if missing:
         raise ProtocolError(f"{kind}.{missing[0]}: missing")
-    values = {f: body[f] for f in fields}
+    values = {f: body[f] if f in body else optional[f] for f in fields}
     try:
         if cls is Observation:
             values["neighbors"] = tuple(_neighbor(i, row) for i, row in
@@ -119,6 +132,8 @@ def decode(data: bytes | bytearray | memoryview, expect: type[M] | None = None) 
             values["neighbor_corrections"] = tuple(
                 _correction(i, row) for i, row in
                 enumerate(_list("command.neighbor_corrections", values["neighbor_corrections"])))
+            if "clamped_neighbors" in body:
+                values["clamped_neighbors"] = tuple(_list("command.clamped_neighbors", body["clamped_neighbors"]))
         return cls(**values)
     except ProtocolError:
         raise

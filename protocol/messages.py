@@ -206,6 +206,10 @@ class Command:
     solver_status           an optimising controller's solver status (mode "mpc": IPOPT's
                             return status, e.g. "Solve_Succeeded"); "" for the others.
     solver_iters            its iteration count; -1 when there is no solver.
+    clamped_neighbors       ids of the neighbours this agent observed outside the physical envelope
+                            (speed beyond the actuation limits, or a change between consecutive
+                            observations no bounded command could make) and clamped into it for its
+                            model (docs/actuation.md); optional on the wire (absent = none).
     """
 
     agent_id: int
@@ -221,6 +225,7 @@ class Command:
     in_formation: bool = False
     solver_status: str = ""
     solver_iters: int = -1
+    clamped_neighbors: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         _set(self, "agent_id", _int("command.agent_id", self.agent_id, 0, MAX_ROBOT_ID))
@@ -239,6 +244,10 @@ class Command:
         if not isinstance(self.solver_status, str) or len(self.solver_status) > MAX_NAME_LEN:
             raise ProtocolError(f"command.solver_status: expected a string of at most {MAX_NAME_LEN} characters")
         _set(self, "solver_iters", _int("command.solver_iters", self.solver_iters, -1))
+        clamped = tuple(_int("command.clamped_neighbors", i, 0, MAX_ROBOT_ID)
+                        for i in _seq("command.clamped_neighbors", self.clamped_neighbors, MAX_NEIGHBORS))
+        _unique_ids("command.clamped_neighbors", list(clamped))
+        _set(self, "clamped_neighbors", clamped)
 
 
 @dataclass(frozen=True)

@@ -58,6 +58,10 @@ Format and defaults (every key optional except where marked)::
     command_timeout = 5.0      # lockstep: wall s to wait for a step's commands
     max_command_age = 0.5      # realtime: oldest usable command, s of simulated time
     collision_radius = 0.2     # a pair closer than this is a collision, m
+    max_speed = 10.0           # actuation limits (on by default; docs/actuation.md), > 0:
+    max_omega = 10.0           #   |v| ≤ max_speed m/s (the integrated state, every sub-step),
+    max_accel = 10.0           #   |ω| ≤ max_omega rad/s, |a| ≤ max_accel m/s² (the commands)
+    reverse = false            # may v go negative (down to −max_speed)? false: v ≥ 0
 
     [[events]]                 # scheduled formation changes (Fig. 9)
     t = 60.0                   # s, applied at the first step with t_k >= t
@@ -68,8 +72,8 @@ Format and defaults (every key optional except where marked)::
     obs_noise_heading = 0.0    # std of added relative-heading noise, rad
     drop_prob = 0.0            # probability an observation is not sent
     delay_steps = 0            # observations show the state of delay_steps steps ago
-    accel_limit = 0.0          # |a| clipped to this (0 = no limit), m/s²
-    omega_limit = 0.0          # |ω| clipped to this (0 = no limit), rad/s
+    accel_limit = 0.0          # a tighter |a| limit than world.max_accel (0 = none), m/s²
+    omega_limit = 0.0          # a tighter |ω| limit than world.max_omega (0 = none), rad/s
 
     [network]
     namespace = "formation"
@@ -89,8 +93,8 @@ Format and defaults (every key optional except where marked)::
     pose = "odom"              # odom: nav_msgs/msg/Odometry on <ns>/odom | pose: PoseStamped on <ns>/pose
     offsets = [[x, y, θ], ...] # odom only: each robot's odom origin in the common frame (default zeros)
     cmd = "twist"              # twist | twist_stamped: geometry_msgs/msg/Twist(Stamped) on <ns>/cmd_vel
-    max_speed = 0.22           # m/s: commanded v clipped to [0, max_speed], > 0
-    max_omega = 2.84           # rad/s: |ω| clipped, > 0
+    max_speed = 0.22           # m/s: commanded v clipped to [0, max_speed], 0 < max_speed <= world.max_speed
+    max_omega = 2.84           # rad/s: |ω| clipped, 0 < max_omega <= world.max_omega
     pose_timeout = 0.5         # s: an older pose leaves its robot unobserved (and stopped), > 0
 
 The ROS 2 backend (kind "ros2") steps in real time (``stepping`` must be
@@ -99,6 +103,13 @@ The ROS 2 backend (kind "ros2") steps in real time (``stepping`` must be
 ignored; ``dt`` is its control period. ``[faults]`` still apply to the
 observations. ``robots.initial``/``box`` only matter to the simulated robots
 that ``python -m launch ... --ros2-sim`` starts (their start poses).
+
+Actuation limits: ``Scenario.limits()`` (``Limits``) is the one envelope every robot
+is held to and every agent clips its own command to: the ``[world]`` limits,
+tightened by ``faults.omega_limit`` / ``faults.accel_limit`` when those are set and,
+with the ROS 2 backend, by ``backend.max_speed`` / ``backend.max_omega`` (its
+robots never reverse, as before). ``robots.speed`` and every ``robots.initial`` speed
+must lie inside it.
 
 Randomness (numpy ``default_rng``): initial conditions from
 ``default_rng(seed)`` (positions, then headings, redrawing positions until
@@ -198,6 +209,29 @@ class WorldSpec:
     command_timeout: float = 5.0
     max_command_age: float = 0.5
     collision_radius: float = 0.2
+    max_speed: float = 10.0
+    max_omega: float = 10.0
+    max_accel: float = 10.0
+    reverse: bool = False
+
+
+@dataclass(frozen=True)
+class Limits:
+    """The actuation envelope of a run (``Scenario.limits()``, the one owner).
+
+    max_speed, max_omega, max_accel  |v| m/s, |ω| rad/s, |a| m/s²;
+    min_speed                        the lowest speed: −max_speed when reversing is
+                                     allowed, else 0.
+    """
+
+    max_speed: float
+    max_omega: float
+    max_accel: float
+    min_speed: float
+
+    @property
+    def reverse(self) -> bool:
+        return self.min_speed < 0
 
 
 @dataclass(frozen=True)
@@ -247,6 +281,19 @@ class Scenario:
     def steps(self) -> int:
         """Number of control steps in ``duration``."""
         return int(round(self.duration / self.world.dt))
+
+    def limits(self) -> Limits:
+        """The actuation envelope: ``[world]`` limits, tightened by the faults' and (ROS 2) the backend's."""
+        w, f, b = self.world, self.faults, self.backend
+        speed, omega, accel = w.max_speed, w.max_omega, w.max_accel
+        reverse = w.reverse
+        if f.omega_limit > 0:
+            omega = min(omega, f.omega_limit)
+        if f.accel_limit > 0:
+            accel = min(accel, f.accel_limit)
+        if b.kind == "ros2":
+            speed, omega, reverse = min(speed, b.max_speed), min(omega, b.max_omega), False
+        return Limits(speed, omega, accel, -speed if reverse else 0.0)
 
     def eps(self) -> tuple[float, float, float]:
         """(ε_r, ε_θ, ε_v) of F (63): the [controller] values or the paper's defaults."""
@@ -312,6 +359,11 @@ def from_dict(raw: Mapping[str, Any]) -> Scenario:
     if round(duration / world.dt) < 1:
         raise ScenarioError(f"duration: {duration} s is shorter than one step of world.dt = {world.dt} s")
     backend = _backend(r.table("backend"), robots.count, stepping)
+    for key in ("max_speed", "max_omega"):
+        if getattr(backend, key) > getattr(world, key):
+            raise ScenarioError(f"backend.{key}: {getattr(backend, key)} exceeds world.{key} = "
+                                f"{getattr(world, key)} (the world's limits bound the backend's)")
+    _check_speeds(robots, Scenario(world=world).limits(), world)   # the backend's limit binds its commands only
     return Scenario(name, seed, duration, controller, stop, stepping, robots, formation, sensing,
                     world, events, faults, network, controller_params, backend)
 
@@ -459,7 +511,7 @@ def _sensing(t: "_Table", count: int) -> SensingSpec:
 
 def _world(t: "_Table") -> WorldSpec:
     t.only("dt", "substeps", "sigma_theta", "sigma_v", "command_timeout", "max_command_age",
-           "collision_radius")
+           "collision_radius", "max_speed", "max_omega", "max_accel", "reverse")
     return WorldSpec(
         dt=t.number("dt", 0.1, positive=True),
         substeps=t.integer("substeps", 10, lo=1, hi=10_000),
@@ -468,7 +520,24 @@ def _world(t: "_Table") -> WorldSpec:
         command_timeout=t.number("command_timeout", 5.0, positive=True),
         max_command_age=t.number("max_command_age", 0.5, positive=True),
         collision_radius=t.number("collision_radius", 0.2, non_negative=True),
+        max_speed=t.number("max_speed", 10.0, positive=True),
+        max_omega=t.number("max_omega", 10.0, positive=True),
+        max_accel=t.number("max_accel", 10.0, positive=True),
+        reverse=t.boolean("reverse", False),
     )
+
+
+def _check_speeds(robots: RobotsSpec, limits: Limits, world: WorldSpec) -> None:
+    """The robots start inside the envelope (else an error naming the field)."""
+    if robots.speed > limits.max_speed:
+        raise ScenarioError(f"robots.speed: {robots.speed} m/s exceeds the speed limit {limits.max_speed} m/s "
+                            "(world.max_speed)")
+    for i, row in enumerate(robots.initial or ()):
+        v = row[3]
+        if not limits.min_speed <= v <= limits.max_speed:
+            why = (f"world.max_speed = {limits.max_speed}" if v > 0 else
+                   "world.reverse = false" if not world.reverse else f"-world.max_speed = {limits.min_speed}")
+            raise ScenarioError(f"robots.initial[{i}][3]: speed {v} m/s is outside the actuation limits ({why})")
 
 
 def _event(t: "_Table", count: int) -> FormationEvent:

@@ -9,6 +9,12 @@ State of robot r: (x, y, θ, v); arrays are (R, 4), one row per robot id.
 over the control period Δt (zero-order hold) and integrated with ``substeps``
 equal sub-steps h = Δt / substeps. θ is not wrapped (continuous heading).
 
+Actuation limits (``protocol.scenario.Limits``, docs/actuation.md): the commands are
+clipped first (``clip_commands``: |ω| ≤ max_omega, |a| ≤ max_accel), and the speed,
+a state, is held in [min_speed, max_speed] after *every* sub-step
+(``speed_range``), noise included: a motor saturates whatever pushes it. Values
+inside the limits pass through ``np.minimum``/``np.maximum`` unchanged, bit for bit.
+
 Reproducibility: each period draws exactly one block of standard normals of
 shape (substeps, 2, R) from the given ``numpy.random.Generator``, whatever the
 commands are, so the same seed and the same commands give the same trajectory
@@ -33,11 +39,13 @@ def fault_rng(seed: int) -> np.random.Generator:
 
 
 def step(states: np.ndarray, omega: np.ndarray, accel: np.ndarray, dt: float, substeps: int,
-         sigma_theta: float, sigma_v: float, rng: np.random.Generator) -> np.ndarray:
+         sigma_theta: float, sigma_v: float, rng: np.random.Generator,
+         speed_range: tuple[float, float] | None = None, limited: np.ndarray | None = None) -> np.ndarray:
     """States after one control period Δt.
 
     states (R, 4) [x, y, θ, v]; omega, accel (R,) rad/s, m/s² (held);
-    returns a new (R, 4) array.
+    speed_range (lo, hi): v is held in [lo, hi] after every sub-step; ``limited``, an (R,)
+    bool array, is set where that bound acted. Returns a new (R, 4) array.
     """
     s = np.array(states, dtype=float, copy=True)
     omega = np.asarray(omega, dtype=float)
@@ -53,6 +61,11 @@ def step(states: np.ndarray, omega: np.ndarray, accel: np.ndarray, dt: float, su
         y = y + v * sn * h
         th = th + omega * h + sigma_theta * sq * xi[k, 0]
         v = v + accel * h + sigma_v * sq * xi[k, 1]
+        if speed_range is not None:
+            held = np.minimum(np.maximum(v, speed_range[0]), speed_range[1])
+            if limited is not None:
+                limited |= held != v
+            v = held
     return np.column_stack([x, y, th, v])
 
 
@@ -102,7 +115,8 @@ def _sequential_positions(rng: np.random.Generator, r) -> np.ndarray:
 
 def clip_commands(omega: np.ndarray, accel: np.ndarray, omega_limit: float, accel_limit: float
                   ) -> tuple[np.ndarray, np.ndarray]:
-    """Actuator limits (a fault option): |ω| ≤ omega_limit, |a| ≤ accel_limit; 0 = no limit."""
+    """The one command clipping: |ω| ≤ omega_limit, |a| ≤ accel_limit (0 = no limit); the
+    run's limits are ``Scenario.limits()`` (the world's, tightened by the faults')."""
     if omega_limit > 0:
         omega = np.clip(omega, -omega_limit, omega_limit)
     if accel_limit > 0:

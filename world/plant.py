@@ -9,8 +9,11 @@ metrics); only these three calls differ:
         measurement (they get no observation, are no one's neighbour, and are
         sent the plant's fallback).
     actuate(omega, accel, idle)     -> applied (R, 2) [ω, a]
-        apply the agents' totals (R,) over [t_k, t_k+1); robots in ``idle``
-        (no usable command, or unseen) get the plant's fallback.
+        apply the agents' totals (R,) over [t_k, t_k+1), within the run's actuation
+        limits (``Scenario.limits()``); robots in ``idle`` (no usable command, or
+        unseen) get the plant's fallback. Afterwards ``clipped`` (R,) bool: the limits
+        changed the robot's command; ``speed_limited`` (R,) bool: its speed was held at
+        a bound.
     ready(i, omega, accel)          real time: robot i's command for the current step has
         arrived (a real plant may send it at once instead of at the step's end).
     fallback                        what an idle robot gets, for the record's events.
@@ -35,15 +38,17 @@ COAST = (0.0, 0.0)  # (ω, a) of an idle simulated robot: straight on at constan
 
 
 class SimPlant:
-    """The simulated robots: ``dynamics.step`` with the world's seeded noise and the fault limits."""
+    """The simulated robots: ``dynamics.step`` with the world's seeded noise, within the run's limits."""
 
     fallback = list(COAST)
 
     def __init__(self, scenario) -> None:
         self.states = dynamics.initial_states(scenario)
         self._noise = dynamics.noise_rng(scenario.seed)
-        self._world, self._faults = scenario.world, scenario.faults
+        self._world, self.limits = scenario.world, scenario.limits()
         self.rejected: dict[str, int] = {}
+        n = len(self.states)
+        self.clipped, self.speed_limited = np.zeros(n, bool), np.zeros(n, bool)
 
     def measure(self) -> tuple[np.ndarray, frozenset[int]]:
         return self.states, frozenset()
@@ -51,11 +56,14 @@ class SimPlant:
     def actuate(self, omega: np.ndarray, accel: np.ndarray, idle: list[int]) -> np.ndarray:
         omega, accel = np.array(omega, dtype=float), np.array(accel, dtype=float)
         omega[idle], accel[idle] = COAST
-        f, w = self._faults, self._world
-        omega, accel = dynamics.clip_commands(omega, accel, f.omega_limit, f.accel_limit)
+        w, lim = self._world, self.limits
+        received = omega, accel
+        omega, accel = dynamics.clip_commands(omega, accel, lim.max_omega, lim.max_accel)
+        self.clipped = (omega != received[0]) | (accel != received[1])
+        self.speed_limited = np.zeros(len(omega), bool)
         # one noise block per step whatever arrives: the trajectory depends on seed + commands only
         self.states = dynamics.step(self.states, omega, accel, w.dt, w.substeps, w.sigma_theta,
-                                    w.sigma_v, self._noise)
+                                    w.sigma_v, self._noise, (lim.min_speed, lim.max_speed), self.speed_limited)
         return np.column_stack([omega, accel])
 
     def ready(self, i: int, omega: float, accel: float) -> None:

@@ -15,15 +15,22 @@ Files (a crash loses at most the line in flight; the reader skips a torn last li
                                                                       (world.metrics.StepMetrics)
          "in_formation": [bool or null, ...],                        each agent's own view in F (63),
                                                                      as its command reported it
-         "solver": [[status, iterations] or null, ...]}             only when a controller reports a
+         "solver": [[status, iterations] or null, ...],             only when a controller reports a
                                                                      solver (mode "mpc": IPOPT)
+         "received": [[ω, a], ...],                                  only on a step where the actuation
+                                                                     limits clipped some robot's command:
+                                                                     the totals as received (``applied``
+                                                                     holds them as clipped)
+         "clamped": [[ids] or null, ...]}                            only when some agent reported
+                                                                     neighbours clamped into the envelope
       and, when the run ends normally or on a signal, one last line with the
       state reached: {"step": K, "t": t_K, "states": ..., "final": true,
       "formation_version": v} (no commands: those columns read back as NaN).
     events.jsonl      one JSON object per event: {"wall": unix s, "step", "t", "kind", ...};
       kinds: start, formation (version, name, use_reference, deltas (up to 128 robots),
       points and pairs (robot-indexed targets and target-neighbour pairs, shapes with coordinates), slots),
-      join, leave, timeout, fallback, rejected (reason, key, detail), deadline_miss, stop
+      join, leave, timeout, fallback, rejected (reason, key, detail), deadline_miss,
+      actuation_clipped / speed_limited (robot, limits; the first time for each robot), stop
     metrics.json      at the end (see ``world.metrics.run_metrics``)
 
     run.mcap          the same run as Foxglove channels (``world.foxglove_channels``), when the
@@ -113,11 +120,14 @@ class RunWriter:
     def step(self, step: int, t: float, states: np.ndarray, commands: np.ndarray, applied: np.ndarray,
              compute_ms: list[float | None], fallback: list[int], formation_version: int,
              metrics: dict[str, float | None] | None = None, solver: list | None = None,
-             in_formation: list[bool | None] | None = None) -> None:
+             in_formation: list[bool | None] | None = None, received: np.ndarray | None = None,
+             clamped: list | None = None) -> None:
         """One control step: state at t_k and what was applied over [t_k, t_k+1).
         solver: per robot [status, iterations] of an optimising controller (MPC) or None;
         written only when given, so other records are unchanged. in_formation: per robot, the
-        agent's own view in F (63) as its command reported it (None: no command)."""
+        agent's own view in F (63) as its command reported it (None: no command). received: the
+        (R, 2) totals as received, given on a step where the limits clipped some command;
+        clamped: per robot the neighbour ids its agent clamped into the envelope (or None)."""
         line = {"step": step, "t": t, "states": states, "commands": commands, "applied": applied,
                 "compute_ms": compute_ms, "fallback": fallback, "formation_version": formation_version}
         if metrics is not None:
@@ -126,6 +136,10 @@ class RunWriter:
             line["solver"] = solver
         if in_formation is not None:
             line["in_formation"] = in_formation
+        if received is not None:
+            line["received"] = received
+        if clamped is not None:
+            line["clamped"] = clamped
         self._tap("step", self._write(self._traj, line))
 
     def final(self, step: int, t: float, states: np.ndarray, formation_version: int) -> None:
@@ -174,7 +188,9 @@ class Record:
     deltas (K, R, R) in force at each row, formations {version: (R, R)},
     events [dict], metrics dict or None, scenario_text, meta, has_final,
     step_metrics {name: (K,)} of the rows' "metrics" (NaN where absent),
-    solver_status (K lists of R str, "" where no solver) and solver_iters (K, R) (−1 where none).
+    solver_status (K lists of R str, "" where no solver) and solver_iters (K, R) (−1 where none),
+    received (K, R, 2) the command totals as received (equal to ``applied`` on rows where the
+    limits clipped nothing), clamped (K lists of R tuples of neighbour ids an agent clamped).
     """
 
     run_dir: Path
@@ -196,6 +212,8 @@ class Record:
     step_metrics: dict[str, np.ndarray] = field(default_factory=dict)
     solver_status: list[list[str]] = field(default_factory=list)   # (K, R), "" where none
     solver_iters: np.ndarray | None = None                          # (K, R) int, −1 where none
+    received: np.ndarray | None = None                              # (K, R, 2) totals as received
+    clamped: list[list[tuple[int, ...]]] = field(default_factory=list)
 
     @property
     def completed_steps(self) -> int:
@@ -258,11 +276,17 @@ def read_record(run_dir: str | Path) -> Record:
     names = sorted({name for row in rows for name in row.get("metrics", {})})
     step_metrics = {name: np.array([_num(row.get("metrics", {}).get(name)) for row in rows], dtype=float)
                     for name in names}
+    received = applied.copy()
+    for i, row in enumerate(rows):
+        if "received" in row:
+            received[i] = [[_num(v) for v in c] for c in row["received"]]
+    clamped = [[tuple(c or ()) for c in row.get("clamped", [None] * r)] for row in rows]
     return Record(d, np.array([row["step"] for row in rows], dtype=np.int64),
                   np.array([row["t"] for row in rows], dtype=float), states, commands, applied,
                   compute, fallback, version, deltas, formations, events, metrics, scenario_text,
                   meta, has_final, step_metrics, [[str(s[0]) for s in row] for row in solver],
-                  np.array([[int(s[1]) for s in row] for row in solver], dtype=np.int64).reshape(k, r))
+                  np.array([[int(s[1]) for s in row] for row in solver], dtype=np.int64).reshape(k, r),
+                  received, clamped)
 
 
 def _formation_deltas(event: dict[str, Any]) -> np.ndarray:

@@ -23,6 +23,9 @@ so the earlier the closer; the simulator applies it at the step's end).
 actuate() at the step's end sends the rest: idle robots' zeros, and the
 commands that were not sent early. A unicycle command (ω, a) becomes
     v = clip(v_measured + a Δt, 0, max_speed),   ω = clip(ω, −max_omega, max_omega)
+with the run's actuation limits (``Scenario.limits()``: ``backend.max_speed`` /
+``max_omega``, bounded by the world's, and a clipped first to ``max_accel``);
+``clipped`` / ``speed_limited`` say where they acted (as ``world.plant`` documents)
 (the paper's model (1)-(3) integrates a over Δt; the robots take velocities).
 Idle robots (no usable command, agent gone or late, or unseen) get v = 0,
 ω = 0: they stop (the simulator's fallback, coasting, would be unsafe here).
@@ -47,6 +50,9 @@ from typing import Any, Callable, Iterator
 import numpy as np
 
 from protocol import ros2
+from protocol.scenario import Limits, Scenario
+
+from .dynamics import clip_commands
 
 NODE_NAME = "formation_world"
 SPEED_WINDOW = 0.1   # s of poses a PoseStamped speed is differenced over
@@ -83,9 +89,12 @@ class Ros2Plant:
     fallback = "stop (v = 0, ω = 0)"
 
     def __init__(self, backend, dt: float, node: Any, codec: ros2.Codec,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, limits: Limits | None = None) -> None:
         self.spec, self.dt, self.codec, self.clock = backend, dt, codec, clock
         self.n = len(backend.namespaces)
+        # the run's envelope (the one owner); without a scenario, the backend's under default world limits
+        self.limits = limits or Scenario(backend=backend).limits()
+        self.clipped, self.speed_limited = np.zeros(self.n, bool), np.zeros(self.n, bool)
         pose_type, pose_topic = ros2.POSE_TYPES[backend.pose]
         cmd_type, cmd_topic = ros2.CMD_TYPES[backend.cmd]
         self.pose_topics = [codec.topic(ns, pose_topic, pose_type) for ns in backend.namespaces]
@@ -192,9 +201,13 @@ class Ros2Plant:
     def _drive(self, i: int, omega: float, accel: float) -> tuple[float, float, float]:
         """Send robot i its clipped velocity command; returns (v, ω, v measured)."""
         start = self.clock()
-        v_meas, sp = float(self._tracks[i].state[3]), self.spec
-        v = min(max(v_meas + float(accel) * self.dt, 0.0), sp.max_speed)
-        w = min(max(float(omega), -sp.max_omega), sp.max_omega)
+        v_meas, lim = float(self._tracks[i].state[3]), self.limits
+        w, a = (float(x[0]) for x in clip_commands(np.array([omega], float), np.array([accel], float),
+                                                    lim.max_omega, lim.max_accel))
+        want = v_meas + a * self.dt
+        v = min(max(want, lim.min_speed), lim.max_speed)
+        self.clipped[i] = w != omega or a != accel
+        self.speed_limited[i] = v != want
         self._send(i, v, w)
         end = self.clock()
         self.send_ms.append((end - start) * 1e3)
@@ -214,6 +227,9 @@ class Ros2Plant:
         if self.halted:
             return applied
         stop = set(idle) | self._unseen
+        early = set(self._early)
+        self.clipped[[i for i in range(self.n) if i not in early]] = False
+        self.speed_limited[[i for i in range(self.n) if i not in early]] = False
         for i in range(self.n):
             if i in stop:
                 v_meas = float(self._tracks[i].state[3])
@@ -265,7 +281,7 @@ def ros2_plant(scenario, wait: float, should_stop: Callable[[], bool]) -> Iterat
                          "rmw_zenohd there (ros2 run rmw_zenoh_cpp rmw_zenohd), or simulate the robots with "
                          "python -m launch SCENARIO --ros2-sim") from None
     with node:
-        plant = Ros2Plant(spec, scenario.world.dt, node, codec)
+        plant = Ros2Plant(spec, scenario.world.dt, node, codec, limits=scenario.limits())
         try:
             log(f"client of {spec.router}, domain {spec.domain}, {len(spec.namespaces)} robots "
                 f"({spec.pose} in, {spec.cmd} out); waiting up to {wait:g} s for their poses")

@@ -34,6 +34,15 @@ is measured after each actuation; a robot it reports ``unseen`` gets no
 observation, is no one's neighbour, and is sent the plant's fallback (reason
 "unseen"); events ``unseen`` / ``seen_again`` mark the changes.
 
+Actuation limits (``Scenario.limits()``, docs/actuation.md): the plant applies every
+command within them. A robot whose command the limits changed is counted per robot
+(metrics ``clipped``), its received totals go into the record row (``received``) and
+the first time for each robot an ``actuation_clipped`` event is written and logged;
+likewise ``speed_limited`` (its speed held at a bound) with a ``speed_limited``
+event. Neighbours an agent reported clamping into the envelope (its command's
+``clamped_neighbors``) are counted per agent (``clamped_neighbors``) and recorded
+(row ``clamped``).
+
 Determinism: the noise streams draw fixed-size blocks every step whatever
 arrives (``world.dynamics``), commands are applied by robot id, and the
 formation/observations depend only on the state; so in lockstep, with every
@@ -80,6 +89,9 @@ class StepStats:
     overruns: int = 0
     stale_commands: int = 0  # realtime: robot-steps driven by a command older than the step
     command_ages: list[int] = field(default_factory=list)  # realtime: age in steps of each applied command
+    clipped: list[int] = field(default_factory=list)        # per robot: steps its command was clipped
+    speed_limited: list[int] = field(default_factory=list)  # per robot: steps its speed was held at a bound
+    clamped_neighbors: list[int] = field(default_factory=list)  # per agent: neighbours it clamped, summed
     wall_per_step_ms: list[float] = field(default_factory=list)
 
 
@@ -103,7 +115,7 @@ class Stepper:
         self.keys = Keys(scenario.network.namespace)
         self.n = scenario.robots.count
         self.dt = scenario.world.dt
-        self.stats = StepStats()
+        self.stats = StepStats(clipped=[0] * self.n, speed_limited=[0] * self.n, clamped_neighbors=[0] * self.n)
         self.alive: set[int] = set()
         self._stop_at: float | None = None
         self._step: int | None = None
@@ -402,6 +414,7 @@ class Stepper:
         compute: list[float | None] = [None] * self.n
         solver: list[list | None] = [None] * self.n
         inside: list[bool | None] = [None] * self.n     # each agent's own view in F (63), as it reported
+        clamped: list[list[int] | None] = [None] * self.n
         for i in range(self.n):  # robot-id order
             c = self._got.get(i) if i not in reasons else None
             if c is None:
@@ -412,6 +425,9 @@ class Stepper:
             inside[i] = c.in_formation
             if c.solver_status:
                 solver[i] = [c.solver_status, c.solver_iters]
+            if c.clamped_neighbors:
+                clamped[i] = list(c.clamped_neighbors)
+                self.stats.clamped_neighbors[i] += len(c.clamped_neighbors)
         fallback = sorted(reasons)
         if fallback:
             self.stats.fallbacks += len(fallback)
@@ -419,17 +435,48 @@ class Stepper:
             self._event("fallback", agents=fallback, reasons={str(i): reasons[i] for i in fallback},
                         command=self.plant.fallback)
         applied = self.plant.actuate(total[:, 0], total[:, 1], fallback)
+        clipped = self._count_limits(total, applied, set(fallback))
         if self.on_step is not None:
             self.on_step(k, t, self.states, total, applied)
         self.writer.step(k, t, self.states, cmds, applied, compute, fallback, self.formation.version,
                          metrics=self.step_metrics.row(self.states), solver=solver if any(solver) else None,
-                         in_formation=inside)
+                         in_formation=inside, received=total if clipped else None,
+                         clamped=clamped if any(clamped) else None)
         unseen = self.unseen
         self.states, self.unseen = self.plant.measure()
         for kind, ids in (("unseen", sorted(self.unseen - unseen)), ("seen_again", sorted(unseen - self.unseen))):
             if ids:
                 self._event(kind, robots=ids)
                 log(f"step {k}: robots {ids} " + ("have no fresh measurement" if kind == "unseen" else "measured again"))
+
+    def _count_limits(self, total: np.ndarray, applied: np.ndarray, idle: set[int]) -> bool:
+        """Count (and on each robot's first time, log) the plant's actuation limiting; True when
+        some robot's command was clipped this step."""
+        s, any_clipped = self.stats, False
+        for name, kind, counts in (("clipped", "actuation_clipped", s.clipped),
+                                   ("speed_limited", "speed_limited", s.speed_limited)):
+            mask = getattr(self.plant, name, None)
+            if mask is None:
+                continue
+            for i in np.flatnonzero(mask):
+                i = int(i)
+                if i in idle:
+                    continue
+                any_clipped |= name == "clipped"
+                counts[i] += 1
+                if counts[i] == 1:
+                    lim = getattr(self.plant, "limits", None) or self.sc.limits()
+                    detail = dict(received=total[i].tolist(), applied=applied[i].tolist()) if name == "clipped" \
+                        else {}
+                    self._event(kind, robot=i, limits={"max_speed": lim.max_speed, "max_omega": lim.max_omega,
+                                                       "max_accel": lim.max_accel, "min_speed": lim.min_speed},
+                                **detail)
+                    log(f"step {self._step}: robot {i}: " + (
+                        f"command (ω, a) = ({total[i, 0]:.4g}, {total[i, 1]:.4g}) clipped to "
+                        f"({applied[i, 0]:.4g}, {applied[i, 1]:.4g})" if name == "clipped" else
+                        f"speed held at the limit [{lim.min_speed:g}, {lim.max_speed:g}] m/s")
+                        + " (first time; counted in metrics)")
+        return any_clipped
 
     def metrics(self, completed: bool) -> dict[str, Any]:
         """metrics.json content, computed from the record as written."""
@@ -445,6 +492,10 @@ class Stepper:
             "stale_commands": s.stale_commands,
             "command_age_steps_mean": float(np.mean(s.command_ages)) if s.command_ages else None,
             "command_age_steps_max": int(max(s.command_ages)) if s.command_ages else None,
+            "clipped": list(s.clipped), "clipped_total": int(sum(s.clipped)),
+            "speed_limited": list(s.speed_limited), "speed_limited_total": int(sum(s.speed_limited)),
+            "clamped_neighbors": list(s.clamped_neighbors),
+            "clamped_neighbors_total": int(sum(s.clamped_neighbors)),
         }
         extra.update(self.plant.summary())
         return metrics_mod.run_metrics(rec, self.sc, completed=completed, rejected={**s.rejected, **self.plant.rejected},
