@@ -58,6 +58,11 @@ class ControllerConfig:
                     v = 1): no reference acceleration, no speed noise, and
                     the speed corrections are 0.
     backend         "fast" (compiled kernel) or "filterpy" (slow reference).
+    max_speed, max_omega, max_accel, reverse  the actuation envelope the agent holds its own
+                    command to and its neighbours' observed motion in (``agents.envelope``,
+                    docs/actuation.md): |v| m/s, |ω| rad/s, |a| m/s², and whether v may go
+                    negative. A run's come from the world's (``agents.recipe.run_config``:
+                    ``Scenario.limits()``); a [controller] value may tighten them, not widen them.
     """
 
     lam: float = paper.LAM
@@ -87,11 +92,15 @@ class ControllerConfig:
     use_reference: bool = True
     fixed_speed: bool = False
     backend: str = "fast"
+    max_speed: float = 10.0
+    max_omega: float = 10.0
+    max_accel: float = 10.0
+    reverse: bool = True
 
     def __post_init__(self) -> None:
         positive = ("lam", "sigma_theta", "sigma_v", "sigma_theta_nb", "sigma_v_nb",
                     "q_r", "q_theta", "q_v", "dt", "horizon_T", "eps_r", "eps_theta",
-                    "eps_v", "ut_alpha", "v_min", "rho_min")
+                    "eps_v", "ut_alpha", "v_min", "rho_min", "max_speed", "max_omega", "max_accel")
         non_negative = ("beta", "ut_beta", "k_v", "k_p")
         for name in positive + non_negative:
             value = getattr(self, name)
@@ -119,7 +128,7 @@ class ControllerConfig:
         ti = self.terminal_iters
         if isinstance(ti, bool) or not isinstance(ti, int) or not 0 <= ti <= 1000:
             raise ConfigError(f"terminal_iters: expected an integer in [0, 1000], got {ti!r}")
-        for name in ("use_reference", "fixed_speed"):
+        for name in ("use_reference", "fixed_speed", "reverse"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name}: expected true or false")
         if not isinstance(self.reference, str):

@@ -22,6 +22,7 @@ import numpy as np
 
 from . import smoother
 from .config import CONTROLLERS, ConfigError, ControllerConfig
+from .envelope import Envelope, finite
 from .model import (Problem, build_problem, controlled_slice, drift_of, in_formation, model_constants,
                     noise_schedules)
 from .reference import DEFAULT_LAW
@@ -176,15 +177,20 @@ CONTROLLER_FAULTS = (ViewError, FloatingPointError, ValueError, ArithmeticError)
 class Decision:
     """What one agent decided for one observation.
 
-    result  the command's parts, or None when not even the reference law could use the view.
-    fault   None, or why ``mode`` failed: then ``result`` is the reference part only
-            (correction zero) and ``fell_back`` is True; with ``result`` None, why nothing
-            could be computed.
+    result  the command's parts, or None when not even the reference law could use the view;
+            its totals always inside the config's actuation limits (``agents.envelope``).
+    fault   None, or why ``mode`` failed (it raised, or returned a non-finite number): then
+            ``result`` is the reference part only (correction zero) and ``fell_back`` is
+            True; with ``result`` None, why nothing could be computed.
+    clamped ids of the neighbours observed outside the physical envelope (clamped for the model).
+    clipped the totals were clipped to the limits.
     """
 
     result: ControlResult | None
     fault: str | None = None
     fell_back: bool = False
+    clamped: tuple[int, ...] = ()
+    clipped: bool = False
 
 
 class Decider:
@@ -193,7 +199,9 @@ class Decider:
     Used by the agent process (``agents.node``) and the in-process runner, so both
     answer the same observation with the same command. Holds what one agent keeps
     between steps: its config for each formation's ``use_reference`` (a copy, never
-    recompiled) and the MPC baseline's warm start.
+    recompiled), the MPC baseline's warm start, and its ``agents.envelope.Envelope``
+    (the neighbours' history): every view passes the envelope before the controller,
+    every result is checked finite (else the reference law) and bounded after it.
     """
 
     def __init__(self, mode: str, config: ControllerConfig) -> None:
@@ -202,6 +210,7 @@ class Decider:
         self.mode, self.config = mode, config
         self._configs = {config.use_reference: config}
         self._mpc = None
+        self.envelope = Envelope(config)
 
     def config_for(self, use_reference: bool) -> ControllerConfig:
         """The config with the formation's ``use_reference`` (Fig. 9 drops the law)."""
@@ -210,18 +219,31 @@ class Decider:
             c = self._configs[use_reference] = self.config.replace(use_reference=use_reference)
         return c
 
-    def __call__(self, view: LocalView, use_reference: bool = True) -> Decision:
+    def __call__(self, view: LocalView, use_reference: bool = True, t: float | None = None) -> Decision:
+        """Decide for ``view`` (observed at time ``t``, s: the envelope's history; None: none)."""
         config = self.config_for(use_reference)
+        view, clamped = self.envelope.admit(view, t)
         try:
             if self.mode == "mpc" and self._mpc is None:
                 from .mpc import MPCController
                 self._mpc = MPCController(self.config)
-            return Decision(compute_control(view, self.mode, config, self._mpc))
+            result = compute_control(view, self.mode, config, self._mpc)
+            if finite(result):
+                return self._bounded(result, view, clamped)
+            raise FloatingPointError(f"mode {self.mode!r} returned a non-finite command")
         except CONTROLLER_FAULTS as exc:
             fault = str(exc)
             if self.mode == "reference":
-                return Decision(None, fault)
+                return Decision(None, fault, clamped=clamped)
         try:
-            return Decision(compute_control(view, "reference", config), fault, fell_back=True)
+            result = compute_control(view, "reference", config)
         except CONTROLLER_FAULTS as exc2:
-            return Decision(None, f"{fault}; the reference law failed too ({exc2})")
+            return Decision(None, f"{fault}; the reference law failed too ({exc2})", clamped=clamped)
+        if not finite(result):
+            return Decision(None, f"{fault}; the reference law returned a non-finite command", clamped=clamped)
+        return self._bounded(result, view, clamped, fault)
+
+    def _bounded(self, result: ControlResult, view: LocalView, clamped: tuple[int, ...],
+                 fault: str | None = None) -> Decision:
+        result, clipped = self.envelope.bound(result, view.own_speed)
+        return Decision(result, fault, fell_back=fault is not None, clamped=clamped, clipped=clipped)

@@ -44,8 +44,9 @@ expiry, e.g. after this process was SIGSTOPped).
 
 Exit status: 0 on SIGINT/SIGTERM (session closed), 1 configuration error,
 2 bad command line. On exit one line of JSON stats goes to stdout (commands sent, steps
-skipped, stale observations, rejections by reason, sessions, and the controller's mean
-thread CPU per call, ``compute_cpu_ms_mean``).
+skipped, stale observations, rejections by reason, sessions, reference fallbacks, clipped
+commands, clamped neighbours, and the controller's mean thread CPU per call,
+``compute_cpu_ms_mean``).
 """
 
 from __future__ import annotations
@@ -142,6 +143,9 @@ class Agent:
     sessions: int = 0
     compute_cpu_ms: float = 0.0   # thread CPU of the controller calls (not wall: time slices of others excluded)
     computed: int = 0
+    fallbacks: int = 0            # commands of the reference part only (the mode raised or was non-finite)
+    clipped: int = 0              # commands whose totals the actuation limits clipped
+    clamped: int = 0              # neighbours observed outside the physical envelope (summed over steps)
     decide: Decider | None = None  # the controller with its fallback and warm start (made on first use)
 
     def reject(self, reason: str, detail: str) -> None:
@@ -204,18 +208,24 @@ class Agent:
         if self.decide is None:
             self.decide = Decider(self.settings.controller, self.settings.config)
         cpu = time.thread_time()
-        decision = self.decide(view, f.use_reference)
+        decision = self.decide(view, f.use_reference, obs.t)
         self.compute_cpu_ms += (time.thread_time() - cpu) * 1e3
         self.computed += 1
         if decision.result is None:
             self.skip(obs.step, f"controller failed: {decision.fault}")
             return None
+        self.clamped += len(decision.clamped)
+        self.clipped += decision.clipped
+        if decision.clamped and self.clamped == len(decision.clamped):
+            log(self.settings.id, f"step {obs.step}: neighbours {list(decision.clamped)} observed outside the "
+                                  "physical envelope, clamped for the model (first time; counted)")
         if decision.fell_back:
+            self.fallbacks += 1
             log(self.settings.id, f"step {obs.step}: {self.settings.controller} failed ({decision.fault}); "
                                   "publishing the reference part")
         result = decision.result
         try:
-            data = encode(command_of(self.settings.id, obs.step, result))
+            data = encode(command_of(self.settings.id, obs.step, result, decision.clamped))
         except ProtocolError as exc:
             self.skip(obs.step, f"command not sendable: {exc}")
             return None
@@ -224,7 +234,8 @@ class Agent:
 
     def stats(self) -> dict:
         return {"agent": self.settings.id, "commands": self.commands, "skipped": self.skipped, "stale": self.stale,
-                "rejected": self.rejected, "sessions": self.sessions,
+                "rejected": self.rejected, "sessions": self.sessions, "fallbacks": self.fallbacks,
+                "clipped": self.clipped, "clamped_neighbors": self.clamped,
                 "compute_cpu_ms_mean": self.compute_cpu_ms / self.computed if self.computed else None}
 
 

@@ -3,7 +3,8 @@
 Every process and study that runs a scenario's controller builds its
 ``ControllerConfig`` here, in this order:
 
-    agents.config defaults  <  Δt = world.dt  <  the scenario's [controller] table  <  --param overrides
+    agents.config defaults  <  Δt = world.dt, the actuation limits = Scenario.limits()
+                            <  the scenario's [controller] table  <  --param overrides
 
 The launcher validates a run with it before anything starts (so a table an
 agent would refuse is refused with exit 2, naming the fields), the zygote warms
@@ -15,6 +16,12 @@ The controller's Δt is the world's step: a command answers one observation and
 is applied for one world step, so a ``[controller] dt`` (or ``--param dt=``)
 different from ``world.dt`` is refused rather than silently controlling at the
 wrong period.
+
+The actuation limits (``max_speed``, ``max_omega``, ``max_accel``, ``reverse``) are the
+world's envelope (``protocol.scenario.Scenario.limits()``: ``[world]``, tightened by the
+faults' and the ROS 2 backend's), so every agent clips its own command to what the world
+would apply; a ``[controller]`` or ``--param`` value may tighten one, and one that widens
+it is refused naming the field (an agent cannot have more authority than its robot).
 
 A non-default reference law ("module:function") is resolved (imported, checked
 and trial-compiled, ``agents.reference.resolve``) once, here, at the edge; a
@@ -59,6 +66,23 @@ def controller_table(scenario: Scenario | None, params: Params = None) -> dict[s
     return table
 
 
+def limits_table(scenario: Scenario) -> dict[str, Any]:
+    """The config fields of the run's actuation envelope (``Scenario.limits()``)."""
+    lim = scenario.limits()
+    return {"max_speed": lim.max_speed, "max_omega": lim.max_omega, "max_accel": lim.max_accel,
+            "reverse": lim.reverse}
+
+
+def _check_limits(config: ControllerConfig, scenario: Scenario) -> None:
+    world = limits_table(scenario)
+    for name in ("max_speed", "max_omega", "max_accel"):
+        if getattr(config, name) > world[name]:
+            raise ConfigError(f"controller.{name}: {getattr(config, name)} exceeds the world's limit "
+                              f"{world[name]} (world.{name}; an agent may tighten the limits, not widen them)")
+    if config.reverse and not world["reverse"]:
+        raise ConfigError("controller.reverse: true, but the world's robots may not reverse (world.reverse)")
+
+
 def run_config(scenario: Scenario | None, params: Params = None) -> ControllerConfig:
     """The validated controller config of a run of ``scenario`` with ``params`` overrides.
 
@@ -68,6 +92,8 @@ def run_config(scenario: Scenario | None, params: Params = None) -> ControllerCo
     scenario, as config fields (``taus``) when there is none.
     """
     table = controller_table(scenario, params)
+    if scenario is not None:   # the world's envelope under the table (which may only tighten it)
+        table = {**limits_table(scenario), **table}
     world_dt = None if scenario is None else scenario.world.dt
     if world_dt is not None and "dt" in table:
         dt = table["dt"]
@@ -83,6 +109,8 @@ def run_config(scenario: Scenario | None, params: Params = None) -> ControllerCo
         if world_dt is not None and "multiple of dt" in text:
             text += f" (Δt is the scenario's world.dt = {world_dt} s)"
         raise ConfigError(text) from None
+    if scenario is not None:
+        _check_limits(config, scenario)
     return config
 
 

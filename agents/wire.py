@@ -37,12 +37,13 @@ def view_of(obs: Observation, formation: Formation) -> LocalView:
                                                                  formation.delta(i, nb.id)) for nb in obs.neighbors))
 
 
-def command_of(agent_id: int, step: int, result: ControlResult) -> Command:
+def command_of(agent_id: int, step: int, result: ControlResult, clamped: tuple[int, ...] = ()) -> Command:
     """The wire command of the controller's result for observation ``step`` (totals
-    ω = ω_R + ω_corr, a = a_R + a_corr; the expected neighbour corrections for viewers).
+    ω = ω_R + ω_corr, a = a_R + a_corr; the expected neighbour corrections for viewers;
+    ``clamped``: the neighbours the agent's envelope clamped, ``agents.envelope``).
     Raises ``protocol.messages.ProtocolError`` for a value the wire refuses (e.g. NaN)."""
     return Command(agent_id, step, result.omega, result.accel, result.omega_ref, result.accel_ref,
                    result.omega_corr, result.accel_corr,
                    tuple(NeighborCorrection(n.id, n.omega_corr, n.accel_corr) for n in result.neighbors),
                    max(0.0, result.compute_ms), bool(result.in_formation), result.solver_status,
-                   result.solver_iters)
+                   result.solver_iters, tuple(clamped))

@@ -91,12 +91,13 @@ class InProcessAgents:
     def publish_observation(self, i: int, payload: bytes) -> None:
         obs = decode(payload, expect=Observation)
         f = self.formation
-        decision = self.decide[i](view_of(obs, f), f.use_reference)
+        decision = self.decide[i](view_of(obs, f), f.use_reference, obs.t)
         self.failures += decision.fell_back
         if decision.result is None:
             self.skipped += 1
             return
-        self.queue.append(("cmd", self.keys.cmd(i), encode(command_of(i, obs.step, decision.result))))
+        self.queue.append(("cmd", self.keys.cmd(i), encode(command_of(i, obs.step, decision.result,
+                                                                       decision.clamped))))
 
     def poll(self, timeout: float):
         if self.head < len(self.queue):

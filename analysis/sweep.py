@@ -154,10 +154,10 @@ def episode(sc: Scenario, mode: str, config: ControllerConfig, stop_when_formed:
                 state_cost += dt * (config.q_r * (d[i, m] - deltas[i, m]) ** 2
                                     + config.q_theta * sensing.wrap(states[i, 2] - states[m, 2]) ** 2
                                     + config.q_v * (states[i, 3] - states[m, 3]) ** 2)
-        lim = sc.limits()
-        omega, accel = dynamics.clip_commands(omega, accel, lim.max_omega, lim.max_accel)
+        f = sc.faults
+        omega, accel = dynamics.clip_commands(omega, accel, f.omega_limit, f.accel_limit)
         states = dynamics.step(states, omega, accel, dt, sc.world.substeps, sc.world.sigma_theta,
-                               sc.world.sigma_v, rng, (lim.min_speed, lim.max_speed))
+                               sc.world.sigma_v, rng)
     else:
         k = sc.steps
     err = float(metrics.formation_error(states[None], deltas[None])[0])

@@ -61,7 +61,7 @@ Format and defaults (every key optional except where marked)::
     max_speed = 10.0           # actuation limits (on by default; docs/actuation.md), > 0:
     max_omega = 10.0           #   |v| ≤ max_speed m/s (the integrated state, every sub-step),
     max_accel = 10.0           #   |ω| ≤ max_omega rad/s, |a| ≤ max_accel m/s² (the commands)
-    reverse = false            # may v go negative (down to −max_speed)? false: v ≥ 0
+    reverse = true             # may v go negative (down to −max_speed)? false: v ≥ 0
 
     [[events]]                 # scheduled formation changes (Fig. 9)
     t = 60.0                   # s, applied at the first step with t_k >= t
@@ -212,7 +212,7 @@ class WorldSpec:
     max_speed: float = 10.0
     max_omega: float = 10.0
     max_accel: float = 10.0
-    reverse: bool = False
+    reverse: bool = True
 
 
 @dataclass(frozen=True)
@@ -523,7 +523,7 @@ def _world(t: "_Table") -> WorldSpec:
         max_speed=t.number("max_speed", 10.0, positive=True),
         max_omega=t.number("max_omega", 10.0, positive=True),
         max_accel=t.number("max_accel", 10.0, positive=True),
-        reverse=t.boolean("reverse", False),
+        reverse=t.boolean("reverse", True),
     )
 
 
