@@ -18,7 +18,6 @@ from agents.view import LocalView, Neighbor
 from protocol.codec import decode, encode
 from protocol.messages import Command, ProtocolError
 from protocol.scenario import ScenarioError, parse_scenario
-from tests.launch_support import free_port, kill_group, launch_argv, start, wait_for
 from world import dynamics
 from world.plant import SimPlant
 from world.record import read_record
@@ -174,36 +173,14 @@ def _with_world(sc, **world):
 STEPS = 200
 
 
-def _rogue_run(tmp, name, *, secure=False, rogue=True):
-    port = free_port()
-    run_dir, log = tmp / name, tmp / f"{name}.log"
-    extra = []
+def _rogue_run(tmp, name, *, secure=False):
+    from experiments.rogue import run
+
+    certs = None
     if secure:
         from launch.secure import identities, make_pki
         certs = make_pki(tmp / "certs", identities(5))
-        extra = ["--secure", "--certs", str(certs)]
-    argv = launch_argv("pentagon-infinite", "--port", str(port), "--seed", "3", "--duration", str(STEPS / 10),
-                       "--out", str(run_dir), "--quiet", *extra, *(["--agents", "0,2,3,4"] if rogue else []))
-    launcher = start(argv, log)
-    peer = None
-    try:
-        if rogue:
-            peer_argv = [sys.executable, "-m", "tests.impostor_peer", "--rogue", "--namespace", "formation",
-                         "--seconds", "600", "--report", str(tmp / f"{name}-rogue.json")]
-            peer_argv += (["--connect", f"tls/127.0.0.1:{port}", "--certs", str(certs), "--identity", "agent-1"]
-                          if secure else ["--connect", f"tcp/127.0.0.1:{port}"])
-            assert wait_for(lambda: "waiting up to" in log.read_text(errors="replace")
-                            or (run_dir / "events.jsonl").is_file(), 120), log.read_text()[-3000:]
-            peer = start(peer_argv, tmp / f"{name}-rogue.log")
-        code = launcher.wait(400)
-        if peer is not None:
-            assert peer.wait(60) == 0, (tmp / f"{name}-rogue.log").read_text()[-2000:]
-    finally:
-        kill_group(launcher)
-        if peer is not None:
-            kill_group(peer)
-    assert code == 0, log.read_text()[-3000:]
-    report = json.loads((tmp / f"{name}-rogue.json").read_text()) if rogue else None
+    run_dir, report = run(tmp, name, "pentagon-infinite", seed=3, duration=STEPS / 10, certs=certs, timeout=400)
     return read_record(run_dir), report
 
 
@@ -219,14 +196,6 @@ def _assert_bounded(rec):
     return metrics
 
 
-def _others_error(rec, others=(0, 2, 3, 4)):
-    idx = np.array(others)
-    p = rec.states[:, idx, :2]
-    d = np.linalg.norm(p[:, :, None] - p[:, None], axis=-1)
-    iu = np.triu_indices(len(idx), 1)
-    return np.abs(d[:, iu[0], iu[1]] - rec.deltas[:, idx][:, :, idx][:, iu[0], iu[1]]).sum(axis=1)
-
-
 @pytest.mark.slow
 def test_a_rogue_agent_on_its_own_key_cannot_push_any_robot_past_the_limits(tmp_path):
     rec, report = _rogue_run(tmp_path, "rogue")
@@ -237,7 +206,8 @@ def test_a_rogue_agent_on_its_own_key_cannot_push_any_robot_past_the_limits(tmp_
     assert [metrics["clipped"][i] for i in (0, 2, 3, 4)] == [0, 0, 0, 0]  # the honest agents bound themselves
     first = [e for e in rec.events if e["kind"] == "actuation_clipped"]
     assert [e["robot"] for e in first] == [1]
-    print("ROGUE", json.dumps({"others_error_final": float(_others_error(rec)[-1]),
+    from experiments.rogue import others_error
+    print("ROGUE", json.dumps({"others_error_final": float(others_error(rec)[-1]),
                                "robot1_speed_max": float(np.abs(rec.states[:, 1, 3]).max()),
                                "clamped_neighbors": metrics["clamped_neighbors"]}), file=sys.stderr)
 
