@@ -46,6 +46,12 @@ def summary_table(metrics: dict, plan=None) -> str:
         rows.append(("wall per step (median)", _fmt(metrics["wall_per_step_ms_median"], "ms", 2)))
     if metrics.get("ros2_pose_to_cmd_ms_median") is not None:  # the ROS 2 backend (world.ros2plant)
         rows.append(("pose -> cmd_vel (median)", _fmt(metrics["ros2_pose_to_cmd_ms_median"], "ms", 2)))
+    for key, label in (("clipped", "commands clipped (limits)"), ("speed_limited", "speeds held at a limit"),
+                       ("clamped_neighbors", "neighbours clamped (agents)")):
+        counts = metrics.get(key)
+        if isinstance(counts, list) and sum(counts):   # robot-steps per robot id (docs/actuation.md)
+            per = ", ".join(f"{i}: {c}" for i, c in enumerate(counts) if c)
+            rows.append((label, f"{sum(counts)} (robot {per})" if len(per) <= 60 else str(sum(counts))))
     rejected = metrics.get("rejected")
     if isinstance(rejected, dict):
         rows.append(("rejected messages", str(sum(v for v in rejected.values() if isinstance(v, int)))))
