@@ -153,17 +153,22 @@ def compute_control(view: LocalView, mode: str, config: ControllerConfig, mpc_st
                          (time.perf_counter() - start) * 1e3, status, iters)
 
 
-def warm_up(mode: str, config: ControllerConfig, neighbors: int = 2) -> float:
+def warm_up(mode: str, config: ControllerConfig, neighbors: int = 2, mpc=None) -> float:
     """Compute one control of ``mode`` on a dummy view outside F; wall seconds.
 
     The one warm-up (launcher, batch and agent process): the first smoother
     call compiles the numba kernels (cached on disk afterwards), and MPC builds
     one NLP per neighbour count, so the dummy view has ``neighbors`` neighbours.
+    mpc: the ``agents.mpc.MPCConfig`` of mode "mpc" (None: the baseline's default).
     """
     start = time.perf_counter()
     view = LocalView(1.0, tuple(Neighbor(j + 1, (3.0 + 4.0 * j, 1.0 - 3.0 * j), 0.3, 1.2, 5.0)
                                 for j in range(max(1, neighbors))))
-    compute_control(view, mode, config)
+    state = None
+    if mode == "mpc" and mpc is not None:
+        from .mpc import MPCController
+        state = MPCController(config, mpc)
+    compute_control(view, mode, config, state)
     return time.perf_counter() - start
 
 
@@ -193,15 +198,17 @@ class Decider:
     Used by the agent process (``agents.node``) and the in-process runner, so both
     answer the same observation with the same command. Holds what one agent keeps
     between steps: its config for each formation's ``use_reference`` (a copy, never
-    recompiled) and the MPC baseline's warm start.
+    recompiled) and the MPC baseline's warm start (``mpc``: its ``agents.mpc.MPCConfig``,
+    None for the baseline's default).
     """
 
-    def __init__(self, mode: str, config: ControllerConfig) -> None:
+    def __init__(self, mode: str, config: ControllerConfig, mpc=None) -> None:
         if mode not in CONTROLLERS:
             raise ConfigError(f"mode: expected one of {CONTROLLERS}, got {mode!r}")
         self.mode, self.config = mode, config
         self._configs = {config.use_reference: config}
         self._mpc = None
+        self._mpc_config = mpc
 
     def config_for(self, use_reference: bool) -> ControllerConfig:
         """The config with the formation's ``use_reference`` (Fig. 9 drops the law)."""
@@ -215,7 +222,8 @@ class Decider:
         try:
             if self.mode == "mpc" and self._mpc is None:
                 from .mpc import MPCController
-                self._mpc = MPCController(self.config)
+                self._mpc = (MPCController(self.config) if self._mpc_config is None
+                             else MPCController(self.config, self._mpc_config))
             return Decision(compute_control(view, self.mode, config, self._mpc))
         except CONTROLLER_FAULTS as exc:
             fault = str(exc)

@@ -39,7 +39,7 @@ from protocol.codec import decode, encode
 from protocol.keys import Keys
 from protocol.messages import Formation, ObservedNeighbor, Observation
 from protocol.scenario import Scenario, dump_scenario
-from world.record import RunWriter
+from world.record import MemoryWriter, Record, RunWriter
 from world.sensing import observe
 from world.stepping import Stepper
 
@@ -67,10 +67,11 @@ def local_view(states: np.ndarray, i: int, neighbors: Sequence[int], formation: 
 class InProcessAgents:
     """A link for the ``Stepper``: every observation is answered by that robot's controller, in process."""
 
-    def __init__(self, scenario: Scenario, mode: str, config: ControllerConfig, progress=None) -> None:
+    def __init__(self, scenario: Scenario, mode: str, config: ControllerConfig, progress=None,
+                 mpc=None) -> None:
         self.keys = Keys(scenario.network.namespace)
         self.n = scenario.robots.count
-        self.decide = [Decider(mode, config) for _ in range(self.n)]   # one agent's state each
+        self.decide = [Decider(mode, config, mpc) for _ in range(self.n)]   # one agent's state each
         self.queue: list = [("join", self.keys.alive_agent(i), None) for i in range(self.n)]
         self.head = 0
         self.formation: Formation | None = None
@@ -105,28 +106,41 @@ class InProcessAgents:
         return None
 
 
-def run_episode(scenario: Scenario, config: ControllerConfig, out: Path, *, quiet: bool = True,
-                progress: bool = False, on_step: StepHook | None = None, meta: dict | None = None) -> dict:
+def run_episode(scenario: Scenario, config: ControllerConfig, out: Path | None = None, *, quiet: bool = True,
+                progress: bool = False, on_step: StepHook | None = None, meta: dict | None = None,
+                mpc=None) -> dict:
     """One lockstep episode of ``scenario`` (its controller mode) with the agents' ``config``
     (``agents.recipe.run_config``) into the run directory ``out``; returns its metrics.
 
     Metrics are the world's (``Stepper.metrics``) plus ``wall_s`` (the stepping wall,
     s), ``controller_failures`` and ``controller_skipped``. A SIGINT/SIGTERM ends the
     episode after the step in flight (``completed`` false). ``on_step`` is the
-    ``Stepper``'s per-step hook.
+    ``Stepper``'s per-step hook. ``out`` None: the record is kept in memory
+    (``world.record.MemoryWriter``), for studies of many episodes; ``run_recorded``
+    returns it. ``mpc``: the ``agents.mpc.MPCConfig`` of mode "mpc" (default the
+    baseline's ``DEFAULT_MPC``).
     """
+    return run_recorded(scenario, config, out, quiet=quiet, progress=progress, on_step=on_step, meta=meta,
+                        mpc=mpc)[0]
+
+
+def run_recorded(scenario: Scenario, config: ControllerConfig, out: Path | None = None, *, quiet: bool = True,
+                 progress: bool = False, on_step: StepHook | None = None, meta: dict | None = None,
+                 mpc=None) -> tuple[dict, Record]:
+    """``run_episode`` that also returns the episode's ``world.record.Record`` (metrics, record)."""
     sc = scenario
     if sc.stepping != "lockstep":
         raise ValueError("stepping: the in-process runner is lockstep only")
     if sc.controller != "reference":
-        warm_up(sc.controller, config)
+        warm_up(sc.controller, config, mpc=mpc)
     bar = None
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=sc.steps + 1, desc=f"{sc.name} {sc.controller} seed {sc.seed}", unit="step",
                    file=sys.stderr)
-    link = InProcessAgents(sc, sc.controller, config, progress=bar.update if bar is not None else None)
-    writer = RunWriter(out, dump_scenario(sc), {"seed": sc.seed, "runner": "experiments.inprocess", **(meta or {})})
+    link = InProcessAgents(sc, sc.controller, config, progress=bar.update if bar is not None else None, mpc=mpc)
+    info = {"seed": sc.seed, "runner": "experiments.inprocess", **(meta or {})}
+    writer = MemoryWriter(dump_scenario(sc), info) if out is None else RunWriter(out, dump_scenario(sc), info)
     start = time.perf_counter()
     try:
         stepper = Stepper(sc, link, writer, wait_agents=1.0, on_step=on_step)
@@ -143,8 +157,9 @@ def run_episode(scenario: Scenario, config: ControllerConfig, out: Path, *, quie
         m["controller_failures"] = link.failures
         m["controller_skipped"] = link.skipped
         writer.metrics(m)
+        rec = writer.record()
     finally:
         writer.close()
         if bar is not None:
             bar.close()
-    return m
+    return m, rec

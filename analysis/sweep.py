@@ -14,22 +14,27 @@ smoother-based controllers. Every episode runs 60 s (no stop at F, so that the
 final error says whether F is held); success = the team in F (63) at some
 t ≤ 60 s.
 
-**In process, same code as the runtime.** Each episode is the world's step
-loop without transport: ``world.dynamics.initial_states`` / ``step`` /
-``clip_commands`` (Euler–Maruyama, the world's seeded noise stream),
-``world.sensing.observe`` for each robot's body-frame view,
-``world.metrics.team_in_formation`` for F and ``agents.controller.compute_control``
-for every command, in the world's order (test F, observe, command, integrate).
-In lockstep the runtime's trajectory is a function of scenario and seed only,
-so this loop gives the same trajectory; checked on ``pentagon-cuf`` seed 1,
-where the runtime record reaches F at 25.2 s (``check_against_runtime``).
-The runtime path stays for the records (``python -m launch batch``).
+**In process, on the runtime's own loop.** Each episode is
+``analysis.closedloop.run_recorded``: the world's ``Stepper`` (its plant, noise
+streams, fault clipping, formation slots, F test and record) with the agents
+answered in process by the agent's pipeline (Observation, ``agents.wire.view_of``,
+``agents.controller.Decider``), the config from the one recipe
+(``agents.recipe.run_config``: the scenario's ``[controller]`` table with the
+cell's σ, λ and law), and the record kept in memory
+(``world.record.MemoryWriter``). In lockstep that is the trajectory ``python -m
+experiments.inprocess`` (and ``python -m launch``) writes for the same scenario,
+seed and config (tests/test_analysis_sweep.py checks it bit for bit).
 
 Per episode: success, time to F, final formation error Σ_{i<j}|r_ij − δ_ij| at
-60 s, minimum distance and collisions (< 0.2 m), **state cost** ∫ Σ_i k_i dt of
-(14) (Q = 100 I, the same for every controller, undiscounted) and **control
-effort** ∫ Σ_i (ω_i² + a_i²) dt of the corrections, the controller's median wall
-time per call, and the episode's wall time. Results go to a JSON Lines file as
+60 s, minimum distance and collisions (< ``world.collision_radius`` = 0.2 m): the
+world's metrics of the record (``world.metrics.run_metrics``: the record's rows
+include the state reached at the end, so F at t = 60 s and a contact in the last
+step count); **state cost** ∫ Σ_i k_i dt of (14) over the rows with commands
+(Q = 100 I, the same for every controller, undiscounted: twice the world's cost
+(13) with λ = 0, ``world.metrics.accumulated_cost``) and **control effort**
+∫ Σ_i (ω_i² + a_i²) dt of the corrections as commanded (the record's
+ω_corr, a_corr), the controller's median wall time per call (the record's
+compute_ms), and the episode's wall time. Results go to a JSON Lines file as
 episodes finish (resumable), seed-major so that an interrupted sweep covers
 every cell with its first seeds.
 
@@ -53,11 +58,12 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.config import ControllerConfig, from_mapping
-from agents.controller import compute_control
-from agents.view import LocalView, Neighbor
+from agents.config import ControllerConfig
+from agents.recipe import run_config
+from analysis.closedloop import run_recorded
 from protocol.scenario import Scenario, load_scenario
-from world import dynamics, formation, metrics, sensing
+from world import metrics, sensing
+from world.record import Record
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "launch" / "scenarios"
 CONTROLLERS = (("reference", None), ("infinite", 1.0), ("cuf", 100.0))   # (mode, λ)
@@ -97,75 +103,61 @@ def group_of(rec: dict) -> tuple:
     return (rec.get("law", "flocking"), rec["sigma"], rec["size"], rec["speed"], rec["seed"])
 
 
+def params_for(cell: Cell) -> dict:
+    """The cell's controller overrides: the model's σ_θ = σ_v = σ_θ,m = σ_v,m = σ (tied to the
+    world's, (23)-(24)), the law, and λ unless the controller keeps the scenario's."""
+    sg = cell.sigma
+    params = {"sigma_theta": sg, "sigma_v": sg, "sigma_theta_nb": sg, "sigma_v_nb": sg,
+              "reference": LAWS[cell.law]}
+    if cell.lam is not None:
+        params["lam"] = cell.lam
+    return params
+
+
 def scenario_for(cell: Cell, duration: float) -> Scenario:
+    """``pentagon-infinite`` with the cell's team, speed, σ, seed and controller, no stop at F;
+    the cell's controller overrides are in its ``[controller]`` table (as run)."""
     base = load_scenario(SCENARIOS / "pentagon-infinite.toml")
     return base.with_overrides(
-        seed=cell.seed, duration=duration, stop_when_formed=False,
+        seed=cell.seed, duration=duration, stop_when_formed=False, controller=cell.mode,
+        controller_params={**base.controller_params, **params_for(cell)},
         robots=dataclasses.replace(base.robots, count=cell.size, speed=cell.speed),
         world=dataclasses.replace(base.world, sigma_theta=cell.sigma, sigma_v=cell.sigma))
 
 
 def config_for(cell: Cell, sc: Scenario) -> ControllerConfig:
-    params = {k: v for k, v in sc.controller_params.items() if k != "mode"}
-    params.update(dt=sc.world.dt, sigma_theta=cell.sigma, sigma_v=cell.sigma,
-                  sigma_theta_nb=cell.sigma, sigma_v_nb=cell.sigma, reference=LAWS[cell.law])
-    if cell.lam is not None:
-        params["lam"] = cell.lam
-    return from_mapping(params)
+    """The cell's controller config: the one recipe (``agents.recipe.run_config``) of ``sc``
+    with the cell's overrides."""
+    return run_config(sc, params_for(cell))
 
 
-def view_of(states: np.ndarray, i: int, nbs: list[int], deltas: np.ndarray) -> LocalView:
-    own_speed, rows = sensing.observe(states, i, nbs)
-    return LocalView(own_speed, tuple(Neighbor(m, (rx, ry), rh, vm, float(deltas[i, m]))
-                                      for m, rx, ry, rh, vm in rows))
+def costs(rec: Record, sc: Scenario, config: ControllerConfig) -> tuple[float, float]:
+    """(state cost ∫ Σ_i k_i dt, control effort ∫ Σ_i (ω_corr² + a_corr²) dt) of a record,
+    over the rows that carry commands; k_i of (14) with the config's Q over the world's
+    sensing graph of each row."""
+    g, dt = sc.sensing, sc.world.dt
+    q = {"q_r": config.q_r, "q_theta": config.q_theta, "q_v": config.q_v, "lam": 0.0}
+    graph = lambda s: sensing.neighbor_sets(s, g.graph, g.k, g.radius, g.max_neighbors)  # noqa: E731
+    state = 2.0 * float(metrics.accumulated_cost(rec.t, rec.states, rec.commands, rec.deltas, q, dt,
+                                                 False, graph).sum())
+    corr = rec.commands[:, :, 2:4]
+    corr = corr[np.all(np.isfinite(corr), axis=(1, 2))]
+    return state, float(dt * np.sum(corr * corr))
 
 
 def episode(sc: Scenario, mode: str, config: ControllerConfig, stop_when_formed: bool = False) -> dict:
-    """One closed-loop episode in the world's order; the metrics of the module docstring."""
+    """One episode of ``sc`` with controller ``mode`` and ``config`` on the runtime's loop
+    (``analysis.closedloop``); the metrics of the module docstring."""
     t_wall = time.perf_counter()
-    states = dynamics.initial_states(sc)
-    deltas, _ = formation.formation_matrix(sc.formation, states)
-    rng = dynamics.noise_rng(sc.seed)
-    eps = sc.eps()
-    dt, n = sc.world.dt, states.shape[0]
-    ttf, state_cost, effort, min_d, contacts = None, 0.0, 0.0, np.inf, 0
-    was_close = np.zeros((n, n), dtype=bool)
-    compute = []
-    iu = np.triu_indices(n, 1)
-    k = 0
-    for k in range(sc.steps):
-        graph = sensing.neighbor_sets(states, sc.sensing.graph, sc.sensing.k, sc.sensing.radius)
-        d = sensing.distances(states)
-        close = d < sc.world.collision_radius
-        contacts += int(np.sum(close[iu] & ~was_close[iu]))
-        was_close = close
-        min_d = min(min_d, float(d[iu].min()))
-        if ttf is None and metrics.team_in_formation(states, deltas, graph, eps):
-            ttf = k * dt
-            if stop_when_formed:
-                break
-        omega, accel = np.empty(n), np.empty(n)
-        for i in range(n):
-            c = compute_control(view_of(states, i, graph[i], deltas), mode, config)
-            compute.append(c.compute_ms)
-            omega[i], accel[i] = c.omega, c.accel
-            effort += dt * (c.omega_corr ** 2 + c.accel_corr ** 2)
-            for m in graph[i]:
-                state_cost += dt * (config.q_r * (d[i, m] - deltas[i, m]) ** 2
-                                    + config.q_theta * sensing.wrap(states[i, 2] - states[m, 2]) ** 2
-                                    + config.q_v * (states[i, 3] - states[m, 3]) ** 2)
-        f = sc.faults
-        omega, accel = dynamics.clip_commands(omega, accel, f.omega_limit, f.accel_limit)
-        states = dynamics.step(states, omega, accel, dt, sc.world.substeps, sc.world.sigma_theta,
-                               sc.world.sigma_v, rng)
-    else:
-        k = sc.steps
-    err = float(metrics.formation_error(states[None], deltas[None])[0])
+    run = sc.with_overrides(controller=mode, stop_when_formed=stop_when_formed)
+    m, rec = run_recorded(run, config)
+    state_cost, effort = costs(rec, run, config)
+    ttf = m["time_to_formation"]
     return {"success": ttf is not None and ttf <= DURATION + 1e-9, "time_to_formation": ttf,
-            "formation_error_final": err, "min_distance": min_d, "collisions": contacts,
-            "state_cost": float(state_cost), "control_effort": float(effort),
-            "compute_ms_median": float(np.median(compute)) if compute else None,
-            "steps": k, "wall_s": time.perf_counter() - t_wall}
+            "formation_error_final": m["formation_error_final"], "min_distance": m["min_distance"],
+            "collisions": m["collisions"], "state_cost": state_cost, "control_effort": effort,
+            "compute_ms_median": m["compute_ms_median"], "steps": m["completed_steps"],
+            "wall_s": time.perf_counter() - t_wall}
 
 
 def cells(seeds: int, quick: bool = False, laws=tuple(LAWS)) -> list[Cell]:
@@ -178,8 +170,8 @@ def cells(seeds: int, quick: bool = False, laws=tuple(LAWS)) -> list[Cell]:
             for mode, lam in CONTROLLERS]
 
 
-def _load(path: Path) -> dict[str, dict]:
-    """Every record of ``path`` and of its ``.part<i>`` siblings (parallel workers)."""
+def load_results(path: Path) -> dict[str, dict]:
+    """Every record of ``path`` and of its ``.part<i>`` siblings (parallel workers), by key."""
     done = {}
     for f in [path] + sorted(path.parent.glob(path.stem + ".part*" + path.suffix)):
         if not f.exists():
@@ -203,7 +195,7 @@ def run_sweep(out_dir, seeds: int = 10, quick: bool = False, progress: bool = Fa
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     log = out / ("sweep_quick.jsonl" if quick else "sweep_episodes.jsonl")
-    done = _load(log)
+    done = load_results(log)
     planned = cells(seeds, quick, laws)
     todo = [c for c in planned if c.key not in done]
     if part != (0, 1):   # whole (law, setting, seed) groups per worker, so that the controllers stay paired
@@ -252,6 +244,9 @@ def run_sweep(out_dir, seeds: int = 10, quick: bool = False, progress: bool = Fa
     for name in laws:
         plot([c for c in result["cells"] if c["law"] == name], out / figure_name(name), name)
     return result
+
+
+_load = load_results   # the old private name (experiments.reproduce reads the logs with it)
 
 
 def figure_name(law: str) -> str:
@@ -354,7 +349,7 @@ def terminal_study(out_dir, seeds: int = 10, progress: bool = False, duration: f
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     log = out / ("terminal_episodes.jsonl" if duration is None else "terminal_quick.jsonl")
-    done = _load(log)
+    done = load_results(log)
     base = load_scenario(SCENARIOS / "pentagon-cuf.toml")
     default_iters = ControllerConfig().terminal_iters
     jobs = [(s, ti) for s in range(1, seeds + 1) for ti in (default_iters, 0)]
@@ -368,8 +363,7 @@ def terminal_study(out_dir, seeds: int = 10, progress: bool = False, duration: f
             if key not in done and compute:
                 sc = base.with_overrides(seed=s) if duration is None else \
                     base.with_overrides(seed=s, duration=duration)
-                params = {k: v for k, v in sc.controller_params.items() if k != "mode"}
-                cfg = from_mapping(params | {"dt": sc.world.dt, "terminal_iters": ti})
+                cfg = run_config(sc, {"terminal_iters": ti})
                 rec = {"key": key, "seed": s, "terminal_iters": ti} | episode(sc, "cuf", cfg, stop_when_formed=True)
                 fh.write(json.dumps(rec) + "\n")
                 fh.flush()

@@ -110,6 +110,10 @@ class RunWriter:
         """Also give every later line to ``tap(stream, line)`` (stream "step", "final", "event")."""
         self._taps.append(tap)
 
+    def record(self) -> "Record":
+        """The run as written so far, read back (``read_record`` of the directory)."""
+        return read_record(self.dir)
+
     def step(self, step: int, t: float, states: np.ndarray, commands: np.ndarray, applied: np.ndarray,
              compute_ms: list[float | None], fallback: list[int], formation_version: int,
              metrics: dict[str, float | None] | None = None, solver: list | None = None,
@@ -126,15 +130,15 @@ class RunWriter:
             line["solver"] = solver
         if in_formation is not None:
             line["in_formation"] = in_formation
-        self._tap("step", self._write(self._traj, line))
+        self._tap("step", self._put("traj", line))
 
     def final(self, step: int, t: float, states: np.ndarray, formation_version: int) -> None:
         """The state reached at the end of the run."""
-        self._tap("final", self._write(self._traj, {"step": step, "t": t, "states": states, "final": True,
+        self._tap("final", self._put("traj", {"step": step, "t": t, "states": states, "final": True,
                                                     "formation_version": formation_version}))
 
     def event(self, kind: str, step: int | None = None, t: float | None = None, **data: Any) -> None:
-        self._tap("event", self._write(self._events, {"wall": time.time(), "step": step, "t": t,
+        self._tap("event", self._put("events", {"wall": time.time(), "step": step, "t": t,
                                                       "kind": kind, **data}))
 
     def _tap(self, stream: str, line: dict[str, Any]) -> None:
@@ -156,12 +160,47 @@ class RunWriter:
         if self._mcap is not None:
             self._mcap.close()
 
-    @staticmethod
-    def _write(f, obj: dict[str, Any]) -> dict[str, Any]:
+    def _put(self, stream: str, obj: dict[str, Any]) -> dict[str, Any]:
+        """Write one line to ``stream`` ("traj" or "events"); returns it as written."""
         line = _clean(obj)
+        f = self._traj if stream == "traj" else self._events
         f.write(json.dumps(line, separators=(",", ":"), allow_nan=False) + "\n")
         f.flush()
         return line
+
+
+class MemoryWriter(RunWriter):
+    """A ``RunWriter`` that keeps the run in memory and writes no file.
+
+    For studies that run thousands of episodes (``analysis.closedloop`` with no run
+    directory). The same lines as ``RunWriter`` (``_clean``ed, so ``record()`` equals
+    ``read_record`` of the directory a ``RunWriter`` would have written, bit for bit);
+    ``dir`` is None, there are no taps' MCAP record and no software versions in ``meta``.
+    """
+
+    def __init__(self, scenario_text: str, meta: dict[str, Any] | None = None) -> None:
+        self.dir = None
+        self.scenario_text = scenario_text
+        self.meta = _clean(dict(meta or {}))
+        self.lines: dict[str, list[dict[str, Any]]] = {"traj": [], "events": []}
+        self.metrics_written: dict[str, Any] | None = None
+        self._taps = []
+        self._mcap = None
+
+    def _put(self, stream: str, obj: dict[str, Any]) -> dict[str, Any]:
+        line = _clean(obj)
+        self.lines[stream].append(line)
+        return line
+
+    def metrics(self, metrics: dict[str, Any]) -> None:
+        self.metrics_written = _clean(metrics)
+
+    def close(self) -> None:
+        self._taps.clear()
+
+    def record(self) -> "Record":
+        return record_of(self.lines["traj"], self.lines["events"], self.metrics_written, self.meta,
+                         self.scenario_text)
 
 
 @dataclass
@@ -177,7 +216,7 @@ class Record:
     solver_status (K lists of R str, "" where no solver) and solver_iters (K, R) (−1 where none).
     """
 
-    run_dir: Path
+    run_dir: Path | None
     steps: np.ndarray
     t: np.ndarray
     states: np.ndarray
@@ -233,6 +272,14 @@ def read_record(run_dir: str | Path) -> Record:
     metrics = json.loads((d / "metrics.json").read_text()) if (d / "metrics.json").exists() else None
     meta = json.loads((d / "meta.json").read_text()) if (d / "meta.json").exists() else {}
     scenario_text = (d / "scenario.toml").read_text() if (d / "scenario.toml").exists() else ""
+    return record_of(rows, events, metrics, meta, scenario_text, d)
+
+
+def record_of(rows: list[dict[str, Any]], events: list[dict[str, Any]], metrics: dict[str, Any] | None = None,
+              meta: dict[str, Any] | None = None, scenario_text: str = "", run_dir: Path | None = None) -> Record:
+    """A ``Record`` of a run's trajectory lines and events as written (``read_record``'s parser)."""
+    d = run_dir
+    meta = {} if meta is None else meta
     formations = {int(e["version"]): _formation_deltas(e) for e in events if e.get("kind") == "formation"}
     k = len(rows)
     r = len(rows[0]["states"]) if rows else (len(next(iter(formations.values()))) if formations else 0)

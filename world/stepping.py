@@ -59,7 +59,7 @@ from protocol.scenario import FormationSpec, Scenario
 
 from . import dynamics, formation as formation_mod, metrics as metrics_mod, sensing
 from .plant import COAST, SimPlant
-from .record import RunWriter, read_record
+from .record import RunWriter
 
 FALLBACK = COAST      # (ω, a) of a simulated robot without a usable command
 LOG_FIRST = 20         # log lines per rejection reason before rate-limiting
@@ -433,7 +433,7 @@ class Stepper:
 
     def metrics(self, completed: bool) -> dict[str, Any]:
         """metrics.json content, computed from the record as written."""
-        rec = read_record(self.writer.dir)
+        rec = self.writer.record()
         s = self.stats
         wall = np.array(s.wall_per_step_ms) if s.wall_per_step_ms else np.zeros(0)
         extra = {
