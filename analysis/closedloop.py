@@ -53,10 +53,20 @@ def formation_of(deltas: np.ndarray, version: int = 0, name: str = "deltas",
     return Formation(version, name, tuple(tuple(float(x) for x in row) for row in d), use_reference)
 
 
-def local_view(states: np.ndarray, i: int, neighbors: Sequence[int], formation: Formation,
+def local_view(states: np.ndarray, i: int, neighbors: Sequence[int] | None, formation: Formation | np.ndarray,
                noise: np.ndarray | None = None) -> LocalView:
-    """Robot i's LocalView of world ``states`` (R, 4) rows (x, y, θ, v), observing ``neighbors``,
-    with δ_im from ``formation``: the world's sensing, the wire's Observation, the agent's view."""
+    """Robot i's LocalView of world ``states`` (R, 4) rows (x, y, θ, v), observing ``neighbors``
+    (None: every other robot, the complete graph), with δ_im from ``formation`` (a Formation
+    message, or an (R, R) matrix of δ: ``formation_of``): the world's sensing, the wire's
+    Observation, the agent's view.
+
+    About 40 µs a view (Observation validation included): 25,600 views (the Fig. 3
+    grid) cost about a second, against the smoother's milliseconds per view.
+    """
+    if neighbors is None:
+        neighbors = [m for m in range(len(states)) if m != i]
+    if not isinstance(formation, Formation):
+        formation = formation_of(formation)
     own_speed, rows = observe(states, i, list(neighbors), noise)
     obs = Observation(i, 0, 0.0, own_speed,
                       tuple(ObservedNeighbor(m, (rx, ry), rh, vm) for m, rx, ry, rh, vm in rows),

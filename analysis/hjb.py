@@ -32,7 +32,9 @@ offered, and is only physical when n·step = 2π (e.g. 8 × π/4).
 (θ − θ_1) in k is wrapped to (−π, π].
 
 The smoother's state in agent 0's body frame (CONTROL.md section 6): rel_pos =
-Rot(−θ)(p_1 − p_0) = Rot(−θ)(−Δx, −Δy), rel_heading = θ_1 − θ.
+Rot(−θ)(p_1 − p_0) = Rot(−θ)(−Δx, −Δy), rel_heading = θ_1 − θ (wrapped): agent 0's
+view of the world states ``pair_states`` through ``analysis.closedloop.local_view``
+(the world's sensing, the wire's Observation and the agent's view, as in a run).
 """
 
 from __future__ import annotations
@@ -51,9 +53,9 @@ import numpy as np
 from agents.config import ControllerConfig
 from agents.controller import compute_control
 from agents.reference import pair_reference_law_cs
-from agents.view import LocalView, Neighbor
 
 from . import mca
+from .closedloop import formation_of, local_view
 
 
 @dataclass(frozen=True)
@@ -157,15 +159,15 @@ def hjb_problem(grid: Fig3Grid, config: ControllerConfig) -> mca.Problem:
                        r=r, beta=config.beta)
 
 
-def view_of(state: np.ndarray, grid: Fig3Grid) -> LocalView:
-    """Agent 0's body-frame view of a state (Δx, Δy, θ, θ_1)."""
+def pair_states(state: np.ndarray, grid: Fig3Grid) -> np.ndarray:
+    """The world states (2, 4) of a cell (Δx, Δy, θ, θ_1): agent 0 at (Δx, Δy), agent 1 at the origin."""
     dx, dy, th, th1 = (float(z) for z in state)
-    c, s = math.cos(th), math.sin(th)
-    px, py = -dx, -dy                                   # p_1 − p_0
-    rel = (c * px + s * py, -s * px + c * py)           # rotated by −θ
-    return LocalView(own_speed=grid.speed,
-                     neighbors=(Neighbor(id=1, rel_pos=rel, rel_heading=th1 - th,
-                                         speed=grid.speed, delta=grid.delta),))
+    return np.array([[dx, dy, th, grid.speed], [0.0, 0.0, th1, grid.speed]])
+
+
+def pair_formation(grid: Fig3Grid):
+    """The two agents' Formation message (δ_01 = grid.delta)."""
+    return formation_of(np.array([[0.0, grid.delta], [grid.delta, 0.0]]))
 
 
 def smoother_map(states: np.ndarray, grid: Fig3Grid, config: ControllerConfig,
@@ -174,7 +176,11 @@ def smoother_map(states: np.ndarray, grid: Fig3Grid, config: ControllerConfig,
 
     The wall time excludes a one-cell warm-up (numba compilation/cache load).
     """
-    compute_control(view_of(states[0], grid), "infinite", config)
+    formation = pair_formation(grid)
+
+    def view(cell: np.ndarray):   # agent 0's view, as a run's observation gives it
+        return local_view(pair_states(cell, grid), 0, [1], formation)
+    compute_control(view(states[0]), "infinite", config)
     out = np.empty((states.shape[0], 2))
     rows = range(states.shape[0])
     if progress:
@@ -182,7 +188,7 @@ def smoother_map(states: np.ndarray, grid: Fig3Grid, config: ControllerConfig,
         rows = tqdm(rows, desc="smoother map", unit="cell", mininterval=0.5)
     start = time.perf_counter()
     for n in rows:
-        cmd = compute_control(view_of(states[n], grid), "infinite", config)
+        cmd = compute_control(view(states[n]), "infinite", config)
         out[n, 0] = cmd.omega_corr
         out[n, 1] = cmd.neighbors[0].omega_corr
     return out, time.perf_counter() - start

@@ -8,16 +8,14 @@
    how often IPOPT converges with it.
 2. **Formation error over time** (Fig. 8b): five robots from the
    ``pentagon-infinite`` scenario's start (seed 1, v = 1 m/s), under the
-   reference law alone, the smoother (mode "infinite") and MPC (each robot its own
-   ``MPCController``, warm-started), with the same world noise (common random
-   numbers). This closed loop runs **in process** (``world.dynamics.step`` and
-   ``world.sensing.observe``, as ``tests/simulate.py``), not through the
-   runtime: here each robot's MPC keeps its warm start (``MPCController``),
-   which the stateless ``compute_control(view, "mpc", config)`` of an agent
-   process does not (it solves cold from zero corrections), and a 30 s episode
-   of five MPC agents costs minutes of wall time either way. The physics and
-   the controller are the same code the runtime runs; the runtime's own
-   ``--controller mpc`` path is the launcher's to run and test.
+   reference law alone, the smoother (mode "infinite") and MPC (mode "mpc"),
+   with the same world noise (common random numbers). The closed loop is the
+   runtime's own, in process (``analysis.closedloop.run_recorded``: the world's
+   ``Stepper`` with its plant, noise and actuator clipping, each robot's
+   ``agents.controller.Decider``, which keeps that robot's warm-started
+   ``MPCController`` as an agent process does); so a 30 s episode of five MPC
+   agents costs minutes of wall time but no processes. Step time: the sum over
+   the robots of the controllers' own ``compute_ms`` in the record.
 
 ``run_mpc_compare(out_dir, quick)`` writes ``mpc_compare.json`` and
 ``mpc_compare.png``; ``python -m analysis.mpc_compare [--quick] [--out DIR]``.
@@ -36,8 +34,11 @@ from agents import mpc
 from agents.config import ControllerConfig
 from agents.controller import compute_control, correction
 from agents.model import build_problem
-from analysis.pi_montecarlo import pentagon_states, view_of
-from world import dynamics, formation, metrics
+from agents.recipe import run_config
+from analysis.closedloop import local_view, run_recorded
+from analysis.pi_montecarlo import pentagon_states
+from protocol.scenario import Scenario, load_scenario
+from world import dynamics, formation
 
 SCENARIO = Path(__file__).resolve().parents[1] / "launch" / "scenarios" / "pentagon-infinite.toml"
 
@@ -46,7 +47,7 @@ def timing(states_list, config: ControllerConfig, mpc_config: mpc.MPCConfig, rep
     """Per-state wall times (ms) of the smoother and of a cold MPC solve, same states."""
     rows = []
     for tier, states, deltas in states_list:
-        problem = build_problem(view_of(states, 0, deltas), config)
+        problem = build_problem(local_view(states, 0, None, deltas), config)
         t_s = []
         for _ in range(repeats):
             t0 = time.perf_counter()
@@ -65,57 +66,42 @@ def timing(states_list, config: ControllerConfig, mpc_config: mpc.MPCConfig, rep
             "count": len(rows)}
 
 
+def scenario_of(seed: int = 1, lam: float | None = None) -> Scenario:
+    """``pentagon-infinite`` with ``seed`` (and λ in its [controller] table when given)."""
+    sc = load_scenario(SCENARIO).with_overrides(seed=seed)
+    if lam is not None:
+        sc = sc.with_overrides(controller_params={**sc.controller_params, "lam": float(lam)})
+    return sc
+
+
 def start_of_scenario(seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """(states (5, 4), robot deltas (5, 5)) of pentagon-infinite's start, slots assigned."""
-    from protocol.scenario import load_scenario
-    sc = load_scenario(SCENARIO).with_overrides(seed=seed)
+    sc = scenario_of(seed)
     states = dynamics.initial_states(sc)
     deltas, _ = formation.formation_matrix(sc.formation, states)
     return states, deltas
 
 
-def closed_loop(start: np.ndarray, deltas: np.ndarray, mode: str, config: ControllerConfig,
-                duration: float, seed: int, mpc_config: mpc.MPCConfig, substeps: int = 10) -> dict:
-    """One in-process episode: formation error per step and controller wall time per step.
-
-    mode "infinite" calls ``compute_control``; "mpc" keeps one warm-started
-    ``MPCController`` per robot (the reference part of its command is the same
-    ``compute_control(..., "reference")``).
-    """
-    rng = dynamics.noise_rng(seed)
-    states = np.array(start, dtype=float)
-    n = states.shape[0]
-    ctls = [mpc.MPCController(config, mpc_config) for _ in range(n)] if mode == "mpc" else None
-    t, err, step_ms, statuses, iters = [], [], [], [], []
-    for k in range(round(duration / config.dt)):
-        t.append(k * config.dt)
-        err.append(float(metrics.formation_error(states[None], deltas[None])[0]))
-        omega, accel = np.empty(n), np.empty(n)
-        t0 = time.perf_counter()
-        for i in range(n):
-            view = view_of(states, i, deltas)
-            if ctls is None:
-                cmd = compute_control(view, mode, config)
-                omega[i], accel[i] = cmd.omega, cmd.accel
-            else:
-                ref = compute_control(view, "reference", config)
-                u = ctls[i].correction(build_problem(view, config))
-                statuses.append(ctls[i].last.status)
-                iters.append(ctls[i].last.iters)
-                omega[i], accel[i] = ref.omega_ref + u[0], ref.accel_ref + u[1]
-        step_ms.append((time.perf_counter() - t0) * 1e3)
-        states = dynamics.step(states, omega, accel, config.dt, substeps, config.sigma_theta,
-                               config.sigma_v, rng)
-    t.append(round(duration / config.dt) * config.dt)
-    err.append(float(metrics.formation_error(states[None], deltas[None])[0]))
-    out = {"t": t, "formation_error": err, "step_ms": step_ms,
-           "median_step_ms_all_robots": float(np.median(step_ms)), "final_states": states.tolist()}
-    if statuses:
+def closed_loop(scenario: Scenario, mode: str, config: ControllerConfig, duration: float,
+                mpc_config: mpc.MPCConfig) -> dict:
+    """One episode of ``scenario`` with controller ``mode`` on the runtime's loop
+    (``analysis.closedloop``): formation error per row and controller wall time per step.
+    Mode "mpc": each robot's ``Decider`` keeps its warm-started ``MPCController`` of ``mpc_config``."""
+    sc = scenario.with_overrides(controller=mode, duration=duration, stop_when_formed=False)
+    m, rec = run_recorded(sc, config, mpc=mpc_config)
+    rows = ~np.isnan(rec.commands[:, 0, 0])              # the rows with commands (not the final state)
+    step_ms = np.nansum(rec.compute_ms[rows], axis=1).tolist()
+    out = {"t": rec.t.tolist(), "formation_error": m["formation_error"], "step_ms": step_ms,
+           "median_step_ms_all_robots": float(np.median(step_ms)), "final_states": rec.states[-1].tolist(),
+           "controller_failures": m["controller_failures"]}
+    if mode == "mpc":
+        statuses = [st for k in np.flatnonzero(rows) for st in rec.solver_status[k] if st]
+        iters = rec.solver_iters[rows][rec.solver_iters[rows] >= 0]
         out["mpc_solves"] = len(statuses)
-        out["mpc_converged"] = int(sum(s == "Solve_Succeeded" for s in statuses))
-        out["mpc_status_counts"] = {s: statuses.count(s) for s in sorted(set(statuses))}
-        out["mpc_iters_median"] = float(np.median(iters))
-        out["mpc_iters_max"] = int(max(iters))
+        out["mpc_converged"] = int(sum(st == "Solve_Succeeded" for st in statuses))
+        out["mpc_status_counts"] = {st: statuses.count(st) for st in sorted(set(statuses))}
+        out["mpc_iters_median"] = float(np.median(iters)) if iters.size else None
+        out["mpc_iters_max"] = int(iters.max()) if iters.size else None
     return out
 
 
@@ -126,7 +112,8 @@ def run_mpc_compare(out_dir, quick: bool, seed: int = 0, lam: float | None = Non
     lam: λ of both controllers (default the paper's 100; issue 12 runs λ = 1, where
     the corrections are large). duration: the closed loop's length (default 30 s;
     quick 0.3 s)."""
-    config = ControllerConfig() if lam is None else ControllerConfig(lam=float(lam))
+    scenario = scenario_of(1, lam)
+    config = run_config(scenario)     # the paper's defaults (λ = 100) unless lam
     # quick: the MX graph (builds in ~2 s, solves ~2x slower) so that CI does not
     # spend ~15 s on the SX expansion; the full run measures the faster default.
     mpc_config = mpc.MPCConfig(expand=False) if quick else mpc.DEFAULT_MPC
@@ -136,9 +123,10 @@ def run_mpc_compare(out_dir, quick: bool, seed: int = 0, lam: float | None = Non
     states_list = pentagon_states(1 if quick else 4, rng)
 
     t0 = time.perf_counter()
-    mpc.nlp_for(build_problem(view_of(states_list[0][1], 0, states_list[0][2]), config), config, mpc_config)
+    view0 = local_view(states_list[0][1], 0, None, states_list[0][2])
+    mpc.nlp_for(build_problem(view0, config), config, mpc_config)
     build_s = time.perf_counter() - t0
-    compute_control(view_of(states_list[0][1], 0, states_list[0][2]), "infinite", config)  # compile
+    compute_control(view0, "infinite", config)  # compile
     result = {"lam": config.lam, "mpc_config": {"dt": mpc_config.dt, "horizon": mpc_config.horizon,
                              "substeps": mpc_config.substeps, "expand": mpc_config.expand,
                              "decision_variables": 2 * 5 * mpc_config.steps},
@@ -149,11 +137,10 @@ def run_mpc_compare(out_dir, quick: bool, seed: int = 0, lam: float | None = Non
         result["literal_euler"] = timing(states_list[-4:] + states_list[4:6], config, literal, repeats=1)
         result["literal_euler"]["max_iter"] = literal.max_iter
 
-    start, deltas = start_of_scenario(1)
     duration = 0.3 if quick else (duration or 30.0)
     loops = {}
     for mode in ("reference", "infinite", "mpc"):   # reference alone: what both improve on
-        loops[mode] = closed_loop(start, deltas, mode, config, duration, seed=1, mpc_config=mpc_config)
+        loops[mode] = closed_loop(scenario, mode, config, duration, mpc_config)
     result["closed_loop"] = {"scenario": "pentagon-infinite", "seed": 1, "duration": duration,
                              "in_process": True, **loops}
     (out / "mpc_compare.json").write_text(json.dumps(result, indent=1))

@@ -53,6 +53,7 @@ from agents.config import ControllerConfig
 from agents.controller import correction
 from agents.model import Problem, build_problem, controlled_slice, drift_of, measure_of
 from analysis import pi_montecarlo as pim
+from analysis.closedloop import local_view
 
 U_CLIP = 20.0          # rad/s or m/s², bound of the proposal control (not of the estimate)
 LAMS = (1.0, 10.0, 100.0)
@@ -130,7 +131,7 @@ def check_state(idx: int, st: dict, paths: int, seed: int, lams=LAMS, plain_lams
     if plain_lams is None:
         plain_lams = (100.0, 1.0) if idx % 4 == 0 else (100.0,)
     base = base or ControllerConfig()
-    view = pim.view_of(st["states"], st["robot"], st["deltas"])
+    view = local_view(st["states"], st["robot"], None, st["deltas"])
     problem = build_problem(view, base)
     h = measure_of(problem)
     err = float(np.sum(np.abs(h[:problem.m] - problem.delta)))

@@ -45,8 +45,8 @@ import numpy as np
 from agents.config import ControllerConfig
 from agents.controller import correction
 from agents.model import Problem, build_problem, controlled_slice, drift, measure
-from agents.view import LocalView, Neighbor
-from world import formation, sensing
+from analysis.closedloop import local_view
+from world import formation
 
 DriftFn = Callable[[np.ndarray], np.ndarray]      # (P, n) -> (P, n)
 CostFn = Callable[[np.ndarray], np.ndarray]       # (P, n) -> (P,), k(x) of (14)
@@ -237,14 +237,6 @@ def pentagon_states(count_per_tier: int, rng: np.random.Generator) -> list[tuple
     return out
 
 
-def view_of(states: np.ndarray, i: int, deltas: np.ndarray) -> LocalView:
-    """Robot i's body-frame view of all the others (complete sensing graph)."""
-    others = [m for m in range(states.shape[0]) if m != i]
-    own_speed, rows = sensing.observe(states, i, others)
-    return LocalView(own_speed, tuple(Neighbor(m, (rx, ry), rh, vm, float(deltas[i, m]))
-                                      for m, rx, ry, rh, vm in rows))
-
-
 # The check ---------------------------------------------------------------------
 
 def run_pi_check(out_dir, quick: bool, paths: int | None = None, seed: int = 0,
@@ -262,7 +254,7 @@ def run_pi_check(out_dir, quick: bool, paths: int | None = None, seed: int = 0,
     rng = np.random.default_rng(seed)
     records = []
     for idx, (tier, states, deltas) in enumerate(pentagon_states(per_tier, rng)):
-        problem = build_problem(view_of(states, 0, deltas), config)
+        problem = build_problem(local_view(states, 0, None, deltas), config)
         t0 = time.perf_counter()
         u_s = correction(problem, "infinite", config).u
         smoother_ms = (time.perf_counter() - t0) * 1e3

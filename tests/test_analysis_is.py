@@ -8,6 +8,7 @@ import numpy as np
 
 from analysis import pi_importance as pii
 from analysis import pi_montecarlo as pim
+from analysis.closedloop import local_view
 from world.record import RunWriter
 
 
@@ -28,7 +29,7 @@ def test_the_smoother_feedback_proposal_starts_at_the_smoothers_own_correction()
     from agents.model import build_problem
     tier, states, deltas = pim.pentagon_states(1, np.random.default_rng(4))[1]
     config = ControllerConfig(lam=1.0)
-    problem = build_problem(pim.view_of(states, 0, deltas), config)
+    problem = build_problem(local_view(states, 0, None, deltas), config)
     proposal, info = pii.smoother_feedback(problem, config)
     u0 = correction(problem, "infinite", config).u
     np.testing.assert_allclose(proposal(0, problem.x0[None, :])[0], u0, atol=1e-12)
