@@ -1,42 +1,40 @@
-"""In-process closed loop for controller tests: the world's integrator and
-sensing with the controller called directly (no transport).
+"""Closed-loop episodes for controller tests, on the runtime's own loop.
 
-Experiments of the product run through the runtime's processes; this loop is
-for unit-level questions about the controller (e.g. optimal enhancement with
-common random numbers), where a process boundary adds nothing.
+An episode from a given start with a given matrix of desired distances is a
+scenario (``robots.initial``, an ``explicit`` formation with slots by id, the
+world's noise and Δt from the config) run by ``analysis.closedloop.run_recorded``:
+the world's ``Stepper`` and plant with every robot answered in process by the
+agent's ``Decider``, the record kept in memory. The cost is the world's
+(``world.metrics.accumulated_cost``, (17) discounted) of the record. For
+unit-level questions about the controller (e.g. optimal enhancement with common
+random numbers), where a process boundary adds nothing.
 """
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from agents.config import ControllerConfig
-from agents.controller import compute_control
-from agents.view import LocalView, Neighbor
-from world import dynamics, sensing
+from analysis.closedloop import run_recorded
+from protocol.scenario import FormationSpec, RobotsSpec, Scenario, WorldSpec
+from world import metrics
 
 
-def view_of(states: np.ndarray, i: int, deltas: np.ndarray) -> LocalView:
-    """Robot i's body-frame view of every other robot (complete graph)."""
-    others = [m for m in range(states.shape[0]) if m != i]
-    own_speed, rows = sensing.observe(states, i, others)
-    return LocalView(own_speed, tuple(Neighbor(m, (rx, ry), rh, vm, float(deltas[i, m]))
-                                      for m, rx, ry, rh, vm in rows))
-
-
-def discounted_cost(states: np.ndarray, i: int, deltas: np.ndarray, omega_corr: float,
-                    accel_corr: float, config: ControllerConfig) -> float:
-    """Running cost of (17) for robot i: ½ (k(x) + uᵀRu) with its own correction."""
-    th, v = states[i, 2], states[i, 3]
-    k = 0.0
-    for m in range(states.shape[0]):
-        if m == i:
-            continue
-        r = np.hypot(*(states[i, :2] - states[m, :2]))
-        k += config.q_r * (r - deltas[i, m]) ** 2
-        k += config.q_theta * (th - states[m, 2]) ** 2 + config.q_v * (v - states[m, 3]) ** 2
-    penalty = config.lam * (omega_corr ** 2 / config.sigma_theta ** 2 + accel_corr ** 2 / config.sigma_v ** 2)
-    return 0.5 * (k + penalty)
+def scenario_of(start: np.ndarray, deltas: np.ndarray, mode: str, config: ControllerConfig, seed: int,
+                duration: float, substeps: int = 10) -> Scenario:
+    """The scenario of an episode from ``start`` (R, 4) towards ``deltas`` (R, R), robot i on vertex i."""
+    start, deltas = np.asarray(start, dtype=float), np.asarray(deltas, dtype=float)
+    base = Scenario()
+    return base.with_overrides(
+        name="simulate", seed=seed, duration=duration, controller=mode,
+        robots=RobotsSpec(count=len(start), initial=tuple(tuple(float(v) for v in row) for row in start)),
+        formation=FormationSpec(shape="explicit", deltas=tuple(tuple(float(v) for v in row) for row in deltas),
+                                slots="by_id"),
+        sensing=dataclasses.replace(base.sensing, k=min(base.sensing.k, len(start) - 1)),   # complete graph
+        world=dataclasses.replace(WorldSpec(), dt=config.dt, substeps=substeps,
+                                  sigma_theta=config.sigma_theta, sigma_v=config.sigma_v))
 
 
 def run(start: np.ndarray, deltas: np.ndarray, mode: str, config: ControllerConfig, seed: int,
@@ -46,14 +44,8 @@ def run(start: np.ndarray, deltas: np.ndarray, mode: str, config: ControllerConf
     The noise stream depends only on the seed, so runs of different modes from
     the same start and seed use common random numbers.
     """
-    rng = dynamics.noise_rng(seed)
-    states = np.array(start, dtype=float)
-    total = 0.0
-    for k in range(round(duration / config.dt)):
-        cmds = [compute_control(view_of(states, i, deltas), mode, config) for i in range(states.shape[0])]
-        disc = np.exp(-config.beta * k * config.dt) * config.dt
-        total += disc * sum(discounted_cost(states, i, deltas, c.omega_corr, c.accel_corr, config)
-                            for i, c in enumerate(cmds))
-        states = dynamics.step(states, np.array([c.omega for c in cmds]), np.array([c.accel for c in cmds]),
-                               config.dt, substeps, config.sigma_theta, config.sigma_v, rng)
-    return total
+    sc = scenario_of(start, deltas, mode, config, seed, duration, substeps)
+    _, rec = run_recorded(sc, config)
+    params = {k: getattr(config, k) for k in ("lam", "sigma_theta", "sigma_v", "q_r", "q_theta", "q_v", "beta")}
+    return float(metrics.accumulated_cost(rec.t, rec.states, rec.commands, rec.deltas, params, config.dt,
+                                          True).sum())
