@@ -154,17 +154,22 @@ def compute_control(view: LocalView, mode: str, config: ControllerConfig, mpc_st
                          (time.perf_counter() - start) * 1e3, status, iters)
 
 
-def warm_up(mode: str, config: ControllerConfig, neighbors: int = 2) -> float:
+def warm_up(mode: str, config: ControllerConfig, neighbors: int = 2, mpc=None) -> float:
     """Compute one control of ``mode`` on a dummy view outside F; wall seconds.
 
     The one warm-up (launcher, batch and agent process): the first smoother
     call compiles the numba kernels (cached on disk afterwards), and MPC builds
     one NLP per neighbour count, so the dummy view has ``neighbors`` neighbours.
+    mpc: the ``agents.mpc.MPCConfig`` of mode "mpc" (None: the baseline's default).
     """
     start = time.perf_counter()
     view = LocalView(1.0, tuple(Neighbor(j + 1, (3.0 + 4.0 * j, 1.0 - 3.0 * j), 0.3, 1.2, 5.0)
                                 for j in range(max(1, neighbors))))
-    compute_control(view, mode, config)
+    state = None
+    if mode == "mpc" and mpc is not None:
+        from .mpc import MPCController
+        state = MPCController(config, mpc)
+    compute_control(view, mode, config, state)
     return time.perf_counter() - start
 
 
@@ -196,21 +201,23 @@ class Decision:
 class Decider:
     """The one owner of "decide a command, falling back to the reference law".
 
-    Used by the agent process (``agents.node``) and the in-process runner, so both
+    Used by the agent process (``agents.process``) and the in-process runner, so both
     answer the same observation with the same command. Holds what one agent keeps
     between steps: its config for each formation's ``use_reference`` (a copy, never
-    recompiled), the MPC baseline's warm start, and its ``agents.envelope.Envelope``
-    (the neighbours' history): every view passes the envelope before the controller,
-    every result is checked finite (else the reference law) and bounded after it.
+    recompiled), the MPC baseline's warm start (``mpc``: its ``agents.mpc.MPCConfig``,
+    None for the baseline's default), and its ``agents.envelope.Envelope`` (the
+    neighbours' history): every view passes the envelope before the controller, every
+    result is checked finite (else the reference law) and bounded after it.
     """
 
-    def __init__(self, mode: str, config: ControllerConfig) -> None:
+    def __init__(self, mode: str, config: ControllerConfig, mpc=None) -> None:
         if mode not in CONTROLLERS:
             raise ConfigError(f"mode: expected one of {CONTROLLERS}, got {mode!r}")
         self.mode, self.config = mode, config
         self._configs = {config.use_reference: config}
         self._mpc = None
         self.envelope = Envelope(config)
+        self._mpc_config = mpc
 
     def config_for(self, use_reference: bool) -> ControllerConfig:
         """The config with the formation's ``use_reference`` (Fig. 9 drops the law)."""
@@ -226,7 +233,8 @@ class Decider:
         try:
             if self.mode == "mpc" and self._mpc is None:
                 from .mpc import MPCController
-                self._mpc = MPCController(self.config)
+                self._mpc = (MPCController(self.config) if self._mpc_config is None
+                             else MPCController(self.config, self._mpc_config))
             result = compute_control(view, self.mode, config, self._mpc)
             if finite(result):
                 return self._bounded(result, view, clamped)
