@@ -246,7 +246,6 @@ def run_sweep(out_dir, seeds: int = 10, quick: bool = False, progress: bool = Fa
     return result
 
 
-_load = load_results   # the old private name (experiments.reproduce reads the logs with it)
 
 
 def figure_name(law: str) -> str:
@@ -421,7 +420,6 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-load_results = _load   # the public name the studies branch adds (experiments branch: alias only)
 
 
 if __name__ == "__main__":
