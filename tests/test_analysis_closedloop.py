@@ -18,7 +18,7 @@ from protocol.codec import decode
 from protocol.messages import Observation
 from protocol.scenario import dump_scenario
 from world import sensing
-from world.record import MemoryWriter, read_record
+from world.record import MemoryWriter, RunWriter, read_record
 from world.stepping import Stepper
 
 TIMING = ("wall_s", "compute_ms_median", "compute_ms_p99", "wall_per_step_ms_median", "wall_per_step_ms_p99")
@@ -44,11 +44,7 @@ def test_a_sweep_episode_is_the_in_process_runners_episode_bit_for_bit(tmp_path)
     assert ep["control_effort"] > 0
 
 
-def test_the_record_kept_in_memory_is_the_record_on_disk(tmp_path):
-    sc = sweep.scenario_for(sweep.Cell("cuf", 100.0, 0.1, 3, 2.5, 1), 1.0)
-    config = run_config(sc)
-    m_mem, mem = run_recorded(sc, config)
-    m_disk, disk = run_recorded(sc, config, tmp_path / "run")
+def _same_record(mem, disk):
     for f in dataclasses.fields(mem):
         a, b = getattr(mem, f.name), getattr(disk, f.name)
         if f.name in ("run_dir", "compute_ms", "events", "meta", "metrics"):
@@ -61,8 +57,27 @@ def test_the_record_kept_in_memory_is_the_record_on_disk(tmp_path):
             assert a == b, f.name
     assert [{k: v for k, v in e.items() if k != "wall"} for e in mem.events] == \
         [{k: v for k, v in e.items() if k != "wall"} for e in disk.events]
+
+
+def test_the_record_kept_in_memory_is_the_record_on_disk(tmp_path):
+    sc = sweep.scenario_for(sweep.Cell("cuf", 100.0, 0.1, 3, 2.5, 1), 1.0)
+    config = run_config(sc)
+    m_mem, mem = run_recorded(sc, config)
+    m_disk, disk = run_recorded(sc, config, tmp_path / "run")
+    _same_record(mem, disk)
     assert {k: v for k, v in m_mem.items() if k not in TIMING} == {k: v for k, v in m_disk.items() if k not in TIMING}
     assert mem.run_dir is None and not list(tmp_path.glob("*.jsonl"))
+
+
+def test_a_run_writers_kept_lines_are_its_files(tmp_path):
+    """The world's metrics at the end parse the lines its RunWriter kept, not the files read back."""
+    sc = sweep.scenario_for(sweep.Cell("infinite", 100.0, 0.1, 3, 1.0, 2), 1.0)
+    writer = RunWriter(tmp_path / "run", dump_scenario(sc), {"seed": sc.seed})
+    stepper = Stepper(sc, InProcessAgents(sc, sc.controller, run_config(sc)), writer, wait_agents=1.0)
+    stepper.run()
+    kept = writer.record()
+    writer.close()
+    _same_record(kept, read_record(tmp_path / "run"))
 
 
 class _Capture(InProcessAgents):

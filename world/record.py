@@ -105,6 +105,10 @@ class RunWriter:
         (self.dir / "meta.json").write_text(json.dumps(self.meta, indent=2), encoding="utf-8")
         self._traj = open(self.dir / "trajectory.jsonl", "w", encoding="utf-8")
         self._events = open(self.dir / "events.jsonl", "w", encoding="utf-8")
+        # The lines as written, kept: ``record()`` (the world's metrics at the end) parses them
+        # instead of reading the files back (150 ms of a 60 s pentagon's teardown, loaded machine).
+        self.scenario_text = scenario_text
+        self.lines: dict[str, list[dict[str, Any]]] = {"traj": [], "events": []}
         self._taps: list[Any] = []
         self._mcap = None
         if mcap:
@@ -118,8 +122,8 @@ class RunWriter:
         self._taps.append(tap)
 
     def record(self) -> "Record":
-        """The run as written so far, read back (``read_record`` of the directory)."""
-        return read_record(self.dir)
+        """The run as written so far: ``read_record`` of the directory, from the lines kept."""
+        return record_of(self.lines["traj"], self.lines["events"], None, self.meta, self.scenario_text, self.dir)
 
     def step(self, step: int, t: float, states: np.ndarray, commands: np.ndarray, applied: np.ndarray,
              compute_ms: list[float | None], fallback: list[int], formation_version: int,
@@ -180,6 +184,7 @@ class RunWriter:
         f = self._traj if stream == "traj" else self._events
         f.write(json.dumps(line, separators=(",", ":"), allow_nan=False) + "\n")
         f.flush()
+        self.lines[stream].append(line)
         return line
 
 
