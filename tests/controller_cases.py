@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.view import LocalView, Neighbor
-from world import sensing
+from agents.view import LocalView
+from analysis.closedloop import local_view
 
 
 def random_scene(rng: np.random.Generator, robots: int, box: float = 10.0, min_sep: float = 2.0
@@ -21,11 +21,9 @@ def random_scene(rng: np.random.Generator, robots: int, box: float = 10.0, min_s
 
 
 def view_from_scene(states: np.ndarray, i: int, deltas: np.ndarray, order=None) -> LocalView:
-    """Robot i's body-frame view of all others, neighbours listed in ``order``."""
-    others = [m for m in range(states.shape[0]) if m != i] if order is None else list(order)
-    own_speed, rows = sensing.observe(states, i, others)
-    return LocalView(own_speed, tuple(Neighbor(m, (rx, ry), rh, vm, float(deltas[i, m]))
-                                      for m, rx, ry, rh, vm in rows))
+    """Robot i's body-frame view of all others (or of ``order``, listed in that order):
+    ``analysis.closedloop.local_view``, the one world-state-to-view path."""
+    return local_view(states, i, None if order is None else list(order), deltas)
 
 
 def random_view(rng: np.random.Generator, m: int) -> LocalView:
@@ -33,6 +31,7 @@ def random_view(rng: np.random.Generator, m: int) -> LocalView:
     states = random_scene(rng, m + 1)
     deltas = rng.uniform(3.0, 9.0, size=(m + 1, m + 1))
     deltas = 0.5 * (deltas + deltas.T)
+    np.fill_diagonal(deltas, 0.0)      # a formation's δ_ii (unused by any view; the wire wants 0)
     return view_from_scene(states, 0, deltas)
 
 
