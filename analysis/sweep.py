@@ -23,7 +23,7 @@ answered in process by the agent's pipeline (Observation, ``agents.wire.view_of`
 cell's σ, λ and law), and the record kept in memory
 (``world.record.MemoryWriter``). In lockstep that is the trajectory ``python -m
 experiments.inprocess`` (and ``python -m launch``) writes for the same scenario,
-seed and config (tests/test_analysis_sweep.py checks it bit for bit).
+seed and config (tests/analysis/test_sweep.py checks it bit for bit).
 
 Per episode: success, time to F, final formation error Σ_{i<j}|r_ij − δ_ij| at
 60 s, minimum distance and collisions (< ``world.collision_radius`` = 0.2 m): the

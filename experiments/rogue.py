@@ -5,7 +5,7 @@ runtime (``python -m launch``, one process per agent):
 
     clean      every agent honest
     rogue      agent 1 replaced (``--agents 0,2,3,4``) by a rogue peer on agent 1's own key
-               (``tests.impostor_peer --rogue``: absurd but finite commands, 1e6 rad/s, 1e6 m/s²,
+               (``tests.peers.impostor_peer --rogue``: absurd but finite commands, 1e6 rad/s, 1e6 m/s²,
                1e300, ...), under the default actuation limits
     unlimited  the same rogue with every limit raised to 1e9 (in effect none: the runtime
                before the limits, docs/actuation.md)
@@ -90,7 +90,7 @@ def run(out: Path, name: str, scenario: str, *, seed: int = 3, duration: float =
                 if launcher.poll() is not None:
                     break
                 time.sleep(0.1)
-            peer_argv = [sys.executable, "-m", "tests.impostor_peer", "--rogue", "--namespace", "formation",
+            peer_argv = [sys.executable, "-m", "tests.peers.impostor_peer", "--rogue", "--namespace", "formation",
                          "--seconds", str(timeout), "--report", str(report_path)]
             peer_argv += (["--connect", f"tls/127.0.0.1:{port}", "--certs", str(certs), "--identity", f"agent-{ROGUE}"]
                           if certs is not None else ["--connect", f"tcp/127.0.0.1:{port}"])

@@ -1,0 +1,118 @@
+"""Pluggable reference laws: ``[controller] reference = "module:function"`` (agents.reference)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agents import controller, reference
+from agents.config import ConfigError, ControllerConfig, from_mapping
+from agents.recipe import run_config
+from agents.controller import compute_control
+from agents.model import build_problem, drift_of
+from tests.support import polygon, polygon_deltas, random_view, view_from_scene
+
+CONSENSUS = "agents.reference:consensus"
+USER_COPY = "experiments.bench.kernel:user_flocking"       # the default law's equations, plugged in as a user would
+
+
+def _pentagon_view(heading=0.3, speed=1.0):
+    scene = np.column_stack([polygon(5), np.full(5, heading), np.full(5, speed)])
+    return view_from_scene(scene, 0, polygon_deltas(5))
+
+
+def test_the_default_law_is_the_papers_flocking_law():
+    assert ControllerConfig().reference == reference.DEFAULT_LAW == "agents.reference:flocking"
+
+
+@pytest.mark.parametrize("mode", ["infinite", "cuf"])
+def test_the_default_law_named_as_a_user_law_gives_the_same_corrections(mode):
+    # Same equations through the plug-in path: same compiled arithmetic, same bits.
+    rng = np.random.default_rng(41)
+    for _ in range(3):
+        view = random_view(rng, 3)
+        a = compute_control(view, mode, ControllerConfig())
+        b = compute_control(view, mode, ControllerConfig(reference=USER_COPY))
+        assert (a.omega_ref, a.accel_ref, a.omega_corr, a.accel_corr) == \
+            (b.omega_ref, b.accel_ref, b.omega_corr, b.accel_corr)
+
+
+def test_the_consensus_law_follows_its_equations():
+    view = random_view(np.random.default_rng(3), 3)
+    config = ControllerConfig(reference=CONSENSUS, k_v=0.7, k_p=1.3)
+    problem = build_problem(view, config)
+    m, x = problem.m, problem.x0
+    th, v = x[2 * m], x[2 * m + 1]
+    dx, dy, th_nb, v_nb = x[:m], x[m:2 * m], x[2 * m + 2:3 * m + 2], x[3 * m + 2:]
+    rho2 = dx ** 2 + dy ** 2
+    g = 2 * (rho2 - problem.delta ** 2) / rho2 ** 2
+    omega = 0.7 * np.sum(np.sin(th_nb - th))
+    accel = np.sum(0.7 * (v_nb - v) - 1.3 * g * (np.cos(th) * dx + np.sin(th) * dy))
+    f = drift_of(problem)
+    assert f[2 * m] == pytest.approx(omega, abs=1e-12)
+    assert f[2 * m + 1] == pytest.approx(accel, abs=1e-12)
+
+
+@pytest.mark.parametrize("mode", ["infinite", "cuf"])
+def test_the_consensus_law_runs_through_compute_control_with_finite_corrections(mode):
+    config = ControllerConfig(reference=CONSENSUS)
+    rng = np.random.default_rng(17)
+    for m in (1, 2, 4):
+        cmd = compute_control(random_view(rng, m), mode, config)
+        values = [cmd.omega_ref, cmd.accel_ref, cmd.omega_corr, cmd.accel_corr]
+        values += [c for nb in cmd.neighbors for c in (nb.omega_corr, nb.accel_corr)]
+        assert all(math.isfinite(c) for c in values)
+        assert abs(cmd.omega_corr) + abs(cmd.accel_corr) > 0.0
+
+
+def test_the_consensus_law_and_its_infinite_horizon_correction_vanish_in_formation():
+    cmd = compute_control(_pentagon_view(), "infinite", ControllerConfig(reference=CONSENSUS))
+    assert abs(cmd.omega_ref) < 1e-12 and abs(cmd.accel_ref) < 1e-12
+    assert abs(cmd.omega_corr) < 1e-4 and abs(cmd.accel_corr) < 1e-4
+    assert all(abs(nb.omega_corr) < 1e-4 and abs(nb.accel_corr) < 1e-4 for nb in cmd.neighbors)
+
+
+def test_the_consensus_law_under_cuf_applies_exactly_zero_in_formation():
+    cmd = compute_control(_pentagon_view(), "cuf", ControllerConfig(reference=CONSENSUS))
+    assert cmd.in_formation
+    assert (cmd.omega_corr, cmd.accel_corr) == (0.0, 0.0)
+
+
+def test_a_different_law_gives_a_different_correction():
+    view = random_view(np.random.default_rng(5), 2)
+    a = compute_control(view, "infinite", ControllerConfig())
+    b = compute_control(view, "infinite", ControllerConfig(reference=CONSENSUS))
+    assert a.omega_ref != b.omega_ref and a.omega_corr != b.omega_corr
+
+
+def test_a_user_law_matches_the_filterpy_oracle():
+    config = ControllerConfig(reference=CONSENSUS)
+    problem = build_problem(random_view(np.random.default_rng(9), 2), config)
+    fast = controller.correction(problem, "infinite", config)
+    slow = controller.correction(problem, "infinite", config.replace(backend="filterpy"))
+    np.testing.assert_allclose(fast.u, slow.u, rtol=1e-6, atol=1e-7)
+
+
+@pytest.mark.parametrize("value, says", [
+    ("flocking", "module:function"),
+    ("no_such_module_here:law", "cannot import module 'no_such_module_here'"),
+    ("agents.reference:no_such_law", "has no function 'no_such_law'"),
+    ("agents.view:wrap_angle", "numba.njit"),
+    ("agents.reference:pair_reference_law_cs", None),     # 13 parameters but scalars: the trial call fails
+    ("agents.smoother:ut_weights", "takes (n, alpha, beta, kappa)"),
+    (3, "module:function"),
+])
+def test_a_bad_reference_is_a_config_error_naming_the_field(value, says):
+    # resolved once, at the edge (agents.recipe), not by the config's constructor
+    with pytest.raises(ConfigError) as err:
+        run_config(None, {"reference": value})
+    assert str(err.value).startswith("reference: ")
+    if says:
+        assert says in str(err.value)
+
+
+def test_a_mode_with_its_own_model_of_the_law_refuses_a_user_law():
+    with pytest.raises(ConfigError, match="reference"):
+        compute_control(random_view(np.random.default_rng(1), 1), "mpc", ControllerConfig(reference=CONSENSUS))
