@@ -187,6 +187,7 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
     status = EXIT_INCOMPLETE
     failure: str | None = None
     started = time.monotonic()
+    phases: dict[str, float] = {}   # s since start: the launcher's own timeline (RUN_DIR/launch_phases.json)
     router: Child | None = None
     viewer: Child | None = None
     zyg: Zygote | None = None
@@ -230,6 +231,7 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
                 zyg.close(1.0)
                 zyg = None
             else:
+                phases["zygote_ready_s"] = time.monotonic() - started
                 _say(f"zygote ready after {time.monotonic() - started:.1f} s "
                      f"(imports and warm-up {zyg.ready:.1f} s); forking {len(ids)} agents")
 
@@ -287,6 +289,7 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
         if node is None and failure is None and interrupt.signum is None and not world_gone():
             failure = f"could not connect to {', '.join(connect)} within {alive_timeout:g} s"
         if up:
+            phases["all_alive_s"] = time.monotonic() - started
             _say(f"all {len(expected)} processes alive after {time.monotonic() - started:.1f} s; running")
 
         # ------------------------------------------------ run
@@ -344,6 +347,7 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
         status = EXIT_NOT_UP
     finally:
         # ------------------------------------------------ stop, world first
+        phases["run_ended_s"] = time.monotonic() - started
         if world is not None and world.running():
             world.signal(signal.SIGINT)
             deadline = time.monotonic() + WORLD_GRACE
@@ -354,6 +358,7 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
         statuses = processes.stop(([world] if world else []) + retired + agents
                                   + ([viewer] if viewer else []), signum=signal.SIGTERM,
                                   grace=AGENT_GRACE)
+        phases["stopped_s"] = time.monotonic() - started
         if zyg is not None:
             zyg.close()
         if robots:  # after the world: its final zero command reaches them
@@ -398,6 +403,10 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
     if run_dir.is_dir():
         print(f"run directory: {run_dir}")
         print(f"next: python -m launch plot {run_dir}")
+        phases["end_s"] = time.monotonic() - started
+        (run_dir / "launch_phases.json").write_text(json.dumps(
+            {"started_unix": time.time() - phases["end_s"], **{k: round(v, 4) for k, v in phases.items()}},
+            indent=2), encoding="utf-8")
     # the watch's zenoh threads are not daemon threads: one left by a hung close would hang the exit
     return exit_process(status, [node] if node is not None else [])
 

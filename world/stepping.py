@@ -83,6 +83,7 @@ def log(msg: str) -> None:
 class StepStats:
     rejected: dict[str, int] = field(default_factory=dict)
     fallbacks: int = 0
+    stepping_wall_s: float | None = None
     missed_steps: int = 0
     timeouts: int = 0
     deadline_misses: int = 0
@@ -360,7 +361,7 @@ class Stepper:
         steps = sc.steps
         k = 0
         reason = "duration"
-        t0_wall = self.clock()
+        t0_wall = started = self.clock()
         while k < steps:
             if self.stopping:
                 reason = "signal"
@@ -403,6 +404,7 @@ class Stepper:
         self._flush()
         self._step, self._t = k, k * self.dt
         self.writer.final(k, k * self.dt, self.states, self.formation.version)
+        self.stats.stepping_wall_s = self.clock() - started   # the steps alone: no wait for agents, no metrics
         completed = reason != "signal"
         self._event("stop", reason=reason, completed=completed)
         log(f"stopped at step {k} (t = {k * self.dt:.2f} s): {reason}")
@@ -503,6 +505,7 @@ class Stepper:
             "timeouts": s.timeouts, "deadline_misses": s.deadline_misses, "overruns": s.overruns,
             "stepping": self.sc.stepping, "controller": self.sc.controller, "seed": self.sc.seed,
             "wall_per_step_ms_median": float(np.median(wall)) if wall.size else None,
+            "stepping_wall_s": s.stepping_wall_s,
             "wall_per_step_ms_p99": float(np.percentile(wall, 99)) if wall.size else None,
             "time_to_formation_live": self.time_to_formation,
             "stale_commands": s.stale_commands,

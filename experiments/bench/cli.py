@@ -29,7 +29,7 @@ def main(argv=None) -> int:
     p.add_argument("--json", action="store_true", help="print the figures as one JSON object too")
     p.add_argument("--viewing", action="store_true",
                    help="only section 3: what run.mcap and a live viewer cost the pentagon-infinite episode")
-    p.add_argument("--reps", type=int, default=3, help="--viewing: episodes per configuration (default 3)")
+    p.add_argument("--reps", type=int, default=3, help="--viewing: episodes per configuration; --headline: runtime pairs (default 3)")
     p.add_argument("--inbox", action="store_true",
                    help="only the inbox section: zenoh callbacks against channel pumps in agent-like processes")
     p.add_argument("--swarm", action="store_true",
@@ -37,7 +37,13 @@ def main(argv=None) -> int:
     p.add_argument("--sizes", default=",".join(map(str, SWARM_SIZES)), metavar="N,N,...",
                    help="team sizes of the swarm section")
     p.add_argument("--repeats", type=int, default=1, help="episodes per size in the swarm section")
+    p.add_argument("--headline", action="store_true",
+                   help="the speed targets side by side: the kernel against its numpy baseline, the runtime "
+                        "against the in-process episode, start-up and teardown, cold compilation")
     args = p.parse_args(argv)
+    if args.headline:
+        from . import headline
+        return headline.main(args)
     if args.inbox:
         section = inbox_section()
         print_inbox(section)
