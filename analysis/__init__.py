@@ -1,4 +1,4 @@
-"""Offline analyses of the controller: grid and Monte-Carlo studies (issue 4).
+"""Offline analyses of the controller: grid and Monte-Carlo studies.
 
 These call the controller directly (``agents.controller``), not the runtime.
 

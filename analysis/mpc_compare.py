@@ -109,7 +109,7 @@ def run_mpc_compare(out_dir, quick: bool, seed: int = 0, lam: float | None = Non
                     duration: float | None = None) -> dict:
     """Timing on pentagon states and the Fig. 8b closed loop; writes JSON and PNG.
 
-    lam: λ of both controllers (default the paper's 100; issue 12 runs λ = 1, where
+    lam: λ of both controllers (default the paper's 100; the studies also run λ = 1, where
     the corrections are large). duration: the closed loop's length (default 30 s;
     quick 0.3 s)."""
     scenario = scenario_of(1, lam)

@@ -1,4 +1,4 @@
-"""The path-integral check where the correction is large: importance sampling (issue 12, point 2).
+"""The path-integral check where the correction is large: importance sampling.
 
 At λ = 1 plain Monte Carlo of (52) (``analysis.pi_montecarlo``: paths of the
 uncontrolled dynamics (49) weighted by e^{−S}) degenerates: the cost term

@@ -1,4 +1,4 @@
-"""When does the enhancement pay? A sweep over noise, team size and speed (issue 12, point 4).
+"""When does the enhancement pay? A sweep over noise, team size and speed.
 
 Controllers: the reference law alone, the infinite horizon at λ = 1 (the
 re-parameterised Figs. 6-7, ``pentagon-infinite-lam1``) and CUF at the paper's
@@ -7,8 +7,7 @@ re-parameterised Figs. 6-7, ``pentagon-infinite-lam1``) and CUF at the paper's
 team size R ∈ {3, 5, 8} (a regular polygon of side 5 m, slots assigned,
 complete sensing graph, M = R − 1 neighbours) and initial common speed
 {1, 2.5} m/s; seeds 1..10 (the same starts and world noise for every controller:
-common random numbers). All of it for each reference law of ``LAWS`` (issue 12,
-point 5): the paper's flocking law and the heading-and-speed consensus law of
+common random numbers). All of it for each reference law of ``LAWS``: the paper's flocking law and the heading-and-speed consensus law of
 ``agents/reference.py``, each as the reference alone and as the model of the
 smoother-based controllers. Every episode runs 60 s (no stop at F, so that the
 final error says whether F is held); success = the team in F (63) at some
@@ -38,7 +37,7 @@ compute_ms), and the episode's wall time. Results go to a JSON Lines file as
 episodes finish (resumable), seed-major so that an interrupted sweep covers
 every cell with its first seeds.
 
-Also here (issue 12, point 6): the CUF terminal update's effect,
+Also here: the CUF terminal update's effect,
 ``terminal_study``: ``pentagon-cuf`` (stop at F, as the scenario) with
 ``terminal_iters`` default (50 Newton steps) against 0 (the toolbox's plain
 unscented update) over 10 seeds.
@@ -67,7 +66,7 @@ from world.record import Record
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "launch" / "scenarios"
 CONTROLLERS = (("reference", None), ("infinite", 1.0), ("cuf", 100.0))   # (mode, λ)
-# The reference laws swept (issue 12, point 5): the paper's and the second shipped law,
+# The reference laws swept: the paper's and the second shipped law,
 # agents/reference.py. Each is both the "reference alone" controller and the smoother's model.
 LAWS = {"flocking": "agents.reference:flocking", "consensus": "agents.reference:consensus"}
 SIGMAS = (0.03, 0.1, 0.3)

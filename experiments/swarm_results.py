@@ -95,7 +95,7 @@ def table(rows: list[dict], at: float = 20.0) -> str:
     return "\n".join(lines)
 
 
-SECTION = """## swarm-100: 100 robots, hexagonal lattice, k-nearest sensing (issue 11)
+SECTION = """## swarm-100: 100 robots, hexagonal lattice, k-nearest sensing
 
 Not in the paper. `launch/scenarios/swarm-100.toml`: 100 robots start uniform in [−25, 25]² m
 (≥ 2 m apart), headings ±60°, 1 m/s; the target is the 100 sites of a hexagonal lattice of

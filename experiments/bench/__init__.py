@@ -10,7 +10,7 @@
 2. **Wall time of a 60 s pentagon episode** with the ``infinite`` controller
    (target ≤ 6 s on 2 cores, ≥ 10× faster than real time), stepping only and
    including process start-up.
-3. **Swarms** (``--swarm``; issue 11): at 5, 30 and 100 agents (lattice, k-nearest
+3. **Swarms** (``--swarm``): at 5, 30 and 100 agents (lattice, k-nearest
    k = 6, infinite, 20 lockstep steps), the start-up (from ``python -m launch`` to
    every liveliness token seen by a client here), the PSS of each agent
    (``psutil`` ``memory_full_info().pss``, sampled at the second step), the

@@ -1,4 +1,4 @@
-"""``python -m experiments.bench --inbox`` (issue 11, point 4): 30 agent-like processes
+"""``python -m experiments.bench --inbox``: 30 agent-like processes
 (``experiments.bench.inbox_child``: a session, an agent's three declarations, a pure-Python
 loop in the main thread) deliver their inbox through zenoh-python's indirect callbacks
 (``protocol.node``) or, the baseline, through a channel and a pump thread per declaration;

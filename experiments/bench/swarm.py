@@ -1,4 +1,4 @@
-"""``python -m experiments.bench --swarm`` (issue 11, points 3-4): at 5, 30 and 100 agents
+"""``python -m experiments.bench --swarm``: at 5, 30 and 100 agents
 (lattice, k-nearest k = 6, infinite, 20 lockstep steps), the start-up (from ``python -m
 launch`` to every liveliness token seen by a client here), the PSS of each agent (``psutil``
 ``memory_full_info().pss``, sampled at the second step), the per-step wall time against the

@@ -301,7 +301,7 @@ def sweep_section(r, sw: dict | None) -> tuple[str, str, str]:
             heads.append(f"{law} law: {head}")
     done = (f"all {cfg['episodes_planned']} episodes" if cfg["episodes_done"] >= cfg["episodes_planned"] else
             f"{cfg['episodes_done']} of {cfg['episodes_planned']} episodes so far")
-    headline = (f"**The sweep's main finding** (issue 12, point 4; {done}): " + "; ".join(heads) + ".") if heads else ""
+    headline = (f"**The sweep's main finding** ({done}): " + "; ".join(heads) + ".") if heads else ""
     return status, "\n\n".join(body + [_sweep_reading(facts, sweep_mod)]), headline
 
 
@@ -521,7 +521,7 @@ def write_results(r, wall_s: float) -> Path:
                                "Figs. 4-5) and of the pentagon-to-line morph (Fig. 9): formation edges coloured by "
                                "|r − δ|, the formation in force top right.\n\n" + "\n".join(_img(r, k) for k in anims)
                                if anims else "")
-    swarm = r.out / "tables" / "swarm-100.md"  # python -m experiments.swarm_results --section (issue 11)
+    swarm = r.out / "tables" / "swarm-100.md"  # python -m experiments.swarm_results --section
     v["swarm_section"] = swarm.read_text(encoding="utf-8") if swarm.exists() else ""
     term = r.data.get("terminal") or {}
     t1 = (term.get("by_seed") or {}).get(1) or (term.get("by_seed") or {}).get("1") or {}

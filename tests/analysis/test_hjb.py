@@ -1,4 +1,4 @@
-"""The Markov chain approximation solver and the Fig. 3 comparison (issue 4, item 3)."""
+"""The Markov chain approximation solver and the Fig. 3 comparison."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Large teams on the world side (issue 11, points 1-2): limits, lattice and points formations,
+"""Large teams on the world side: limits, lattice and points formations,
 KD-tree sensing, slot assignment at scale, shape metrics, and their place in the record."""
 
 from __future__ import annotations
