@@ -17,6 +17,7 @@ from protocol import paper  # noqa: E402  (the paper's section-5 values: the one
 from protocol.scenario import CONTROLLERS  # noqa: E402  (re-exported)
 
 BACKENDS = ("fast", "filterpy")
+SMOOTHERS = ("unscented", "iterated")
 DEFAULT_LAW = "agents.reference:flocking"    # agents.reference.DEFAULT_LAW (that module loads numba)
 
 
@@ -58,6 +59,13 @@ class ControllerConfig:
                     v = 1): no reference acceleration, no speed noise, and
                     the speed corrections are 0.
     backend         "fast" (compiled kernel) or "filterpy" (slow reference).
+    smoother        "unscented": the paper's one-pass unscented RTS smoother;
+                    "iterated": the iterated posterior-linearisation smoother
+                    (``agents.iterated``, docs/iterated.md), which re-linearises
+                    about its own smoothed path until it stops moving.
+    smoother_iters  "iterated": at most this many smoothing passes (default 50).
+    smoother_tol    "iterated": converged when a pass moves the correction (x̂_1 − x)/Δt
+                    by less than this in every component (rad/s, m/s²; default 1e-4).
     """
 
     lam: float = paper.LAM
@@ -87,6 +95,9 @@ class ControllerConfig:
     use_reference: bool = True
     fixed_speed: bool = False
     backend: str = "fast"
+    smoother: str = "unscented"
+    smoother_iters: int = 50
+    smoother_tol: float = 1e-4
 
     def __post_init__(self) -> None:
         positive = ("lam", "sigma_theta", "sigma_v", "sigma_theta_nb", "sigma_v_nb",
@@ -125,6 +136,20 @@ class ControllerConfig:
         self._check_reference()
         if self.backend not in BACKENDS:
             raise ConfigError(f"backend: expected one of {BACKENDS}, got {self.backend!r}")
+        self._check_smoother()
+
+    def _check_smoother(self) -> None:
+        if self.smoother not in SMOOTHERS:
+            raise ConfigError(f"smoother: expected one of {SMOOTHERS}, got {self.smoother!r}")
+        if self.smoother == "iterated" and self.backend != "fast":
+            raise ConfigError("smoother: \"iterated\" runs on the fast backend only (backend = \"fast\")")
+        it = self.smoother_iters
+        if isinstance(it, bool) or not isinstance(it, int) or not 1 <= it <= 1000:
+            raise ConfigError(f"smoother_iters: expected an integer in [1, 1000], got {it!r}")
+        tol = self.smoother_tol
+        if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not math.isfinite(tol) or tol <= 0:
+            raise ConfigError(f"smoother_tol: expected a finite number > 0, got {tol!r}")
+        object.__setattr__(self, "smoother_tol", float(tol))
 
     def _check_reference(self) -> None:
         spec = self.reference

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import smoother
+from . import iterated, smoother
 from .config import CONTROLLERS, ConfigError, ControllerConfig
 from .model import (Problem, build_problem, controlled_slice, drift_of, in_formation, model_constants,
                     noise_schedules)
@@ -32,12 +32,18 @@ from .view import ControlResult, ExpectedCorrection, LocalView, Neighbor, ViewEr
 class Correction:
     """The full correction vector u = (ω, a, ω_1, a_1, …) of (12) and x̂_1.
 
-    u   (2M + 2,) in the model's controlled layout (θ, v, θ_1..θ_M, v_1..v_M).
-    x1  (n,) the smoothed (CUF: horizon-averaged) mean x̂_1.
+    u       (2M + 2,) in the model's controlled layout (θ, v, θ_1..θ_M, v_1..v_M).
+    x1      (n,) the smoothed (CUF: horizon-averaged) mean x̂_1.
+    status  smoother "iterated": "converged", "max_iter" or "diverged" (CUF: the
+            worst over its horizons); "" for the one-pass unscented smoother.
+    iters   smoother "iterated": smoothing passes run (CUF: the most over its
+            horizons); -1 for the one-pass smoother.
     """
 
     u: np.ndarray
     x1: np.ndarray
+    status: str = ""
+    iters: int = -1
 
 
 def horizon_spec(mode: str, config: ControllerConfig) -> tuple[int, float, np.ndarray]:
@@ -98,11 +104,50 @@ def smoothed_first_mean(problem: Problem, mode: str, config: ControllerConfig) -
     return smoother.backward_first_mean(*passes, ends)
 
 
+@functools.lru_cache(maxsize=64)
+def iterated_horizons(m: int, mode: str, config: ControllerConfig) -> tuple:
+    """((qk, rk) per horizon, α, β_ut, κ) of the iterated smoother, read-only.
+
+    infinite: one horizon, the schedules (58)-(59); cuf: one per τ_i, N_i
+    steps, Cov η_{N_i} = 0 (57) (each horizon is its own smoothing problem).
+    """
+    qk, rk, _, ends, alpha, ut_beta, kappa = smoothing_constants(m, mode, config)
+    if mode == "infinite":
+        horizons = ((qk, rk),)
+    else:
+        horizons = []
+        for end in ends:
+            q_i = qk[:end].copy()
+            r_i = rk[:end + 1].copy()
+            r_i[end] = 0.0
+            horizons.append((q_i, r_i))
+        horizons = tuple(horizons)
+    for q_i, r_i in horizons:
+        q_i.setflags(write=False)
+        r_i.setflags(write=False)
+    return horizons, alpha, ut_beta, kappa
+
+
+def iterated_paths(problem: Problem, mode: str, config: ControllerConfig) -> list[tuple]:
+    """[(path (N_i+1, n), passes, status, residuals), ...] of the iterated smoother, one per horizon."""
+    horizons, alpha, ut_beta, kappa = iterated_horizons(problem.m, mode, config)
+    kernel = iterated.law_kernel(problem.law)
+    return [kernel(problem.x0, problem.m, problem.delta, problem.params, q_i, r_i, alpha, ut_beta, kappa,
+                   config.smoother_iters, config.smoother_tol) for q_i, r_i in horizons]
+
+
 def correction(problem: Problem, mode: str, config: ControllerConfig) -> Correction:
     """u_L of (41)/(52) for a problem (no formation-set test here)."""
-    x1 = smoothed_first_mean(problem, mode, config)
+    status, iters = "", -1
+    if config.smoother == "iterated":
+        runs = iterated_paths(problem, mode, config)
+        x1 = np.mean([r[0][1] for r in runs], axis=0)     # Algorithm 1's uniform average
+        iters = max(int(r[1]) for r in runs)
+        status = iterated.STATUS[max(int(r[2]) for r in runs)]
+    else:
+        x1 = smoothed_first_mean(problem, mode, config)
     u_full = (x1 - problem.x0) / config.dt - drift_of(problem)
-    return Correction(u=u_full[controlled_slice(problem.m)].copy(), x1=x1)
+    return Correction(u=u_full[controlled_slice(problem.m)].copy(), x1=x1, status=status, iters=iters)
 
 
 def compute_control(view: LocalView, mode: str, config: ControllerConfig, mpc_state=None) -> ControlResult:
@@ -140,7 +185,8 @@ def compute_control(view: LocalView, mode: str, config: ControllerConfig, mpc_st
         u = ctl.correction(problem, config)
         status, iters = ctl.last.status, ctl.last.iters
     else:
-        u = correction(problem, mode, config).u
+        corr = correction(problem, mode, config)
+        u, status, iters = corr.u, corr.status, corr.iters
         if not np.all(np.isfinite(u)):
             raise FloatingPointError(f"smoother returned a non-finite correction for mode {mode!r}")
         if config.fixed_speed:      # speeds carry no noise and no control (rounding aside)
