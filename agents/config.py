@@ -17,7 +17,7 @@ from protocol import paper  # noqa: E402  (the paper's section-5 values: the one
 from protocol.scenario import CONTROLLERS  # noqa: E402  (re-exported)
 
 BACKENDS = ("fast", "filterpy")
-SMOOTHERS = ("unscented", "iterated")
+SMOOTHERS = ("unscented", "iterated", "iterated-posterior")
 DEFAULT_LAW = "agents.reference:flocking"    # agents.reference.DEFAULT_LAW (that module loads numba)
 
 
@@ -60,9 +60,12 @@ class ControllerConfig:
                     the speed corrections are 0.
     backend         "fast" (compiled kernel) or "filterpy" (slow reference).
     smoother        "unscented": the paper's one-pass unscented RTS smoother;
-                    "iterated": the iterated posterior-linearisation smoother
-                    (``agents.iterated``, docs/iterated.md), which re-linearises
-                    about its own smoothed path until it stops moving.
+                    "iterated": the Gauss–Newton iterated RTS smoother started
+                    from the prior's mean path (``agents.iterated``,
+                    docs/iterated.md): re-linearises about its own smoothed path
+                    until the correction stops moving; its fixed point is the
+                    most likely path; "iterated-posterior": the iterated
+                    posterior-linearisation smoother (same module), kept for comparison.
     smoother_iters  "iterated": at most this many smoothing passes (default 50).
     smoother_tol    "iterated": converged when a pass moves the correction (x̂_1 − x)/Δt
                     by less than this in every component (rad/s, m/s²; default 1e-4).
@@ -141,8 +144,8 @@ class ControllerConfig:
     def _check_smoother(self) -> None:
         if self.smoother not in SMOOTHERS:
             raise ConfigError(f"smoother: expected one of {SMOOTHERS}, got {self.smoother!r}")
-        if self.smoother == "iterated" and self.backend != "fast":
-            raise ConfigError("smoother: \"iterated\" runs on the fast backend only (backend = \"fast\")")
+        if self.smoother != "unscented" and self.backend != "fast":
+            raise ConfigError(f"smoother: {self.smoother!r} runs on the fast backend only (backend = \"fast\")")
         it = self.smoother_iters
         if isinstance(it, bool) or not isinstance(it, int) or not 1 <= it <= 1000:
             raise ConfigError(f"smoother_iters: expected an integer in [1, 1000], got {it!r}")

@@ -25,6 +25,8 @@ from .config import CONTROLLERS, ConfigError, ControllerConfig
 from .model import (Problem, build_problem, controlled_slice, drift_of, in_formation, model_constants,
                     noise_schedules)
 from .reference import DEFAULT_LAW
+
+LINEARISE = {"iterated": 1, "iterated-posterior": 0}   # config.smoother → iterated.ipls_template's linearise
 from .view import ControlResult, ExpectedCorrection, LocalView, Neighbor, ViewError
 
 
@@ -133,13 +135,14 @@ def iterated_paths(problem: Problem, mode: str, config: ControllerConfig) -> lis
     horizons, alpha, ut_beta, kappa = iterated_horizons(problem.m, mode, config)
     kernel = iterated.law_kernel(problem.law)
     return [kernel(problem.x0, problem.m, problem.delta, problem.params, q_i, r_i, alpha, ut_beta, kappa,
-                   config.smoother_iters, config.smoother_tol) for q_i, r_i in horizons]
+                   config.smoother_iters, config.smoother_tol, LINEARISE[config.smoother])
+            for q_i, r_i in horizons]
 
 
 def correction(problem: Problem, mode: str, config: ControllerConfig) -> Correction:
     """u_L of (41)/(52) for a problem (no formation-set test here)."""
     status, iters = "", -1
-    if config.smoother == "iterated":
+    if config.smoother in LINEARISE:
         runs = iterated_paths(problem, mode, config)
         x1 = np.mean([r[0][1] for r in runs], axis=0)     # Algorithm 1's uniform average
         iters = max(int(r[1]) for r in runs)

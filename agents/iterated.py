@@ -150,14 +150,18 @@ def _floored(a, out):
         out[i, i] += LIN_FLOOR
 
 
-def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, tol):
+def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, tol, linearise):
     """Iterated posterior-linearisation RTS smoother of one fixed-interval problem.
 
     x0 (n,) the state x̃_0 (P_0 = 0); delta (M,), params (7,) as in
     ``model.build_problem``; qk (N, n) diagonals of Cov ε_k, k = 0..N−1;
     rk (N+1, 3M) diagonals of Cov η_k, k = 1..N (row 0 unused; a zero row N is
     the CUF terminal update (57)); α, β_ut, κ the UT parameters; at most
-    max_iter passes; tol the fixed-point tolerance on the smoothed path.
+    max_iter passes; tol the fixed-point tolerance on the smoothed path;
+    linearise 0: about the smoothed densities N(x̂_k, P̂_k) (posterior
+    linearisation, IPLS); 1: about N(x̂_k, LIN_FLOOR · I), i.e. the derivatives
+    at the smoothed path (Gauss–Newton: the iterated extended RTS smoother,
+    whose fixed point is the most likely path).
     ``propagate`` (F at sigma points) and ``measure_points`` (h) are globals
     bound per model (``law_kernel``).
 
@@ -245,8 +249,23 @@ def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, to
     prev_res = np.inf
     best_res = np.inf
     have_best = False
-    for it in range(max_iter):
-        passes = it + 1
+    if linearise == 1:
+        # Gauss–Newton starts from the prior's mean path x̄_{k+1} = F(x̄_k) (the
+        # uncontrolled roll-out): from the unscented pass it was measured to
+        # converge to a worse local mode (path cost 3518 against 3386 at λ = 1).
+        for i in range(n):
+            ml[0, i] = x0[i]
+        one = np.empty((1, n))
+        img = np.empty((1, n))
+        for k in range(steps):
+            for i in range(n):
+                one[0, i] = ml[k, i]
+            propagate(one, img, m, delta, params)  # noqa: F821
+            for i in range(n):
+                ml[k + 1, i] = img[0, i]
+    first = 1 if linearise == 1 else 0
+    for it in range(first, max_iter + first):
+        passes = it + 1 - first
         for i in range(n):
             mean[i] = x0[i]
             m_f[0, i] = x0[i]
@@ -393,7 +412,7 @@ def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, to
             status = 2
             break
         for i in range(n):
-            firsts[it, i] = ms[1, i]
+            firsts[it - first, i] = ms[1, i]
         if it == 0:
             res = np.inf
         else:
@@ -423,8 +442,9 @@ def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, to
         for k in range(steps + 1):
             for i in range(n):
                 ml[k, i] += g * (ms[k, i] - ml[k, i])
-                for l in range(n):
-                    pl[k, i, l] += g * (ps[k, i, l] - pl[k, i, l])
+                if linearise == 0:
+                    for l in range(n):
+                        pl[k, i, l] += g * (ps[k, i, l] - pl[k, i, l])
     if not have_best:
         for k in range(steps + 1):
             for i in range(n):
