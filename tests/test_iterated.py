@@ -1,0 +1,172 @@
+"""The iterated smoothers (agents/iterated.py): exact where linear, the most likely path where not,
+and the default path untouched."""
+
+from __future__ import annotations
+
+import json
+import io
+
+import numba
+import numpy as np
+import pytest
+
+from agents import controller, iterated, probe, smoother
+from agents.config import ConfigError, ControllerConfig
+from agents.model import build_problem
+from analysis import pi_smc
+from tests.controller_cases import random_view
+
+_RNG = np.random.default_rng(0)
+N_X, N_Z = 6, 3
+A_LIN = np.eye(N_X) + 0.03 * _RNG.normal(size=(N_X, N_X))
+B_LIN = 0.1 * _RNG.normal(size=N_X)
+H_LIN = _RNG.normal(size=(N_Z, N_X))
+
+
+@numba.njit
+def _linear_propagate(points, out, m, delta, params):
+    for q in range(points.shape[0]):
+        for i in range(points.shape[1]):
+            acc = B_LIN[i]
+            for j in range(points.shape[1]):
+                acc += A_LIN[i, j] * points[q, j]
+            out[q, i] = acc
+
+
+@numba.njit
+def _linear_measure(points, m, out):
+    for q in range(points.shape[0]):
+        for i in range(out.shape[1]):
+            acc = 0.0
+            for j in range(points.shape[1]):
+                acc += H_LIN[i, j] * points[q, j]
+            out[q, i] = acc
+
+
+def _exact_posterior(x0, qk, rk, mu):
+    """Batch Gaussian conditioning of the linear model: the exact smoothed means x̂_1..x̂_N."""
+    steps = qk.shape[0]
+    mean, xk = np.zeros(steps * N_X), x0.copy()
+    for k in range(steps):
+        xk = A_LIN @ xk + B_LIN
+        mean[k * N_X:(k + 1) * N_X] = xk
+    pw = [np.linalg.matrix_power(A_LIN, j) for j in range(steps + 1)]
+    cov = np.zeros((steps * N_X, steps * N_X))
+    for i in range(steps):
+        for j in range(steps):
+            cov[i * N_X:(i + 1) * N_X, j * N_X:(j + 1) * N_X] = sum(
+                pw[i - l] @ np.diag(qk[l]) @ pw[j - l].T for l in range(min(i, j) + 1))
+    hb = np.kron(np.eye(steps), H_LIN)
+    gain = cov @ hb.T @ np.linalg.pinv(hb @ cov @ hb.T + np.diag(rk[1:].ravel()))
+    return (mean + gain @ (np.tile(mu, steps) - hb @ mean)).reshape(steps, N_X)
+
+
+@pytest.mark.parametrize("linearise", [0, 1])
+@pytest.mark.parametrize("terminal", [False, True])
+def test_linear_gaussian_one_pass_is_exact_and_the_second_confirms_it(linearise, terminal):
+    kernel = iterated.model_kernel(_linear_propagate, _linear_measure, "test_linear")
+    steps = 15
+    x0 = _RNG.normal(size=N_X)
+    qk = np.tile(np.array([0, 0, 1, 1, 0.5, 0.5]) * 1e-2, (steps, 1))
+    rk = np.full((steps + 1, N_Z), 0.3)
+    if terminal:
+        rk[steps] = 0.0                          # CUF's zero terminal noise (57)
+    delta = np.array([2.0])
+    params = np.zeros(7)
+    params[5] = 0.1
+    path, passes, status, residuals, firsts = kernel(x0, 1, delta, params, qk, rk, 1.0, 0.0, 3.0 - N_X,
+                                                     10, 1e-9, linearise)
+    mu = np.zeros(N_Z)
+    mu[0] = 2.0
+    np.testing.assert_allclose(path[1:], _exact_posterior(x0, qk, rk, mu), atol=1e-10)
+    assert iterated.STATUS[status] == "converged"
+    assert passes == 2
+
+
+def _states(m, count, seed, lam=1.0):
+    rng = np.random.default_rng(seed)
+    config = ControllerConfig(lam=lam)
+    return [build_problem(random_view(rng, m), config) for _ in range(count)], config
+
+
+@pytest.mark.parametrize("m", [1, 2, 4])
+def test_iterated_reaches_the_most_likely_path_of_an_independent_levenberg_marquardt(m):
+    """The Gauss–Newton smoother's fixed point is the MAP path of (53): analysis.pi_smc's LM (numpy,
+    whitened noises, roll-out Jacobian), started from the converged path, must not move it."""
+    problems, config = _states(m, 4, 100 + m)
+    cfg = config.replace(smoother="iterated", smoother_tol=1e-8, smoother_iters=200)
+    checked = 0
+    for problem in problems:
+        path, _, status, _, _ = controller.iterated_paths(problem, "infinite", cfg)[0]
+        if iterated.STATUS[status] != "converged":
+            continue
+        model = pi_smc.problem_model(problem, config)
+        x = path
+        z = (x[1:] - x[:-1] - config.dt * model.drift(x[:-1]))[:, model.noisy] / model.scales()
+        lap = pi_smc.most_likely_path(model, z0=z, max_iter=50)
+        u_lm = lap.z[0] * model.scales()[0] / config.dt
+        u_it = controller.correction(problem, "infinite", cfg).u
+        np.testing.assert_allclose(u_it, u_lm, atol=2e-5)
+        checked += 1
+    assert checked >= 2
+
+
+def test_the_default_smoother_is_the_one_pass_kernel_bit_for_bit():
+    problems, config = _states(4, 3, 7, lam=100.0)
+    for mode in ("infinite", "cuf"):
+        for problem in problems:
+            got = controller.correction(problem, mode, config)
+            passes, ends = controller.forward(problem, mode, config)
+            x1 = smoother.backward_first_mean(*passes, ends)
+            assert np.array_equal(got.x1, x1)
+            assert (got.status, got.iters) == ("", -1)
+
+
+def test_first_posterior_pass_is_the_unscented_smoother():
+    problems, config = _states(4, 3, 8, lam=100.0)
+    cfg = config.replace(smoother="iterated-posterior", smoother_iters=1)
+    for problem in problems:
+        np.testing.assert_allclose(controller.correction(problem, "infinite", cfg).u,
+                                   controller.correction(problem, "infinite", config).u, atol=1e-9)
+
+
+@pytest.mark.parametrize("mode", ["infinite", "cuf"])
+def test_command_reports_passes_and_status(mode):
+    view = random_view(np.random.default_rng(3), 2)
+    cmd = controller.compute_control(view, mode, ControllerConfig(lam=1.0, smoother="iterated", taus=(1.0, 2.0)))
+    assert cmd.solver_status in iterated.STATUS
+    assert cmd.solver_iters >= 1
+    assert np.isfinite(cmd.omega_corr) and np.isfinite(cmd.accel_corr)
+
+
+def test_max_iter_is_reported_and_the_command_is_still_finite():
+    view = random_view(np.random.default_rng(4), 4)
+    cmd = controller.compute_control(view, "infinite", ControllerConfig(lam=1.0, smoother="iterated",
+                                                                       smoother_iters=1, smoother_tol=1e-12))
+    assert (cmd.solver_status, cmd.solver_iters) == ("max_iter", 1)
+    assert np.isfinite(cmd.omega_corr)
+
+
+def test_works_with_a_pluggable_reference_law():
+    view = random_view(np.random.default_rng(5), 2)
+    cmd = controller.compute_control(view, "infinite", ControllerConfig(
+        lam=1.0, smoother="iterated", reference="agents.reference:consensus"))
+    assert np.isfinite(cmd.omega_corr) and cmd.solver_iters >= 1
+
+
+def test_probe_accepts_the_smoother_field():
+    line = json.dumps({"mode": "infinite", "own_speed": 1.0, "params": {"smoother": "iterated", "lam": 1.0},
+                       "neighbors": [{"id": 1, "rel_pos": [8.0, 0.0], "rel_heading": 0.0, "speed": 1.0,
+                                      "delta": 5.0}]})
+    out = io.StringIO()
+    assert probe.run(io.StringIO(line + "\n"), out) == 0
+    assert np.isfinite(json.loads(out.getvalue())["omega_corr"])
+
+
+@pytest.mark.parametrize("changes, field", [({"smoother": "ekf"}, "smoother"),
+                                            ({"smoother": "iterated", "backend": "filterpy"}, "smoother"),
+                                            ({"smoother_iters": 0}, "smoother_iters"),
+                                            ({"smoother_tol": -1.0}, "smoother_tol")])
+def test_bad_smoother_settings_name_the_field(changes, field):
+    with pytest.raises(ConfigError, match=field):
+        ControllerConfig(**changes)
