@@ -16,6 +16,9 @@ noisy (compare ratios, not absolute figures across runs):
   so their times should agree to noise.
 * the filterpy backend at M = 4 (``--no-filterpy`` skips it): same states,
   ratio filterpy / fast.
+* ``--smoother NAME`` (e.g. ``iterated``): that smoother against the default
+  at M = 4 and 16 (and any other ``--sizes``), both modes, at ``--lam``
+  (default 1, where it iterates most), rounds alternating; ratio NAME / default.
 
 One core: BLAS threads are limited to 1 before numpy loads. This file also
 runs as a script (``--serve``, the child of ``--against``), so it imports
@@ -153,6 +156,29 @@ def measure(m: int, mode: str, states: int, rounds: int, baseline: Baseline | No
     return here, there
 
 
+def compare_smoother(name: str, lam: float, sizes: list[int], states: int, rounds: int) -> int:
+    """Median ms of one correction, default smoother and ``name``, same states, rounds alternating."""
+    base = ControllerConfig(lam=lam)
+    other = base.replace(smoother=name)
+    print(f"smoother {name!r} against the default (unscented), λ = {lam:g}, same states, same run:")
+    print(f"{'M':>3} {'mode':>8}  {'default ms':>10} {'min':>8}  {name + ' ms':>12} {'min':>8}  {'ratio':>6}  passes")
+    for m in sizes:
+        views = scene_views(m, states, seed=m)
+        for mode in BENCHED_MODES:
+            compute_control(views[0], mode, base)
+            compute_control(views[0], mode, other)
+            here, there, iters = [], [], []
+            for _ in range(rounds if m <= 4 else max(1, rounds // 2)):
+                here += time_round(views, mode, base)
+                for view in views:
+                    t0 = time.perf_counter()
+                    iters.append(compute_control(view, mode, other).solver_iters)
+                    there.append((time.perf_counter() - t0) * 1e3)
+            print(f"{m:>3} {mode:>8}  {_fmt(here)}   {_fmt(there)}  {statistics.median(there) / statistics.median(here):5.2f}x"
+                  f"  median {statistics.median(iters):g}", flush=True)
+    return 0
+
+
 def _fmt(samples: list[float]) -> str:
     return f"{statistics.median(samples):9.3f} {min(samples):8.3f}"
 
@@ -168,11 +194,17 @@ def main(argv: list[str] | None = None) -> int:
                         help="a source tree to time in the same run (its agents/ package)")
     parser.add_argument("--no-laws", action="store_true", help="skip the reference-law comparison at M = 4")
     parser.add_argument("--no-filterpy", action="store_true", help="skip the filterpy baseline at M = 4")
+    parser.add_argument("--smoother", metavar="NAME",
+                        help="time this smoother (e.g. iterated) against the default at M = 4 and 16 only")
+    parser.add_argument("--lam", type=float, default=1.0, help="λ of the --smoother comparison (default 1)")
     parser.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.serve:
         return serve(sys.stdin, sys.stdout)
     sizes = [int(s) for s in args.sizes.split(",")]
+    if args.smoother is not None:
+        return compare_smoother(args.smoother, args.lam, [m for m in sizes if m in (4, 16)] or sizes,
+                                args.states, args.rounds)
     if args.against is not None and not (args.against / "agents" / "controller.py").is_file():
         parser.error(f"--against: {args.against} has no agents/controller.py; give a source tree's root")
     print("warming up the compiled kernels ...", file=sys.stderr, flush=True)

@@ -68,7 +68,7 @@ class ControllerConfig:
                     posterior-linearisation smoother (same module), kept for comparison.
     smoother_iters  "iterated": at most this many smoothing passes (default 50).
     smoother_tol    "iterated": converged when a pass moves the correction (x̂_1 − x)/Δt
-                    by less than this in every component (rad/s, m/s²; default 1e-4).
+                    by less than this in every component (rad/s, m/s²; default 1e-3).
     """
 
     lam: float = paper.LAM
@@ -100,7 +100,7 @@ class ControllerConfig:
     backend: str = "fast"
     smoother: str = "unscented"
     smoother_iters: int = 50
-    smoother_tol: float = 1e-4
+    smoother_tol: float = 1e-3
 
     def __post_init__(self) -> None:
         positive = ("lam", "sigma_theta", "sigma_v", "sigma_theta_nb", "sigma_v_nb",

@@ -91,7 +91,10 @@ from .model import drift_scratch, law_drift
 from .smoother import (_measure_points, _plus_minus, _sigma_points, _weighted_cov, _weighted_mean,
                        psd_cholesky, psd_solve, psd_whiten, ut_weights)
 
-STATUS = ("converged", "max_iter", "diverged")
+STATUS = ("converged", "max_iter", "diverged", "stalled")
+R_FLOOR = 1e-8
+"""Variance standing in for the CUF terminal Cov η = 0 (57) in the Gauss–Newton merit (the
+smoothing passes themselves keep the exact zero)."""
 GAMMA_MIN = 1.0 / 64.0
 LIN_FLOOR = 1e-9
 """Variance floor (m², rad², (m/s)²) of the densities that passes j > 1 linearise about.
@@ -150,6 +153,33 @@ def _floored(a, out):
         out[i, i] += LIN_FLOOR
 
 
+@numba.njit(**JIT_OPTIONS)
+def _path_cost(path, eps, qk, rk, mu, hx):
+    """½ Σ ε²/q + ½ Σ (h − μ)²/max(r, R_FLOOR) with hx (N+1, p) = h of the path (rows 1..N)."""
+    acc = 0.0
+    for k in range(eps.shape[0]):
+        for i in range(eps.shape[1]):
+            if qk[k, i] > 0.0:
+                acc += 0.5 * eps[k, i] * eps[k, i] / qk[k, i]
+    for k in range(1, path.shape[0]):
+        for j in range(mu.shape[0]):
+            e = hx[k, j] - mu[j]
+            acc += 0.5 * e * e / max(rk[k, j], R_FLOOR)
+    return acc
+
+
+def merit_template(path, eps, qk, rk, mu, m, one, hz):
+    """The negative log path density (53) of a roll-out (``_path_cost``), h by ``measure_points``."""
+    hx = np.zeros((path.shape[0], mu.shape[0]))
+    for k in range(1, path.shape[0]):
+        for i in range(path.shape[1]):
+            one[0, i] = path[k, i]
+        measure_points(one, m, hz)  # noqa: F821 (bound per model)
+        for j in range(mu.shape[0]):
+            hx[k, j] = hz[0, j]
+    return _path_cost(path, eps, qk, rk, mu, hx)
+
+
 def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, tol, linearise):
     """Iterated posterior-linearisation RTS smoother of one fixed-interval problem.
 
@@ -195,6 +225,15 @@ def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, to
     ms = np.zeros((steps + 1, n))
     ps = np.zeros((steps + 1, n, n))
     ml = np.zeros((steps + 1, n))
+    fb = np.zeros((steps + 1, n))
+    at_store = np.zeros((steps + 1, n, n)) if linearise == 1 else np.zeros((1, n, n))
+    eps_old = np.zeros((steps, n))
+    eps_new = np.zeros((steps, n))
+    eps_t = np.zeros((steps, n))
+    trial = np.zeros((steps + 1, n))
+    one = np.empty((1, n))
+    img = np.empty((1, n))
+    hz = np.empty((1, p))
     pj = np.empty((n, n))
     pl = np.zeros((steps + 1, n, n))
     best = np.zeros((steps + 1, n))
@@ -255,8 +294,6 @@ def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, to
         # converge to a worse local mode (path cost 3518 against 3386 at λ = 1).
         for i in range(n):
             ml[0, i] = x0[i]
-        one = np.empty((1, n))
-        img = np.empty((1, n))
         for k in range(steps):
             for i in range(n):
                 one[0, i] = ml[k, i]
@@ -264,6 +301,9 @@ def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, to
             for i in range(n):
                 ml[k + 1, i] = img[0, i]
     first = 1 if linearise == 1 else 0
+    j_old = 0.0
+    if linearise == 1:
+        j_old = _merit(ml, eps_old, qk, rk, mu, m, one, hz)
     for it in range(first, max_iter + first):
         passes = it + 1 - first
         for i in range(n):
@@ -304,6 +344,11 @@ def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, to
                 for i in range(n):
                     shift[i, 0] = mean[i] - ml[k - 1, i]
                 np.dot(at.T, shift, ashift)
+                if linearise == 1:
+                    for i in range(n):
+                        fb[k, i] = ybar[i]
+                        for l in range(n):
+                            at_store[k, i, l] = at[i, l]
                 np.dot(cov, at, tmp)                 # P Aᵀ = D_k
                 np.dot(at.T, tmp, tmp2)              # A P Aᵀ
                 np.dot(cxy.T, at, gram)              # A P̄ Aᵀ
@@ -411,6 +456,64 @@ def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, to
         if not finite:
             status = 2
             break
+        if linearise == 1:
+            # Gauss–Newton in the whitened noises (shooting): the pass's smoothed path is the
+            # minimiser of the problem linearised about the roll-out ml; its noises
+            # ε_k = x̂_{k+1} − F̄_k − A_k (x̂_k − ml_k) give the direction, a backtracking line
+            # search on the path cost (53) the step, and the next roll-out the next ml.
+            for k in range(steps):
+                for i in range(n):
+                    shift[i, 0] = ms[k, i] - ml[k, i]
+                np.dot(at_store[k + 1].T, shift, ashift)
+                for i in range(n):
+                    eps_new[k, i] = (ms[k + 1, i] - fb[k + 1, i] - ashift[i, 0]) if qk[k, i] > 0.0 else 0.0
+            step = 1.0
+            accepted = False
+            j_t = j_old
+            for _ls in range(30):
+                for k in range(steps):
+                    for i in range(n):
+                        eps_t[k, i] = eps_old[k, i] + step * (eps_new[k, i] - eps_old[k, i])
+                for i in range(n):
+                    trial[0, i] = x0[i]
+                for k in range(steps):
+                    for i in range(n):
+                        one[0, i] = trial[k, i]
+                    propagate(one, img, m, delta, params)  # noqa: F821
+                    for i in range(n):
+                        trial[k + 1, i] = img[0, i] + eps_t[k, i]
+                j_t = _merit(trial, eps_t, qk, rk, mu, m, one, hz)
+                if j_t < j_old:
+                    accepted = True
+                    break
+                step *= 0.5
+            full = 0.0
+            for i in range(n):
+                d = abs(ms[1, i] - ml[1, i]) / dt
+                if d > full:
+                    full = d
+            if not accepted:
+                status = 0 if full < tol else 3
+                break
+            res = 0.0
+            for i in range(n):
+                d = abs(trial[1, i] - ml[1, i]) / dt
+                if d > res:
+                    res = d
+            residuals[it - 1] = res
+            for k in range(steps + 1):
+                for i in range(n):
+                    ml[k, i] = trial[k, i]
+            for k in range(steps):
+                for i in range(n):
+                    eps_old[k, i] = eps_t[k, i]
+            j_old = j_t
+            for i in range(n):
+                firsts[it - first, i] = ml[1, i]
+            if res < tol:
+                status = 0
+                break
+            continue
         for i in range(n):
             firsts[it - first, i] = ms[1, i]
         if it == 0:
@@ -445,7 +548,11 @@ def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, to
                 if linearise == 0:
                     for l in range(n):
                         pl[k, i, l] += g * (ps[k, i, l] - pl[k, i, l])
-    if not have_best:
+    if linearise == 1:
+        for k in range(steps + 1):
+            for i in range(n):
+                best[k, i] = ml[k, i]             # the feasible path of the lowest cost reached
+    elif not have_best:
         for k in range(steps + 1):
             for i in range(n):
                 best[k, i] = ms[k, i] if status != 2 else np.nan
@@ -457,14 +564,16 @@ def law_kernel(spec: str):
     """``ipls_template`` compiled with the reference law ``spec`` (memoised compiled code)."""
     _, drift_cs, suffix = law_drift(spec)
     prop = specialise(propagate_template, suffix, drift_cs=drift_cs)
-    return specialise(ipls_template, suffix, propagate=prop, measure_points=_measure_points)
+    merit = specialise(merit_template, suffix, measure_points=_measure_points)
+    return specialise(ipls_template, suffix, propagate=prop, measure_points=_measure_points, _merit=merit)
 
 
 def model_kernel(propagate, measure_points, suffix: str):
     """``ipls_template`` with any model's F and h at sigma points (numba functions with the
     signatures of ``propagate_template`` and ``smoother._measure_points``): for tests on
     models other than (12)/(15), e.g. a linear-Gaussian one where one pass is exact."""
-    return specialise(ipls_template, suffix, propagate=propagate, measure_points=measure_points)
+    merit = specialise(merit_template, suffix, measure_points=measure_points)
+    return specialise(ipls_template, suffix, propagate=propagate, measure_points=measure_points, _merit=merit)
 
 
 ipls = law_kernel(reference.DEFAULT_LAW)

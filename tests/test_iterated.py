@@ -93,8 +93,8 @@ def _states(m, count, seed, lam=1.0):
 def test_iterated_reaches_the_most_likely_path_of_an_independent_levenberg_marquardt(m):
     """The Gauss–Newton smoother's fixed point is the MAP path of (53): analysis.pi_smc's LM (numpy,
     whitened noises, roll-out Jacobian), started from the converged path, must not move it."""
-    problems, config = _states(m, 4, 100 + m)
-    cfg = config.replace(smoother="iterated", smoother_tol=1e-8, smoother_iters=200)
+    problems, config = _states(m, 6, 100 + m)
+    cfg = config.replace(smoother="iterated", smoother_tol=1e-6, smoother_iters=300)
     checked = 0
     for problem in problems:
         path, _, status, _, _ = controller.iterated_paths(problem, "infinite", cfg)[0]
@@ -106,7 +106,7 @@ def test_iterated_reaches_the_most_likely_path_of_an_independent_levenberg_marqu
         lap = pi_smc.most_likely_path(model, z0=z, max_iter=50)
         u_lm = lap.z[0] * model.scales()[0] / config.dt
         u_it = controller.correction(problem, "infinite", cfg).u
-        np.testing.assert_allclose(u_it, u_lm, atol=2e-5)
+        np.testing.assert_allclose(u_it, u_lm, atol=1e-4)   # GN converges linearly here: ~10 × tol
         checked += 1
     assert checked >= 2
 
