@@ -156,8 +156,11 @@ def measure(m: int, mode: str, states: int, rounds: int, baseline: Baseline | No
     return here, there
 
 
-def compare_smoother(name: str, lam: float, sizes: list[int], states: int, rounds: int) -> int:
-    """Median ms of one correction, default smoother and ``name``, same states, rounds alternating."""
+def compare_smoother(name: str, lam: float, sizes: list[int], states: int, rounds: int,
+                     json_out: Path | None = None) -> int:
+    """Median ms of one correction, default smoother and ``name``, same states, rounds alternating;
+    the rows also go to ``json_out`` (a JSON list) if given."""
+    rows = []
     base = ControllerConfig(lam=lam)
     other = base.replace(smoother=name)
     print(f"smoother {name!r} against the default (unscented), λ = {lam:g}, same states, same run:")
@@ -176,6 +179,14 @@ def compare_smoother(name: str, lam: float, sizes: list[int], states: int, round
                     there.append((time.perf_counter() - t0) * 1e3)
             print(f"{m:>3} {mode:>8}  {_fmt(here)}   {_fmt(there)}  {statistics.median(there) / statistics.median(here):5.2f}x"
                   f"  median {statistics.median(iters):g}", flush=True)
+            rows.append({"m": m, "mode": mode, "lam": lam, "smoother": name, "states": states,
+                         "default_median_ms": statistics.median(here), "default_min_ms": min(here),
+                         "median_ms": statistics.median(there), "min_ms": min(there),
+                         "ratio_of_medians": statistics.median(there) / statistics.median(here),
+                         "median_passes": statistics.median(iters), "samples": len(there)})
+    if json_out is not None:
+        json_out.parent.mkdir(parents=True, exist_ok=True)
+        json_out.write_text(json.dumps(rows, indent=1))
     return 0
 
 
@@ -197,6 +208,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--smoother", metavar="NAME",
                         help="time this smoother (e.g. iterated) against the default at M = 4 and 16 only")
     parser.add_argument("--lam", type=float, default=1.0, help="λ of the --smoother comparison (default 1)")
+    parser.add_argument("--json", type=Path, metavar="FILE", help="--smoother: also write the rows to FILE")
     parser.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.serve:
@@ -204,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
     sizes = [int(s) for s in args.sizes.split(",")]
     if args.smoother is not None:
         return compare_smoother(args.smoother, args.lam, [m for m in sizes if m in (4, 16)] or sizes,
-                                args.states, args.rounds)
+                                args.states, args.rounds, args.json)
     if args.against is not None and not (args.against / "agents" / "controller.py").is_file():
         parser.error(f"--against: {args.against} has no agents/controller.py; give a source tree's root")
     print("warming up the compiled kernels ...", file=sys.stderr, flush=True)

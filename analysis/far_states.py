@@ -59,7 +59,7 @@ def draw_states(tier: str, count: int, seed: int) -> list[dict]:
 def check(idx: int, st: dict, lam: float, particles: int, moves: int, runs: int, seed: int) -> dict:
     config = ControllerConfig(lam=lam)
     problem = build_problem(pim.view_of(st["states"], st["robot"], st["deltas"]), config)
-    rec = {"index": idx, "robot": st["robot"], "formation_error": st["formation_error"], "lam": lam,
+    rec = {"index": idx, "seed": seed, "robot": st["robot"], "formation_error": st["formation_error"], "lam": lam,
            "min_distance": float(np.min(measure_of(problem)[:problem.m]))}
     for name in SMOOTHERS:
         cfg = config.replace(smoother=name)
@@ -92,6 +92,29 @@ def run(tier: str, count: int, lam: float, particles: int, moves: int, runs: int
             fh.flush()
             print(f"{tag} {i}: fe {rec['formation_error']:.1f} smc {np.round(rec['smc']['u'][:2], 3)} "
                   + " ".join(f"{n} {np.round(rec[n]['u'][:2], 3)}" for n in SMOOTHERS), flush=True)
+
+
+def resmooth(tag: str) -> None:
+    """Recompute every record's smoother fields with the current code (the SMC estimate kept):
+    the smoothers are cheap, the estimate is not, and the record must describe the code shipped."""
+    states = {}
+    for f in sorted(OUT.glob(f"{tag}*.jsonl")):
+        recs = [json.loads(line) for line in f.read_text().splitlines() if line.strip()]
+        for r in recs:
+            tier = tag.split("_")[0]
+            if tier not in states:
+                states[tier] = draw_states(tier, 1 + max(x["index"] for x in load(tag)), r.get("seed", 0))
+            st = states[tier][r["index"]]
+            config = ControllerConfig(lam=r["lam"])
+            problem = build_problem(pim.view_of(st["states"], st["robot"], st["deltas"]), config)
+            for name in SMOOTHERS:
+                cfg = config.replace(smoother=name)
+                correction(problem, "infinite", cfg)
+                t0 = time.perf_counter()
+                c = correction(problem, "infinite", cfg)
+                r[name] = {"u": c.u.tolist(), "status": c.status, "iters": c.iters,
+                           "ms": (time.perf_counter() - t0) * 1e3}
+        f.write_text("".join(json.dumps(r) + "\n" for r in recs))
 
 
 def load(tag: str) -> list[dict]:
@@ -131,7 +154,7 @@ def summary(recs: list[dict]) -> dict:
     return {"states": len(recs),
             "formation_error_range": [float(min(r["formation_error"] for r in recs)),
                                       float(max(r["formation_error"] for r in recs))],
-            "smc_median_se": se.median(axis=0).tolist() if hasattr(se, "median") else np.median(se, axis=0).tolist(),
+            "smc_median_se": np.median(se, axis=0).tolist(),
             "smc_max_se": se.max(axis=0).tolist(),
             "smc_median_seconds": float(np.median([r["smc"]["seconds"] for r in recs])),
             "smc_median_temperatures": float(np.median([t["temperatures"] for r in recs for t in r["smc"]["runs"]])),
@@ -188,11 +211,16 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--runs", type=int, default=3)
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--part", default="0/1", metavar="I/N")
+    rs = sub.add_parser("resmooth", help="recompute the smoothers' fields of saved records with this code")
+    rs.add_argument("tag", help="e.g. far_lam1")
     sub.add_parser("report", help="summary JSON, CSV, figure, FAR_STATES.md from the saved records")
     args = p.parse_args(argv)
     if args.cmd == "run":
         i, n = (int(v) for v in args.part.split("/"))
         run(args.tier, args.count, args.lam, args.particles, args.moves, args.runs, args.seed, (i, n))
+        return 0
+    if args.cmd == "resmooth":
+        resmooth(args.tag)
         return 0
     from analysis import far_states_report
     far_states_report.write()

@@ -1,0 +1,135 @@
+"""``results/FAR_STATES.md`` and the far-state figure, generated from the saved data.
+
+Reads ``results/analysis/far_states/`` (the state records of ``analysis.far_states``,
+``smc_validation.json`` of ``analysis.pi_smc``, ``bench.json`` of
+``python -m agents.bench --smoother iterated --json``, ``closed_loop.json``) and fills
+``analysis/templates/far_states.md``: the prose lives in the template, every number
+comes from the data.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from string import Template
+
+import numpy as np
+
+from analysis import far_states as fs
+
+TEMPLATE = Path(__file__).parent / "templates" / "far_states.md"
+REPORT = Path("results/FAR_STATES.md")
+FIGURE = Path("results/figures/far_states.png")
+
+
+def _f(x, d=3):
+    return "n/a" if x is None else f"{x:.{d}f}"
+
+
+def _row(name, s):
+    conv = f"{s['converged']}/{s['states']}" if "converged" in s else "one pass"
+    return (f"| {name} | {_f(s['median_abs_diff_omega'])} | {_f(s['max_abs_diff_omega'])} | "
+            f"{_f(s['median_abs_diff_accel'])} | {_f(s['max_abs_diff_accel'])} | {_f(s['corr_omega'], 4)} | "
+            f"{_f(s['corr_accel'], 4)} | {_f(s['median_abs_z_omega'], 1)} | {conv} | "
+            f"{_f(s.get('median_iters'), 0) if 'median_iters' in s else '1'} | {_f(s['median_ms'], 1)} |")
+
+
+def table(summary: dict) -> str:
+    head = ("| smoother | median abs dω | max abs dω | median abs da | max abs da | corr ω | corr a | "
+            "median abs z_ω | converged | median passes | median ms |\n|---|---|---|---|---|---|---|---|---|---|---|")
+    return head + "\n" + "\n".join(_row(n, summary["by_smoother"][n]) for n in fs.SMOOTHERS)
+
+
+def state_table(recs: list[dict]) -> str:
+    out = ["| # | robot | formation error m | SMC ω ± SE | SMC a ± SE | unscented ω, a | iterated ω, a | status, passes |",
+           "|---|---|---|---|---|---|---|---|"]
+    for r in recs:
+        u, se = r["smc"]["u"], r["smc"]["se"]
+        out.append(f"| {r['index']} | {r['robot']} | {r['formation_error']:.1f} | {u[0]:.3f} ± {se[0]:.3f} | "
+                   f"{u[1]:.3f} ± {se[1]:.3f} | {r['unscented']['u'][0]:.3f}, {r['unscented']['u'][1]:.3f} | "
+                   f"{r['iterated']['u'][0]:.3f}, {r['iterated']['u'][1]:.3f} | "
+                   f"{r['iterated']['status']}, {r['iterated']['iters']} |")
+    return "\n".join(out)
+
+
+def validation_text(val: dict | None) -> str:
+    if not val:
+        return "(no validation data saved)"
+    lines = ["| linear-Gaussian problem | exact ω-like component | SMC ± SE | z |", "|---|---|---|---|"]
+    for r in val["linear_gaussian"]:
+        for c in range(len(r["exact"])):
+            lines.append(f"| seed {r['seed']}, component {c} | {r['exact'][c]:.4f} | {r['smc'][c]:.4f} ± "
+                         f"{r['se'][c]:.4f} | {r['z'][c]:+.2f} |")
+    near = val.get("near_vs_plain_mc", [])
+    if near:
+        z = np.abs(np.array([r["z"] for r in near]))
+        lines.append("")
+        lines.append(f"Near formation (λ = 100, {len(near)} states, all {z.shape[1]} components): SMC against plain "
+                     f"Monte Carlo ({val['config']['mc_paths']} paths; ESS {min(r['mc_ess'] for r in near):.0f}-"
+                     f"{max(r['mc_ess'] for r in near):.0f}) in units of their joint SE: median abs z "
+                     f"{np.median(z):.2f}, {100 * np.mean(z <= 2):.0f} % within 2 (N(0, 1) would give 0.67 and 95 %).")
+    return "\n".join(lines)
+
+
+def bench_text(rows: list | None) -> str:
+    if not rows:
+        return "(no benchmark saved)"
+    out = ["| M | mode | default median ms | iterated median ms | ratio | median passes |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['m']} | {r['mode']} | {r['default_median_ms']:.1f} | {r['median_ms']:.1f} | "
+                   f"{r['ratio_of_medians']:.1f}x | {r['median_passes']:g} |")
+    return "\n".join(out)
+
+
+def closed_text(rows: list | None) -> str:
+    if not rows:
+        return "(no closed-loop runs saved)"
+    out = ["| smoother | seed | time to F s | final formation error | min distance m | compute ms median | "
+           "iterated status counts |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['smoother']} | {r['seed']} | {_f(r['time_to_formation'], 1)} | "
+                   f"{_f(r['formation_error_final'], 2)} | {_f(r['min_distance'], 2)} | "
+                   f"{_f(r['compute_ms_median'], 1)} | {r.get('status_counts', '')} |")
+    return "\n".join(out)
+
+
+def _load_json(path: Path):
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def write() -> None:
+    far = fs.load("far_lam1")
+    summary = fs.summary(far)
+    extra = {}
+    for tag in ("near_lam1", "far_lam100"):
+        recs = fs.load(tag)
+        if recs:
+            extra[tag] = fs.summary(recs)
+    val = _load_json(fs.OUT / "smc_validation.json")
+    bench = _load_json(fs.OUT / "bench.json")
+    closed = _load_json(fs.OUT / "closed_loop.json")
+    (fs.OUT / "summary.json").write_text(json.dumps({"far_lam1": summary, **extra}, indent=1))
+    fs.write_csv(far, fs.OUT / "far_lam1.csv")
+    FIGURE.parent.mkdir(parents=True, exist_ok=True)
+    fs.plot({"far_lam1": far}, FIGURE)
+    it = summary["by_smoother"]["iterated"]
+    un = summary["by_smoother"]["unscented"]
+    targets = [("median abs dω ≤ 0.05 rad/s", it["median_abs_diff_omega"] <= 0.05),
+               ("median abs da ≤ 0.1 m/s²", it["median_abs_diff_accel"] <= 0.1),
+               ("correlation of ω ≥ 0.99", it["corr_omega"] >= 0.99)]
+    other = "\n\n".join(f"**{tag}** ({s['states']} states):\n\n{table(s)}" for tag, s in extra.items()) \
+        or "(not run)"
+    text = Template(TEMPLATE.read_text()).substitute(
+        states=summary["states"], fe_lo=_f(summary["formation_error_range"][0], 1),
+        fe_hi=_f(summary["formation_error_range"][1], 1), table=table(summary),
+        se_omega=_f(summary["smc_median_se"][0], 4), se_accel=_f(summary["smc_median_se"][1], 4),
+        se_omega_max=_f(summary["smc_max_se"][0], 4), se_accel_max=_f(summary["smc_max_se"][1], 4),
+        lap_omega=_f(summary["laplace_vs_smc_median_abs_diff"][0], 4),
+        lap_accel=_f(summary["laplace_vs_smc_median_abs_diff"][1], 4),
+        temps=_f(summary["smc_median_temperatures"], 0), smc_s=_f(summary["smc_median_seconds"], 0),
+        runs=len(far[0]["smc"]["runs"]), particles=far[0]["smc"]["particles"], moves=far[0]["smc"]["moves"],
+        targets="\n".join(f"- {t}: {'met' if ok else 'NOT met'}" for t, ok in targets),
+        un_domega=_f(un["median_abs_diff_omega"]), un_daccel=_f(un["median_abs_diff_accel"]),
+        validation=validation_text(val), bench=bench_text(bench), closed=closed_text(closed),
+        other=other, states_table=state_table(far))
+    REPORT.write_text(text)
