@@ -36,9 +36,9 @@ class Correction:
 
     u       (2M + 2,) in the model's controlled layout (θ, v, θ_1..θ_M, v_1..v_M).
     x1      (n,) the smoothed (CUF: horizon-averaged) mean x̂_1.
-    status  smoother "iterated": "converged", "max_iter" or "diverged" (CUF: the
+    status  iterated smoothers: "converged", "max_iter", "stalled" or "diverged" (CUF: the
             worst over its horizons); "" for the one-pass unscented smoother.
-    iters   smoother "iterated": smoothing passes run (CUF: the most over its
+    iters   iterated smoothers: smoothing passes run (CUF: the most over its
             horizons); -1 for the one-pass smoother.
     """
 

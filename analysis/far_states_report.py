@@ -55,7 +55,7 @@ def state_table(recs: list[dict]) -> str:
 def validation_text(val: dict | None) -> str:
     if not val:
         return "(no validation data saved)"
-    lines = ["| linear-Gaussian problem | exact ω-like component | SMC ± SE | z |", "|---|---|---|---|"]
+    lines = ["| linear-Gaussian problem | exact u | SMC ± SE | z |", "|---|---|---|---|"]
     for r in val["linear_gaussian"]:
         for c in range(len(r["exact"])):
             lines.append(f"| seed {r['seed']}, component {c} | {r['exact'][c]:.4f} | {r['smc'][c]:.4f} ± "
@@ -63,11 +63,18 @@ def validation_text(val: dict | None) -> str:
     near = val.get("near_vs_plain_mc", [])
     if near:
         z = np.abs(np.array([r["z"] for r in near]))
+        d = np.abs(np.array([np.array(r["smc"]) - np.array(r["mc"]) for r in near]))
         lines.append("")
         lines.append(f"Near formation (λ = 100, {len(near)} states, all {z.shape[1]} components): SMC against plain "
                      f"Monte Carlo ({val['config']['mc_paths']} paths; ESS {min(r['mc_ess'] for r in near):.0f}-"
                      f"{max(r['mc_ess'] for r in near):.0f}) in units of their joint SE: median abs z "
-                     f"{np.median(z):.2f}, {100 * np.mean(z <= 2):.0f} % within 2 (N(0, 1) would give 0.67 and 95 %).")
+                     f"{np.median(z):.2f}, {100 * np.mean(z <= 2):.0f} % within 2 (N(0, 1) would give 0.67 and 95 %); "
+                     f"absolute differences: median {np.median(d):.4f}, largest {d.max():.4f} (rad/s, m/s²), "
+                     f"against a median SMC SE of {np.median([r['smc_se'] for r in near]):.4f} and plain-MC SE "
+                     f"of {np.median([r['mc_se'] for r in near]):.4f}. An SE from {val['config']['runs']} "
+                     f"runs is itself uncertain (a t-distribution with runs − 1 degrees of freedom), and the runs "
+                     f"share one Laplace start, so the SMC SE can understate its error: read the absolute "
+                     f"differences as the floor near formation.")
     return "\n".join(lines)
 
 
@@ -84,7 +91,8 @@ def bench_text(rows: list | None) -> str:
 def closed_text(rows: list | None) -> str:
     if not rows:
         return "(no closed-loop runs saved)"
-    out = ["| smoother | seed | time to F s | final formation error | min distance m | compute ms median | "
+    out = [f"Simulated {rows[0]['duration']:g} s per run.", "",
+           "| smoother | seed | time to F s | final formation error | min distance m | compute ms median | "
            "iterated status counts |", "|---|---|---|---|---|---|---|"]
     for r in rows:
         out.append(f"| {r['smoother']} | {r['seed']} | {_f(r['time_to_formation'], 1)} | "
