@@ -157,7 +157,7 @@ def measure(m: int, mode: str, states: int, rounds: int, baseline: Baseline | No
 
 
 def compare_smoother(name: str, lam: float, sizes: list[int], states: int, rounds: int,
-                     json_out: Path | None = None) -> int:
+                     json_out: Path | None = None, modes=BENCHED_MODES) -> int:
     """Median ms of one correction, default smoother and ``name``, same states, rounds alternating;
     the rows also go to ``json_out`` (a JSON list) if given."""
     rows = []
@@ -167,7 +167,7 @@ def compare_smoother(name: str, lam: float, sizes: list[int], states: int, round
     print(f"{'M':>3} {'mode':>8}  {'default ms':>10} {'min':>8}  {name + ' ms':>12} {'min':>8}  {'ratio':>6}  passes")
     for m in sizes:
         views = scene_views(m, states, seed=m)
-        for mode in BENCHED_MODES:
+        for mode in modes:
             compute_control(views[0], mode, base)
             compute_control(views[0], mode, other)
             here, there, iters = [], [], []
@@ -184,9 +184,9 @@ def compare_smoother(name: str, lam: float, sizes: list[int], states: int, round
                          "median_ms": statistics.median(there), "min_ms": min(there),
                          "ratio_of_medians": statistics.median(there) / statistics.median(here),
                          "median_passes": statistics.median(iters), "samples": len(there)})
-    if json_out is not None:
-        json_out.parent.mkdir(parents=True, exist_ok=True)
-        json_out.write_text(json.dumps(rows, indent=1))
+            if json_out is not None:           # after every row: a long run keeps what it measured
+                json_out.parent.mkdir(parents=True, exist_ok=True)
+                json_out.write_text(json.dumps(rows, indent=1))
     return 0
 
 
@@ -208,6 +208,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--smoother", metavar="NAME",
                         help="time this smoother (e.g. iterated) against the default at M = 4 and 16 only")
     parser.add_argument("--lam", type=float, default=1.0, help="λ of the --smoother comparison (default 1)")
+    parser.add_argument("--modes", default=",".join(BENCHED_MODES), help="--smoother: modes (default infinite,cuf)")
     parser.add_argument("--json", type=Path, metavar="FILE", help="--smoother: also write the rows to FILE")
     parser.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -216,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
     sizes = [int(s) for s in args.sizes.split(",")]
     if args.smoother is not None:
         return compare_smoother(args.smoother, args.lam, [m for m in sizes if m in (4, 16)] or sizes,
-                                args.states, args.rounds, args.json)
+                                args.states, args.rounds, args.json, tuple(args.modes.split(",")))
     if args.against is not None and not (args.against / "agents" / "controller.py").is_file():
         parser.error(f"--against: {args.against} has no agents/controller.py; give a source tree's root")
     print("warming up the compiled kernels ...", file=sys.stderr, flush=True)

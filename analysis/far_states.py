@@ -75,12 +75,17 @@ def check(idx: int, st: dict, lam: float, particles: int, moves: int, runs: int,
     return rec
 
 
+def _files(tag: str) -> list[Path]:
+    """The record files of one tag (``far_lam1`` must not pick up ``far_lam100``'s)."""
+    return sorted([*OUT.glob(f"{tag}.jsonl"), *OUT.glob(f"{tag}.part*.jsonl")])
+
+
 def run(tier: str, count: int, lam: float, particles: int, moves: int, runs: int, seed: int,
         part: tuple[int, int]) -> None:
     OUT.mkdir(parents=True, exist_ok=True)
     tag = f"{tier}_lam{lam:g}"
     log = OUT / (f"{tag}.jsonl" if part == (0, 1) else f"{tag}.part{part[0]}.jsonl")
-    done = {json.loads(line)["index"] for f in OUT.glob(f"{tag}*.jsonl") for line in f.read_text().splitlines()
+    done = {json.loads(line)["index"] for f in _files(tag) for line in f.read_text().splitlines()
             if line.strip()}
     states = draw_states(tier, count, seed)
     with open(log, "a", encoding="utf-8") as fh:
@@ -98,7 +103,7 @@ def resmooth(tag: str) -> None:
     """Recompute every record's smoother fields with the current code (the SMC estimate kept):
     the smoothers are cheap, the estimate is not, and the record must describe the code shipped."""
     states = {}
-    for f in sorted(OUT.glob(f"{tag}*.jsonl")):
+    for f in _files(tag):
         recs = [json.loads(line) for line in f.read_text().splitlines() if line.strip()]
         for r in recs:
             tier = tag.split("_")[0]
@@ -117,9 +122,33 @@ def resmooth(tag: str) -> None:
         f.write_text("".join(json.dumps(r) + "\n" for r in recs))
 
 
+def tradeoff(tag: str, caps=(3, 5, 10, 20, 50)) -> list[dict]:
+    """Accuracy against the saved SMC estimates when the iterated smoother stops after ``caps``
+    passes (cost ∝ passes): written to ``<tag>_tradeoff.json``."""
+    recs = load(tag)
+    states = draw_states(tag.split("_")[0], 1 + max(r["index"] for r in recs), recs[0].get("seed", 0))
+    rows = []
+    for cap in caps:
+        us, ms = [], []
+        for r in recs:
+            st = states[r["index"]]
+            config = ControllerConfig(lam=r["lam"], smoother="iterated", smoother_iters=cap)
+            problem = build_problem(pim.view_of(st["states"], st["robot"], st["deltas"]), config)
+            t0 = time.perf_counter()
+            us.append(correction(problem, "infinite", config).u[:2])
+            ms.append((time.perf_counter() - t0) * 1e3)
+        d = np.abs(np.array(us) - np.array([r["smc"]["u"][:2] for r in recs]))
+        um = np.array([r["smc"]["u"][0] for r in recs])
+        rows.append({"passes_cap": cap, "median_abs_diff_omega": float(np.median(d[:, 0])),
+                     "median_abs_diff_accel": float(np.median(d[:, 1])),
+                     "corr_omega": float(np.corrcoef(np.array(us)[:, 0], um)[0, 1]), "median_ms": float(np.median(ms))})
+    (OUT / f"{tag}_tradeoff.json").write_text(json.dumps(rows, indent=1))
+    return rows
+
+
 def load(tag: str) -> list[dict]:
     recs = {}
-    for f in sorted(OUT.glob(f"{tag}*.jsonl")):
+    for f in _files(tag):
         for line in f.read_text().splitlines():
             if line.strip():
                 r = json.loads(line)
@@ -213,11 +242,16 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--part", default="0/1", metavar="I/N")
     rs = sub.add_parser("resmooth", help="recompute the smoothers' fields of saved records with this code")
     rs.add_argument("tag", help="e.g. far_lam1")
+    tr = sub.add_parser("tradeoff", help="accuracy against the saved SMC estimates per cap on the passes")
+    tr.add_argument("tag", help="e.g. far_lam1")
     sub.add_parser("report", help="summary JSON, CSV, figure, FAR_STATES.md from the saved records")
     args = p.parse_args(argv)
     if args.cmd == "run":
         i, n = (int(v) for v in args.part.split("/"))
         run(args.tier, args.count, args.lam, args.particles, args.moves, args.runs, args.seed, (i, n))
+        return 0
+    if args.cmd == "tradeoff":
+        print(json.dumps(tradeoff(args.tag), indent=1))
         return 0
     if args.cmd == "resmooth":
         resmooth(args.tag)

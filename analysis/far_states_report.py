@@ -101,6 +101,16 @@ def closed_text(rows: list | None) -> str:
     return "\n".join(out)
 
 
+def tradeoff_text(rows: list | None) -> str:
+    if not rows:
+        return "(not run)"
+    out = ["| at most passes | median abs dω | median abs da | corr ω | median ms |", "|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['passes_cap']} | {r['median_abs_diff_omega']:.3f} | {r['median_abs_diff_accel']:.3f} | "
+                   f"{r['corr_omega']:.4f} | {r['median_ms']:.0f} |")
+    return "\n".join(out)
+
+
 def _load_json(path: Path):
     return json.loads(path.read_text()) if path.is_file() else None
 
@@ -114,7 +124,7 @@ def write() -> None:
         if recs:
             extra[tag] = fs.summary(recs)
     val = _load_json(fs.OUT / "smc_validation.json")
-    bench = _load_json(fs.OUT / "bench.json")
+    bench = [r for f in sorted(fs.OUT.glob("bench*.json")) for r in json.loads(f.read_text())]
     closed = _load_json(fs.OUT / "closed_loop.json")
     (fs.OUT / "summary.json").write_text(json.dumps({"far_lam1": summary, **extra}, indent=1))
     fs.write_csv(far, fs.OUT / "far_lam1.csv")
@@ -139,5 +149,6 @@ def write() -> None:
         targets="\n".join(f"- {t}: {'met' if ok else 'NOT met'}" for t, ok in targets),
         un_domega=_f(un["median_abs_diff_omega"]), un_daccel=_f(un["median_abs_diff_accel"]),
         validation=validation_text(val), bench=bench_text(bench), closed=closed_text(closed),
-        other=other, states_table=state_table(far))
+        other=other, states_table=state_table(far),
+        tradeoff=tradeoff_text(_load_json(fs.OUT / "far_lam1_tradeoff.json")))
     REPORT.write_text(text)
