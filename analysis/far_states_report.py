@@ -111,6 +111,15 @@ def tradeoff_text(rows: list | None) -> str:
     return "\n".join(out)
 
 
+def cost_target(rows: list | None) -> str:
+    r4 = [r for r in rows or [] if r["m"] == 4 and r["mode"] == "infinite"]
+    if not r4:
+        return ""
+    ratio = r4[0]["ratio_of_medians"]
+    return (f"Target ≤ 5× the default at M = 4: {'met' if ratio <= 5 else 'NOT met'} "
+            f"({ratio:.0f}× for the infinite horizon, median {r4[0]['median_passes']:g} passes).")
+
+
 def _load_json(path: Path):
     return json.loads(path.read_text()) if path.is_file() else None
 
@@ -148,6 +157,7 @@ def write() -> None:
         runs=len(far[0]["smc"]["runs"]), particles=far[0]["smc"]["particles"], moves=far[0]["smc"]["moves"],
         targets="\n".join(f"- {t}: {'met' if ok else 'NOT met'}" for t, ok in targets),
         un_domega=_f(un["median_abs_diff_omega"]), un_daccel=_f(un["median_abs_diff_accel"]),
+        cost_target=cost_target(bench),
         validation=validation_text(val), bench=bench_text(bench), closed=closed_text(closed),
         other=other, states_table=state_table(far),
         tradeoff=tradeoff_text(_load_json(fs.OUT / "far_lam1_tradeoff.json")))
