@@ -17,6 +17,7 @@ from protocol import paper  # noqa: E402  (the paper's section-5 values: the one
 from protocol.scenario import CONTROLLERS  # noqa: E402  (re-exported)
 
 BACKENDS = ("fast", "filterpy")
+SMOOTHERS = ("unscented", "iterated", "iterated-posterior")
 DEFAULT_LAW = "agents.reference:flocking"    # agents.reference.DEFAULT_LAW (that module loads numba)
 
 
@@ -63,6 +64,16 @@ class ControllerConfig:
                     docs/actuation.md): |v| m/s, |ω| rad/s, |a| m/s², and whether v may go
                     negative. A run's come from the world's (``agents.recipe.run_config``:
                     ``Scenario.limits()``); a [controller] value may tighten them, not widen them.
+    smoother        "unscented": the paper's one-pass unscented RTS smoother;
+                    "iterated": the Gauss–Newton iterated RTS smoother started
+                    from the prior's mean path (``agents.iterated``,
+                    docs/iterated.md): re-linearises about its own smoothed path
+                    until the correction stops moving; its fixed point is the
+                    most likely path; "iterated-posterior": the iterated
+                    posterior-linearisation smoother (same module), kept for comparison.
+    smoother_iters  "iterated": at most this many smoothing passes (default 50).
+    smoother_tol    "iterated": converged when a pass moves the correction (x̂_1 − x)/Δt
+                    by less than this in every component (rad/s, m/s²; default 1e-3).
     """
 
     lam: float = paper.LAM
@@ -96,6 +107,9 @@ class ControllerConfig:
     max_omega: float = 10.0
     max_accel: float = 10.0
     reverse: bool = True
+    smoother: str = "unscented"
+    smoother_iters: int = 50
+    smoother_tol: float = 1e-3
 
     def __post_init__(self) -> None:
         positive = ("lam", "sigma_theta", "sigma_v", "sigma_theta_nb", "sigma_v_nb",
@@ -135,6 +149,20 @@ class ControllerConfig:
             raise ConfigError(f"reference: expected \"module:function\", got {type(self.reference).__name__}")
         if self.backend not in BACKENDS:
             raise ConfigError(f"backend: expected one of {BACKENDS}, got {self.backend!r}")
+        self._check_smoother()
+
+    def _check_smoother(self) -> None:
+        if self.smoother not in SMOOTHERS:
+            raise ConfigError(f"smoother: expected one of {SMOOTHERS}, got {self.smoother!r}")
+        if self.smoother != "unscented" and self.backend != "fast":
+            raise ConfigError(f"smoother: {self.smoother!r} runs on the fast backend only (backend = \"fast\")")
+        it = self.smoother_iters
+        if isinstance(it, bool) or not isinstance(it, int) or not 1 <= it <= 1000:
+            raise ConfigError(f"smoother_iters: expected an integer in [1, 1000], got {it!r}")
+        tol = self.smoother_tol
+        if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not math.isfinite(tol) or tol <= 0:
+            raise ConfigError(f"smoother_tol: expected a finite number > 0, got {tol!r}")
+        object.__setattr__(self, "smoother_tol", float(tol))
 
     def _check_taus(self) -> None:
         taus = self.taus

@@ -160,7 +160,7 @@ def _ratio(w: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]
 # (agents.jitcache guards only the controller's own kernels). Compiling costs ~1 s.
 
 @numba.njit(cache=False)
-def _drift_rows(x, m, delta, params):
+def drift_rows(x, m, delta, params):
     out = np.empty_like(x)
     trig = np.empty((2, m + 1))
     for i in range(x.shape[0]):
@@ -169,7 +169,7 @@ def _drift_rows(x, m, delta, params):
 
 
 @numba.njit(cache=False)
-def _cost_rows(x, m, mu, qdiag):
+def cost_rows(x, m, mu, qdiag):
     out = np.empty(x.shape[0])
     h = np.empty(3 * m)
     for i in range(x.shape[0]):
@@ -189,8 +189,8 @@ def estimate_problem(problem: Problem, config: ControllerConfig, paths: int,
     ``proposal=`` (in kw) samples from a controlled proposal (``analysis.pi_importance``)."""
     m = problem.m
     return estimate_pi(problem.x0,
-                       lambda x: _drift_rows(np.ascontiguousarray(x), m, problem.delta, problem.params),
-                       lambda x: _cost_rows(np.ascontiguousarray(x), m, problem.mu, problem.qdiag),
+                       lambda x: drift_rows(np.ascontiguousarray(x), m, problem.delta, problem.params),
+                       lambda x: cost_rows(np.ascontiguousarray(x), m, problem.mu, problem.qdiag),
                        problem.sigma2, np.arange(2 * m, 4 * m + 2), config.dt, config.horizon_steps,
                        config.beta, config.lam, paths, rng, **kw)
 

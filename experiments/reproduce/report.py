@@ -466,6 +466,32 @@ def compute_budget(r) -> str:
             + (" Still to run, at the pace measured here: " + "; ".join(remaining) + "." if remaining else ""))
 
 
+FAR_STATES_NAMES = {"unscented": "unscented RTS (the paper's, default)", "iterated": "iterated (Gauss–Newton)",
+                    "iterated-posterior": "iterated posterior linearisation"}
+
+
+def far_states_section(summary_path: Path) -> str:
+    """The far-state section: the smoothers against the SMC estimate of (52), from
+    ``analysis.far_states``' summary (``python -m analysis.far_states_report``); empty without it."""
+    if not summary_path.exists():
+        return ""
+    import json
+
+    far = json.loads(summary_path.read_text(encoding="utf-8"))["far_lam1"]
+    lo, hi = far["formation_error_range"]
+    rows = "\n".join(f"| {FAR_STATES_NAMES.get(name, name)} | {b['median_abs_diff_omega']:.3f} | "
+                     f"{b['median_abs_diff_accel']:.3f} | {b['corr_omega']:.3f} |"
+                     for name, b in far["by_smoother"].items())
+    return ("## Far from formation: the smoother against the path integral\n\n"
+            f"{far['states']} states at λ = 1, M = 4, formation error {lo:.1f}-{hi:.1f} m, each robot's correction "
+            "against a tempered SMC estimate of the path-integral control (52) (`analysis.pi_smc`, independent "
+            f"runs, median SE {far['smc_median_se'][0]:.3f} rad/s and {far['smc_median_se'][1]:.3f} m/s²). Targets of the iterated smoother: median |Δω| ≤ 0.05 rad/s, "
+            "median |Δa| ≤ 0.1 m/s², correlation of ω ≥ 0.99.\n\n"
+            "| smoother | median abs Δω (rad/s) | median abs Δa (m/s²) | corr ω |\n"
+            "|---|---|---|---|\n" + rows + "\n\nThe method, the SMC validation, the cost and the closed loop: "
+            "[FAR_STATES.md](FAR_STATES.md) (`python -m analysis.far_states_report`).\n")
+
+
 def write_results(r, wall_s: float) -> Path:
     from string import Template
     s = r.s
@@ -523,6 +549,7 @@ def write_results(r, wall_s: float) -> Path:
                                if anims else "")
     swarm = r.out / "tables" / "swarm-100.md"  # python -m experiments.swarm_results --section
     v["swarm_section"] = swarm.read_text(encoding="utf-8") if swarm.exists() else ""
+    v["far_states_section"] = far_states_section(r.out / "analysis" / "far_states" / "summary.json")
     term = r.data.get("terminal") or {}
     t1 = (term.get("by_seed") or {}).get(1) or (term.get("by_seed") or {}).get("1") or {}
     v["sweep_check"] = (f"25.2 s in the runtime record, {t1['default']:.1f} s here" if t1.get("default") is not None
