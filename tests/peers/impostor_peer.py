@@ -117,7 +117,12 @@ def rogue(session, keys, own, args, report) -> int:
     lock = threading.Lock()
     first: list[float] = []
     last = [time.monotonic()]
-    publisher = session.declare_publisher(keys.cmd(own))
+    import zenoh
+
+    # as an agent's own publisher (protocol.node): express, and blocking rather than dropping
+    # under congestion (zenoh's default drops a put, which lost a rogue command now and then)
+    publisher = session.declare_publisher(keys.cmd(own), express=True,
+                                          congestion_control=zenoh.CongestionControl.BLOCK)
 
     def on_obs(sample):
         obs = decode(bytes(sample.payload.to_bytes()), expect=Observation)
