@@ -1,4 +1,4 @@
-"""Iterated posterior-linearisation smoother (IPLS): the smoother that re-linearises.
+"""The iterated smoothers: ``smoother = "iterated"`` (Gauss–Newton) and ``"iterated-posterior"`` (IPLS).
 
 The correction (52) needs the *path posterior's* mean E_P{x̃_1}, P the density
 (53) of the hidden model (54)-(59). The paper's unscented RTS smoother
@@ -10,24 +10,26 @@ measurements still to come). The fixed-interval problem is strongly
 nonlinear there (the potential's 1/ρ³ force, r = |Δp|), so one pass
 linearises around the wrong path.
 
-Which iterated smoother, and why (docs/iterated.md derives the equations):
+Two iterations live here, in one kernel (``ipls_template``, ``linearise``
+chooses), and docs/iterated.md derives both:
 
-* **Gauss–Newton / Levenberg–Marquardt on the path** (the iterated extended
-  RTS smoother, Bell 1994) converges to the *mode* of the path posterior, the
-  most likely path. (52) asks for the *mean*, and needs Jacobians of every
-  pluggable reference law (``agents.reference`` only promises values).
-* **Iterated posterior linearisation (IPLS)**, García-Fernández, Svensson &
-  Särkkä (2017), "Iterated posterior linearization smoother", IEEE TAC 62(4):
-  statistically linearise f and h by sigma points *with respect to the
-  current approximation of the posterior marginals* N(x̂_k, P̂_k), run the
-  linear RTS smoother on the linearised model, repeat. Its first pass, with
-  the linearisations taken about the filtered/predicted densities as they are
-  formed, *is* the unscented RTS smoother (Särkkä 2008); later passes take
-  them about the smoothed densities of the previous pass. It needs only
-  values of f and h at sigma points (any reference law), keeps the mean (not
-  the mode) as its target, and treats the linearisation error Ω, Λ as extra
-  noise, so a poorly linearised region is down-weighted rather than trusted.
-  Chosen for those three reasons.
+* **"iterated": Gauss–Newton on the path** (the iterated extended RTS smoother,
+  Bell 1994; Särkkä & Svensson 2020), started from the prior's mean path, with
+  a backtracking line search on the path cost (53). Its fixed point is the
+  *mode* of the path posterior. (52) asks for the mean; measured far from
+  formation at λ = 1, a tempered SMC estimate of (52) and the Laplace control
+  at the mode agree to a median 0.023 rad/s, so the mode's first step is the
+  PI control to that accuracy, and (53) has several local modes there: an
+  iteration started from the unscented pass can settle in a worse one, a
+  line search on (53) from the prior path does not (docs/iterated.md). Chosen
+  as "iterated" for these reasons. Jacobians by central differences of the
+  compiled drift, so any pluggable reference law works.
+* **"iterated-posterior": iterated posterior linearisation (IPLS)**,
+  García-Fernández, Svensson & Särkkä (2017), IEEE TAC 62(4): statistically
+  linearise f and h by sigma points *with respect to the current approximation
+  of the posterior marginals* N(x̂_k, P̂_k), run the linear RTS smoother on the
+  linearised model, repeat. Its first pass is the unscented RTS smoother
+  (Särkkä 2008); kept for comparison (it has no cost to line-search on).
 
 One pass of the kernel (``ipls_template``), for k = 1..N, with sigma points
 X of a density N(m̄, P̄) (the same UT weights and PSD-safe square root as the
