@@ -84,7 +84,7 @@ def smoothing_constants(m: int, mode: str, config: ControllerConfig) -> tuple:
 def forward(problem: Problem, mode: str, config: ControllerConfig):
     """The forward unscented filter of a mode (fast backend); see ``smoother.forward_template``."""
     qk, rk, is_end, ends, alpha, ut_beta, kappa = smoothing_constants(problem.m, mode, config)
-    kernel = smoother.law_forward(problem.law)
+    kernel = smoother.law_forward(problem.law, terminal=ends.shape[0] > 0)
     return kernel(problem.x0, problem.m, problem.delta, problem.params, qk, rk,
                   is_end, alpha, ut_beta, kappa, config.terminal_iters), ends
 

@@ -62,27 +62,33 @@ def law_suffix(spec: str, law) -> str:
     return f"{name}_{hashlib.sha256(source).hexdigest()[:12]}"
 
 
-def specialise(template, suffix: str, inline: bool = False, **bindings):
+def specialise(template, suffix: str, inline: bool = False, options: dict | None = None, name: str = "",
+               **bindings):
     """A numba dispatcher of the plain function ``template`` with globals rebound.
 
     inline: numba inlines the function into its callers (``inline="always"``):
     no call, so no reference counting of its array arguments at each call.
     ``bindings`` replace globals of the template (the law, or callees that are
     themselves specialised); the copy is cached on disk as
-    ``<module>.<qualname>__<suffix>``, and cache files of the same template
-    and law name with another source hash are removed.
+    ``<module>.<qualname>[_<name>]__<suffix>`` (name: a variant of the same
+    template and law, e.g. a mode's), and cache files of the same template
+    and law name with another source hash are removed. options: numba.njit's
+    options instead of ``JIT_OPTIONS``.
     """
     glb = dict(template.__globals__)
     glb.update(bindings)
     func = types.FunctionType(template.__code__, glb, template.__name__,
                               template.__defaults__, template.__closure__)
-    func.__qualname__ = f"{template.__qualname__}__{suffix}"
+    variant = f"_{name}" if name else ""
+    func.__qualname__ = f"{template.__qualname__}{variant}__{suffix}"
     func.__module__ = template.__module__
     func.__doc__ = template.__doc__
     _drop_other_versions(Path(template.__code__.co_filename), func.__qualname__)
     import numba  # here, not at the top: ``import agents`` (its __init__ refreshes the cache) stays light
 
-    options = dict(JIT_OPTIONS, inline="always") if inline else JIT_OPTIONS
+    options = dict(JIT_OPTIONS if options is None else options)
+    if inline:
+        options["inline"] = "always"
     return numba.njit(**options)(func)
 
 

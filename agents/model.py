@@ -20,7 +20,7 @@ import numpy as np
 
 from . import reference
 from .config import ControllerConfig
-from .jitcache import law_suffix, specialise
+from .jitcache import JIT_OPTIONS, law_suffix, specialise
 from .view import LocalView
 
 
@@ -214,6 +214,69 @@ def law_drift(spec: str):
     return specialise(drift_template, suffix, drift_cs=drift_cs), drift_cs, suffix
 
 
+def drift_points_template(sig, same, m, delta, params, tc, ts, oc, os_, dt, prop,
+                          xq, cq, sq, fx, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd):
+    """prop[q] = X_q + Δt f(X_q) for every sigma point X_q = sig[q] (npts, n).
+
+    tc, ts (npts, M), oc, os_ (npts,): the points' headings' cos/sin; same[q]:
+    X_q is the centre (its image is copied). One call per step, compiled
+    without numba's reference-counting runtime (``_nrt=False``): the inlined
+    drift and the law's calls then cost no atomic reference counts (they were
+    a third of the drift's time), and it allocates nothing. xq, cq, sq, fx
+    and the nine ``drift_scratch`` arrays are scratch. ``drift_cs`` is bound
+    per law (``law_forward``); also the one-point drift of ``drift_of``.
+    """
+    n = sig.shape[1]
+    for q in range(sig.shape[0]):
+        if same[q]:                             # the centre's image, exactly
+            for i in range(n):
+                prop[q, i] = prop[0, i]
+            continue
+        for i in range(n):
+            xq[i] = sig[q, i]
+        for a in range(m):
+            cq[a] = tc[q, a]
+            sq[a] = ts[q, a]
+        drift_cs(xq, m, delta, params, oc[q], os_[q], cq, sq, fx,  # noqa: F821 (bound per law)
+                 dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
+        for i in range(n):
+            prop[q, i] = xq[i] + dt * fx[i]
+
+
+def drift_at_template(x, m, delta, params, out):
+    """f(x) of (12) into out (n,) through the kernel's own compiled drift (``drift_of``)."""
+    n = x.shape[0]
+    sig = np.empty((1, n))
+    for i in range(n):
+        sig[0, i] = x[i]
+    tc, ts = np.empty((1, m)), np.empty((1, m))
+    oc, os_ = np.empty(1), np.empty(1)
+    for a in range(m):
+        tc[0, a] = np.cos(x[2 * m + 2 + a])
+        ts[0, a] = np.sin(x[2 * m + 2 + a])
+    oc[0] = np.cos(x[2 * m])
+    os_[0] = np.sin(x[2 * m])
+    prop = np.empty((1, n))
+    xq, fx, cq, sq = np.empty(n), np.empty(n), np.empty(m), np.empty(m)
+    dx, dy, vnb, pdx, pdy, pc, ps, pv, pd = drift_scratch(m)
+    drift_points(sig, np.zeros(1, dtype=np.bool_), m, delta, params, tc, ts, oc, os_, 0.0, prop,  # noqa: F821
+                 xq, cq, sq, fx, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
+    for i in range(n):
+        out[i] = fx[i]
+
+
+NO_RC = dict(JIT_OPTIONS, _nrt=False)
+"""Options of the kernels that must not count references (nor allocate): ``drift_points``."""
+
+
+@functools.lru_cache(maxsize=None)
+def law_points(spec: str):
+    """(``drift_points``, ``drift_at``) compiled with the reference law ``spec`` (memoised)."""
+    _, drift_cs, suffix = law_drift(spec)
+    points = specialise(drift_points_template, suffix, options=NO_RC, drift_cs=drift_cs)
+    return points, specialise(drift_at_template, suffix, drift_points=points)
+
+
 drift = law_drift(reference.DEFAULT_LAW)[0]
 """f(x) of (12) with the default law: ``drift(x, m, delta, params, out, trig)``,
 trig (2, M + 1) scratch (``drift_template``)."""
@@ -236,8 +299,7 @@ def drift_of(problem: Problem, x: np.ndarray | None = None) -> np.ndarray:
     # specialisation instead of one per read-only flag).
     x = np.array(problem.x0 if x is None else x, dtype=np.float64)
     out = np.empty(problem.n)
-    law_drift(problem.law)[0](x, problem.m, problem.delta.copy(), problem.params.copy(), out,
-                              np.empty((2, problem.m + 1)))
+    law_points(problem.law)[1](x, problem.m, problem.delta.copy(), problem.params.copy(), out)
     return out
 
 

@@ -82,7 +82,7 @@ import numpy as np
 
 from . import reference
 from .jitcache import JIT_OPTIONS, specialise
-from .model import drift_scratch, law_drift, measure
+from .model import drift_scratch, law_drift, law_points, measure
 
 PIVOT_RTOL = 1e-12
 
@@ -410,6 +410,88 @@ def _filter_update(mp, pp, tw, v, mean, cov, tv, gram):
             cov[i, l] = pp[i, l] - gram[i, l]
 
 
+@numba.njit(**JIT_OPTIONS)
+def _weighted_cov_sym(points, mean, wc, dev, wdev, out):
+    """``_weighted_cov`` for a symmetric result: the lower triangle as rank-one
+    updates in point order (vectorised along rows), then mirrored (half the products).
+    """
+    npts, d = points.shape[0], points.shape[1]
+    for i in range(d):
+        for l in range(i + 1):
+            out[i, l] = 0.0
+    for q in range(npts):
+        w = wc[q]
+        for i in range(d):
+            e = points[q, i] - mean[i]
+            dev[q, i] = e
+            wdev[q, i] = w * e
+        for i in range(d):
+            a = wdev[q, i]
+            for l in range(i + 1):
+                out[i, l] += a * dev[q, l]
+    for i in range(d):
+        for l in range(i + 1, d):
+            out[i, l] = out[l, i]
+
+
+@numba.njit(**JIT_OPTIONS)
+def _lower_times(lower, y, out):
+    """out (n, k) = L y for L (n, n) lower triangular (the zeros above skipped)."""
+    n, k = y.shape[0], y.shape[1]
+    for i in range(n):
+        for c in range(k):
+            out[i, c] = 0.0
+        for j in range(i + 1):
+            lij = lower[i, j]
+            if lij != 0.0:
+                for c in range(k):
+                    out[i, c] += lij * y[j, c]
+
+
+@numba.njit(**JIT_OPTIONS)
+def _gram_sym(t, out):
+    """out (n, n) = tᵀ t for t (p, n): the lower triangle as rank-one updates, mirrored."""
+    p, n = t.shape[0], t.shape[1]
+    for i in range(n):
+        for l in range(i + 1):
+            out[i, l] = 0.0
+    for j in range(p):
+        for i in range(n):
+            a = t[j, i]
+            if a != 0.0:
+                for l in range(i + 1):
+                    out[i, l] += a * t[j, l]
+    for i in range(n):
+        for l in range(i + 1, n):
+            out[i, l] = out[l, i]
+
+
+@numba.njit(**JIT_OPTIONS)
+def terminal_update(k, s0, innov, cxz, mp, lower, m, mu, terminal_iters, m_end, ls, ws, v, tv):
+    """m_end[k]: the terminal update with Cov η = 0 (57), then (terminal_iters > 0)
+    its refinement onto h(x) = μ (``terminal_projection``). s0 the innovation
+    covariance without noise; ls, ws, v, tv scratch."""
+    p = s0.shape[0]
+    n = mp.shape[0]
+    pr = psd_cholesky(s0, ls, ws)
+    for j in range(p):
+        v[j, 0] = innov[j, 0]
+    psd_solve(ls, ws, pr, v)
+    np.dot(cxz, v, tv)
+    for i in range(n):
+        m_end[k, i] = mp[i] + tv[i, 0]
+    if terminal_iters > 0:
+        moved = terminal_projection(m_end[k], lower, m, mu, terminal_iters)
+        for i in range(n):
+            m_end[k, i] = moved[i]
+
+
+@numba.njit(**JIT_OPTIONS)
+def no_terminal_update(k, s0, innov, cxz, mp, lower, m, mu, terminal_iters, m_end, ls, ws, v, tv):
+    """The infinite horizon's stand-in for ``terminal_update`` (never called: no ends)."""
+    return
+
+
 def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, terminal_iters):
     """Unscented filter over k = 1..N storing what the mean-only smoother needs.
 
@@ -418,9 +500,10 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
     Cov η_k, k = 1..N; is_end (N+1,) 1 where a CUF horizon ends (terminal
     update with Cov η = 0, (57)), all 0 for the infinite horizon;
     terminal_iters: at most this many Newton steps of ``terminal_projection`` after each
-    terminal unscented update (0: the unscented update alone). Compiled once
-    per reference law (``law_forward``: the global ``drift_cs`` is bound to the
-    law's drift).
+    terminal unscented update (0: the unscented update alone). Compiled
+    per reference law and per mode (``law_forward``: the globals
+    ``drift_points`` and ``terminal_update`` are bound to the law's drift and
+    to the terminal code, or its stub for the infinite horizon).
 
     Sigma points X_{±j} = m ± √c L_j come in pairs that share their heading
     trigonometry (``_shift``). Cross-covariances come from the same
@@ -428,6 +511,10 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
     is 0, so C[X, Y] = (√c / 2c) L ΔY with ΔY_j = Y_{+j} − Y_{−j}: one
     triangular n×n product instead of a (2n+1)-point sum, and the RTS
     cross-covariance D_k = C[x_{k−1}, x_k] is never formed, only applied.
+    h's heading and speed rows are linear, z_lin = A x: the unscented
+    transform is exact for them, z̄_lin = A m⁻, C[x, z_lin] = L (A L)ᵀ,
+    C[z_lin, z_lin] = (A L)(A L)ᵀ and C[r, z_lin] = (√c/2c) Δrᵀ (A L)ᵀ, so only
+    the M distances r go through the sigma points.
 
     Returns a tuple ``passes`` for the backward functions: m_pred (N+1, n),
     m_filt (N+1, n), lfilt (N+1, n, n) (lfilt[k] = factor of P_{k−1}),
@@ -474,15 +561,16 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
     prop = np.empty((npts, n))
     dev = np.empty((npts, n))
     wdev = np.empty((npts, n))
-    zs = np.empty((npts, p))
-    zdev = np.empty((npts, p))
-    wzdev = np.empty((npts, p))
-    dz = np.empty((n, p))
+    rs = np.empty((npts, m))                    # the distances r_a at the update's sigma points
+    rdev = np.empty((npts, m))
+    wrdev = np.empty((npts, m))
+    rbar = np.empty(m)
+    srr = np.empty((m, m))
+    ycol = np.empty((n, p))                     # [(√c/2c) Δr | (A L)ᵀ]
     cxz = np.empty((n, p))
     tw = np.empty((p, n))
     fx = np.empty(n)
     mp = np.empty(n)
-    zbar = np.empty(p)
     innov = np.empty((p, 1))
     v = np.empty((p, 1))
     xq = np.empty(n)                            # one sigma point, and its headings' cos/sin:
@@ -518,20 +606,8 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
                 tc[1 + j, a], ts[1 + j, a], tc[1 + n + j, a], ts[1 + n + j, a] = _shift(
                     tc[0, a], ts[0, a], sqrt_c * lower[2 * m + 2 + a, j])
             oc[1 + j], os_[1 + j], oc[1 + n + j], os_[1 + n + j] = _shift(oc[0], os_[0], sqrt_c * lower[2 * m, j])
-        for q in range(npts):
-            if same[q]:                         # the centre's image, exactly
-                for i in range(n):
-                    prop[q, i] = prop[0, i]
-                continue
-            for i in range(n):
-                xq[i] = sig[q, i]
-            for a in range(m):
-                cq[a] = tc[q, a]
-                sq[a] = ts[q, a]
-            drift_cs(xq, m, delta, params, oc[q], os_[q], cq, sq, fx,  # noqa: F821 (bound per law)
-                     dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
-            for i in range(n):
-                prop[q, i] = xq[i] + dt * fx[i]
+        drift_points(sig, same, m, delta, params, tc, ts, oc, os_, dt, prop,  # noqa: F821 (bound per law)
+                     xq, cq, sq, fx, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
         _weighted_mean(prop, wm, mp)
         _weighted_cov(prop, mp, wc, dev, wdev, pp)
         for i in range(n):
@@ -539,35 +615,47 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
             m_pred[k, i] = mp[i]
         _plus_minus(prop, n, dprop[k])          # D_k = half · L_{k−1} ΔY, applied backward
 
-        # Update (S(19)-(24)): sigma points of (m⁻_k, P⁻_k) through h.
+        # Update (S(19)-(24)). The distances through the sigma points of (m⁻_k, P⁻_k);
+        # headings and speeds exactly (linear rows of h, see above).
         lower = lpred[k]
         proj[k] = psd_cholesky(pp, lower, wpred[k])
-        _sigma_points(mp, lower, sqrt_c, sig)
-        _measure_points(sig, m, zs)
-        _weighted_mean(zs, wm, zbar)
-        _weighted_cov(zs, zbar, wc, zdev, wzdev, s0)
-        _plus_minus(zs, n, dz)
-        np.dot(lower, dz, cxz)                  # C[x_k, z_k] = half · L ΔZ, (n, p)
-        for i in range(n):
-            for j in range(p):
-                cxz[i, j] = half * cxz[i, j]
-        for j in range(p):
-            innov[j, 0] = mu[j] - zbar[j]
+        for q in range(npts):
+            for a in range(m):
+                rs[q, a] = 0.0
+        for a in range(m):
+            rs[0, a] = np.sqrt(mp[a] * mp[a] + mp[m + a] * mp[m + a])
+        for j in range(n):
+            for a in range(m):
+                ex = sqrt_c * lower[a, j]
+                ey = sqrt_c * lower[m + a, j]
+                if ex == 0.0 and ey == 0.0:
+                    rs[1 + j, a] = rs[0, a]
+                    rs[1 + n + j, a] = rs[0, a]
+                else:
+                    xp, yp = mp[a] + ex, mp[m + a] + ey
+                    xm, ym = mp[a] - ex, mp[m + a] - ey
+                    rs[1 + j, a] = np.sqrt(xp * xp + yp * yp)
+                    rs[1 + n + j, a] = np.sqrt(xm * xm + ym * ym)
+        _weighted_mean(rs, wm, rbar)
+        _weighted_cov(rs, rbar, wc, rdev, wrdev, srr)
+        for j in range(n):
+            for a in range(m):
+                ycol[j, a] = half * (rs[1 + j, a] - rs[1 + n + j, a])
+                ycol[j, m + a] = lower[2 * m, j] - lower[2 * m + 2 + a, j]
+                ycol[j, 2 * m + a] = lower[2 * m + 1, j] - lower[3 * m + 2 + a, j]
+        np.dot(lower, ycol, cxz)                # C[x_k, z_k] = L [half Δr | (A L)ᵀ]
+        np.dot(ycol.T, ycol, s0)                   # (AL)(AL)ᵀ and C[r, z_lin]; C[r, r] below
+        for a in range(m):
+            for b in range(m):
+                s0[a, b] = srr[a, b]
+        for a in range(m):
+            innov[a, 0] = mu[a] - rbar[a]
+            innov[m + a, 0] = mu[m + a] - (mp[2 * m] - mp[2 * m + 2 + a])
+            innov[2 * m + a, 0] = mu[2 * m + a] - (mp[2 * m + 1] - mp[3 * m + 2 + a])
 
         if is_end[k] != 0:
-            # Terminal update with Cov η = 0 (57): the unscented update, then
-            # (terminal_iters > 0) its refinement onto h(x) = μ.
-            pr = psd_cholesky(s0, ls, ws)
-            for j in range(p):
-                v[j, 0] = innov[j, 0]
-            psd_solve(ls, ws, pr, v)
-            np.dot(cxz, v, tv)
-            for i in range(n):
-                m_end[k, i] = mp[i] + tv[i, 0]
-            if terminal_iters > 0:
-                moved = terminal_projection(m_end[k], lower, m, mu, terminal_iters)
-                for i in range(n):
-                    m_end[k, i] = moved[i]
+            terminal_update(k, s0, innov, cxz, mp, lower, m, mu, terminal_iters,  # noqa: F821 (bound per mode)
+                            m_end, ls, ws, v, tv)
 
         for j in range(p):
             s0[j, j] += rk[k, j]
@@ -579,21 +667,40 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
                 tw[j, i] = cxz[i, j]
         psd_whiten(ls, ws, pr, tw)
         psd_whiten(ls, ws, pr, v)
-        _filter_update(mp, pp, tw, v, mean, cov, tv, gram)
+        np.dot(tw.T, v, tv)
+        np.dot(tw.T, tw, gram)
+        for i in range(n):
+            mean[i] = mp[i] + tv[i, 0]
+            for l in range(n):
+                cov[i, l] = pp[i, l] - gram[i, l]
         for i in range(n):
             m_filt[k, i] = mean[i]
     return m_pred, m_filt, lfilt, dprop, lpred, wpred, proj, m_end, half
 
 
 @functools.lru_cache(maxsize=None)
-def law_forward(spec: str):
-    """``forward_template`` compiled with the reference law ``spec`` (memoised compiled code)."""
-    _, drift_cs, suffix = law_drift(spec)
-    return specialise(forward_template, suffix, drift_cs=drift_cs)
+def law_forward(spec: str, terminal: bool = True):
+    """``forward_template`` compiled with the reference law ``spec`` (memoised compiled code).
+
+    terminal=False: the infinite horizon's kernel, without the CUF terminal
+    update and its Newton projection (not compiled; is_end must be all 0).
+    """
+    points = law_points(spec)[0]
+    if terminal:
+        return specialise(forward_template, spec_suffix(spec), drift_points=points,
+                          terminal_update=terminal_update)
+    return specialise(forward_template, spec_suffix(spec), name="noterminal", drift_points=points,
+                      terminal_update=no_terminal_update)
 
 
-forward_pass = law_forward(reference.DEFAULT_LAW)
-"""``forward_template`` with the default law."""
+def spec_suffix(spec: str) -> str:
+    """The on-disk name suffix of a law's kernels (``jitcache.law_suffix``)."""
+    return law_drift(spec)[2]
+
+
+def forward_pass(*args):
+    """``forward_template`` with the default law (CUF-capable kernel)."""
+    return law_forward(reference.DEFAULT_LAW)(*args)
 
 
 @numba.njit(**JIT_OPTIONS)
