@@ -2,9 +2,21 @@
 
 numba keys a cached function by its own source file only, but the kernels in
 ``smoother.py`` inline ``model.py`` and ``reference.py``: after an edit of those
-alone, a stale compiled kernel would be loaded silently. A stamp of all three
-files' contents is kept beside the cache; when it differs, the package's cache
-files are removed and the kernels recompile (once, a few seconds).
+alone, a stale compiled kernel would be loaded silently. The kernels of those
+files are therefore cached by :class:`ContentLocator` (``install``): in a
+directory named by a hash of the kernel sources' contents
+(``KERNEL_SOURCES``), under ``$NUMBA_CACHE_DIR`` or the user's cache
+directory, with that hash as numba's source stamp. An edit compiles anew; the
+same code reinstalled elsewhere (another checkout, a wheel) finds its kernels;
+file times and paths play no part.
+
+The kernels are compiled for a fixed CPU, numba's ``generic`` x86-64 target
+(``NUMBA_CPU_NAME=generic``, set by ``install`` unless the user chose a
+CPU): numba's index key holds the CPU name and features, so the cache does not
+depend on the host either, and on the 2-core development machine the generic
+code ran the smoother 1.2-1.3x faster than code tuned for the host (same-run
+A/B, docs/benchmarks.md). ``refresh`` still removes stale in-tree cache files
+of the package (other modules, and files of earlier versions).
 
 The kernels that call a reference law are compiled once per law
 (:func:`specialise`): a copy of the template function whose global
@@ -17,14 +29,90 @@ versions are removed.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import inspect
+import os
 import re
 import types
 from pathlib import Path
 
-KERNEL_SOURCES = ("reference.py", "model.py", "smoother.py")
+KERNEL_SOURCES = ("reference.py", "model.py", "smoother.py", "jitcache.py")
 JIT_OPTIONS = {"cache": True, "error_model": "numpy"}
+PACKAGE_DIR = Path(__file__).resolve().parent
+CPU_NAME = "generic"
+
+
+@functools.lru_cache(maxsize=None)
+def kernel_digest(package_dir: Path = PACKAGE_DIR) -> str:
+    """sha256 of the kernel sources' contents, hex (names the cache directory)."""
+    digest = hashlib.sha256()
+    for name in KERNEL_SOURCES:
+        digest.update(name.encode() + b"\0" + (package_dir / name).read_bytes())
+    return digest.hexdigest()
+
+
+def kernel_cache_dir(package_dir: Path = PACKAGE_DIR) -> Path:
+    """Where the kernels of these sources are cached: ``<root>/agents-kernels-<digest[:16]>``,
+    root = $NUMBA_CACHE_DIR, else $XDG_CACHE_HOME or ~/.cache."""
+    root = os.environ.get("NUMBA_CACHE_DIR") or os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache")
+    return Path(root) / f"agents-kernels-{kernel_digest(package_dir)[:16]}"
+
+
+def install() -> None:
+    """Fix the CPU target (unless set) and register :class:`ContentLocator`; idempotent.
+
+    Called by the kernel modules before they define compiled functions. The CPU
+    is fixed only if numba has not compiled anything yet in this process
+    (its CPU target machine is made once); otherwise the kernels compile for
+    what numba already uses, and are cached under that key.
+    """
+    import numba  # noqa: F401  (here: ``import agents`` stays light)
+    from numba.core import caching, config, registry
+
+    if ("NUMBA_CPU_NAME" not in os.environ and config.CPU_NAME is None
+            and "_toplevel_target_context" not in vars(registry.cpu_target)):
+        config.CPU_NAME = CPU_NAME
+        config.CPU_FEATURES = ""
+    locator = _content_locator()
+    if locator not in caching.CacheImpl._locator_classes:
+        caching.CacheImpl._locator_classes.insert(0, locator)
+
+
+@functools.lru_cache(maxsize=None)
+def _content_locator():
+    from numba.core.caching import _CacheLocator
+
+    class ContentLocator(_CacheLocator):
+        """numba cache locator for the functions of ``KERNEL_SOURCES`` (module docstring)."""
+
+        def __init__(self, py_func, py_file):
+            self._lineno = py_func.__code__.co_firstlineno
+            self._cache_path = str(kernel_cache_dir())
+            self._stamp = kernel_digest()
+
+        def get_cache_path(self):
+            return self._cache_path
+
+        def get_source_stamp(self):
+            return self._stamp
+
+        def get_disambiguator(self):
+            return str(self._lineno)
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            path = Path(py_file).resolve()
+            if path.parent != PACKAGE_DIR or path.name not in KERNEL_SOURCES:
+                return None
+            self = cls(py_func, py_file)
+            try:
+                self.ensure_cache_path()
+            except OSError:
+                return None        # not writable: numba's own locators decide
+            return self
+
+    return ContentLocator
 
 
 def refresh(package_dir: Path) -> bool:
@@ -83,7 +171,8 @@ def specialise(template, suffix: str, inline: bool = False, options: dict | None
     func.__qualname__ = f"{template.__qualname__}{variant}__{suffix}"
     func.__module__ = template.__module__
     func.__doc__ = template.__doc__
-    _drop_other_versions(Path(template.__code__.co_filename), func.__qualname__)
+    source = Path(template.__code__.co_filename)
+    _drop_other_versions(source.stem, kernel_cache_dir(source.resolve().parent), func.__qualname__)
     import numba  # here, not at the top: ``import agents`` (its __init__ refreshes the cache) stays light
 
     options = dict(JIT_OPTIONS if options is None else options)
@@ -92,10 +181,10 @@ def specialise(template, suffix: str, inline: bool = False, options: dict | None
     return numba.njit(**options)(func)
 
 
-def _drop_other_versions(source: Path, qualname: str) -> None:
+def _drop_other_versions(module: str, cache: Path, qualname: str) -> None:
     stem, _, current = qualname.rpartition("_")    # current = this law's source hash
-    for f in (source.parent / "__pycache__").glob(f"{source.stem}.{stem}_*"):
-        rest = f.name[len(f"{source.stem}.{stem}_"):]
+    for f in cache.glob(f"{module}.{stem}_*"):
+        rest = f.name[len(f"{module}.{stem}_"):]
         if re.match(r"[0-9a-f]{12}-", rest) and not rest.startswith(current):
             _unlink(f)
 

@@ -13,6 +13,7 @@ v_m; Σ = λ B R⁻¹ Bᵀ (23)-(24) is diagonal with σ² there and 0 on Δx, �
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import numba
@@ -20,8 +21,10 @@ import numpy as np
 
 from . import reference
 from .config import ControllerConfig
-from .jitcache import JIT_OPTIONS, law_suffix, specialise
+from .jitcache import JIT_OPTIONS, install, law_suffix, specialise
 from .view import LocalView
+
+install()
 
 
 @dataclass(frozen=True)
@@ -224,7 +227,7 @@ def drift_points_template(sig, same, m, delta, params, tc, ts, oc, os_, dt, prop
     drift and the law's calls then cost no atomic reference counts (they were
     a third of the drift's time), and it allocates nothing. xq, cq, sq, fx
     and the nine ``drift_scratch`` arrays are scratch. ``drift_cs`` is bound
-    per law (``law_forward``); also the one-point drift of ``drift_of``.
+    per law (``law_points``); also the one-point drift of ``drift_of``.
     """
     n = sig.shape[1]
     for q in range(sig.shape[0]):
@@ -243,38 +246,15 @@ def drift_points_template(sig, same, m, delta, params, tc, ts, oc, os_, dt, prop
             prop[q, i] = xq[i] + dt * fx[i]
 
 
-def drift_at_template(x, m, delta, params, out):
-    """f(x) of (12) into out (n,) through the kernel's own compiled drift (``drift_of``)."""
-    n = x.shape[0]
-    sig = np.empty((1, n))
-    for i in range(n):
-        sig[0, i] = x[i]
-    tc, ts = np.empty((1, m)), np.empty((1, m))
-    oc, os_ = np.empty(1), np.empty(1)
-    for a in range(m):
-        tc[0, a] = np.cos(x[2 * m + 2 + a])
-        ts[0, a] = np.sin(x[2 * m + 2 + a])
-    oc[0] = np.cos(x[2 * m])
-    os_[0] = np.sin(x[2 * m])
-    prop = np.empty((1, n))
-    xq, fx, cq, sq = np.empty(n), np.empty(n), np.empty(m), np.empty(m)
-    dx, dy, vnb, pdx, pdy, pc, ps, pv, pd = drift_scratch(m)
-    drift_points(sig, np.zeros(1, dtype=np.bool_), m, delta, params, tc, ts, oc, os_, 0.0, prop,  # noqa: F821
-                 xq, cq, sq, fx, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
-    for i in range(n):
-        out[i] = fx[i]
-
-
 NO_RC = dict(JIT_OPTIONS, _nrt=False)
 """Options of the kernels that must not count references (nor allocate): ``drift_points``."""
 
 
 @functools.lru_cache(maxsize=None)
 def law_points(spec: str):
-    """(``drift_points``, ``drift_at``) compiled with the reference law ``spec`` (memoised)."""
+    """``drift_points_template`` compiled with the reference law ``spec`` (memoised)."""
     _, drift_cs, suffix = law_drift(spec)
-    points = specialise(drift_points_template, suffix, options=NO_RC, drift_cs=drift_cs)
-    return points, specialise(drift_at_template, suffix, drift_points=points)
+    return specialise(drift_points_template, suffix, options=NO_RC, drift_cs=drift_cs)
 
 
 drift = law_drift(reference.DEFAULT_LAW)[0]
@@ -298,9 +278,26 @@ def drift_of(problem: Problem, x: np.ndarray | None = None) -> np.ndarray:
     # Writable copies: the kernels are compiled for writable arrays only (one
     # specialisation instead of one per read-only flag).
     x = np.array(problem.x0 if x is None else x, dtype=np.float64)
-    out = np.empty(problem.n)
-    law_points(problem.law)[1](x, problem.m, problem.delta.copy(), problem.params.copy(), out)
+    m, n = problem.m, problem.n
+    # The smoother's own compiled drift at one point (no second compiled copy of
+    # the drift and the law): its arguments built here, math.cos/sin being the
+    # C library's functions the kernels call.
+    tc = np.array([[math.cos(t) for t in x[2 * m + 2:]]])
+    ts = np.array([[math.sin(t) for t in x[2 * m + 2:]]])
+    oc, os_ = np.array([math.cos(x[2 * m])]), np.array([math.sin(x[2 * m])])
+    out = np.empty(n)
+    law_points(problem.law)(x[None, :], _NOT_SAME, m, problem.delta.copy(), problem.params.copy(),
+                            tc, ts, oc, os_, 0.0, np.empty((1, n)), np.empty(n), np.empty(m),
+                            np.empty(m), out, *_scratch(m))
     return out
+
+
+_NOT_SAME = np.zeros(1, dtype=np.bool_)
+
+
+def _scratch(m: int) -> tuple:
+    """``drift_scratch`` in numpy (its compiled form would be one more kernel to build)."""
+    return (np.empty(m), np.empty(m), np.empty(m)) + tuple(np.empty(1) for _ in range(6))
 
 
 def measure_of(problem: Problem, x: np.ndarray | None = None) -> np.ndarray:

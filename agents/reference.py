@@ -36,6 +36,9 @@ import inspect
 import numba
 
 from .config import DEFAULT_LAW  # noqa: F401  (the default's one definition; config stays light)
+from .jitcache import install as _install_kernel_cache
+
+_install_kernel_cache()
 LAW_PARAMETERS = ("c", "s", "v", "dx", "dy", "c_nb", "s_nb", "v_nb", "delta", "k_v", "k_p", "v_min", "rho_min")
 
 

@@ -81,8 +81,10 @@ import numba
 import numpy as np
 
 from . import reference
-from .jitcache import JIT_OPTIONS, specialise
+from .jitcache import JIT_OPTIONS, install, specialise
 from .model import drift_scratch, law_drift, law_points, measure
+
+install()
 
 PIVOT_RTOL = 1e-12
 
@@ -685,7 +687,7 @@ def law_forward(spec: str, terminal: bool = True):
     terminal=False: the infinite horizon's kernel, without the CUF terminal
     update and its Newton projection (not compiled; is_end must be all 0).
     """
-    points = law_points(spec)[0]
+    points = law_points(spec)
     if terminal:
         return specialise(forward_template, spec_suffix(spec), drift_points=points,
                           terminal_update=terminal_update)
