@@ -1,0 +1,38 @@
+"""The numpy baseline of ``agents.kernel_bench`` solves the kernel's smoothing problem.
+
+Same sigma points, square root and terminal projection, different arithmetic
+(vectorised numpy, LAPACK, one smoother per CUF horizon), so the two agree to
+rounding times the problem's conditioning: 1e-8 absolute on x̂_1 here.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agents import controller
+from agents.config import ControllerConfig
+from agents.kernel_bench import drift_points_np, numpy_first_mean
+from agents.model import build_problem, drift_of
+from tests.controller_cases import random_view
+
+
+@pytest.mark.parametrize("mode", ["infinite", "cuf"])
+@pytest.mark.parametrize("m", [1, 2, 4])
+def test_numpy_baseline_agrees_with_the_kernel(m, mode):
+    config = ControllerConfig() if mode == "infinite" else ControllerConfig(taus=(1.0, 2.0, 3.0))
+    rng = np.random.default_rng(300 + m)
+    for _ in range(4):
+        problem = build_problem(random_view(rng, m), config)
+        fast = controller.smoothed_first_mean(problem, mode, config)
+        np.testing.assert_allclose(numpy_first_mean(problem, mode, config), fast, rtol=0, atol=1e-8)
+
+
+def test_vectorised_drift_is_the_models():
+    rng = np.random.default_rng(5)
+    for use_reference in (True, False):
+        config = ControllerConfig(use_reference=use_reference)
+        problem = build_problem(random_view(rng, 3), config)
+        x = problem.x0 + rng.normal(scale=0.5, size=(7, problem.n))
+        want = np.array([drift_of(problem, row) for row in x])
+        np.testing.assert_allclose(drift_points_np(x, problem), want, rtol=1e-12, atol=1e-12)
