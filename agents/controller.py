@@ -81,12 +81,16 @@ def smoothing_constants(m: int, mode: str, config: ControllerConfig) -> tuple:
     return (qk, rk, is_end, ends) + ut_params(n, config)
 
 
-def forward(problem: Problem, mode: str, config: ControllerConfig):
-    """The forward unscented filter of a mode (fast backend); see ``smoother.forward_template``."""
+def forward(problem: Problem, mode: str, config: ControllerConfig, reuse: bool = False):
+    """The forward unscented filter of a mode (fast backend); see ``smoother.forward_template``.
+
+    reuse: write into the thread's kept storage (``smoother.ForwardKernel``):
+    the result is valid until the thread's next forward pass.
+    """
     qk, rk, is_end, ends, alpha, ut_beta, kappa = smoothing_constants(problem.m, mode, config)
     kernel = smoother.law_forward(problem.law, terminal=ends.shape[0] > 0)
     return kernel(problem.x0, problem.m, problem.delta, problem.params, qk, rk,
-                  is_end, alpha, ut_beta, kappa, config.terminal_iters), ends
+                  is_end, alpha, ut_beta, kappa, config.terminal_iters, reuse=reuse), ends
 
 
 def smoothed_first_mean(problem: Problem, mode: str, config: ControllerConfig) -> np.ndarray:
@@ -94,7 +98,7 @@ def smoothed_first_mean(problem: Problem, mode: str, config: ControllerConfig) -
     if config.backend == "filterpy":
         from .filterpy_backend import smoothed_first_mean as slow
         return slow(problem, mode, config)
-    passes, ends = forward(problem, mode, config)
+    passes, ends = forward(problem, mode, config, reuse=True)
     return smoother.backward_first_mean(*passes, ends)
 
 

@@ -76,6 +76,7 @@ answers differ under a 1e-15 relative perturbation of x (measured: up to
 from __future__ import annotations
 
 import functools
+import threading
 
 import numba
 import numpy as np
@@ -87,6 +88,28 @@ from .model import drift_scratch, law_drift, law_points, measure
 install()
 
 PIVOT_RTOL = 1e-12
+LAPACK_MIN_N = 50
+"""From this n on, ``psd_cholesky`` tries LAPACK's dpotrf first (faster than the loop there)."""
+TRSM_MIN_D = 24
+"""From this size on (and 8 or more right-hand sides), ``psd_whiten`` calls BLAS's dtrsm."""
+
+
+def _bind_scipy(module: str, name: str, nargs: int):
+    """scipy's LAPACK/BLAS routine ``name`` as a numba external function (all arguments
+    pointers). Bound by symbol name (registered with LLVM here), so the kernels that call
+    it stay cacheable; numba's own linear algebra goes the same way to scipy."""
+    import llvmlite.binding as ll
+    from numba import types
+    from numba.extending import get_cython_function_address
+
+    symbol = f"agents_{name}"
+    ll.add_symbol(symbol, get_cython_function_address(module, name))
+    return types.ExternalFunction(symbol, types.void(*([types.voidptr] * nargs)))
+
+
+_dpotrf = _bind_scipy("scipy.linalg.cython_lapack", "dpotrf", 5)
+_dtrsm = _bind_scipy("scipy.linalg.cython_blas", "dtrsm", 11)
+_CHARS = np.frombuffer(b"ULNRT", dtype=np.uint8).copy()   # Fortran flags: uplo, side, trans, diag
 
 
 @numba.njit(**JIT_OPTIONS)
@@ -120,6 +143,35 @@ def _cholesky_semidefinite(a, out, tol):
 
 
 @numba.njit(**JIT_OPTIONS)
+def _cholesky_lapack(a, out, tol):
+    """``_cholesky_semidefinite`` by LAPACK's dpotrf when every pivot exceeds tol; else the loop.
+
+    Row-major lower L is column-major upper Lᵀ: dpotrf with uplo = 'U' factors the
+    copied lower triangle in place. A pivot ≤ tol (or a failed factorisation) hands
+    over to the loop, which decides as before (zero pivots, indefiniteness).
+    """
+    n = a.shape[0]
+    for i in range(n):
+        for l in range(i + 1):
+            out[i, l] = a[i, l]
+        for l in range(i + 1, n):
+            out[i, l] = 0.0
+    ints = np.empty(2, dtype=np.int32)
+    ints[0] = n
+    ints[1] = 0
+    _dpotrf(_CHARS[0:].ctypes, ints[0:].ctypes, out.ctypes, ints[0:].ctypes, ints[1:].ctypes)
+    ok = ints[1] == 0
+    if ok:
+        for j in range(n):
+            if out[j, j] * out[j, j] <= tol:
+                ok = False
+                break
+    if ok:
+        return True
+    return _cholesky_semidefinite(a, out, tol)
+
+
+@numba.njit(**JIT_OPTIONS)
 def psd_cholesky(a, out, pinv_w):
     """Square root of a PSD-or-nearly-PSD a (n, n): L (out) with L Lᵀ = a⁺.
 
@@ -140,7 +192,10 @@ def psd_cholesky(a, out, pinv_w):
         if abs(a[i, i]) > dmax:
             dmax = abs(a[i, i])
     tol = PIVOT_RTOL * dmax
-    if _cholesky_semidefinite(a, out, tol):
+    if n >= LAPACK_MIN_N:
+        if _cholesky_lapack(a, out, tol):
+            return False
+    elif _cholesky_semidefinite(a, out, tol):
         return False
     sym = np.empty((n, n))
     for i in range(n):
@@ -183,6 +238,21 @@ def psd_whiten(lower, pinv_w, projected, b):
         return
     d = lower.shape[0]
     k = b.shape[1]
+    if d >= TRSM_MIN_D and k >= 8:
+        full = True
+        for i in range(d):
+            if lower[i, i] == 0.0:
+                full = False
+                break
+        if full:    # b row-major is Bᵀ column-major: Bᵀ ← Bᵀ (Lᵀ)⁻¹, Lᵀ upper (side 'R')
+            ints = np.empty(2, dtype=np.int32)
+            ints[0] = k
+            ints[1] = d
+            one = np.ones(1)
+            _dtrsm(_CHARS[3:].ctypes, _CHARS[0:].ctypes, _CHARS[2:].ctypes, _CHARS[2:].ctypes,
+                   ints[0:].ctypes, ints[1:].ctypes, one.ctypes, lower.ctypes, ints[1:].ctypes,
+                   b.ctypes, ints[0:].ctypes)
+            return
     for i in range(d):
         lii = lower[i, i]
         if lii == 0.0:
@@ -494,7 +564,8 @@ def no_terminal_update(k, s0, innov, cxz, mp, lower, m, mu, terminal_iters, m_en
     return
 
 
-def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, terminal_iters):
+def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, terminal_iters,
+                     m_pred, m_filt, lfilt, dprop, lpred, wpred, proj, m_end):
     """Unscented filter over k = 1..N storing what the mean-only smoother needs.
 
     x0 (n,), delta (M,), params (7,) as in ``model.build_problem``;
@@ -518,12 +589,14 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
     C[z_lin, z_lin] = (A L)(A L)ᵀ and C[r, z_lin] = (√c/2c) Δrᵀ (A L)ᵀ, so only
     the M distances r go through the sigma points.
 
-    Returns a tuple ``passes`` for the backward functions: m_pred (N+1, n),
-    m_filt (N+1, n), lfilt (N+1, n, n) (lfilt[k] = factor of P_{k−1}),
-    dprop (N+1, n, n) (ΔY of the prediction to k), lpred, wpred (N+1, n, n)
-    and proj (N+1,) the ``psd_cholesky`` outputs for P⁻_k (wpred[k] only where
-    proj[k]; index 0 of the (N+1, n, n) arrays is unused), m_end (N+1, n)
-    terminal-updated means where is_end, and the scale √c/(2c).
+    Writes the per-step storage given as the last eight arguments (any
+    contents; ``ForwardKernel`` allocates or reuses it) and returns the scale
+    √c/(2c); with it they are the tuple ``passes`` of the backward functions:
+    m_pred (N+1, n), m_filt (N+1, n), lfilt (N+1, n, n) (lfilt[k] = factor
+    of P_{k−1}), dprop (N+1, n, n) (ΔY of the prediction to k), lpred, wpred
+    (N+1, n, n) and proj (N+1,) the ``psd_cholesky`` outputs for P⁻_k
+    (wpred[k] only where proj[k]; index 0 of the (N+1, n, n) arrays is
+    unused), m_end (N+1, n) terminal-updated means where is_end.
     """
     n = x0.shape[0]
     p = 3 * m
@@ -539,14 +612,9 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
     half = sqrt_c * wm[1]                       # √c/(2c): cross-covariance scale
     npts = 2 * n + 1
 
-    m_pred = np.zeros((steps + 1, n))
-    m_filt = np.zeros((steps + 1, n))
-    lfilt = np.empty((steps + 1, n, n))
-    dprop = np.empty((steps + 1, n, n))
-    lpred = np.empty((steps + 1, n, n))
-    wpred = np.empty((steps + 1, n, n))
-    proj = np.zeros(steps + 1, dtype=np.bool_)
-    m_end = np.zeros((steps + 1, n))
+    proj[0] = False
+    for i in range(n):
+        m_pred[0, i] = 0.0
 
     mean = x0.copy()
     cov = np.zeros((n, n))
@@ -677,11 +745,48 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
                 cov[i, l] = pp[i, l] - gram[i, l]
         for i in range(n):
             m_filt[k, i] = mean[i]
-    return m_pred, m_filt, lfilt, dprop, lpred, wpred, proj, m_end, half
+    return half
+
+
+class ForwardKernel:
+    """A compiled ``forward_template`` called with the old signature; returns ``passes``.
+
+    ``kernel(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa,
+    terminal_iters)`` allocates new per-step storage; with ``reuse=True`` it
+    writes into this thread's storage for (N, n), kept between calls, and the
+    result is only valid until the thread's next such call (the controller's
+    path: no megabytes of fresh pages, and their page faults, per correction).
+    """
+
+    def __init__(self, kernel) -> None:
+        self.kernel = kernel
+        self._local = threading.local()
+
+    @staticmethod
+    def storage(steps: int, n: int) -> tuple:
+        """New per-step storage (m_pred, m_filt, lfilt, dprop, lpred, wpred, proj, m_end)."""
+        return (np.empty((steps + 1, n)), np.empty((steps + 1, n)), np.empty((steps + 1, n, n)),
+                np.empty((steps + 1, n, n)), np.empty((steps + 1, n, n)), np.empty((steps + 1, n, n)),
+                np.empty(steps + 1, dtype=np.bool_), np.empty((steps + 1, n)))
+
+    def __call__(self, x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, terminal_iters,
+                 reuse: bool = False) -> tuple:
+        steps, n = qk.shape[0], x0.shape[0]
+        if reuse:
+            kept = getattr(self._local, "store", {})
+            self._local.store = kept
+            store = kept.get((steps, n))
+            if store is None:
+                kept.clear()                   # one size kept per thread
+                store = kept[(steps, n)] = self.storage(steps, n)
+        else:
+            store = self.storage(steps, n)
+        half = self.kernel(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, terminal_iters, *store)
+        return store + (half,)
 
 
 @functools.lru_cache(maxsize=None)
-def law_forward(spec: str, terminal: bool = True):
+def law_forward(spec: str, terminal: bool = True) -> ForwardKernel:
     """``forward_template`` compiled with the reference law ``spec`` (memoised compiled code).
 
     terminal=False: the infinite horizon's kernel, without the CUF terminal
@@ -689,10 +794,10 @@ def law_forward(spec: str, terminal: bool = True):
     """
     points = law_points(spec)
     if terminal:
-        return specialise(forward_template, spec_suffix(spec), drift_points=points,
-                          terminal_update=terminal_update)
-    return specialise(forward_template, spec_suffix(spec), name="noterminal", drift_points=points,
-                      terminal_update=no_terminal_update)
+        return ForwardKernel(specialise(forward_template, spec_suffix(spec), drift_points=points,
+                                        terminal_update=terminal_update))
+    return ForwardKernel(specialise(forward_template, spec_suffix(spec), name="noterminal",
+                                    drift_points=points, terminal_update=no_terminal_update))
 
 
 def spec_suffix(spec: str) -> str:
