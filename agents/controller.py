@@ -102,10 +102,10 @@ def smoothed_first_mean(problem: Problem, mode: str, config: ControllerConfig) -
     return smoother.backward_first_mean(*passes, ends)
 
 
-def correction(problem: Problem, mode: str, config: ControllerConfig) -> Correction:
-    """u_L of (41)/(52) for a problem (no formation-set test here)."""
+def correction(problem: Problem, mode: str, config: ControllerConfig, f0: np.ndarray | None = None) -> Correction:
+    """u_L of (41)/(52) for a problem (no formation-set test here); f0: f(x) if known."""
     x1 = smoothed_first_mean(problem, mode, config)
-    u_full = (x1 - problem.x0) / config.dt - drift_of(problem)
+    u_full = (x1 - problem.x0) / config.dt - (drift_of(problem) if f0 is None else f0)
     return Correction(u=u_full[controlled_slice(problem.m)].copy(), x1=x1)
 
 
@@ -144,7 +144,7 @@ def compute_control(view: LocalView, mode: str, config: ControllerConfig, mpc_st
         u = ctl.correction(problem, config)
         status, iters = ctl.last.status, ctl.last.iters
     else:
-        u = correction(problem, mode, config).u
+        u = correction(problem, mode, config, f0).u
         if not np.all(np.isfinite(u)):
             raise FloatingPointError(f"smoother returned a non-finite correction for mode {mode!r}")
         if config.fixed_speed:      # speeds carry no noise and no control (rounding aside)

@@ -281,21 +281,29 @@ def drift_of(problem: Problem, x: np.ndarray | None = None) -> np.ndarray:
     m, n = problem.m, problem.n
     # The smoother's own compiled drift at one point (no second compiled copy of
     # the drift and the law): its arguments built here, math.cos/sin being the
-    # C library's functions the kernels call.
-    tc = np.array([[math.cos(t) for t in x[2 * m + 2:]]])
-    ts = np.array([[math.sin(t) for t in x[2 * m + 2:]]])
-    oc, os_ = np.array([math.cos(x[2 * m])]), np.array([math.sin(x[2 * m])])
+    # C library's functions the kernels call. The scratch arrays are shared: the
+    # compiled call holds the GIL, and they carry nothing between calls.
+    heads = x[2 * m:].tolist()
+    tc = np.array([[math.cos(t) for t in heads[2:]]])
+    ts = np.array([[math.sin(t) for t in heads[2:]]])
+    oc, os_ = np.array([math.cos(heads[0])]), np.array([math.sin(heads[0])])
     out = np.empty(n)
-    law_points(problem.law)(x[None, :], _NOT_SAME, m, problem.delta.copy(), problem.params.copy(),
-                            tc, ts, oc, os_, 0.0, np.empty((1, n)), np.empty(n), np.empty(m),
-                            np.empty(m), out, *_scratch(m))
+    law_points(problem.law)(x.reshape(1, n), _NOT_SAME, m, problem.delta.copy(), problem.params.copy(),
+                            tc, ts, oc, os_, 0.0, *_scratch(m, n), out, *_scratch_law(m))
     return out
 
 
 _NOT_SAME = np.zeros(1, dtype=np.bool_)
 
 
-def _scratch(m: int) -> tuple:
+@functools.lru_cache(maxsize=64)
+def _scratch(m: int, n: int) -> tuple:
+    """drift_points' scratch prop (1, n), xq (n,), cq, sq (M,) for ``drift_of``."""
+    return np.empty((1, n)), np.empty(n), np.empty(m), np.empty(m)
+
+
+@functools.lru_cache(maxsize=64)
+def _scratch_law(m: int) -> tuple:
     """``drift_scratch`` in numpy (its compiled form would be one more kernel to build)."""
     return (np.empty(m), np.empty(m), np.empty(m)) + tuple(np.empty(1) for _ in range(6))
 
