@@ -52,11 +52,12 @@ def kernel_digest(package_dir: Path = PACKAGE_DIR) -> str:
     return digest.hexdigest()
 
 
-def kernel_cache_dir(package_dir: Path = PACKAGE_DIR) -> Path:
-    """Where the kernels of these sources are cached: ``<root>/agents-kernels-<digest[:16]>``,
-    root = $NUMBA_CACHE_DIR, else $XDG_CACHE_HOME or ~/.cache."""
+def kernel_cache_dir(package_dir: Path = PACKAGE_DIR, package: str = __package__) -> Path:
+    """Where the kernels of these sources are cached: ``<root>/<package>-kernels-<digest[:16]>``,
+    root = $NUMBA_CACHE_DIR, else $XDG_CACHE_HOME or ~/.cache. The package's name is
+    part of it: numba's cached code refers to its module by name."""
     root = os.environ.get("NUMBA_CACHE_DIR") or os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache")
-    return Path(root) / f"agents-kernels-{kernel_digest(package_dir)[:16]}"
+    return Path(root) / f"{package}-kernels-{kernel_digest(package_dir)[:16]}"
 
 
 def install() -> None:
@@ -77,6 +78,27 @@ def install() -> None:
     locator = _content_locator()
     if locator not in caching.CacheImpl._locator_classes:
         caching.CacheImpl._locator_classes.insert(0, locator)
+        _prune(kernel_cache_dir())
+
+
+STALE_DAYS = 14
+
+
+def _prune(current: Path) -> None:
+    """Mark ``current`` used now; remove sibling kernel caches unused for STALE_DAYS
+    (other versions of the sources: a few MB each)."""
+    import shutil
+    import time
+
+    try:
+        if current.is_dir():
+            os.utime(current)
+        old = time.time() - STALE_DAYS * 86400
+        for d in current.parent.glob(f"{__package__}-kernels-*"):
+            if d != current and d.is_dir() and d.stat().st_mtime < old:
+                shutil.rmtree(d, ignore_errors=True)
+    except OSError:
+        pass
 
 
 @functools.lru_cache(maxsize=None)
@@ -88,7 +110,7 @@ def _content_locator():
 
         def __init__(self, py_func, py_file):
             self._lineno = py_func.__code__.co_firstlineno
-            self._cache_path = str(kernel_cache_dir())
+            self._cache_path = str(kernel_cache_dir(PACKAGE_DIR, py_func.__module__.split(".")[0]))
             self._stamp = kernel_digest()
 
         def get_cache_path(self):
@@ -172,7 +194,8 @@ def specialise(template, suffix: str, inline: bool = False, options: dict | None
     func.__module__ = template.__module__
     func.__doc__ = template.__doc__
     source = Path(template.__code__.co_filename)
-    _drop_other_versions(source.stem, kernel_cache_dir(source.resolve().parent), func.__qualname__)
+    _drop_other_versions(source.stem, kernel_cache_dir(source.resolve().parent, template.__module__.split(".")[0]),
+                         func.__qualname__)
     import numba  # here, not at the top: ``import agents`` (its __init__ refreshes the cache) stays light
 
     options = dict(JIT_OPTIONS if options is None else options)

@@ -43,9 +43,8 @@ the inverses: the covariances themselves are propagated as the formulas give
 them (as filterpy does). The same routine gives the generalised inverse of the
 CUF terminal update with zero measurement noise, which needs no jitter.
 
-Speed (what was measured, and what it changed; perf sampling and A/B runs
-against the previous kernel, M = 4, on a 2-core machine shared with other
-work, so figures are minima and same-run ratios):
+Design for speed (the measurements behind it: docs/benchmarks.md; perf
+sampling and same-run A/B against the previous kernel):
 
 * The drift runs at all 2n + 1 sigma points. Its headings' trigonometry is
   shared within each pair X_{±j} = x̄ ± √c L_j (``_shift``): one sin/cos of
@@ -53,18 +52,38 @@ work, so figures are minima and same-run ratios):
   one per point ((M + 1)(n + 1) against (M + 1)(2n + 1) evaluations, fewer
   where L_j is zero on the angle rows). This reassociates: corrections move
   by ≤ 2e-12 (rad/s, m/s²) on well-conditioned states.
-* Every numba array view (a slice, a row ``a[q]``, a tuple of arrays) is an
-  atomic reference-count increment and decrement; when the drift sliced the
-  state and took a tuple of scratch arrays these were 40 % of all samples
-  (``NRT_incref``/``NRT_decref``). The kernel now passes whole arrays, copies
-  a sigma point into one buffer and calls the (inlined) drift at one site.
-* No allocation per step (``np.dot`` into preallocated outputs, the same
-  BLAS calls as before), and the per-step storage is ``np.empty``.
-* Compile time: no ``np.linalg.cholesky`` and no array slice assignment in
-  the kernels (numba compiles a formatted shape-error path for each, seconds
-  of the first run); the loop Cholesky serves every n (LAPACK's rounding
-  differs, so at n > 48, M ≥ 12, corrections differ from the earlier kernel
-  at rounding level times the problem's conditioning).
+* Every numba array view (a slice, a row ``a[q]``, a tuple of arrays) and
+  every array passed to a call is an atomic reference-count increment and
+  decrement. The drift at the sigma points is one call per step to
+  ``model.drift_points`` (per law), compiled without numba's
+  reference-counting runtime: it loops over the points calling the inlined
+  drift, which calls the law, with whole scratch arrays and no temporaries.
+  A user's law takes exactly the shipped laws' path (the scalar/array
+  contract of ``agents.reference`` is unchanged). ``model.drift_of`` calls
+  the same compiled function, so the drift and the law are compiled once.
+* h's heading and speed rows are linear: their unscented moments are exact
+  functions of (m⁻, L) (``forward_template``), so only the M distances go
+  through the 2n + 1 points and the weighted sums.
+* Linear algebra: the general products stay BLAS (``np.dot`` into
+  preallocated outputs; measured faster here than hand loops and than
+  dsyrk/dtrmm up to n = 66); Cholesky factors and triangular solves are
+  loops for small sizes and LAPACK dpotrf / BLAS dtrsm from ``LAPACK_MIN_N``
+  / ``TRSM_MIN_D`` on (scipy's routines bound by symbol name, so the kernels
+  stay cacheable; the loop still decides zero pivots and indefiniteness).
+* Memory: the forward kernel writes into per-step storage it is given
+  (``ForwardKernel``); the controller reuses one per thread and size, so a
+  correction touches no fresh pages (at M = 16 they are 14 MB, and their page
+  faults were a fifth of the time). No allocation per step.
+* Compilation: one kernel per law and per mode (``law_forward(spec,
+  terminal)``): the infinite horizon's has no CUF terminal update and Newton
+  projection; no ``np.linalg.cholesky`` and no array slice assignment in the
+  kernels (numba compiles a formatted shape-error path for each). The code is
+  compiled for a fixed CPU (numba's generic x86-64) and cached by a hash of
+  the kernel sources (``agents.jitcache``): faster than host-tuned code here,
+  and the cache is independent of the host, of file times and of the path.
+* Rounding: LAPACK and the exact linear rows sum in other orders than the
+  earlier loops and sigma-point sums, so corrections move at rounding level
+  times the problem's conditioning (docs/benchmarks.md gives the figures).
 
 Ill-conditioned states (projected covariances, fixed speeds, CUF's
 backtracking Newton steps) amplify any rounding change: there the corrections
