@@ -836,13 +836,42 @@ def _gain_times(k, lfilt, dprop, lpred, wpred, proj, half, vec, b, t, out):
     b, t (n, 1) scratch; out (n,) may not be vec.
     """
     n = vec.shape[0]
+    j1 = k + 1
     for i in range(n):
         b[i, 0] = vec[i]
-    psd_solve(lpred[k + 1], wpred[k + 1], proj[k + 1], b)
-    np.dot(dprop[k + 1], b, t)
-    np.dot(lfilt[k + 1], t, b)
-    for i in range(n):
-        out[i] = half * b[i, 0]
+    if proj[j1]:
+        psd_solve(lpred[j1], wpred[j1], True, b)
+    else:
+        # psd_solve's substitutions on lpred[k + 1] indexed in place (no views:
+        # each costs reference counts): L y = b, then Lᵀ x = y, zero pivots give 0.
+        for i in range(n):
+            lii = lpred[j1, i, i]
+            if lii == 0.0:
+                b[i, 0] = 0.0
+                continue
+            acc = b[i, 0]
+            for j in range(i):
+                acc -= lpred[j1, i, j] * b[j, 0]
+            b[i, 0] = acc / lii
+        for i in range(n - 1, -1, -1):
+            lii = lpred[j1, i, i]
+            if lii == 0.0:
+                b[i, 0] = 0.0
+                continue
+            acc = b[i, 0]
+            for j in range(i + 1, n):
+                acc -= lpred[j1, j, i] * b[j, 0]
+            b[i, 0] = acc / lii
+    for j in range(n):                          # t = ΔY b
+        acc = 0.0
+        for i in range(n):
+            acc += dprop[j1, j, i] * b[i, 0]
+        t[j, 0] = acc
+    for i in range(n):                          # out = half · L t, L lower triangular
+        acc = 0.0
+        for j in range(i + 1):
+            acc += lfilt[j1, i, j] * t[j, 0]
+        out[i] = half * acc
 
 
 @numba.njit(**JIT_OPTIONS)
