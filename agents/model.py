@@ -317,12 +317,21 @@ def measure_of(problem: Problem, x: np.ndarray | None = None) -> np.ndarray:
 
 
 def in_formation(problem: Problem, config: ControllerConfig) -> bool:
-    """x0 ∈ F of (63): every distance, relative heading and speed within tolerance."""
-    err = measure_of(problem) - problem.mu
+    """x0 ∈ F of (63): every distance, relative heading and speed within tolerance.
+
+    Plain Python on floats (once per command; no array temporaries): the same
+    IEEE operations as ``measure``, so the same decision.
+    """
+    x = problem.x0.tolist()
+    mu = problem.mu.tolist()
     m = problem.m
-    return bool(np.all(np.abs(err[:m]) <= config.eps_r)
-                and np.all(np.abs(err[m:2 * m]) <= config.eps_theta)
-                and np.all(np.abs(err[2 * m:]) <= config.eps_v))
+    th, v = x[2 * m], x[2 * m + 1]
+    for j in range(m):
+        if not (abs(math.sqrt(x[j] * x[j] + x[m + j] * x[m + j]) - mu[j]) <= config.eps_r
+                and abs((th - x[2 * m + 2 + j]) - mu[m + j]) <= config.eps_theta
+                and abs((v - x[3 * m + 2 + j]) - mu[2 * m + j]) <= config.eps_v):
+            return False
+    return True
 
 
 def controlled_slice(m: int) -> slice:
