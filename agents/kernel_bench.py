@@ -13,7 +13,7 @@ among the horizons; the CUF ratio includes that. The two agree to rounding
 (``tests/test_kernel_bench.py``: ~1e-8 and below).
 
 Rounds alternate between the kernel and the baseline on the same random
-states (``agents.bench.scene_views``), so the ratios are same-run ratios on
+states (``scene_views``, the one-correction benchmark's draw), so the ratios are same-run ratios on
 a shared, drifting machine; medians are printed. One core: BLAS threads are
 limited to 1 before numpy loads.
 """
@@ -37,6 +37,7 @@ from .controller import horizon_spec, smoothed_first_mean, smoothing_constants  
 from .model import Problem, build_problem  # noqa: E402
 from .reference import DEFAULT_LAW  # noqa: E402
 from .smoother import PIVOT_RTOL  # noqa: E402
+from .view import LocalView, Neighbor  # noqa: E402
 
 MODES = ("infinite", "cuf")
 
@@ -231,6 +232,31 @@ def numpy_first_mean(problem: Problem, mode: str, config: ControllerConfig) -> n
 
 # -- the benchmark --------------------------------------------------------------------------
 
+def scene_views(m: int, count: int, seed: int) -> list[LocalView]:
+    """Views of one robot over m neighbours drawn as scenario starts are (positions in
+    [−10, 10]², pairs ≥ 2 m apart, headings ±π/3, 1-2.5 m/s): the one-correction
+    benchmark's draw (``agents.bench.scene_views``), kept here so that this module
+    stands alone."""
+    rng = np.random.default_rng(seed)
+    box = max(10.0, 2.0 * np.sqrt(m + 1))
+    views = []
+    while len(views) < count:
+        p = rng.uniform(-box, box, size=(m + 1, 2))
+        d = np.linalg.norm(p[:, None] - p[None], axis=-1)
+        if d[np.triu_indices(m + 1, 1)].min() < 2.0:
+            continue
+        th = rng.uniform(-np.pi / 3, np.pi / 3, m + 1)
+        v = rng.uniform(1.0, 2.5, m + 1)
+        c, s = np.cos(th[0]), np.sin(th[0])
+        nbs = []
+        for j in range(1, m + 1):
+            dx, dy = p[j] - p[0]
+            nbs.append(Neighbor(j, (c * dx + s * dy, -s * dx + c * dy), th[j] - th[0], v[j],
+                                float(rng.uniform(4.0, 9.0))))
+        views.append(LocalView(float(v[0]), tuple(nbs)))
+    return views
+
+
 def _time(fn, problems, mode, config) -> list[float]:
     out = []
     for p in problems:
@@ -247,7 +273,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--states", type=int, default=5, help="random states per size (default 5)")
     parser.add_argument("--rounds", type=int, default=10, help="rounds over the states (default 10; M >= 8: a third)")
     args = parser.parse_args(argv)
-    from .bench import scene_views    # the benchmark's scene draw (imported late: agents.bench imports agents absolutely)
     sizes = [int(s) for s in args.sizes.split(",")]
     with_np = {int(s) for s in args.baseline_sizes.split(",") if s}
     config = ControllerConfig()

@@ -502,62 +502,6 @@ def _filter_update(mp, pp, tw, v, mean, cov, tv, gram):
 
 
 @numba.njit(**JIT_OPTIONS)
-def _weighted_cov_sym(points, mean, wc, dev, wdev, out):
-    """``_weighted_cov`` for a symmetric result: the lower triangle as rank-one
-    updates in point order (vectorised along rows), then mirrored (half the products).
-    """
-    npts, d = points.shape[0], points.shape[1]
-    for i in range(d):
-        for l in range(i + 1):
-            out[i, l] = 0.0
-    for q in range(npts):
-        w = wc[q]
-        for i in range(d):
-            e = points[q, i] - mean[i]
-            dev[q, i] = e
-            wdev[q, i] = w * e
-        for i in range(d):
-            a = wdev[q, i]
-            for l in range(i + 1):
-                out[i, l] += a * dev[q, l]
-    for i in range(d):
-        for l in range(i + 1, d):
-            out[i, l] = out[l, i]
-
-
-@numba.njit(**JIT_OPTIONS)
-def _lower_times(lower, y, out):
-    """out (n, k) = L y for L (n, n) lower triangular (the zeros above skipped)."""
-    n, k = y.shape[0], y.shape[1]
-    for i in range(n):
-        for c in range(k):
-            out[i, c] = 0.0
-        for j in range(i + 1):
-            lij = lower[i, j]
-            if lij != 0.0:
-                for c in range(k):
-                    out[i, c] += lij * y[j, c]
-
-
-@numba.njit(**JIT_OPTIONS)
-def _gram_sym(t, out):
-    """out (n, n) = tᵀ t for t (p, n): the lower triangle as rank-one updates, mirrored."""
-    p, n = t.shape[0], t.shape[1]
-    for i in range(n):
-        for l in range(i + 1):
-            out[i, l] = 0.0
-    for j in range(p):
-        for i in range(n):
-            a = t[j, i]
-            if a != 0.0:
-                for l in range(i + 1):
-                    out[i, l] += a * t[j, l]
-    for i in range(n):
-        for l in range(i + 1, n):
-            out[i, l] = out[l, i]
-
-
-@numba.njit(**JIT_OPTIONS)
 def terminal_update(k, s0, innov, cxz, mp, lower, m, mu, terminal_iters, m_end, ls, ws, v, tv):
     """m_end[k]: the terminal update with Cov η = 0 (57), then (terminal_iters > 0)
     its refinement onto h(x) = μ (``terminal_projection``). s0 the innovation
