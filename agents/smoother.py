@@ -246,6 +246,23 @@ def _copy2(src, dst):
 
 
 @numba.njit(**JIT_OPTIONS)
+def _times(w, transpose, b):
+    """b ← W b, or Wᵀ b, in place of b (d, k) for W (d, d): the projected steps' products
+    as a loop (rare; an allocating ``np.dot`` here cost a second of first-run compilation)."""
+    d, k = b.shape[0], b.shape[1]
+    tmp = np.empty((d, k))
+    for i in range(d):
+        for c in range(k):
+            tmp[i, c] = 0.0
+        for j in range(d):
+            wij = w[j, i] if transpose else w[i, j]
+            if wij != 0.0:
+                for c in range(k):
+                    tmp[i, c] += wij * b[j, c]
+    _copy2(tmp, b)
+
+
+@numba.njit(**JIT_OPTIONS)
 def psd_whiten(lower, pinv_w, projected, b):
     """F b in place of b (d, k), where a⁺ = Fᵀ F for a factored by ``psd_cholesky``.
 
@@ -253,8 +270,8 @@ def psd_whiten(lower, pinv_w, projected, b):
     row (the zero column's index is skipped). Projected: F = Wᵀ.
     """
     if projected:
-        _copy2(np.dot(pinv_w.T, b), b)
-        return
+        _times(pinv_w, projected, b)        # (projected is True: Wᵀ b; a variable, not a literal,
+        return                              #  so that one compiled variant serves both calls)
     d = lower.shape[0]
     k = b.shape[1]
     if d >= TRSM_MIN_D and k >= 8:
@@ -298,7 +315,7 @@ def psd_solve(lower, pinv_w, projected, b):
     """
     psd_whiten(lower, pinv_w, projected, b)
     if projected:
-        _copy2(np.dot(pinv_w, b), b)
+        _times(pinv_w, not projected, b)    # W b
         return
     d = lower.shape[0]
     k = b.shape[1]
@@ -784,7 +801,7 @@ def _gain_times(k, lfilt, dprop, lpred, wpred, proj, half, vec, b, t, out):
     for i in range(n):
         b[i, 0] = vec[i]
     if proj[j1]:
-        psd_solve(lpred[j1], wpred[j1], True, b)
+        psd_solve(lpred[j1], wpred[j1], proj[j1], b)
     else:
         # psd_solve's substitutions on lpred[k + 1] indexed in place (no views:
         # each costs reference counts): L y = b, then Lᵀ x = y, zero pivots give 0.
