@@ -14,8 +14,8 @@ The kernels are compiled for a fixed CPU, numba's ``generic`` x86-64 target
 (``NUMBA_CPU_NAME=generic``, set by ``install`` unless the user chose a
 CPU): numba's index key holds the CPU name and features, so the cache does not
 depend on the host either, and on the 2-core development machine the generic
-code ran the smoother 1.2-1.3x faster than code tuned for the host (same-run
-A/B, docs/benchmarks.md). ``refresh`` still removes stale in-tree cache files
+code ran the smoother 1.25-1.45x faster than code tuned for the host, with
+bit-identical results (alternating processes, docs/benchmarks.md). ``refresh`` still removes stale in-tree cache files
 of the package (other modules, and files of earlier versions).
 
 The kernels that call a reference law are compiled once per law

@@ -65,8 +65,8 @@ sampling and same-run A/B against the previous kernel):
   functions of (m⁻, L) (``forward_template``), so only the M distances go
   through the 2n + 1 points and the weighted sums.
 * Linear algebra: the general products stay BLAS (``np.dot`` into
-  preallocated outputs; measured faster here than hand loops and than
-  dsyrk/dtrmm up to n = 66); Cholesky factors and triangular solves are
+  preallocated outputs; in the kernel, measured faster here than hand loops
+  and than dsyrk/dtrmm up to n = 66); Cholesky factors and triangular solves are
   loops for small sizes and LAPACK dpotrf / BLAS dtrsm from ``LAPACK_MIN_N``
   / ``TRSM_MIN_D`` on (scipy's routines bound by symbol name, so the kernels
   stay cacheable; the loop still decides zero pivots and indefiniteness).
