@@ -90,12 +90,16 @@ def smoothing_constants(m: int, mode: str, config: ControllerConfig) -> tuple:
     return (qk, rk, is_end, ends) + ut_params(n, config)
 
 
-def forward(problem: Problem, mode: str, config: ControllerConfig):
-    """The forward unscented filter of a mode (fast backend); see ``smoother.forward_template``."""
+def forward(problem: Problem, mode: str, config: ControllerConfig, reuse: bool = False):
+    """The forward unscented filter of a mode (fast backend); see ``smoother.forward_template``.
+
+    reuse: write into the thread's kept storage (``smoother.ForwardKernel``):
+    the result is valid until the thread's next forward pass.
+    """
     qk, rk, is_end, ends, alpha, ut_beta, kappa = smoothing_constants(problem.m, mode, config)
-    kernel = smoother.law_forward(problem.law)
+    kernel = smoother.law_forward(problem.law, terminal=ends.shape[0] > 0)
     return kernel(problem.x0, problem.m, problem.delta, problem.params, qk, rk,
-                  is_end, alpha, ut_beta, kappa, config.terminal_iters), ends
+                  is_end, alpha, ut_beta, kappa, config.terminal_iters, reuse=reuse), ends
 
 
 def smoothed_first_mean(problem: Problem, mode: str, config: ControllerConfig) -> np.ndarray:
@@ -103,7 +107,7 @@ def smoothed_first_mean(problem: Problem, mode: str, config: ControllerConfig) -
     if config.backend == "filterpy":
         from .filterpy_backend import smoothed_first_mean as slow
         return slow(problem, mode, config)
-    passes, ends = forward(problem, mode, config)
+    passes, ends = forward(problem, mode, config, reuse=True)
     return smoother.backward_first_mean(*passes, ends)
 
 
@@ -140,8 +144,8 @@ def iterated_paths(problem: Problem, mode: str, config: ControllerConfig) -> lis
             for q_i, r_i in horizons]
 
 
-def correction(problem: Problem, mode: str, config: ControllerConfig) -> Correction:
-    """u_L of (41)/(52) for a problem (no formation-set test here)."""
+def correction(problem: Problem, mode: str, config: ControllerConfig, f0: np.ndarray | None = None) -> Correction:
+    """u_L of (41)/(52) for a problem (no formation-set test here); f0: f(x) if known."""
     status, iters = "", -1
     if config.smoother in LINEARISE:
         runs = iterated_paths(problem, mode, config)
@@ -150,7 +154,7 @@ def correction(problem: Problem, mode: str, config: ControllerConfig) -> Correct
         status = iterated.STATUS[max(int(r[2]) for r in runs)]
     else:
         x1 = smoothed_first_mean(problem, mode, config)
-    u_full = (x1 - problem.x0) / config.dt - drift_of(problem)
+    u_full = (x1 - problem.x0) / config.dt - (drift_of(problem) if f0 is None else f0)
     return Correction(u=u_full[controlled_slice(problem.m)].copy(), x1=x1, status=status, iters=iters)
 
 
@@ -189,7 +193,7 @@ def compute_control(view: LocalView, mode: str, config: ControllerConfig, mpc_st
         u = ctl.correction(problem, config)
         status, iters = ctl.last.status, ctl.last.iters
     else:
-        corr = correction(problem, mode, config)
+        corr = correction(problem, mode, config, f0)
         u, status, iters = corr.u, corr.status, corr.iters
         if not np.all(np.isfinite(u)):
             raise FloatingPointError(f"smoother returned a non-finite correction for mode {mode!r}")

@@ -13,6 +13,7 @@ v_m; Σ = λ B R⁻¹ Bᵀ (23)-(24) is diagonal with σ² there and 0 on Δx, �
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import numba
@@ -20,8 +21,10 @@ import numpy as np
 
 from . import reference
 from .config import ControllerConfig
-from .jitcache import law_suffix, specialise
+from .jitcache import JIT_OPTIONS, install, law_suffix, specialise
 from .view import LocalView
+
+install()
 
 
 @dataclass(frozen=True)
@@ -214,6 +217,46 @@ def law_drift(spec: str):
     return specialise(drift_template, suffix, drift_cs=drift_cs), drift_cs, suffix
 
 
+def drift_points_template(sig, same, m, delta, params, tc, ts, oc, os_, dt, prop,
+                          xq, cq, sq, fx, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd):
+    """prop[q] = X_q + Δt f(X_q) for every sigma point X_q = sig[q] (npts, n).
+
+    tc, ts (npts, M), oc, os_ (npts,): the points' headings' cos/sin; same[q]:
+    X_q is the centre (its image is copied). One call per step, compiled
+    without numba's reference-counting runtime (``_nrt=False``): the inlined
+    drift and the law's calls then cost no atomic reference counts (they were
+    a third of the drift's time), and it allocates nothing. xq, cq, sq, fx
+    and the nine ``drift_scratch`` arrays are scratch. ``drift_cs`` is bound
+    per law (``law_points``); also the one-point drift of ``drift_of``.
+    """
+    n = sig.shape[1]
+    for q in range(sig.shape[0]):
+        if same[q]:                             # the centre's image, exactly
+            for i in range(n):
+                prop[q, i] = prop[0, i]
+            continue
+        for i in range(n):
+            xq[i] = sig[q, i]
+        for a in range(m):
+            cq[a] = tc[q, a]
+            sq[a] = ts[q, a]
+        drift_cs(xq, m, delta, params, oc[q], os_[q], cq, sq, fx,  # noqa: F821 (bound per law)
+                 dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
+        for i in range(n):
+            prop[q, i] = xq[i] + dt * fx[i]
+
+
+NO_RC = dict(JIT_OPTIONS, _nrt=False)
+"""Options of the kernels that must not count references (nor allocate): ``drift_points``."""
+
+
+@functools.lru_cache(maxsize=None)
+def law_points(spec: str):
+    """``drift_points_template`` compiled with the reference law ``spec`` (memoised)."""
+    _, drift_cs, suffix = law_drift(spec)
+    return specialise(drift_points_template, suffix, options=NO_RC, drift_cs=drift_cs)
+
+
 drift = law_drift(reference.DEFAULT_LAW)[0]
 """f(x) of (12) with the default law: ``drift(x, m, delta, params, out, trig)``,
 trig (2, M + 1) scratch (``drift_template``)."""
@@ -235,10 +278,34 @@ def drift_of(problem: Problem, x: np.ndarray | None = None) -> np.ndarray:
     # Writable copies: the kernels are compiled for writable arrays only (one
     # specialisation instead of one per read-only flag).
     x = np.array(problem.x0 if x is None else x, dtype=np.float64)
-    out = np.empty(problem.n)
-    law_drift(problem.law)[0](x, problem.m, problem.delta.copy(), problem.params.copy(), out,
-                              np.empty((2, problem.m + 1)))
+    m, n = problem.m, problem.n
+    # The smoother's own compiled drift at one point (no second compiled copy of
+    # the drift and the law): its arguments built here, math.cos/sin being the
+    # C library's functions the kernels call. The scratch arrays are shared: the
+    # compiled call holds the GIL, and they carry nothing between calls.
+    heads = x[2 * m:].tolist()
+    tc = np.array([[math.cos(t) for t in heads[2:]]])
+    ts = np.array([[math.sin(t) for t in heads[2:]]])
+    oc, os_ = np.array([math.cos(heads[0])]), np.array([math.sin(heads[0])])
+    out = np.empty(n)
+    law_points(problem.law)(x.reshape(1, n), _NOT_SAME, m, problem.delta.copy(), problem.params.copy(),
+                            tc, ts, oc, os_, 0.0, *_scratch(m, n), out, *_scratch_law(m))
     return out
+
+
+_NOT_SAME = np.zeros(1, dtype=np.bool_)
+
+
+@functools.lru_cache(maxsize=64)
+def _scratch(m: int, n: int) -> tuple:
+    """drift_points' scratch prop (1, n), xq (n,), cq, sq (M,) for ``drift_of``."""
+    return np.empty((1, n)), np.empty(n), np.empty(m), np.empty(m)
+
+
+@functools.lru_cache(maxsize=64)
+def _scratch_law(m: int) -> tuple:
+    """``drift_scratch`` in numpy (its compiled form would be one more kernel to build)."""
+    return (np.empty(m), np.empty(m), np.empty(m)) + tuple(np.empty(1) for _ in range(6))
 
 
 def measure_of(problem: Problem, x: np.ndarray | None = None) -> np.ndarray:
@@ -250,12 +317,21 @@ def measure_of(problem: Problem, x: np.ndarray | None = None) -> np.ndarray:
 
 
 def in_formation(problem: Problem, config: ControllerConfig) -> bool:
-    """x0 ∈ F of (63): every distance, relative heading and speed within tolerance."""
-    err = measure_of(problem) - problem.mu
+    """x0 ∈ F of (63): every distance, relative heading and speed within tolerance.
+
+    Plain Python on floats (once per command; no array temporaries): the same
+    IEEE operations as ``measure``, so the same decision.
+    """
+    x = problem.x0.tolist()
+    mu = problem.mu.tolist()
     m = problem.m
-    return bool(np.all(np.abs(err[:m]) <= config.eps_r)
-                and np.all(np.abs(err[m:2 * m]) <= config.eps_theta)
-                and np.all(np.abs(err[2 * m:]) <= config.eps_v))
+    th, v = x[2 * m], x[2 * m + 1]
+    for j in range(m):
+        if not (abs(math.sqrt(x[j] * x[j] + x[m + j] * x[m + j]) - mu[j]) <= config.eps_r
+                and abs((th - x[2 * m + 2 + j]) - mu[m + j]) <= config.eps_theta
+                and abs((v - x[3 * m + 2 + j]) - mu[2 * m + j]) <= config.eps_v):
+            return False
+    return True
 
 
 def controlled_slice(m: int) -> slice:

@@ -43,9 +43,8 @@ the inverses: the covariances themselves are propagated as the formulas give
 them (as filterpy does). The same routine gives the generalised inverse of the
 CUF terminal update with zero measurement noise, which needs no jitter.
 
-Speed (what was measured, and what it changed; perf sampling and A/B runs
-against the previous kernel, M = 4, on a 2-core machine shared with other
-work, so figures are minima and same-run ratios):
+Design for speed (the measurements behind it: docs/benchmarks.md; perf
+sampling and same-run A/B against the previous kernel):
 
 * The drift runs at all 2n + 1 sigma points. Its headings' trigonometry is
   shared within each pair X_{±j} = x̄ ± √c L_j (``_shift``): one sin/cos of
@@ -53,18 +52,38 @@ work, so figures are minima and same-run ratios):
   one per point ((M + 1)(n + 1) against (M + 1)(2n + 1) evaluations, fewer
   where L_j is zero on the angle rows). This reassociates: corrections move
   by ≤ 2e-12 (rad/s, m/s²) on well-conditioned states.
-* Every numba array view (a slice, a row ``a[q]``, a tuple of arrays) is an
-  atomic reference-count increment and decrement; when the drift sliced the
-  state and took a tuple of scratch arrays these were 40 % of all samples
-  (``NRT_incref``/``NRT_decref``). The kernel now passes whole arrays, copies
-  a sigma point into one buffer and calls the (inlined) drift at one site.
-* No allocation per step (``np.dot`` into preallocated outputs, the same
-  BLAS calls as before), and the per-step storage is ``np.empty``.
-* Compile time: no ``np.linalg.cholesky`` and no array slice assignment in
-  the kernels (numba compiles a formatted shape-error path for each, seconds
-  of the first run); the loop Cholesky serves every n (LAPACK's rounding
-  differs, so at n > 48, M ≥ 12, corrections differ from the earlier kernel
-  at rounding level times the problem's conditioning).
+* Every numba array view (a slice, a row ``a[q]``, a tuple of arrays) and
+  every array passed to a call is an atomic reference-count increment and
+  decrement. The drift at the sigma points is one call per step to
+  ``model.drift_points`` (per law), compiled without numba's
+  reference-counting runtime: it loops over the points calling the inlined
+  drift, which calls the law, with whole scratch arrays and no temporaries.
+  A user's law takes exactly the shipped laws' path (the scalar/array
+  contract of ``agents.reference`` is unchanged). ``model.drift_of`` calls
+  the same compiled function, so the drift and the law are compiled once.
+* h's heading and speed rows are linear: their unscented moments are exact
+  functions of (m⁻, L) (``forward_template``), so only the M distances go
+  through the 2n + 1 points and the weighted sums.
+* Linear algebra: the general products stay BLAS (``np.dot`` into
+  preallocated outputs; in the kernel, measured faster here than hand loops
+  and than dsyrk/dtrmm up to n = 66); Cholesky factors and triangular solves are
+  loops for small sizes and LAPACK dpotrf / BLAS dtrsm from ``LAPACK_MIN_N``
+  / ``TRSM_MIN_D`` on (scipy's routines bound by symbol name, so the kernels
+  stay cacheable; the loop still decides zero pivots and indefiniteness).
+* Memory: the forward kernel writes into per-step storage it is given
+  (``ForwardKernel``); the controller reuses one per thread and size, so a
+  correction touches no fresh pages (at M = 16 they are 14 MB, and their page
+  faults were a fifth of the time). No allocation per step.
+* Compilation: one kernel per law and per mode (``law_forward(spec,
+  terminal)``): the infinite horizon's has no CUF terminal update and Newton
+  projection; no ``np.linalg.cholesky`` and no array slice assignment in the
+  kernels (numba compiles a formatted shape-error path for each). The code is
+  compiled for a fixed CPU (numba's generic x86-64) and cached by a hash of
+  the kernel sources (``agents.jitcache``): faster than host-tuned code here,
+  and the cache is independent of the host, of file times and of the path.
+* Rounding: LAPACK and the exact linear rows sum in other orders than the
+  earlier loops and sigma-point sums, so corrections move at rounding level
+  times the problem's conditioning (docs/benchmarks.md gives the figures).
 
 Ill-conditioned states (projected covariances, fixed speeds, CUF's
 backtracking Newton steps) amplify any rounding change: there the corrections
@@ -76,15 +95,40 @@ answers differ under a 1e-15 relative perturbation of x (measured: up to
 from __future__ import annotations
 
 import functools
+import threading
 
 import numba
 import numpy as np
 
 from . import reference
-from .jitcache import JIT_OPTIONS, specialise
-from .model import drift_scratch, law_drift, measure
+from .jitcache import JIT_OPTIONS, install, specialise
+from .model import drift_scratch, law_drift, law_points, measure
+
+install()
 
 PIVOT_RTOL = 1e-12
+LAPACK_MIN_N = 50
+"""From this n on, ``psd_cholesky`` tries LAPACK's dpotrf first (faster than the loop there)."""
+TRSM_MIN_D = 24
+"""From this size on (and 8 or more right-hand sides), ``psd_whiten`` calls BLAS's dtrsm."""
+
+
+def _bind_scipy(module: str, name: str, nargs: int):
+    """scipy's LAPACK/BLAS routine ``name`` as a numba external function (all arguments
+    pointers). Bound by symbol name (registered with LLVM here), so the kernels that call
+    it stay cacheable; numba's own linear algebra goes the same way to scipy."""
+    import llvmlite.binding as ll
+    from numba import types
+    from numba.extending import get_cython_function_address
+
+    symbol = f"agents_{name}"
+    ll.add_symbol(symbol, get_cython_function_address(module, name))
+    return types.ExternalFunction(symbol, types.void(*([types.voidptr] * nargs)))
+
+
+_dpotrf = _bind_scipy("scipy.linalg.cython_lapack", "dpotrf", 5)
+_dtrsm = _bind_scipy("scipy.linalg.cython_blas", "dtrsm", 11)
+_CHARS = np.frombuffer(b"ULNRT", dtype=np.uint8).copy()   # Fortran flags: uplo, side, trans, diag
 
 
 @numba.njit(**JIT_OPTIONS)
@@ -118,6 +162,35 @@ def _cholesky_semidefinite(a, out, tol):
 
 
 @numba.njit(**JIT_OPTIONS)
+def _cholesky_lapack(a, out, tol):
+    """``_cholesky_semidefinite`` by LAPACK's dpotrf when every pivot exceeds tol; else the loop.
+
+    Row-major lower L is column-major upper Lᵀ: dpotrf with uplo = 'U' factors the
+    copied lower triangle in place. A pivot ≤ tol (or a failed factorisation) hands
+    over to the loop, which decides as before (zero pivots, indefiniteness).
+    """
+    n = a.shape[0]
+    for i in range(n):
+        for l in range(i + 1):
+            out[i, l] = a[i, l]
+        for l in range(i + 1, n):
+            out[i, l] = 0.0
+    ints = np.empty(2, dtype=np.int32)
+    ints[0] = n
+    ints[1] = 0
+    _dpotrf(_CHARS[0:].ctypes, ints[0:].ctypes, out.ctypes, ints[0:].ctypes, ints[1:].ctypes)
+    ok = ints[1] == 0
+    if ok:
+        for j in range(n):
+            if out[j, j] * out[j, j] <= tol:
+                ok = False
+                break
+    if ok:
+        return True
+    return _cholesky_semidefinite(a, out, tol)
+
+
+@numba.njit(**JIT_OPTIONS)
 def psd_cholesky(a, out, pinv_w):
     """Square root of a PSD-or-nearly-PSD a (n, n): L (out) with L Lᵀ = a⁺.
 
@@ -138,7 +211,10 @@ def psd_cholesky(a, out, pinv_w):
         if abs(a[i, i]) > dmax:
             dmax = abs(a[i, i])
     tol = PIVOT_RTOL * dmax
-    if _cholesky_semidefinite(a, out, tol):
+    if n >= LAPACK_MIN_N:
+        if _cholesky_lapack(a, out, tol):
+            return False
+    elif _cholesky_semidefinite(a, out, tol):
         return False
     sym = np.empty((n, n))
     for i in range(n):
@@ -170,6 +246,23 @@ def _copy2(src, dst):
 
 
 @numba.njit(**JIT_OPTIONS)
+def _times(w, transpose, b):
+    """b ← W b, or Wᵀ b, in place of b (d, k) for W (d, d): the projected steps' products
+    as a loop (rare; an allocating ``np.dot`` here cost a second of first-run compilation)."""
+    d, k = b.shape[0], b.shape[1]
+    tmp = np.empty((d, k))
+    for i in range(d):
+        for c in range(k):
+            tmp[i, c] = 0.0
+        for j in range(d):
+            wij = w[j, i] if transpose else w[i, j]
+            if wij != 0.0:
+                for c in range(k):
+                    tmp[i, c] += wij * b[j, c]
+    _copy2(tmp, b)
+
+
+@numba.njit(**JIT_OPTIONS)
 def psd_whiten(lower, pinv_w, projected, b):
     """F b in place of b (d, k), where a⁺ = Fᵀ F for a factored by ``psd_cholesky``.
 
@@ -177,10 +270,25 @@ def psd_whiten(lower, pinv_w, projected, b):
     row (the zero column's index is skipped). Projected: F = Wᵀ.
     """
     if projected:
-        _copy2(np.dot(pinv_w.T, b), b)
-        return
+        _times(pinv_w, projected, b)        # (projected is True: Wᵀ b; a variable, not a literal,
+        return                              #  so that one compiled variant serves both calls)
     d = lower.shape[0]
     k = b.shape[1]
+    if d >= TRSM_MIN_D and k >= 8:
+        full = True
+        for i in range(d):
+            if lower[i, i] == 0.0:
+                full = False
+                break
+        if full:    # b row-major is Bᵀ column-major: Bᵀ ← Bᵀ (Lᵀ)⁻¹, Lᵀ upper (side 'R')
+            ints = np.empty(2, dtype=np.int32)
+            ints[0] = k
+            ints[1] = d
+            one = np.ones(1)
+            _dtrsm(_CHARS[3:].ctypes, _CHARS[0:].ctypes, _CHARS[2:].ctypes, _CHARS[2:].ctypes,
+                   ints[0:].ctypes, ints[1:].ctypes, one.ctypes, lower.ctypes, ints[1:].ctypes,
+                   b.ctypes, ints[0:].ctypes)
+            return
     for i in range(d):
         lii = lower[i, i]
         if lii == 0.0:
@@ -207,7 +315,7 @@ def psd_solve(lower, pinv_w, projected, b):
     """
     psd_whiten(lower, pinv_w, projected, b)
     if projected:
-        _copy2(np.dot(pinv_w, b), b)
+        _times(pinv_w, not projected, b)    # W b
         return
     d = lower.shape[0]
     k = b.shape[1]
@@ -410,7 +518,34 @@ def _filter_update(mp, pp, tw, v, mean, cov, tv, gram):
             cov[i, l] = pp[i, l] - gram[i, l]
 
 
-def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, terminal_iters):
+@numba.njit(**JIT_OPTIONS)
+def terminal_update(k, s0, innov, cxz, mp, lower, m, mu, terminal_iters, m_end, ls, ws, v, tv):
+    """m_end[k]: the terminal update with Cov η = 0 (57), then (terminal_iters > 0)
+    its refinement onto h(x) = μ (``terminal_projection``). s0 the innovation
+    covariance without noise; ls, ws, v, tv scratch."""
+    p = s0.shape[0]
+    n = mp.shape[0]
+    pr = psd_cholesky(s0, ls, ws)
+    for j in range(p):
+        v[j, 0] = innov[j, 0]
+    psd_solve(ls, ws, pr, v)
+    np.dot(cxz, v, tv)
+    for i in range(n):
+        m_end[k, i] = mp[i] + tv[i, 0]
+    if terminal_iters > 0:
+        moved = terminal_projection(m_end[k], lower, m, mu, terminal_iters)
+        for i in range(n):
+            m_end[k, i] = moved[i]
+
+
+@numba.njit(**JIT_OPTIONS)
+def no_terminal_update(k, s0, innov, cxz, mp, lower, m, mu, terminal_iters, m_end, ls, ws, v, tv):
+    """The infinite horizon's stand-in for ``terminal_update`` (never called: no ends)."""
+    return
+
+
+def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, terminal_iters,
+                     m_pred, m_filt, lfilt, dprop, lpred, wpred, proj, m_end):
     """Unscented filter over k = 1..N storing what the mean-only smoother needs.
 
     x0 (n,), delta (M,), params (7,) as in ``model.build_problem``;
@@ -418,9 +553,10 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
     Cov η_k, k = 1..N; is_end (N+1,) 1 where a CUF horizon ends (terminal
     update with Cov η = 0, (57)), all 0 for the infinite horizon;
     terminal_iters: at most this many Newton steps of ``terminal_projection`` after each
-    terminal unscented update (0: the unscented update alone). Compiled once
-    per reference law (``law_forward``: the global ``drift_cs`` is bound to the
-    law's drift).
+    terminal unscented update (0: the unscented update alone). Compiled
+    per reference law and per mode (``law_forward``: the globals
+    ``drift_points`` and ``terminal_update`` are bound to the law's drift and
+    to the terminal code, or its stub for the infinite horizon).
 
     Sigma points X_{±j} = m ± √c L_j come in pairs that share their heading
     trigonometry (``_shift``). Cross-covariances come from the same
@@ -428,13 +564,19 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
     is 0, so C[X, Y] = (√c / 2c) L ΔY with ΔY_j = Y_{+j} − Y_{−j}: one
     triangular n×n product instead of a (2n+1)-point sum, and the RTS
     cross-covariance D_k = C[x_{k−1}, x_k] is never formed, only applied.
+    h's heading and speed rows are linear, z_lin = A x: the unscented
+    transform is exact for them, z̄_lin = A m⁻, C[x, z_lin] = L (A L)ᵀ,
+    C[z_lin, z_lin] = (A L)(A L)ᵀ and C[r, z_lin] = (√c/2c) Δrᵀ (A L)ᵀ, so only
+    the M distances r go through the sigma points.
 
-    Returns a tuple ``passes`` for the backward functions: m_pred (N+1, n),
-    m_filt (N+1, n), lfilt (N+1, n, n) (lfilt[k] = factor of P_{k−1}),
-    dprop (N+1, n, n) (ΔY of the prediction to k), lpred, wpred (N+1, n, n)
-    and proj (N+1,) the ``psd_cholesky`` outputs for P⁻_k (wpred[k] only where
-    proj[k]; index 0 of the (N+1, n, n) arrays is unused), m_end (N+1, n)
-    terminal-updated means where is_end, and the scale √c/(2c).
+    Writes the per-step storage given as the last eight arguments (any
+    contents; ``ForwardKernel`` allocates or reuses it) and returns the scale
+    √c/(2c); with it they are the tuple ``passes`` of the backward functions:
+    m_pred (N+1, n), m_filt (N+1, n), lfilt (N+1, n, n) (lfilt[k] = factor
+    of P_{k−1}), dprop (N+1, n, n) (ΔY of the prediction to k), lpred, wpred
+    (N+1, n, n) and proj (N+1,) the ``psd_cholesky`` outputs for P⁻_k
+    (wpred[k] only where proj[k]; index 0 of the (N+1, n, n) arrays is
+    unused), m_end (N+1, n) terminal-updated means where is_end.
     """
     n = x0.shape[0]
     p = 3 * m
@@ -450,14 +592,9 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
     half = sqrt_c * wm[1]                       # √c/(2c): cross-covariance scale
     npts = 2 * n + 1
 
-    m_pred = np.zeros((steps + 1, n))
-    m_filt = np.zeros((steps + 1, n))
-    lfilt = np.empty((steps + 1, n, n))
-    dprop = np.empty((steps + 1, n, n))
-    lpred = np.empty((steps + 1, n, n))
-    wpred = np.empty((steps + 1, n, n))
-    proj = np.zeros(steps + 1, dtype=np.bool_)
-    m_end = np.zeros((steps + 1, n))
+    proj[0] = False
+    for i in range(n):
+        m_pred[0, i] = 0.0
 
     mean = x0.copy()
     cov = np.zeros((n, n))
@@ -474,15 +611,16 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
     prop = np.empty((npts, n))
     dev = np.empty((npts, n))
     wdev = np.empty((npts, n))
-    zs = np.empty((npts, p))
-    zdev = np.empty((npts, p))
-    wzdev = np.empty((npts, p))
-    dz = np.empty((n, p))
+    rs = np.empty((npts, m))                    # the distances r_a at the update's sigma points
+    rdev = np.empty((npts, m))
+    wrdev = np.empty((npts, m))
+    rbar = np.empty(m)
+    srr = np.empty((m, m))
+    ycol = np.empty((n, p))                     # [(√c/2c) Δr | (A L)ᵀ]
     cxz = np.empty((n, p))
     tw = np.empty((p, n))
     fx = np.empty(n)
     mp = np.empty(n)
-    zbar = np.empty(p)
     innov = np.empty((p, 1))
     v = np.empty((p, 1))
     xq = np.empty(n)                            # one sigma point, and its headings' cos/sin:
@@ -518,20 +656,8 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
                 tc[1 + j, a], ts[1 + j, a], tc[1 + n + j, a], ts[1 + n + j, a] = _shift(
                     tc[0, a], ts[0, a], sqrt_c * lower[2 * m + 2 + a, j])
             oc[1 + j], os_[1 + j], oc[1 + n + j], os_[1 + n + j] = _shift(oc[0], os_[0], sqrt_c * lower[2 * m, j])
-        for q in range(npts):
-            if same[q]:                         # the centre's image, exactly
-                for i in range(n):
-                    prop[q, i] = prop[0, i]
-                continue
-            for i in range(n):
-                xq[i] = sig[q, i]
-            for a in range(m):
-                cq[a] = tc[q, a]
-                sq[a] = ts[q, a]
-            drift_cs(xq, m, delta, params, oc[q], os_[q], cq, sq, fx,  # noqa: F821 (bound per law)
-                     dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
-            for i in range(n):
-                prop[q, i] = xq[i] + dt * fx[i]
+        drift_points(sig, same, m, delta, params, tc, ts, oc, os_, dt, prop,  # noqa: F821 (bound per law)
+                     xq, cq, sq, fx, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
         _weighted_mean(prop, wm, mp)
         _weighted_cov(prop, mp, wc, dev, wdev, pp)
         for i in range(n):
@@ -539,35 +665,47 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
             m_pred[k, i] = mp[i]
         _plus_minus(prop, n, dprop[k])          # D_k = half · L_{k−1} ΔY, applied backward
 
-        # Update (S(19)-(24)): sigma points of (m⁻_k, P⁻_k) through h.
+        # Update (S(19)-(24)). The distances through the sigma points of (m⁻_k, P⁻_k);
+        # headings and speeds exactly (linear rows of h, see above).
         lower = lpred[k]
         proj[k] = psd_cholesky(pp, lower, wpred[k])
-        _sigma_points(mp, lower, sqrt_c, sig)
-        _measure_points(sig, m, zs)
-        _weighted_mean(zs, wm, zbar)
-        _weighted_cov(zs, zbar, wc, zdev, wzdev, s0)
-        _plus_minus(zs, n, dz)
-        np.dot(lower, dz, cxz)                  # C[x_k, z_k] = half · L ΔZ, (n, p)
-        for i in range(n):
-            for j in range(p):
-                cxz[i, j] = half * cxz[i, j]
-        for j in range(p):
-            innov[j, 0] = mu[j] - zbar[j]
+        for q in range(npts):
+            for a in range(m):
+                rs[q, a] = 0.0
+        for a in range(m):
+            rs[0, a] = np.sqrt(mp[a] * mp[a] + mp[m + a] * mp[m + a])
+        for j in range(n):
+            for a in range(m):
+                ex = sqrt_c * lower[a, j]
+                ey = sqrt_c * lower[m + a, j]
+                if ex == 0.0 and ey == 0.0:
+                    rs[1 + j, a] = rs[0, a]
+                    rs[1 + n + j, a] = rs[0, a]
+                else:
+                    xp, yp = mp[a] + ex, mp[m + a] + ey
+                    xm, ym = mp[a] - ex, mp[m + a] - ey
+                    rs[1 + j, a] = np.sqrt(xp * xp + yp * yp)
+                    rs[1 + n + j, a] = np.sqrt(xm * xm + ym * ym)
+        _weighted_mean(rs, wm, rbar)
+        _weighted_cov(rs, rbar, wc, rdev, wrdev, srr)
+        for j in range(n):
+            for a in range(m):
+                ycol[j, a] = half * (rs[1 + j, a] - rs[1 + n + j, a])
+                ycol[j, m + a] = lower[2 * m, j] - lower[2 * m + 2 + a, j]
+                ycol[j, 2 * m + a] = lower[2 * m + 1, j] - lower[3 * m + 2 + a, j]
+        np.dot(lower, ycol, cxz)                # C[x_k, z_k] = L [half Δr | (A L)ᵀ]
+        np.dot(ycol.T, ycol, s0)                   # (AL)(AL)ᵀ and C[r, z_lin]; C[r, r] below
+        for a in range(m):
+            for b in range(m):
+                s0[a, b] = srr[a, b]
+        for a in range(m):
+            innov[a, 0] = mu[a] - rbar[a]
+            innov[m + a, 0] = mu[m + a] - (mp[2 * m] - mp[2 * m + 2 + a])
+            innov[2 * m + a, 0] = mu[2 * m + a] - (mp[2 * m + 1] - mp[3 * m + 2 + a])
 
         if is_end[k] != 0:
-            # Terminal update with Cov η = 0 (57): the unscented update, then
-            # (terminal_iters > 0) its refinement onto h(x) = μ.
-            pr = psd_cholesky(s0, ls, ws)
-            for j in range(p):
-                v[j, 0] = innov[j, 0]
-            psd_solve(ls, ws, pr, v)
-            np.dot(cxz, v, tv)
-            for i in range(n):
-                m_end[k, i] = mp[i] + tv[i, 0]
-            if terminal_iters > 0:
-                moved = terminal_projection(m_end[k], lower, m, mu, terminal_iters)
-                for i in range(n):
-                    m_end[k, i] = moved[i]
+            terminal_update(k, s0, innov, cxz, mp, lower, m, mu, terminal_iters,  # noqa: F821 (bound per mode)
+                            m_end, ls, ws, v, tv)
 
         for j in range(p):
             s0[j, j] += rk[k, j]
@@ -579,21 +717,77 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
                 tw[j, i] = cxz[i, j]
         psd_whiten(ls, ws, pr, tw)
         psd_whiten(ls, ws, pr, v)
-        _filter_update(mp, pp, tw, v, mean, cov, tv, gram)
+        np.dot(tw.T, v, tv)
+        np.dot(tw.T, tw, gram)
+        for i in range(n):
+            mean[i] = mp[i] + tv[i, 0]
+            for l in range(n):
+                cov[i, l] = pp[i, l] - gram[i, l]
         for i in range(n):
             m_filt[k, i] = mean[i]
-    return m_pred, m_filt, lfilt, dprop, lpred, wpred, proj, m_end, half
+    return half
+
+
+class ForwardKernel:
+    """A compiled ``forward_template`` called with the old signature; returns ``passes``.
+
+    ``kernel(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa,
+    terminal_iters)`` allocates new per-step storage; with ``reuse=True`` it
+    writes into this thread's storage for (N, n), kept between calls, and the
+    result is only valid until the thread's next such call (the controller's
+    path: no megabytes of fresh pages, and their page faults, per correction).
+    """
+
+    def __init__(self, kernel) -> None:
+        self.kernel = kernel
+        self._local = threading.local()
+
+    @staticmethod
+    def storage(steps: int, n: int) -> tuple:
+        """New per-step storage (m_pred, m_filt, lfilt, dprop, lpred, wpred, proj, m_end)."""
+        return (np.empty((steps + 1, n)), np.empty((steps + 1, n)), np.empty((steps + 1, n, n)),
+                np.empty((steps + 1, n, n)), np.empty((steps + 1, n, n)), np.empty((steps + 1, n, n)),
+                np.empty(steps + 1, dtype=np.bool_), np.empty((steps + 1, n)))
+
+    def __call__(self, x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, terminal_iters,
+                 reuse: bool = False) -> tuple:
+        steps, n = qk.shape[0], x0.shape[0]
+        if reuse:
+            kept = getattr(self._local, "store", {})
+            self._local.store = kept
+            store = kept.get((steps, n))
+            if store is None:
+                kept.clear()                   # one size kept per thread
+                store = kept[(steps, n)] = self.storage(steps, n)
+        else:
+            store = self.storage(steps, n)
+        half = self.kernel(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, terminal_iters, *store)
+        return store + (half,)
 
 
 @functools.lru_cache(maxsize=None)
-def law_forward(spec: str):
-    """``forward_template`` compiled with the reference law ``spec`` (memoised compiled code)."""
-    _, drift_cs, suffix = law_drift(spec)
-    return specialise(forward_template, suffix, drift_cs=drift_cs)
+def law_forward(spec: str, terminal: bool = True) -> ForwardKernel:
+    """``forward_template`` compiled with the reference law ``spec`` (memoised compiled code).
+
+    terminal=False: the infinite horizon's kernel, without the CUF terminal
+    update and its Newton projection (not compiled; is_end must be all 0).
+    """
+    points = law_points(spec)
+    if terminal:
+        return ForwardKernel(specialise(forward_template, spec_suffix(spec), drift_points=points,
+                                        terminal_update=terminal_update))
+    return ForwardKernel(specialise(forward_template, spec_suffix(spec), name="noterminal",
+                                    drift_points=points, terminal_update=no_terminal_update))
 
 
-forward_pass = law_forward(reference.DEFAULT_LAW)
-"""``forward_template`` with the default law."""
+def spec_suffix(spec: str) -> str:
+    """The on-disk name suffix of a law's kernels (``jitcache.law_suffix``)."""
+    return law_drift(spec)[2]
+
+
+def forward_pass(*args):
+    """``forward_template`` with the default law (CUF-capable kernel)."""
+    return law_forward(reference.DEFAULT_LAW)(*args)
 
 
 @numba.njit(**JIT_OPTIONS)
@@ -603,13 +797,42 @@ def _gain_times(k, lfilt, dprop, lpred, wpred, proj, half, vec, b, t, out):
     b, t (n, 1) scratch; out (n,) may not be vec.
     """
     n = vec.shape[0]
+    j1 = k + 1
     for i in range(n):
         b[i, 0] = vec[i]
-    psd_solve(lpred[k + 1], wpred[k + 1], proj[k + 1], b)
-    np.dot(dprop[k + 1], b, t)
-    np.dot(lfilt[k + 1], t, b)
-    for i in range(n):
-        out[i] = half * b[i, 0]
+    if proj[j1]:
+        psd_solve(lpred[j1], wpred[j1], proj[j1], b)
+    else:
+        # psd_solve's substitutions on lpred[k + 1] indexed in place (no views:
+        # each costs reference counts): L y = b, then Lᵀ x = y, zero pivots give 0.
+        for i in range(n):
+            lii = lpred[j1, i, i]
+            if lii == 0.0:
+                b[i, 0] = 0.0
+                continue
+            acc = b[i, 0]
+            for j in range(i):
+                acc -= lpred[j1, i, j] * b[j, 0]
+            b[i, 0] = acc / lii
+        for i in range(n - 1, -1, -1):
+            lii = lpred[j1, i, i]
+            if lii == 0.0:
+                b[i, 0] = 0.0
+                continue
+            acc = b[i, 0]
+            for j in range(i + 1, n):
+                acc -= lpred[j1, j, i] * b[j, 0]
+            b[i, 0] = acc / lii
+    for j in range(n):                          # t = ΔY b
+        acc = 0.0
+        for i in range(n):
+            acc += dprop[j1, j, i] * b[i, 0]
+        t[j, 0] = acc
+    for i in range(n):                          # out = half · L t, L lower triangular
+        acc = 0.0
+        for j in range(i + 1):
+            acc += lfilt[j1, i, j] * t[j, 0]
+        out[i] = half * acc
 
 
 @numba.njit(**JIT_OPTIONS)
