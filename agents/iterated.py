@@ -90,7 +90,7 @@ import numpy as np
 from . import reference
 from .jitcache import JIT_OPTIONS, specialise
 from .model import drift_scratch, law_drift
-from .smoother import (_measure_points, _plus_minus, _sigma_points, _weighted_cov, _weighted_mean,
+from .smoother import (measure_points, plus_minus, sigma_points, weighted_cov, weighted_mean,
                        psd_cholesky, psd_solve, psd_whiten, ut_weights)
 
 STATUS = ("converged", "max_iter", "diverged", "stalled")
@@ -318,15 +318,15 @@ def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, to
             # --- Predict: regression of F about N(m̄, P̄) -------------------------
             if it == 0:
                 psd_cholesky(cov, lower, wtmp)
-                _sigma_points(mean, lower, sqrt_c, sig)
+                sigma_points(mean, lower, sqrt_c, sig)
             else:
                 _floored(pl[k - 1], pj)
                 lin_proj = psd_cholesky(pj, lower, wtmp)
-                _sigma_points(ml[k - 1], lower, sqrt_c, sig)
+                sigma_points(ml[k - 1], lower, sqrt_c, sig)
             propagate(sig, prop, m, delta, params)  # noqa: F821 (bound per model)
-            _weighted_mean(prop, wm, ybar)
-            _weighted_cov(prop, ybar, wc, dev, wdev, ycov)
-            _plus_minus(prop, n, dy)
+            weighted_mean(prop, wm, ybar)
+            weighted_cov(prop, ybar, wc, dev, wdev, ycov)
+            plus_minus(prop, n, dy)
             np.dot(lower, dy, cxy)                  # C[X, F(X)] = half · L ΔY
             for i in range(n):
                 for l in range(n):
@@ -366,18 +366,18 @@ def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, to
 
             # --- Update: regression of h about N(m̄', P̄') ------------------------
             if it == 0:
-                _sigma_points(m_p[k], lpred[k], sqrt_c, sig)
+                sigma_points(m_p[k], lpred[k], sqrt_c, sig)
                 for i in range(n):
                     for l in range(n):
                         lower[i, l] = lpred[k, i, l]
             else:
                 _floored(pl[k], pj)
                 lin_proj = psd_cholesky(pj, lower, wtmp)
-                _sigma_points(ml[k], lower, sqrt_c, sig)
+                sigma_points(ml[k], lower, sqrt_c, sig)
             measure_points(sig, m, zs)  # noqa: F821 (bound per model)
-            _weighted_mean(zs, wm, zbar)
-            _weighted_cov(zs, zbar, wc, zdev, wzdev, zcov)
-            _plus_minus(zs, n, dz)
+            weighted_mean(zs, wm, zbar)
+            weighted_cov(zs, zbar, wc, zdev, wzdev, zcov)
+            plus_minus(zs, n, dz)
             np.dot(lower, dz, cxz)
             for i in range(n):
                 for j in range(p):
@@ -566,13 +566,13 @@ def law_kernel(spec: str):
     """``ipls_template`` compiled with the reference law ``spec`` (memoised compiled code)."""
     _, drift_cs, suffix = law_drift(spec)
     prop = specialise(propagate_template, suffix, drift_cs=drift_cs)
-    merit = specialise(merit_template, suffix, measure_points=_measure_points)
-    return specialise(ipls_template, suffix, propagate=prop, measure_points=_measure_points, _merit=merit)
+    merit = specialise(merit_template, suffix, measure_points=measure_points)
+    return specialise(ipls_template, suffix, propagate=prop, measure_points=measure_points, _merit=merit)
 
 
 def model_kernel(propagate, measure_points, suffix: str):
     """``ipls_template`` with any model's F and h at sigma points (numba functions with the
-    signatures of ``propagate_template`` and ``smoother._measure_points``): for tests on
+    signatures of ``propagate_template`` and ``smoother.measure_points``): for tests on
     models other than (12)/(15), e.g. a linear-Gaussian one where one pass is exact."""
     merit = specialise(merit_template, suffix, measure_points=measure_points)
     return specialise(ipls_template, suffix, propagate=propagate, measure_points=measure_points, _merit=merit)

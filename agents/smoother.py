@@ -351,7 +351,7 @@ def ut_weights(n, alpha, beta, kappa):
 
 
 @numba.njit(**JIT_OPTIONS)
-def _sigma_points(mean, lower, sqrt_c, out):
+def sigma_points(mean, lower, sqrt_c, out):
     n = mean.shape[0]
     for i in range(n):
         out[0, i] = mean[i]
@@ -363,7 +363,7 @@ def _sigma_points(mean, lower, sqrt_c, out):
 
 
 @numba.njit(**JIT_OPTIONS)
-def _weighted_mean(points, wm, out):
+def weighted_mean(points, wm, out):
     for i in range(points.shape[1]):
         acc = 0.0
         for q in range(points.shape[0]):
@@ -372,7 +372,7 @@ def _weighted_mean(points, wm, out):
 
 
 @numba.njit(**JIT_OPTIONS)
-def _weighted_cov(points, mean, wc, dev, wdev, out):
+def weighted_cov(points, mean, wc, dev, wdev, out):
     """out (d, d) = Σ_q Wc_q (points_q − mean)(points_q − mean)ᵀ; dev, wdev (npts, d) scratch."""
     for q in range(points.shape[0]):
         for i in range(points.shape[1]):
@@ -383,7 +383,7 @@ def _weighted_cov(points, mean, wc, dev, wdev, out):
 
 
 @numba.njit(**JIT_OPTIONS)
-def _plus_minus(points, n, out):
+def plus_minus(points, n, out):
     """out[j] = points[1 + j] − points[1 + n + j]: the symmetric sigma-point differences."""
     for j in range(n):
         for i in range(points.shape[1]):
@@ -495,7 +495,7 @@ def _shift(ca, sa, d):
 
 
 @numba.njit(**JIT_OPTIONS)
-def _measure_points(points, m, out):
+def measure_points(points, m, out):
     """h (15) of every row of points (npts, n) into out (npts, 3M) (no row views)."""
     for q in range(points.shape[0]):
         th = points[q, 2 * m]
@@ -634,7 +634,7 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
         # Predict (Särkkä S(16)-(18)): sigma points of (m_{k−1}, P_{k−1}) through F(x) = x + Δt f(x).
         lower = lfilt[k]
         psd_cholesky(cov, lower, wtmp)
-        _sigma_points(mean, lower, sqrt_c, sig)
+        sigma_points(mean, lower, sqrt_c, sig)
         # Headings' cos/sin at every point: the pair X_{±j} = x̄ ± √c L_j shares
         # one sin/cos of each offset d (cos(a ± d) = cos a cos d ∓ sin a sin d, …).
         for a in range(m):
@@ -658,12 +658,12 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
             oc[1 + j], os_[1 + j], oc[1 + n + j], os_[1 + n + j] = _shift(oc[0], os_[0], sqrt_c * lower[2 * m, j])
         drift_points(sig, same, m, delta, params, tc, ts, oc, os_, dt, prop,  # noqa: F821 (bound per law)
                      xq, cq, sq, fx, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
-        _weighted_mean(prop, wm, mp)
-        _weighted_cov(prop, mp, wc, dev, wdev, pp)
+        weighted_mean(prop, wm, mp)
+        weighted_cov(prop, mp, wc, dev, wdev, pp)
         for i in range(n):
             pp[i, i] += qk[k - 1, i]
             m_pred[k, i] = mp[i]
-        _plus_minus(prop, n, dprop[k])          # D_k = half · L_{k−1} ΔY, applied backward
+        plus_minus(prop, n, dprop[k])          # D_k = half · L_{k−1} ΔY, applied backward
 
         # Update (S(19)-(24)). The distances through the sigma points of (m⁻_k, P⁻_k);
         # headings and speeds exactly (linear rows of h, see above).
@@ -686,8 +686,8 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
                     xm, ym = mp[a] - ex, mp[m + a] - ey
                     rs[1 + j, a] = np.sqrt(xp * xp + yp * yp)
                     rs[1 + n + j, a] = np.sqrt(xm * xm + ym * ym)
-        _weighted_mean(rs, wm, rbar)
-        _weighted_cov(rs, rbar, wc, rdev, wrdev, srr)
+        weighted_mean(rs, wm, rbar)
+        weighted_cov(rs, rbar, wc, rdev, wrdev, srr)
         for j in range(n):
             for a in range(m):
                 ycol[j, a] = half * (rs[1 + j, a] - rs[1 + n + j, a])
