@@ -246,6 +246,7 @@ def serve(node: Node, agent: Agent, stop: StopSignal, reopen_after: float) -> st
     gone for ``reopen_after`` s ("reopen": the caller opens a fresh session)."""
     s, keys = agent.settings, Keys(agent.settings.transport.namespace)
     agent.sessions += 1
+    stop.on_set(node.wake)   # SIGTERM ends the wait for the next event at once
     node.subscribe("obs", keys.obs(s.id))   # the loop answers the newest observation it drained
     node.subscribe("formation", keys.formation)
     node.watch_liveliness("world", keys.alive_world)

@@ -43,6 +43,7 @@ from .processes import Child
 from .zygote import Zygote
 
 POLL = 0.05          # s between checks of children and signals
+RUN_POLL = 0.02      # the same while the run goes: the world's exit is seen within it (teardown)
 WORLD_GRACE = 15.0   # s the world gets after SIGINT to finish its step and write its metrics
 AGENT_GRACE = 5.0    # s an agent gets after SIGTERM before SIGKILL
 WORLD_REJOIN_GRACE = 5.0  # --only agents through a router: s the world's token may be away once the router is back
@@ -337,7 +338,7 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
                     _launch_event(run_dir, "gave_up", agent=i, exit=c.poll(), restart=restarts.get(i, 0))
                 _say(f"warning: {c.name} {_describe_exit(c)} during the run; "
                      "the world applies the fallback command for it")
-            time.sleep(POLL)
+            time.sleep(RUN_POLL)
 
         if failure is not None:
             _say(f"error: {failure}")

@@ -177,8 +177,18 @@ class StopSignal:
         self._wake_r, self._wake_w = socket.socketpair()
         for end in (self._wake_r, self._wake_w):
             end.setblocking(False)
+        self._wakers: list[Callable[[], Any]] = []
         for s in signals:
             signal.signal(s, self._on_signal)
+
+    def on_set(self, wake: Callable[[], Any]) -> None:
+        """Also call ``wake()`` when the signal is set (at once if it already is), e.g. a
+        ``Node``'s ``wake`` so that a loop blocked in ``next`` sees the stop now rather than
+        at its timeout. It runs inside the signal handler: it must take no lock
+        (``queue.SimpleQueue.put`` is documented as safe there)."""
+        self._wakers.append(wake)
+        if self._stopped:
+            wake()
 
     def _on_signal(self, signum, _frame) -> None:
         self.count += 1
@@ -194,6 +204,11 @@ class StopSignal:
                 self._wake_w.send(b"\0")
             except OSError:  # full (cannot be, one byte) or closed: the flag is set anyway
                 pass
+            for wake in tuple(self._wakers):
+                try:
+                    wake()
+                except Exception:  # a waker must not break a signal handler; the flag is set
+                    pass
 
     def is_set(self) -> bool:
         return self._stopped
@@ -410,6 +425,12 @@ class Node:
 
     def next_nowait(self) -> tuple[str, Any] | None:
         return self.next(0.0)
+
+    def wake(self) -> None:
+        """Put a ``("wake", None)`` event into the inbox: ``next`` returns at once. Safe in a
+        signal handler (``SimpleQueue.put`` takes no lock a handler could deadlock on);
+        ``StopSignal.on_set(node.wake)`` makes a stop end a blocked ``next``."""
+        self._inbox.put(("wake", None))
 
 
 def exit_process(code: int, nodes: "Node | Iterable[Node]" = ()) -> int:
