@@ -115,14 +115,14 @@ def run_config(scenario: Scenario | None, params: Params = None) -> ControllerCo
 
 
 def resolve_law(config: ControllerConfig):
-    """The compiled reference law of ``config``, resolved (and checked) once per name.
+    """The compiled reference law of ``config``, resolved (and checked) once per name; None for
+    the default law (the launcher validates without loading numba; the kernels hold it).
 
     Raises ``ConfigError`` naming the ``reference`` field when the law is unusable.
     """
-    from . import reference   # numba: only what runs or validates a controller pays for it
-
-    if config.reference == DEFAULT_LAW:
-        return reference.flocking
+    if config.reference == DEFAULT_LAW:   # checked by its tests: no import of numba for it here
+        return None
+    from . import reference   # numba: only a run with a plug-in law pays for it here
     try:
         return reference.resolve(config.reference)
     except reference.LawError as exc:
