@@ -236,7 +236,12 @@ def main(argv: list[str] | None = None) -> int:
     seeds_msgs = valid_messages(args.robots)
     seed_bytes = [encode(m) for m in seeds_msgs]
     bodies = [body_of(m) for m in seeds_msgs]
-    with zenoh.open(build_config("peer", connect=args.connect, lease_ms=1000)) as session:
+    conf = build_config("peer", connect=args.connect, lease_ms=1000)
+    # The last agent starts after "fuzz: ready" and the world then starts at once (a peer's open
+    # has no scouting delay on loopback): retry its endpoint every 50 ms, not every second, so the
+    # fuzzer reaches it within a few steps of the run.
+    conf.insert_json5("connect/retry", "{period_init_ms: 20, period_max_ms: 50, period_increase_factor: 1.5}")
+    with zenoh.open(conf) as session:
         fz = Fuzzer(session, keys, args.robots)
         pool = hypothesis_pool(300, args.seed)
         print("fuzz: ready", file=sys.stderr, flush=True)
