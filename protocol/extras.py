@@ -5,7 +5,7 @@ launcher, the records (JSON lines and MCAP), the plots and the live view.
 Three features need more, each behind an extra of ``pyproject.toml``:
 
     mpc      casadi (IPOPT): the MPC baseline, ``--controller mpc`` / ``controller = "mpc"``
-    cluster  distributed (Dask): ``launch batch --executor dask``
+    cluster  distributed (Dask): ``experiments.batch --executor dask``
     ros2     rosbags (CDR, RIHS01) and xxhash (rmw_zenoh's GID): ``[backend] kind = "ros2"``
 
 ``require(extra, feature)`` is called where a feature is chosen, before any

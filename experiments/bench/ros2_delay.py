@@ -52,7 +52,7 @@ def in_loop(duration: float, out: Path) -> dict:
                                                    "--quiet", "--no-warmup"),
                            stdout=subprocess.DEVNULL, stderr=open(out / "launch.log", "w"))
     if code != 0:
-        raise SystemExit(f"bench_ros2: the run failed (exit {code}); see {out / 'launch.log'}")
+        raise SystemExit(f"ros2_delay: the run failed (exit {code}); see {out / 'launch.log'}")
     return json.loads((run / "metrics.json").read_text())
 
 
@@ -99,9 +99,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="bench-ros2-") as tmp:
-        print("bench_ros2: running pentagon-ros2 with simulated robots ...", file=sys.stderr, flush=True)
+        print("ros2_delay: running pentagon-ros2 with simulated robots ...", file=sys.stderr, flush=True)
         m = in_loop(args.duration, Path(tmp))
-    print("bench_ros2: baseline (parse a pose, put a Twist at once) ...", file=sys.stderr, flush=True)
+    print("ros2_delay: baseline (parse a pose, put a Twist at once) ...", file=sys.stderr, flush=True)
     base = echo_baseline()
     compute = m.get("compute_ms_median") or 0.0
     fig = {

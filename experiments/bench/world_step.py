@@ -176,13 +176,13 @@ def main(argv=None) -> int:
         if not sizes or min(sizes) < 2 or args.steps < 3 or args.reps < 1:
             raise ValueError
     except ValueError:
-        print("bench_world: --robots takes sizes >= 2 (e.g. 100,1000), --steps >= 3, --reps >= 1",
+        print("world_step: --robots takes sizes >= 2 (e.g. 100,1000), --steps >= 3, --reps >= 1",
               file=sys.stderr)
         return 2
     results = {}
     base = float(np.median(stepper_per_step(scenario(5, args.steps), args.steps)))
     for n in sizes:
-        print(f"bench_world: {n} robots ...", file=sys.stderr, flush=True)
+        print(f"world_step: {n} robots ...", file=sys.stderr, flush=True)
         sc = scenario(n, args.steps)
         step = float(np.median(stepper_per_step(sc, args.steps)))
         base_again = float(np.median(stepper_per_step(scenario(5, args.steps), args.steps)))

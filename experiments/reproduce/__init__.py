@@ -1,4 +1,4 @@
-"""``python -m experiments.reproduce`` (or ``python -m experiments.reproduce``): every figure and table of the
+"""``python -m experiments.reproduce`` (or ``formation reproduce``): every figure and table of the
 paper's section 5, one command.
 
     python -m experiments.reproduce [--quick] [--out DIR] [--seeds N] [--jobs J] [--reuse]

@@ -1,4 +1,4 @@
-"""``python -m experiments.reproduce [flags]`` (the same as ``python -m experiments.reproduce``)."""
+"""``python -m experiments.reproduce [flags]`` (``formation reproduce``; ``experiments.reproduce.cli``)."""
 
 import sys
 

@@ -1,5 +1,5 @@
-"""The command line of the reproduction: ``python -m experiments.reproduce`` (also ``python -m
-launch reproduce``), its flags, and the exit status (1 when a step failed)."""
+"""The command line of the reproduction: ``python -m experiments.reproduce`` (also ``formation
+reproduce``), its flags, and the exit status (1 when a step failed)."""
 
 from __future__ import annotations
 
