@@ -482,13 +482,34 @@ def far_states_section(summary_path: Path) -> str:
     rows = "\n".join(f"| {FAR_STATES_NAMES.get(name, name)} | {b['median_abs_diff_omega']:.3f} | "
                      f"{b['median_abs_diff_accel']:.3f} | {b['corr_omega']:.3f} |"
                      for name, b in far["by_smoother"].items())
+    base = summary_path.parent
+    cost = ""
+    bench = base / "bench_m4.json"
+    if bench.exists():
+        rows_b = json.loads(bench.read_text(encoding="utf-8"))
+        cost = ("\n\nCost per correction at M = 4, λ = 1, against the default in the same run: " + "; ".join(
+            f"{r['mode']} {r['median_ms']:.0f} ms against {r['default_median_ms']:.1f} ms ({r['ratio_of_medians']:.0f}×, "
+            f"median {r['median_passes']:.0f} passes)" for r in rows_b)
+            + f" (target ≤ 5×: {'met' if max(r['ratio_of_medians'] for r in rows_b) <= 5 else 'not met'}).")
+    loop = ""
+    closed = base / "closed_loop.json"
+    if closed.exists():
+        runs = json.loads(closed.read_text(encoding="utf-8"))
+        def ttf(r):
+            return "not reached" if r["time_to_formation"] is None else f"{r['time_to_formation']:.1f} s"
+        by = {}
+        for r in runs:
+            by.setdefault(r["seed"], {})[r["smoother"]] = r
+        loop = ("\n\nClosed loop, `pentagon-infinite-lam1` (" + f"{runs[0]['duration']:.0f}" + " s), time to F, unscented → iterated: "
+                + "; ".join(f"seed {seed}: {ttf(v['unscented'])} → {ttf(v['iterated'])}" for seed, v in sorted(by.items())
+                            if "unscented" in v and "iterated" in v) + ".")
     return ("## Far from formation: the smoother against the path integral\n\n"
             f"{far['states']} states at λ = 1, M = 4, formation error {lo:.1f}-{hi:.1f} m, each robot's correction "
             "against a tempered SMC estimate of the path-integral control (52) (`analysis.pi_smc`, independent "
             f"runs, median SE {far['smc_median_se'][0]:.3f} rad/s and {far['smc_median_se'][1]:.3f} m/s²). Targets of the iterated smoother: median |Δω| ≤ 0.05 rad/s, "
             "median |Δa| ≤ 0.1 m/s², correlation of ω ≥ 0.99.\n\n"
             "| smoother | median abs Δω (rad/s) | median abs Δa (m/s²) | corr ω |\n"
-            "|---|---|---|---|\n" + rows + "\n\nThe method, the SMC validation, the cost and the closed loop: "
+            "|---|---|---|---|\n" + rows + cost + loop + "\n\nThe method, the SMC validation, the cost and the closed loop: "
             "[FAR_STATES.md](FAR_STATES.md) (`python -m analysis.far_states_report`).\n")
 
 
