@@ -282,24 +282,25 @@ def summary(procs: Procs, name: str = "world") -> dict:
 
 # ---------- Records of launched runs
 
-def trajectory_rows(run_dir):
+def jsonl_rows(path: Path, skip_bad: bool = False) -> list[dict]:
+    """The JSON lines of ``path`` as written so far ([] without the file): a line that does not
+    parse (one being written) ends the list, or with ``skip_bad`` is skipped."""
     rows = []
-    for line in (run_dir / "trajectory.jsonl").read_text().splitlines():
+    for line in path.read_text().splitlines() if path.exists() else []:
         try:
             rows.append(json.loads(line))
         except ValueError:
-            break
+            if not skip_bad:
+                break
     return rows
 
 
+def trajectory_rows(run_dir):
+    return jsonl_rows(run_dir / "trajectory.jsonl")
+
+
 def events_of(run_dir):
-    out = []
-    for line in (run_dir / "events.jsonl").read_text().splitlines():
-        try:
-            out.append(json.loads(line))
-        except ValueError:
-            pass
-    return out
+    return jsonl_rows(run_dir / "events.jsonl", skip_bad=True)
 
 
 def pentagon_reference(tmp, **world):

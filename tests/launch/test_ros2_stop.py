@@ -12,7 +12,7 @@ import pytest
 
 from protocol import ros2
 from protocol.scenario import parse_scenario
-from tests.support import kill_group, launch_argv, pids_with, start, wait_for
+from tests.support import jsonl_rows, kill_group, launch_argv, pids_with, start, wait_for
 
 TWO = """name = "ros2-two"
 seed = 4
@@ -31,15 +31,7 @@ mode = "reference"
 
 
 def _commands(path):
-    out = []
-    for line in path.read_text().splitlines() if path.exists() else []:
-        try:
-            row = json.loads(line)
-        except ValueError:
-            break
-        if "v" in row:
-            out.append(row)
-    return out
+    return [row for row in jsonl_rows(path) if "v" in row]
 
 
 def test_sigterm_to_the_world_leaves_every_robot_with_a_zero_command_last(tmp_path):

@@ -12,13 +12,12 @@ from __future__ import annotations
 
 import json
 import signal
-import subprocess
 import sys
 import time
 
 from protocol import ros2
 from protocol.zconfig import free_port
-from tests.support import REPO, env, kill_group, launch_argv, start, wait_for
+from tests.support import jsonl_rows, kill_group, launch_argv, start, wait_for
 from world.ros2sim import ABORTED
 
 SCENARIO = """name = "ros2-legacy"
@@ -36,16 +35,6 @@ pose = "pose"
 [controller]
 mode = "reference"
 """
-
-
-def _rows(path):
-    out = []
-    for line in path.read_text().splitlines() if path.exists() else []:
-        try:
-            out.append(json.loads(line))
-        except ValueError:
-            break
-    return out
 
 
 def _robot(router, ns, log, attachment, x):
@@ -76,7 +65,7 @@ def test_the_simulated_old_robot_aborts_on_a_33_byte_attachment(tmp_path):
                 pub.put(codec.encode_cmd("twist", 0.1, 0.0))
                 time.sleep(0.1)
         assert robot.wait(10) == ABORTED, (tmp_path / "old0.out").read_text()
-        assert any("aborted" in r for r in _rows(tmp_path / "old0.jsonl"))
+        assert any("aborted" in r for r in jsonl_rows(tmp_path / "old0.jsonl"))
     finally:
         kill_group(robot)
         kill_group(router)
@@ -98,10 +87,10 @@ def test_an_old_robot_is_refused_and_stopped_in_its_format_while_a_current_one_i
         world = (run / "logs" / "world.log").read_text()
         assert "robot 0 (old0) refused" in world and "rmw_zenoh 0.2.0-0.2.3" in world, world
         assert robots["old0"].poll() is None, (tmp_path / "old0.out").read_text()   # not aborted
-        old = [r for r in _rows(logs["old0"]) if "v" in r]
-        new = [r for r in _rows(logs["new1"]) if "v" in r]
+        old = [r for r in jsonl_rows(logs["old0"]) if "v" in r]
+        new = [r for r in jsonl_rows(logs["new1"]) if "v" in r]
         assert old and all((r["v"], r["omega"]) == (0.0, 0.0) for r in old)
-        assert not any("aborted" in r for r in _rows(logs["old0"]))
+        assert not any("aborted" in r for r in jsonl_rows(logs["old0"]))
         assert any(r["v"] or r["omega"] for r in new) and (new[-1]["v"], new[-1]["omega"]) == (0.0, 0.0)
         metrics = json.loads((run / "metrics.json").read_text())
         assert metrics["ros2_refused"] == ["old0"], metrics
