@@ -76,18 +76,49 @@ class Neighbor:
 
 
 @dataclass(frozen=True)
+class Obstacle:
+    """One sensed static disc obstacle, in the observing agent's body frame.
+
+    rel_pos  (x, y) of the disc's centre minus p_i, m, in i's body frame.
+    radius   the disc's radius, m (> 0); the robot's own radius is the
+             controller's ``robot_radius`` (the world's collision radius).
+    """
+
+    rel_pos: tuple[float, float]
+    radius: float
+
+    def __post_init__(self) -> None:
+        try:
+            x, y = self.rel_pos
+        except (TypeError, ValueError):
+            raise ViewError("obstacles.rel_pos: expected two numbers [x, y]") from None
+        object.__setattr__(self, "rel_pos", (_number("obstacles.rel_pos[0]", x), _number("obstacles.rel_pos[1]", y)))
+        radius = _number("obstacles.radius", self.radius)
+        if radius <= 0:
+            raise ViewError(f"obstacles.radius: must be > 0, got {radius}")
+        object.__setattr__(self, "radius", radius)
+
+
+@dataclass(frozen=True)
 class LocalView:
-    """Agent i's observation of itself and its neighbours at one instant.
+    """Agent i's observation of itself, its neighbours and the obstacles it senses at one instant.
 
     own_speed  v_i, m/s (odometry).
     neighbors  the observed neighbours, in any order; ids are unique.
+    obstacles  the sensed obstacles, nearest first (none: the paper's setting).
     """
 
     own_speed: float
     neighbors: tuple[Neighbor, ...]
+    obstacles: tuple[Obstacle, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "own_speed", _number("own_speed", self.own_speed))
+        obstacles = tuple(self.obstacles)
+        for ob in obstacles:
+            if not isinstance(ob, Obstacle):
+                raise ViewError("obstacles: every entry must be an Obstacle")
+        object.__setattr__(self, "obstacles", obstacles)
         nbs = tuple(self.neighbors)
         for nb in nbs:
             if not isinstance(nb, Neighbor):
