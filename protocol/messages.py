@@ -30,6 +30,7 @@ from typing import Any
 
 MAX_ROBOTS = 1024
 MAX_NEIGHBORS = MAX_ROBOTS - 1
+MAX_OBSTACLES = 64  # sensed obstacles in one Observation (the world sends the nearest first)
 MAX_MATRIX_ROBOTS = 128  # a deltas matrix beyond this is ≥ 150 kB on the wire: use points
 MAX_ROBOT_ID = 1_000_000
 MAX_NAME_LEN = 128

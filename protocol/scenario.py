@@ -127,7 +127,7 @@ from typing import Any, Mapping
 
 from . import paper
 from .keys import KeyExprError, check_namespace
-from .messages import MAX_MATRIX_ROBOTS, MAX_NEIGHBORS, MAX_ROBOTS
+from .messages import MAX_MATRIX_ROBOTS, MAX_NEIGHBORS, MAX_OBSTACLES, MAX_ROBOTS
 from .ros2 import CMD_TYPES, POSE_TYPES, check_namespace as ros_namespace
 from .zconfig import DEFAULT_ENDPOINT, DEFAULT_LEASE_MS, ZConfigError, check_endpoint
 
@@ -139,6 +139,8 @@ SHAPES = ("polygon", "line", "explicit", "lattice", "points")
 LATTICES = ("hex", "square")
 REGIONS = ("disc", "rect")
 DEFAULT_MAX_NEIGHBORS = 64
+DEFAULT_OBSTACLE_RANGE = 10.0   # m, surface distance within which a robot senses an obstacle
+DEFAULT_MAX_OBSTACLES = 8       # the nearest this many are sensed (the wire carries at most MAX_OBSTACLES)
 MIN_POINT_GAP = 1e-6  # formation.points closer than this (m) are duplicates
 SLOTS = ("assigned", "by_id")
 GRAPHS = ("complete", "knearest", "range")
@@ -196,6 +198,17 @@ class SensingSpec:
     k: int = 2
     radius: float = 10.0
     max_neighbors: int = DEFAULT_MAX_NEIGHBORS
+    obstacle_range: float = DEFAULT_OBSTACLE_RANGE
+    max_obstacles: int = DEFAULT_MAX_OBSTACLES
+
+
+@dataclass(frozen=True)
+class ObstacleSpec:
+    """A static disc obstacle: centre (x, y) and radius, metres, in the world frame."""
+
+    x: float
+    y: float
+    radius: float
 
 
 @dataclass(frozen=True)
@@ -274,6 +287,7 @@ class Scenario:
     network: NetworkSpec = field(default_factory=NetworkSpec)
     controller_params: Mapping[str, Any] = field(default_factory=dict)
     backend: "BackendSpec" = field(default_factory=lambda: BackendSpec())
+    obstacles: tuple[ObstacleSpec, ...] = ()
 
     @property
     def steps(self) -> int:
@@ -327,7 +341,7 @@ def from_dict(raw: Mapping[str, Any]) -> Scenario:
     """Validate a scenario from its parsed table."""
     r = _Table("", raw)
     r.only("name", "seed", "duration", "controller", "stop_when_formed", "stepping", "robots",
-           "formation", "sensing", "world", "events", "faults", "network", "controller", "backend")
+           "formation", "sensing", "world", "events", "faults", "network", "controller", "backend", "obstacles")
     name = r.string("name", "scenario")
     seed = r.integer("seed", 0, lo=0)
     duration = r.number("duration", 60.0, positive=True)
@@ -362,8 +376,10 @@ def from_dict(raw: Mapping[str, Any]) -> Scenario:
             raise ScenarioError(f"backend.{key}: {getattr(backend, key)} exceeds world.{key} = "
                                 f"{getattr(world, key)} (the world's limits bound the backend's)")
     _check_speeds(robots, Scenario(world=world).limits(), world)   # the backend's limit binds its commands only
+    obstacles = tuple(_obstacle(t) for t in r.tables("obstacles"))
+    _check_initial_clear(robots, obstacles, world)
     return Scenario(name, seed, duration, controller, stop, stepping, robots, formation, sensing,
-                    world, events, faults, network, controller_params, backend)
+                    world, events, faults, network, controller_params, backend, obstacles)
 
 
 def _robots(t: "_Table") -> RobotsSpec:
@@ -492,8 +508,28 @@ def _lattice_capacity(lattice: str, spacing: float, region: str, radius: float |
     return count
 
 
+def _obstacle(t: "_Table") -> ObstacleSpec:
+    t.only("x", "y", "radius")
+    return ObstacleSpec(t.number("x", 0.0, required=True), t.number("y", 0.0, required=True),
+                        t.number("radius", 0.0, positive=True, required=True))
+
+
+def _check_initial_clear(robots: RobotsSpec, obstacles: tuple[ObstacleSpec, ...], world: WorldSpec) -> None:
+    """No robot given by ``robots.initial`` starts with its disc (world.collision_radius) overlapping an
+    obstacle. Drawn starts are checked where they are drawn (the world's initial states)."""
+    if robots.initial is None:
+        return
+    for k, ob in enumerate(obstacles):
+        for i, (x, y, *_rest) in enumerate(robots.initial):
+            gap = math.hypot(x - ob.x, y - ob.y) - ob.radius - world.collision_radius
+            if gap < 0:
+                raise ScenarioError(f"obstacles[{k}]: robot {i} starts inside it (robots.initial[{i}] at "
+                                    f"({x}, {y}) overlaps the disc by {-gap:.3g} m with collision_radius "
+                                    f"{world.collision_radius} m)")
+
+
 def _sensing(t: "_Table", count: int) -> SensingSpec:
-    t.only("graph", "k", "radius", "max_neighbors")
+    t.only("graph", "k", "radius", "max_neighbors", "obstacle_range", "max_obstacles")
     graph = t.choice("graph", "complete", GRAPHS)
     cap = t.integer("max_neighbors", DEFAULT_MAX_NEIGHBORS, lo=1, hi=MAX_NEIGHBORS)
     k = t.integer("k", min(2, count - 1), lo=1, hi=count - 1)
@@ -504,7 +540,9 @@ def _sensing(t: "_Table", count: int) -> SensingSpec:
         raise ScenarioError(f"sensing.max_neighbors: complete sensing gives each of the {count} robots "
                             f"{count - 1} neighbours, more than max_neighbors = {cap}; use graph = "
                             f"\"knearest\" or \"range\", or raise sensing.max_neighbors (at most {MAX_NEIGHBORS})")
-    return SensingSpec(graph, k, radius, cap)
+    obstacle_range = t.number("obstacle_range", DEFAULT_OBSTACLE_RANGE, positive=True)
+    max_obstacles = t.integer("max_obstacles", DEFAULT_MAX_OBSTACLES, lo=0, hi=MAX_OBSTACLES)
+    return SensingSpec(graph, k, radius, cap, obstacle_range, max_obstacles)
 
 
 def _world(t: "_Table") -> WorldSpec:
@@ -734,6 +772,8 @@ def dump_scenario(s: Scenario) -> str:
         lines.append("")
     for ev in s.events:
         lines += ["[[events]]", f"t = {_toml(ev.t)}", f"formation = {_toml(_formation_dict(ev.formation))}", ""]
+    for ob in s.obstacles:
+        lines += ["[[obstacles]]", f"x = {_toml(ob.x)}", f"y = {_toml(ob.y)}", f"radius = {_toml(ob.radius)}", ""]
     if s.backend != BackendSpec():
         lines += ["[backend]"] + [f"{k} = {_toml(v)}" for k, v in vars(s.backend).items() if v is not None] + [""]
     return "\n".join(lines)
