@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from protocol.messages import Command, Formation, NeighborCorrection, Observation
 
-from .view import ControlResult, LocalView, Neighbor, ViewError
+from .view import ControlResult, LocalView, Neighbor, Obstacle, ViewError
 
 
 def covers(formation: Formation, agent_id: int, obs: Observation) -> bool:
@@ -24,7 +24,8 @@ def covers(formation: Formation, agent_id: int, obs: Observation) -> bool:
 
 
 def view_of(obs: Observation, formation: Formation) -> LocalView:
-    """Agent ``obs.agent_id``'s local view: its observation with δ_im from ``formation``.
+    """Agent ``obs.agent_id``'s local view: its observation with δ_im from ``formation``, and the
+    obstacles it senses (body frame, nearest first, as the world sent them).
 
     Raises ``ViewError`` when the formation does not cover a robot, or a
     neighbour is unusable (distance 0).
@@ -34,7 +35,8 @@ def view_of(obs: Observation, formation: Formation) -> LocalView:
         raise ViewError(f"formation v{formation.version} ({formation.size} robots) does not cover agent {i} "
                         f"and neighbours {[nb.id for nb in obs.neighbors]}")
     return LocalView(obs.own_speed, tuple(Neighbor.from_observed(nb.id, nb.rel_pos, nb.rel_heading, nb.speed,
-                                                                 formation.delta(i, nb.id)) for nb in obs.neighbors))
+                                                                 formation.delta(i, nb.id)) for nb in obs.neighbors),
+                     tuple(Obstacle(ob.rel_pos, ob.radius) for ob in obs.obstacles))
 
 
 def command_of(agent_id: int, step: int, result: ControlResult, clamped: tuple[int, ...] = ()) -> Command:

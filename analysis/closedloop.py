@@ -15,8 +15,8 @@ and config (the commands are the same function of the same observations),
 except the measured ``compute_ms``.
 
 ``local_view`` is the one "world state -> a robot's LocalView" of the analyses:
-the world's sensing (``world.sensing.observe``), the wire's Observation, and the
-agent's ``view_of``, the path an observation takes in a run.
+the world's sensing (``world.sensing.observe``, ``sense_obstacles``), the wire's
+Observation, and the agent's ``view_of``, the path an observation takes in a run.
 """
 
 from __future__ import annotations
@@ -37,10 +37,10 @@ from agents.view import LocalView
 from agents.wire import command_of, view_of
 from protocol.codec import decode, encode
 from protocol.keys import Keys
-from protocol.messages import Formation, ObservedNeighbor, Observation
-from protocol.scenario import Scenario, dump_scenario
+from protocol.messages import Formation, ObservedNeighbor, ObservedObstacle, Observation
+from protocol.scenario import DEFAULT_MAX_OBSTACLES, DEFAULT_OBSTACLE_RANGE, Scenario, dump_scenario
 from world.record import MemoryWriter, Record, RunWriter
-from world.sensing import observe
+from world.sensing import observe, sense_obstacles
 from world.stepping import Stepper
 
 StepHook = Callable[[int, float, np.ndarray, np.ndarray, np.ndarray], None]
@@ -54,11 +54,15 @@ def formation_of(deltas: np.ndarray, version: int = 0, name: str = "deltas",
 
 
 def local_view(states: np.ndarray, i: int, neighbors: Sequence[int] | None, formation: Formation | np.ndarray,
-               noise: np.ndarray | None = None) -> LocalView:
+               noise: np.ndarray | None = None, obstacles: np.ndarray | None = None, *,
+               obstacle_range: float = DEFAULT_OBSTACLE_RANGE,
+               max_obstacles: int = DEFAULT_MAX_OBSTACLES) -> LocalView:
     """Robot i's LocalView of world ``states`` (R, 4) rows (x, y, θ, v), observing ``neighbors``
     (None: every other robot, the complete graph), with δ_im from ``formation`` (a Formation
     message, or an (R, R) matrix of δ: ``formation_of``): the world's sensing, the wire's
-    Observation, the agent's view.
+    Observation, the agent's view. ``obstacles``: optional (K, 3) [x, y, radius] static discs in
+    the world frame, sensed as the world senses them (``world.sensing.sense_obstacles`` with the
+    scenario's ``sensing.obstacle_range`` and ``sensing.max_obstacles``; noise-free).
 
     About 40 µs a view (Observation validation included): 25,600 views (the Fig. 3
     grid) cost about a second, against the smoother's milliseconds per view.
@@ -68,9 +72,12 @@ def local_view(states: np.ndarray, i: int, neighbors: Sequence[int] | None, form
     if not isinstance(formation, Formation):
         formation = formation_of(formation)
     own_speed, rows = observe(states, i, list(neighbors), noise)
+    sensed = () if obstacles is None else tuple(
+        ObservedObstacle((x, y), r) for x, y, r in
+        sense_obstacles(states, obstacles, obstacle_range, max_obstacles, robots=[i])[0])
     obs = Observation(i, 0, 0.0, own_speed,
                       tuple(ObservedNeighbor(m, (rx, ry), rh, vm) for m, rx, ry, rh, vm in rows),
-                      formation.version)
+                      formation.version, sensed)
     return view_of(obs, formation)
 
 

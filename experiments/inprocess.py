@@ -56,7 +56,7 @@ def main(argv=None) -> int:
     m = run_episode(plan, out, quiet=not args.progress, progress=args.progress)
     keys = ("completed", "completed_steps", "time_to_formation", "time_to_neighbors", "time_to_shape",
             "formation_error_final", "neighbor_error_final", "shape_error_final", "min_distance", "collisions",
-            "fallbacks", "controller_failures", "controller_skipped", "compute_ms_median", "wall_s")
+            "obstacle_collisions", "min_obstacle_clearance", "fallbacks", "controller_failures", "controller_skipped", "compute_ms_median", "wall_s")
     print(json.dumps({k: m.get(k) for k in keys}))
     print(f"run directory: {out}\nnext: python -m launch plot {out}")
     return 0 if m.get("completed") else 1

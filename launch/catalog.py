@@ -94,6 +94,13 @@ def plan(spec: str, *, seed: int | None = None, duration: float | None = None,
     except proto.ScenarioError as exc:
         raise ScenarioError(f"override: {exc}") from None
 
+    if scenario.obstacles and scenario.robots.initial is None and scenario.backend.kind == "sim":
+        from world.dynamics import initial_states
+        try:
+            initial_states(scenario)   # the seeded draw the world will make, refused if a start is inside
+        except proto.ScenarioError as exc:
+            raise ScenarioError(f"{path.name}: {exc}") from None
+
     table = dict(scenario.controller_params)
     config = _config(scenario, {}, path.name)
     from protocol.extras import require_scenario

@@ -32,6 +32,11 @@ def summary_table(metrics: dict, plan=None) -> str:
         ("time to formation", "not reached" if ttf is None else f"{ttf:.1f} s"),
         ("min pairwise distance", _fmt(metrics.get("min_distance"), "m")),
         ("collisions", _fmt(metrics.get("collisions"))),
+    ]
+    if metrics.get("min_obstacle_clearance") is not None:   # a scenario with [[obstacles]]
+        rows += [("obstacle contacts (robot-steps)", _fmt(metrics.get("obstacle_collisions"))),
+                 ("min obstacle clearance", _fmt(metrics["min_obstacle_clearance"], "m"))]
+    rows += [
         ("final formation error", _fmt(metrics.get("formation_error_final"), "m")),
     ]
     if metrics.get("neighbor_error_final") is not None:   # large teams: the errors that mean something

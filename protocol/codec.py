@@ -10,6 +10,8 @@ kinds: "observation", "command", "world_state", "formation", "record_line"
 are compact arrays:
 
     Observation.neighbors             [[id, [x, y], rel_heading, speed], ...]
+    Observation.obstacles             [[[x, y], radius], ...]   (optional, nearest first,
+                                      at most MAX_OBSTACLES = 64 entries)
     Command.neighbor_corrections      [[id, omega_corr, accel_corr], ...]
     WorldState.states / Formation.deltas / Formation.points  lists of lists of floats
 
@@ -23,7 +25,7 @@ The message always names the field.
 Optional fields (``OPTIONAL``, added after schema 1 was fixed): written only when
 not at their default and decoded as the default when absent, so a peer of an older
 version reads these messages and its messages are read here
-(``Command.clamped_neighbors``).
+(``Command.clamped_neighbors``, ``Observation.obstacles``).
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from typing import Any, TypeVar
 
 import msgpack
 
-from .messages import (Command, Formation, NeighborCorrection, ObservedNeighbor, Observation,
+from .messages import (Command, Formation, NeighborCorrection, ObservedNeighbor, ObservedObstacle, Observation,
                        ProtocolError, RecordLine, WorldState)
 
 SCHEMA_VERSION = 1
@@ -48,7 +50,8 @@ KINDS: dict[str, type] = {
 }
 _KIND_OF = {cls: kind for kind, cls in KINDS.items()}
 _FIELDS = {cls: tuple(f.name for f in dataclasses.fields(cls)) for cls in KINDS.values()}
-OPTIONAL: dict[type, dict[str, Any]] = {Command: {"clamped_neighbors": ()}}   # field -> default (absent)
+OPTIONAL: dict[type, dict[str, Any]] = {Command: {"clamped_neighbors": ()},   # field -> default (absent)
+                                        Observation: {"obstacles": ()}}
 
 M = TypeVar("M")
 
@@ -73,6 +76,8 @@ def encode(message: Any) -> bytes:
         body[name] = value
     if kind == "observation":
         body["neighbors"] = [[nb.id, list(nb.rel_pos), nb.rel_heading, nb.speed] for nb in message.neighbors]
+        if "obstacles" in body:
+            body["obstacles"] = [[list(ob.rel_pos), ob.radius] for ob in message.obstacles]
     elif kind == "command":
         body["neighbor_corrections"] = [[nc.id, nc.omega_corr, nc.accel_corr]
                                         for nc in message.neighbor_corrections]
@@ -128,6 +133,9 @@ def decode(data: bytes | bytearray | memoryview, expect: type[M] | None = None) 
         if cls is Observation:
             values["neighbors"] = tuple(_neighbor(i, row) for i, row in
                                         enumerate(_list("observation.neighbors", values["neighbors"])))
+            if "obstacles" in body:
+                values["obstacles"] = tuple(_obstacle(i, row) for i, row in
+                                            enumerate(_list("observation.obstacles", body["obstacles"])))
         elif cls is Command:
             values["neighbor_corrections"] = tuple(
                 _correction(i, row) for i, row in
@@ -156,6 +164,16 @@ def _neighbor(i: int, row: Any) -> ObservedNeighbor:
     if len(row) != 4:
         raise ProtocolError(f"observation.neighbors[{i}]: expected [id, [x, y], rel_heading, speed]")
     return ObservedNeighbor(row[0], row[1], row[2], row[3])
+
+
+def _obstacle(i: int, row: Any) -> ObservedObstacle:
+    row = _list(f"observation.obstacles[{i}]", row)
+    if len(row) != 2:
+        raise ProtocolError(f"observation.obstacles[{i}]: expected [[x, y], radius]")
+    try:
+        return ObservedObstacle(row[0], row[1])
+    except ProtocolError as exc:   # the entry's position in the list, which the record cannot know
+        raise ProtocolError(f"observation.obstacles[{i}]: {exc}", exc.reason) from None
 
 
 def _correction(i: int, row: Any) -> NeighborCorrection:

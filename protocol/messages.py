@@ -11,15 +11,17 @@ wrapped to (−π, π] by the sender (the world); they are only checked finite h
 
 Limits (documented, enforced): at most ``MAX_ROBOTS`` robots in a message,
 at most ``MAX_NEIGHBORS`` neighbours in an Observation (and corrections in a
-Command), a Formation's ``deltas`` matrix for at most ``MAX_MATRIX_ROBOTS``
-robots (larger formations travel as ``points``), ids in ``[0, MAX_ROBOT_ID]``,
-names at most ``MAX_NAME_LEN`` characters. Encoded sizes at these limits
+Command), at most ``MAX_OBSTACLES`` sensed obstacles in an Observation, a
+Formation's ``deltas`` matrix for at most ``MAX_MATRIX_ROBOTS`` robots (larger
+formations travel as ``points``), ids in ``[0, MAX_ROBOT_ID]``, names at most
+``MAX_NAME_LEN`` characters. Encoded sizes at these limits
 (msgpack, float64): WorldState of 1,024 robots ≈ 38 kB, Observation of 1,023
 neighbours ≈ 42 kB, Formation of 1,024 points ≈ 20 kB, a 128×128 deltas
 matrix ≈ 148 kB; all below ``protocol.codec.MAX_PAYLOAD_BYTES`` (checked by
 tests/experiments/test_swarm.py). How many neighbours an observation really holds is the
 scenario's ``sensing`` (k for knearest; ``sensing.max_neighbors`` caps
-complete and range sensing).
+complete and range sensing); how many obstacles, ``sensing.max_obstacles``
+(the nearest within ``sensing.obstacle_range``, ``world.sensing.sense_obstacles``).
 """
 
 from __future__ import annotations
@@ -140,6 +142,30 @@ class ObservedNeighbor:
 
 
 @dataclass(frozen=True)
+class ObservedObstacle:
+    """A static disc obstacle as sensed by agent i.
+
+    rel_pos  (x, y) of c_o − p_i in i's body frame, m (the disc's centre).
+    radius   r_o, m, > 0.
+    """
+
+    rel_pos: tuple[float, float]
+    radius: float
+
+    def __post_init__(self) -> None:
+        pos, r = self.rel_pos, self.radius
+        if type(pos) in (tuple, list) and len(pos) == 2 and _finite(pos[0], pos[1], r) and r > 0.0:
+            _set(self, "rel_pos", (pos[0], pos[1]))  # valid as given (the world's and the decoder's case)
+            return
+        pos = _seq("obstacles.rel_pos", self.rel_pos, exact=2)
+        _set(self, "rel_pos", (_float("obstacles.rel_pos[0]", pos[0]), _float("obstacles.rel_pos[1]", pos[1])))
+        radius = _float("obstacles.radius", self.radius)
+        if radius <= 0.0:
+            raise ProtocolError(f"obstacles.radius: must be > 0, got {radius}")
+        _set(self, "radius", radius)
+
+
+@dataclass(frozen=True)
 class Observation:
     """What the world sends agent ``agent_id`` at control step ``step``.
 
@@ -148,6 +174,8 @@ class Observation:
     neighbors          the observed neighbours (sensing graph), unique ids,
                        never the agent itself.
     formation_version  version of the Formation these observations go with.
+    obstacles          the sensed static obstacles, nearest first (at most
+                       MAX_OBSTACLES; optional on the wire, absent = none).
     """
 
     agent_id: int
@@ -156,6 +184,7 @@ class Observation:
     own_speed: float
     neighbors: tuple[ObservedNeighbor, ...] = ()
     formation_version: int = 0
+    obstacles: tuple[ObservedObstacle, ...] = ()
 
     def __post_init__(self) -> None:
         _set(self, "agent_id", _int("observation.agent_id", self.agent_id, 0, MAX_ROBOT_ID))
@@ -172,6 +201,11 @@ class Observation:
             raise ProtocolError(f"observation.neighbors: contains the agent itself (id {self.agent_id})")
         _set(self, "neighbors", nbs)
         _set(self, "formation_version", _int("observation.formation_version", self.formation_version))
+        obstacles = _seq("observation.obstacles", self.obstacles, MAX_OBSTACLES)
+        for ob in obstacles:
+            if not isinstance(ob, ObservedObstacle):
+                raise ProtocolError("observation.obstacles: every entry must be an ObservedObstacle")
+        _set(self, "obstacles", obstacles)
 
 
 @dataclass(frozen=True)

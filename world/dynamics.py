@@ -25,6 +25,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from protocol.errors import ScenarioError
+
+from .sensing import obstacle_array, obstacle_clearance
+
 BLOCK_MAX = 64  # up to this many robots, the whole-block draw (the records of earlier versions)
 
 
@@ -36,6 +40,12 @@ def noise_rng(seed: int) -> np.random.Generator:
 def fault_rng(seed: int) -> np.random.Generator:
     """The world's fault-injection stream: ``default_rng([seed, 2])``."""
     return np.random.default_rng([seed, 2])
+
+
+def obstacle_fault_rng(seed: int) -> np.random.Generator:
+    """The noise stream of the sensed obstacles (``faults.obs_noise_pos``): ``default_rng([seed, 3])``,
+    apart from the faults' stream so that adding obstacles leaves the neighbours' noise unchanged."""
+    return np.random.default_rng([seed, 3])
 
 
 def step(states: np.ndarray, omega: np.ndarray, accel: np.ndarray, dt: float, substeps: int,
@@ -80,6 +90,11 @@ def initial_states(scenario) -> np.ndarray:
     each drawn uniform until it is ``min_separation`` from those placed
     (random sequential addition); then headings uniform in
     [−heading_spread, heading_spread]; every speed is ``robots.speed``.
+
+    Obstacles: a drawn start whose disc (``world.collision_radius``) overlaps an obstacle is
+    refused, ``ScenarioError`` naming the obstacle, the robot and the seed (no re-draw: the
+    draw, and so every run without obstacles, stays as it was). ``launch.catalog.plan``
+    calls this before any process starts; explicit starts are checked by the parser.
     """
     r = scenario.robots
     if r.initial is not None:
@@ -87,7 +102,24 @@ def initial_states(scenario) -> np.ndarray:
     rng = np.random.default_rng(scenario.seed)
     p = _block_positions(rng, r) if r.count <= BLOCK_MAX else _sequential_positions(rng, r)
     theta = rng.uniform(-r.heading_spread, r.heading_spread, size=r.count)
-    return np.column_stack([p, theta, np.full(r.count, r.speed)])
+    states = np.column_stack([p, theta, np.full(r.count, r.speed)])
+    if scenario.obstacles:
+        _refuse_start_inside(scenario, states)
+    return states
+
+
+def _refuse_start_inside(scenario, states: np.ndarray) -> None:
+    """ScenarioError for the first (obstacle, robot) pair, by obstacle then robot, in contact at t = 0."""
+    obstacles = obstacle_array(scenario.obstacles)
+    gap = obstacle_clearance(states, obstacles, scenario.world.collision_radius)   # (R, K)
+    hits = np.argwhere(gap.T < 0)          # (obstacle, robot), sorted by obstacle then robot
+    if len(hits):
+        k, i = (int(v) for v in hits[0])
+        x, y = states[i, :2].tolist()
+        raise ScenarioError(
+            f"obstacles[{k}]: robot {i}'s drawn start (seed {scenario.seed}, robots.box {scenario.robots.box}) "
+            f"at ({x:.3f}, {y:.3f}) overlaps it by {-gap[i, k]:.3g} m with collision_radius "
+            f"{scenario.world.collision_radius} m; give robots.initial, move the obstacle or change the seed")
 
 
 def _block_positions(rng: np.random.Generator, r) -> np.ndarray:

@@ -18,6 +18,13 @@
     collisions        contact episodes: a pair counts once each time its
                       distance drops below ``radius`` (default 0.2 m) at a
                       recorded step (sub-steps are not inspected)
+    obstacle contacts robot-steps in contact with an obstacle: at every recorded row (the
+                      final state included, as for ``collisions``), every robot whose
+                      disc overlaps some obstacle, d_io = |p_i − c_o| − r_o −
+                      collision_radius < 0 (``world.sensing.obstacle_clearance``); a
+                      robot touching two obstacles at once counts once
+    obstacle clearance min over rows, robots and obstacles of d_io, m (negative while
+                      overlapping); None when the scenario has no obstacle
     in F (63)         every robot's own view is in F: for each i and each m it
                       observes (sensing graph), |r_im − δ_im| ≤ ε_r,
                       |wrap(θ_i − θ_m)| ≤ ε_θ, |v_i − v_m| ≤ ε_v (truth states)
@@ -36,7 +43,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 from scipy.spatial.distance import pdist
 
-from .sensing import neighbor_pairs, neighbor_sets, wrap
+from .sensing import neighbor_pairs, neighbor_sets, obstacle_array, obstacle_clearance, wrap
 
 from protocol.paper import COST_PARAMETERS as DEFAULTS  # noqa: E402  (the paper's values, one place)
 
@@ -123,6 +130,24 @@ def collisions(states: np.ndarray, radius: float = 0.2) -> int:
         onsets += int(np.sum(close & ~before))
         prev = close[-1]
     return onsets
+
+
+def obstacle_contacts(states: np.ndarray, obstacles: np.ndarray, radius: float = 0.2
+                      ) -> tuple[int, float | None]:
+    """(robot-steps in contact with some obstacle, smallest clearance d_io in m or None) of states
+    (K, R, ≥2) and obstacles (M, 3) [x, y, radius]; vectorised, in chunks of rows."""
+    states = np.asarray(states, dtype=float)
+    ob = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+    if not len(ob) or not states.size:
+        return 0, None
+    k, n = states.shape[:2]
+    step = max(1, CHUNK_PAIRS // max(1, n * len(ob)))
+    contacts, least = 0, math.inf
+    for a in range(0, k, step):
+        gap = obstacle_clearance(states[a:a + step], ob, radius)       # (rows, R, M)
+        contacts += int(np.count_nonzero(np.any(gap < 0, axis=-1)))
+        least = min(least, float(gap.min()))
+    return contacts, least
 
 
 def team_in_formation(state: np.ndarray, delta: np.ndarray, neighbors: list[list[int]],
@@ -267,7 +292,9 @@ def run_metrics(rec, scenario, *, completed: bool, rejected: Mapping[str, int],
     their _final values, time_to_neighbors / time_to_shape (first t_k with the
     error ≤ ε_r, or None), completed, rejected (counts by reason),
     missed_steps, fallbacks, compute_ms_median, compute_ms_p99, cost (per
-    robot), cost_total.
+    robot), cost_total, obstacle_collisions (robot-steps in contact with an
+    obstacle, 0 without obstacles) and min_obstacle_clearance (m, None without
+    obstacles).
     """
     sens = scenario.sensing
     have = np.all(np.isfinite(rec.deltas.reshape(len(rec.t), -1)), axis=1) if len(rec.t) else np.zeros(0, bool)
@@ -281,12 +308,16 @@ def run_metrics(rec, scenario, *, completed: bool, rejected: Mapping[str, int],
                             scenario.world.dt, scenario.controller == "infinite", graphs)
     nb, sh = shape_series(states, deltas, rec.formation_version[have], shape_targets(rec.events))
     eps_r = scenario.eps()[0]
+    contacts, clearance = obstacle_contacts(rec.states, obstacle_array(scenario.obstacles),
+                                            scenario.world.collision_radius)
     out = {
         "time_to_formation": time_to_formation(t, mask),
         "time_to_neighbors": _first_below(t, nb, eps_r),
         "time_to_shape": _first_below(t, sh, eps_r),
         "min_distance": min_distance(rec.states) if len(rec.t) else None,
         "collisions": collisions(rec.states, scenario.world.collision_radius) if len(rec.t) else 0,
+        "obstacle_collisions": contacts,
+        "min_obstacle_clearance": clearance,
         "completed_steps": rec.completed_steps,
         "formation_error_final": float(err[-1]) if len(err) else None,
         "neighbor_error_final": _final(nb),

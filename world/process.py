@@ -22,7 +22,8 @@ the agents' mode in the record (cost discounting); the world never imports the
 controller.
 
 Output: log lines on stderr; at the end, on stdout, one line of JSON summary
-(time_to_formation, min_distance, collisions, completed_steps,
+(time_to_formation, min_distance, collisions, obstacle_collisions,
+min_obstacle_clearance, completed_steps,
 formation_error_final, completed, missed_steps, fallbacks, rejected_total,
 compute_ms_median, compute_ms_p99, run_dir) and then the run directory on its
 own line.
@@ -49,6 +50,7 @@ from protocol.scenario import (CONTROLLERS, STEPPINGS, Scenario, ScenarioError, 
                                parse_param)
 from protocol.zconfig import ZConfigError, check_endpoint
 
+from .dynamics import initial_states
 from .plant import open_plant
 from .record import RunWriter
 from .ros2plant import PlantError
@@ -56,7 +58,8 @@ from .server import WorldLink
 from .stepping import Stepper, log
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 3
-SUMMARY_KEYS = ("time_to_formation", "min_distance", "collisions", "completed_steps",
+SUMMARY_KEYS = ("time_to_formation", "min_distance", "collisions", "obstacle_collisions", "min_obstacle_clearance",
+                "completed_steps",
                 "formation_error_final", "completed", "missed_steps", "fallbacks", "rejected_total",
                 "compute_ms_median", "compute_ms_p99", "wall_per_step_ms_median")
 
@@ -123,6 +126,8 @@ def configure(args: argparse.Namespace) -> tuple[Scenario, Transport]:
     network = replace(sc.network, namespace=transport.namespace, lease_ms=transport.lease_ms,
                       endpoint=transport.listen[0] if transport.listen else sc.network.endpoint)
     sc = sc.with_overrides(network=network, **changes)
+    if sc.obstacles and sc.robots.initial is None and sc.backend.kind == "sim":
+        initial_states(sc)   # a drawn start inside an obstacle: the ScenarioError naming both
     extras.require_scenario(sc, controller=False)   # a ros2 backend needs the ros2 extra (exit 2)
     return sc, transport
 

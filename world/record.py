@@ -4,7 +4,9 @@ Files (a crash loses at most the line in flight; the reader skips a torn last li
 
     scenario.toml     the scenario as run (seed, duration, mode overrides included)
     meta.json         versions (python, numpy, zenoh, this package), start time, command line,
-                      log_time_origin_ns (ns since the epoch: t = 0 of run.mcap's log times)
+                      log_time_origin_ns (ns since the epoch: t = 0 of run.mcap's log times),
+                      obstacles [[x, y, radius], ...] (the stepper's; [] without; ``Record.obstacles``
+                      reads them from scenario.toml)
     trajectory.jsonl  one JSON object per control step k, flushed each step:
         {"step": k, "t": t_k, "states": [[x, y, θ, v], ...],          state at t_k, by robot id
          "commands": [[ω_ref, a_ref, ω_corr, a_corr], ...],          applied over [t_k, t_k+1)
@@ -42,6 +44,7 @@ Floats are written with Python's shortest round-trip repr: reading back is bit-e
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import platform
@@ -52,6 +55,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .sensing import obstacle_array
 
 
 def _clean(value: Any) -> Any:
@@ -102,7 +107,7 @@ class RunWriter:
                 "command_line": list(sys.argv), "platform": platform.platform()}
         info.update(meta or {})
         self.meta = _clean(info)
-        (self.dir / "meta.json").write_text(json.dumps(self.meta, indent=2), encoding="utf-8")
+        self._write_meta()
         self._traj = open(self.dir / "trajectory.jsonl", "w", encoding="utf-8")
         self._events = open(self.dir / "events.jsonl", "w", encoding="utf-8")
         # The lines as written, kept: ``record()`` (the world's metrics at the end) parses them
@@ -116,6 +121,14 @@ class RunWriter:
 
             self._mcap = McapRecord(self.dir / "run.mcap", scenario_text, self.meta, collision_radius)
             self._taps.append(self._mcap.line)
+
+    def add_meta(self, **items: Any) -> None:
+        """Add ``items`` to meta.json (rewritten), e.g. the world's ``obstacles``."""
+        self.meta.update(_clean(items))
+        self._write_meta()
+
+    def _write_meta(self) -> None:
+        (self.dir / "meta.json").write_text(json.dumps(self.meta, indent=2), encoding="utf-8")
 
     def add_tap(self, tap) -> None:
         """Also give every later line to ``tap(stream, line)`` (stream "step", "final", "event")."""
@@ -211,6 +224,9 @@ class MemoryWriter(RunWriter):
         self.lines[stream].append(line)
         return line
 
+    def _write_meta(self) -> None:
+        pass
+
     def metrics(self, metrics: dict[str, Any]) -> None:
         self.metrics_written = _clean(metrics)
 
@@ -263,6 +279,17 @@ class Record:
     def completed_steps(self) -> int:
         """Steps integrated (rows with commands)."""
         return int(len(self.t) - (1 if self.has_final else 0))
+
+    @functools.cached_property
+    def obstacles(self) -> np.ndarray:
+        """(K, 3) [x, y, radius] of the run's static obstacles, m, world frame, from the recorded
+        scenario (``protocol.scenario.parse_scenario``; (0, 3) without obstacles or scenario text).
+        Raises ``ScenarioError`` when the recorded scenario does not parse."""
+        if not self.scenario_text.strip():
+            return np.zeros((0, 3))
+        from protocol.scenario import parse_scenario
+
+        return obstacle_array(parse_scenario(self.scenario_text).obstacles)
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:

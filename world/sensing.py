@@ -17,6 +17,18 @@ rel_heading = wrap(θ_m − θ_i), speed v_m, own speed v_i. Optional noise (a
 fault): Gaussian on rel_pos (std ``pos_std`` per axis) and rel_heading
 (``heading_std``), drawn as one (R, R, 3) block per step so the stream does not
 depend on who observes whom.
+
+Obstacles (``protocol.scenario.ObstacleSpec``, static discs centre c_o, radius
+r_o): robot i senses obstacle o when its surface distance |p_i − c_o| − r_o is
+at most ``sensing.obstacle_range``; it gets the ``sensing.max_obstacles``
+nearest of those by surface distance (ties by lower obstacle index), nearest
+first, as rel_pos = Rot(−θ_i)(c_o − p_i) and r_o (``sense_obstacles``). With
+``faults.obs_noise_pos`` the sensed centres get the same Gaussian body-frame
+noise as neighbours' positions, from a stream of their own (``obstacle_noise``:
+one (R, K, 2) block per step, drawn only when there are obstacles), so the
+neighbours' noise stream, and every run without obstacles, is unchanged. The
+radius is sensed without noise. Contact and clearance (``obstacle_clearance``):
+d_io = |p_i − c_o| − r_o − collision_radius, in contact when d_io < 0.
 """
 
 from __future__ import annotations
@@ -170,3 +182,61 @@ def observation_noise(rng: np.random.Generator, n: int, pos_std: float, heading_
         return None
     z = rng.standard_normal((n, n, 3))
     return z * np.array([pos_std, pos_std, heading_std])
+
+
+
+def obstacle_array(obstacles) -> np.ndarray:
+    """(K, 3) float array [x, y, radius] of a scenario's ``obstacles`` (ObstacleSpec records or rows)."""
+    rows = [(o.x, o.y, o.radius) if hasattr(o, "radius") else tuple(o) for o in obstacles]
+    return np.array(rows, dtype=float).reshape(len(rows), 3)
+
+
+def obstacle_clearance(states: np.ndarray, obstacles: np.ndarray, collision_radius: float) -> np.ndarray:
+    """(..., R, K) clearances d_io = |p_i − c_o| − r_o − collision_radius, m, of states (..., R, ≥2)
+    and obstacles (K, 3); negative while robot i's disc overlaps obstacle o."""
+    p = np.asarray(states, dtype=float)[..., :2]
+    ob = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+    dx, dy = ob[:, 0] - p[..., 0, None], ob[:, 1] - p[..., 1, None]
+    return np.sqrt(dx * dx + dy * dy) - ob[:, 2] - collision_radius
+
+
+def sense_obstacles(states: np.ndarray, obstacles: np.ndarray, obstacle_range: float, max_obstacles: int,
+                    noise: np.ndarray | None = None, robots=None) -> list[list[tuple[float, float, float]]]:
+    """For each robot i (all, or those in ``robots``), [(rel_x, rel_y, radius), ...] of the obstacles it
+    senses, nearest first: surface distance |p_i − c_o| − r_o ≤ obstacle_range, the max_obstacles
+    nearest (ties by lower obstacle index), rel = Rot(−θ_i)(c_o − p_i).
+
+    states (R, ≥3) [x, y, θ, ...]; obstacles (K, 3) [x, y, radius]; noise: optional (R, K, 2) block
+    of additive body-frame (x, y) noise for pairs (i, o), already scaled (``obstacle_noise``).
+    Vectorised over robots × obstacles (100 × 100: well under a millisecond).
+    """
+    s = np.asarray(states, dtype=float)
+    ob = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+    rows = np.arange(len(s)) if robots is None else np.asarray(robots, dtype=np.int64).reshape(-1)
+    want = min(int(max_obstacles), len(ob))
+    if want <= 0 or not len(rows):
+        return [[] for _ in rows]
+    p = s[rows]
+    dx, dy = ob[:, 0] - p[:, 0, None], ob[:, 1] - p[:, 1, None]            # (n, K), world frame
+    surface = np.sqrt(dx * dx + dy * dy) - ob[:, 2]
+    key = np.where(surface <= obstacle_range, surface, np.inf)
+    order = np.argsort(key, axis=1, kind="stable")[:, :want]              # stable: ties by index
+    count = np.minimum(np.sum(np.isfinite(key), axis=1), want)
+    c = np.array([math.cos(th) for th in p[:, 2].tolist()])[:, None]
+    sn = np.array([math.sin(th) for th in p[:, 2].tolist()])[:, None]
+    dx, dy = np.take_along_axis(dx, order, 1), np.take_along_axis(dy, order, 1)
+    rx, ry = c * dx + sn * dy, -sn * dx + c * dy
+    if noise is not None:
+        rx = rx + noise[rows[:, None], order, 0]
+        ry = ry + noise[rows[:, None], order, 1]
+    radius = ob[order, 2]
+    return [list(zip(rx[j, :m].tolist(), ry[j, :m].tolist(), radius[j, :m].tolist()))
+            for j, m in enumerate(count.tolist())]
+
+
+def obstacle_noise(rng: np.random.Generator, n: int, k: int, pos_std: float) -> np.ndarray | None:
+    """One step's (R, K, 2) body-frame noise on the sensed obstacle centres, or None (no obstacle, or
+    pos_std 0)."""
+    if k == 0 or pos_std <= 0:
+        return None
+    return rng.standard_normal((n, k, 2)) * pos_std

@@ -43,6 +43,13 @@ event. Neighbours an agent reported clamping into the envelope (its command's
 ``clamped_neighbors``) are counted per agent (``clamped_neighbors``) and recorded
 (row ``clamped``).
 
+Obstacles (``Scenario.obstacles``, static discs): every Observation carries the obstacles its
+robot senses in the observed state (``world.sensing.sense_obstacles``: within
+``sensing.obstacle_range`` of the disc's surface, the ``sensing.max_obstacles`` nearest, body
+frame; noisy with ``faults.obs_noise_pos`` from a stream of their own); meta.json lists them
+(``obstacles``); contacts are counted by the metrics (``obstacle_collisions``), not prevented:
+a robot drives through an obstacle as through a neighbour.
+
 Determinism: the noise streams draw fixed-size blocks every step whatever
 arrives (``world.dynamics``), commands are applied by robot id, and the
 formation/observations depend only on the state; so in lockstep, with every
@@ -62,8 +69,8 @@ import numpy as np
 
 from protocol.codec import decode, encode
 from protocol.keys import Keys
-from protocol.messages import (MAX_MATRIX_ROBOTS, Command, Formation, ObservedNeighbor, Observation, ProtocolError,
-                               WorldState)
+from protocol.messages import (MAX_MATRIX_ROBOTS, Command, Formation, ObservedNeighbor, ObservedObstacle, Observation,
+                               ProtocolError, WorldState)
 from protocol.scenario import FormationSpec, Scenario
 
 from . import dynamics, formation as formation_mod, metrics as metrics_mod, sensing
@@ -122,6 +129,9 @@ class Stepper:
         self._step: int | None = None
         self._t: float | None = None
         self.faults = dynamics.fault_rng(scenario.seed)
+        self.obstacles = sensing.obstacle_array(scenario.obstacles)   # (K, 3) [x, y, radius], world frame
+        self._obstacle_faults = dynamics.obstacle_fault_rng(scenario.seed)
+        writer.add_meta(obstacles=self.obstacles.tolist())
         self.plant = plant if plant is not None else SimPlant(scenario)
         self.states, self.unseen = self.plant.measure()
         self.formation: Formation | None = None
@@ -265,17 +275,28 @@ class Stepper:
         if self.unseen:
             graph = [[m for m in g if m not in self.unseen] for g in graph]
         version = self.formation.version
+        sensed = self._sensed_obstacles(seen)
         dropped = []
         for i, (own, rows) in enumerate(sensing.observe_all(seen, graph, noise)):
             if drop[i] or i in self.unseen:
                 dropped.append(i)
                 continue
             obs = Observation(i, k, t, own, tuple(ObservedNeighbor(m, (x, y), h, v) for m, x, y, h, v in rows),
-                              version)
+                              version, sensed[i])
             self.link.publish_observation(i, encode(obs))
         ws = WorldState(k, t, tuple(range(self.n)), tuple(tuple(float(x) for x in s) for s in self.states))
         self.link.publish_state(encode(ws))
         return dropped
+
+    def _sensed_obstacles(self, seen: np.ndarray) -> list[tuple[ObservedObstacle, ...]]:
+        """Every robot's sensed obstacles in the observed state ``seen`` (``world.sensing.sense_obstacles``),
+        with this step's obstacle noise block; no draw and no work without obstacles."""
+        if not len(self.obstacles):
+            return [()] * self.n
+        g = self.sc.sensing
+        noise = sensing.obstacle_noise(self._obstacle_faults, self.n, len(self.obstacles), self.sc.faults.obs_noise_pos)
+        return [tuple(ObservedObstacle((x, y), r) for x, y, r in rows)
+                for rows in sensing.sense_obstacles(seen, self.obstacles, g.obstacle_range, g.max_obstacles, noise)]
 
     def _collect_lockstep(self, k: int, dropped: list[int]) -> dict[int, str]:
         """Wait for step k's commands; returns {robot: fallback reason} for the rest."""
