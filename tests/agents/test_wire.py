@@ -8,10 +8,10 @@ import pytest
 
 from agents.config import ControllerConfig
 from agents.controller import compute_control
-from agents.view import LocalView, Neighbor, ViewError
+from agents.view import LocalView, Neighbor, Obstacle, ViewError
 from agents.wire import command_of, covers, view_of
 from protocol.codec import decode, encode
-from protocol.messages import Command, Formation, ObservedNeighbor, Observation, ProtocolError
+from protocol.messages import Command, Formation, ObservedNeighbor, ObservedObstacle, Observation, ProtocolError
 
 FORMATION = Formation(3, "line", ((0.0, 4.0, 8.0), (4.0, 0.0, 4.0), (8.0, 4.0, 0.0)))
 
@@ -66,3 +66,13 @@ def test_a_non_finite_result_is_refused_by_the_wire():
     bad = type(result)(float("nan"), 0.0, 0.0, 0.0)
     with pytest.raises(ProtocolError):
         command_of(1, 7, bad)
+
+
+def test_view_carries_the_sensed_obstacles_in_order_and_none_when_there_are_none():
+    obs = Observation(1, 7, 0.7, 1.3, observation().neighbors, 3,
+                      (ObservedObstacle((2.0, -1.0), 0.5), ObservedObstacle((-7.0, 0.0), 2.0)))
+    view = view_of(obs, FORMATION)
+    assert view.obstacles == (Obstacle((2.0, -1.0), 0.5), Obstacle((-7.0, 0.0), 2.0))
+    assert view.neighbors == view_of(observation(), FORMATION).neighbors
+    assert view_of(observation(), FORMATION).obstacles == ()
+    assert view_of(decode(encode(obs)), FORMATION) == view

@@ -16,7 +16,7 @@ from analysis.closedloop import InProcessAgents, local_view, run_recorded
 from experiments import inprocess
 from protocol.codec import decode
 from protocol.messages import Observation
-from protocol.scenario import dump_scenario
+from protocol.scenario import dump_scenario, parse_scenario
 from world import sensing
 from world.record import MemoryWriter, RunWriter, read_record
 from world.stepping import Stepper
@@ -109,3 +109,57 @@ def test_local_view_is_the_agents_view_of_the_worlds_own_observation():
     full = [m for m in range(sc.robots.count) if m != 0]
     deltas = np.array(link.formation.deltas)
     assert local_view(states[0], 0, None, deltas) == local_view(states[0], 0, full, link.formation)
+
+
+OBSTACLE_RUN = """name = "obstacle-in-the-way"
+seed = 3
+duration = 5.0
+controller = "reference"
+[robots]
+count = 3
+initial = [[0.0, 0.0, 0.0, 1.0], [0.0, 5.0, 0.0, 1.0], [-4.0, 2.5, 0.0, 1.0]]
+[formation]
+shape = "polygon"
+side = 5.0
+[sensing]
+obstacle_range = 6.0
+max_obstacles = 2
+[[obstacles]]
+x = 3.0
+y = 0.0
+radius = 0.6
+[[obstacles]]
+x = 30.0
+y = -20.0
+radius = 1.0
+"""
+
+
+def test_a_reference_run_through_an_obstacle_counts_its_contacts(tmp_path):
+    sc = parse_scenario(OBSTACLE_RUN)
+    m, rec = run_recorded(sc, run_config(sc), tmp_path / "run")
+    assert m["completed"] and m["obstacle_collisions"] > 0 and m["min_obstacle_clearance"] < 0
+    gap = sensing.obstacle_clearance(rec.states, rec.obstacles, sc.world.collision_radius)
+    assert m["obstacle_collisions"] == int(np.count_nonzero(np.any(gap < 0, axis=-1)))
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["obstacle_collisions"] == \
+        m["obstacle_collisions"]
+    assert json.loads((tmp_path / "run" / "meta.json").read_text())["obstacles"] == rec.obstacles.tolist()
+    assert parse_scenario((tmp_path / "run" / "scenario.toml").read_text()) == sc
+
+
+def test_local_view_senses_the_obstacles_as_the_world_does():
+    sc = parse_scenario(OBSTACLE_RUN)
+    states = []
+    link = _Capture(sc, "reference", run_config(sc))
+    Stepper(sc, link, MemoryWriter(dump_scenario(sc)), wait_agents=1.0,
+            on_step=lambda k, t, s, c, a: states.append(s.copy())).run()
+    g, ob = sc.sensing, sensing.obstacle_array(sc.obstacles)
+    sensed = 0
+    for k, s in enumerate(states):
+        for i in range(sc.robots.count):
+            view = local_view(s, i, None, link.formation, obstacles=ob, obstacle_range=g.obstacle_range,
+                              max_obstacles=g.max_obstacles)
+            assert view == view_of(link.seen[i][k], link.formation)
+            sensed += len(view.obstacles)
+    assert sensed > 0
+    assert local_view(states[0], 0, None, link.formation).obstacles == ()

@@ -6,9 +6,9 @@ import msgpack
 import pytest
 
 from protocol.codec import MAX_PAYLOAD_BYTES, SCHEMA_VERSION, decode, encode
-from protocol.messages import MAX_NEIGHBORS
-from protocol.messages import (Command, Formation, NeighborCorrection, ObservedNeighbor, Observation,
-                               ProtocolError, WorldState)
+from protocol.messages import MAX_NEIGHBORS, MAX_OBSTACLES
+from protocol.messages import (Command, Formation, NeighborCorrection, ObservedNeighbor, ObservedObstacle,
+                               Observation, ProtocolError, WorldState)
 
 OBS = Observation(agent_id=2, step=7, t=0.7, own_speed=2.5,
                   neighbors=(ObservedNeighbor(0, (1.5, -2.0), 0.3, 2.4),
@@ -126,3 +126,50 @@ def test_record_line_bodies_are_checked_fast_and_named_when_bad():
         RecordLine("event", 1, 0.2, {"d": deep})
     with pytest.raises(ProtocolError, match="keys must be strings"):
         RecordLine("event", 1, 0.2, {"m": {1: 2}})
+
+
+# obstacles (an optional field of Observation) ----------------------------------
+
+OBS_OB = Observation(agent_id=2, step=7, t=0.7, own_speed=2.5, neighbors=OBS.neighbors, formation_version=1,
+                     obstacles=(ObservedObstacle((3.0, -0.5), 1.25), ObservedObstacle((-6.0, 2.0), 0.5)))
+
+
+def test_an_observation_with_obstacles_round_trips_nearest_first():
+    assert decode(encode(OBS_OB), expect=Observation) == OBS_OB
+    assert msgpack.unpackb(encode(OBS_OB))["obstacles"] == [[[3.0, -0.5], 1.25], [[-6.0, 2.0], 0.5]]
+
+
+def test_no_obstacles_is_an_absent_key_and_an_absent_key_is_none():
+    assert "obstacles" not in msgpack.unpackb(encode(OBS))       # what an older peer writes and reads
+    body = msgpack.unpackb(encode(OBS_OB))
+    del body["obstacles"]
+    assert decode(msgpack.packb(body)).obstacles == ()
+
+
+def test_too_many_obstacles_are_refused_naming_the_field():
+    many = tuple(ObservedObstacle((float(k), 1.0), 0.5) for k in range(MAX_OBSTACLES + 1))
+    with pytest.raises(ProtocolError, match="observation.obstacles: at most 64"):
+        Observation(0, 0, 0.0, 1.0, obstacles=many)
+    reject(raw(OBS_OB, obstacles=[[[float(k), 1.0], 0.5] for k in range(MAX_OBSTACLES + 1)]), "field",
+           ["observation.obstacles", "at most 64"])
+    assert len(decode(raw(OBS_OB, obstacles=[[[float(k), 1.0], 0.5] for k in range(MAX_OBSTACLES)])).obstacles) == 64
+
+
+@pytest.mark.parametrize("row, reason, words", [
+    ([[math.nan, 1.0], 0.5], "non_finite", ["observation.obstacles[1]", "rel_pos[0]", "finite"]),
+    ([[1.0, 1.0], math.inf], "non_finite", ["observation.obstacles[1]", "radius", "finite"]),
+    ([[1.0, 1.0], 0.0], "field", ["observation.obstacles[1]", "radius", "> 0"]),
+    ([[1.0, 1.0], -2.0], "field", ["observation.obstacles[1]", "radius", "> 0"]),
+    ([[1.0], 0.5], "field", ["observation.obstacles[1]", "rel_pos", "2 entries"]),
+    ([1.0, 1.0, 0.5], "field", ["observation.obstacles[1]", "[[x, y], radius]"]),
+    ("disc", "field", ["observation.obstacles[1]", "list"]),
+    ([["a", 1.0], 0.5], "field", ["observation.obstacles[1]", "number"]),
+])
+def test_a_malformed_obstacle_is_refused_at_decode_naming_it(row, reason, words):
+    reject(raw(OBS_OB, obstacles=[[[3.0, -0.5], 1.25], row]), reason, words)
+
+
+def test_obstacles_that_are_not_a_list_are_refused():
+    reject(raw(OBS_OB, obstacles={"x": 1}), "field", ["observation.obstacles", "list"])
+    with pytest.raises(ProtocolError, match="ObservedObstacle"):
+        Observation(0, 0, 0.0, 1.0, obstacles=(((1.0, 2.0), 0.5),))
