@@ -16,7 +16,7 @@ Formation's ``deltas`` matrix for at most ``MAX_MATRIX_ROBOTS`` robots (larger
 formations travel as ``points``), ids in ``[0, MAX_ROBOT_ID]``, names at most
 ``MAX_NAME_LEN`` characters. Encoded sizes at these limits
 (msgpack, float64): WorldState of 1,024 robots ≈ 38 kB, Observation of 1,023
-neighbours ≈ 42 kB, Formation of 1,024 points ≈ 20 kB, a 128×128 deltas
+neighbours and 64 obstacles ≈ 44 kB, Formation of 1,024 points ≈ 20 kB, a 128×128 deltas
 matrix ≈ 148 kB; all below ``protocol.codec.MAX_PAYLOAD_BYTES`` (checked by
 tests/experiments/test_swarm.py). How many neighbours an observation really holds is the
 scenario's ``sensing`` (k for knearest; ``sensing.max_neighbors`` caps

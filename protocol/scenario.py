@@ -49,6 +49,11 @@ Format and defaults (every key optional except where marked)::
     max_neighbors = 64         # at most this many neighbours in one observation, 1..1023:
                                # complete sensing needs count-1 <= max_neighbors (else an
                                # error naming it); range keeps the max_neighbors nearest
+    obstacle_range = 10.0      # an obstacle is sensed when its surface, |p_i − c_o| − r_o,
+                               # is at most this far, m, > 0
+    max_obstacles = 8          # the nearest this many sensed obstacles (by surface distance,
+                               # ties by lower index) go in an observation, nearest first,
+                               # 0..64 (protocol.messages.MAX_OBSTACLES); 0 senses none
 
     [world]
     dt = 0.1                   # control period Δt, s
@@ -67,8 +72,18 @@ Format and defaults (every key optional except where marked)::
     t = 60.0                   # s, applied at the first step with t_k >= t
     formation = { shape = "line", spacing = 5.0, use_reference = false, slots = "by_id" }
 
+    [[obstacles]]              # static disc obstacles (none by default), world frame, m
+    x = 10.0                   # centre (required)
+    y = 0.0                    # centre (required)
+    radius = 1.5               # > 0 (required)
+    # robot i touches obstacle o when |p_i − c_o| − r_o − world.collision_radius < 0:
+    # counted (metrics obstacle_collisions), not prevented. A start inside an obstacle is
+    # refused: robots.initial here, a drawn start by the world's draw (world.dynamics.
+    # initial_states; launch checks it before anything starts), naming the obstacle and robot.
+
     [faults]                   # world side, seeded, all off by default
-    obs_noise_pos = 0.0        # std of added position noise in observations, m
+    obs_noise_pos = 0.0        # std of added position noise in observations (neighbours and
+                               # sensed obstacle centres), m
     obs_noise_heading = 0.0    # std of added relative-heading noise, rad
     drop_prob = 0.0            # probability an observation is not sent
     delay_steps = 0            # observations show the state of delay_steps steps ago
@@ -114,7 +129,8 @@ must lie inside it.
 Randomness (numpy ``default_rng``): initial conditions from
 ``default_rng(seed)`` (positions, then headings, redrawing positions until
 separated), the world's noise from ``default_rng([seed, 1])`` (dynamics) and
-``default_rng([seed, 2])`` (faults). See ``world.dynamics.initial_states``.
+``default_rng([seed, 2])`` (faults) and ``default_rng([seed, 3])`` (the sensed obstacles'
+position noise, drawn only when there are obstacles). See ``world.dynamics.initial_states``.
 """
 
 from __future__ import annotations

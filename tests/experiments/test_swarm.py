@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from protocol.codec import MAX_PAYLOAD_BYTES, decode, encode
-from protocol.messages import (MAX_MATRIX_ROBOTS, MAX_NEIGHBORS, MAX_ROBOTS, Formation, ObservedNeighbor,
-                               Observation, ProtocolError, WorldState)
+from protocol.messages import (MAX_MATRIX_ROBOTS, MAX_NEIGHBORS, MAX_OBSTACLES, MAX_ROBOTS, Formation,
+                               ObservedNeighbor, ObservedObstacle, Observation, ProtocolError, WorldState)
 from protocol.scenario import FormationSpec, ScenarioError, parse_scenario
 from world import formation, metrics, sensing
 from world.record import RunWriter, read_record
@@ -37,7 +37,8 @@ def test_the_largest_valid_messages_fit_the_payload_limit_and_round_trip():
     big = 1e6 + 1 / 3  # a float64 that needs all 9 msgpack bytes
     ws = WorldState(2 ** 40, big, tuple(range(MAX_ROBOTS)), ((big, -big, big, big),) * MAX_ROBOTS)
     obs = Observation(0, 2 ** 40, big, big, tuple(ObservedNeighbor(m, (big, big), big, big)
-                                                  for m in range(1, MAX_NEIGHBORS + 1)), 2 ** 40)
+                                                  for m in range(1, MAX_NEIGHBORS + 1)), 2 ** 40,
+                      tuple(ObservedObstacle((big, big), big) for _ in range(MAX_OBSTACLES)))
     pts = Formation(2 ** 40, "lattice", (), True, tuple((big + i, -big) for i in range(MAX_ROBOTS)))
     n = MAX_MATRIX_ROBOTS
     mat = Formation(1, "explicit", tuple(tuple(0.0 if a == b else big for b in range(n)) for a in range(n)))

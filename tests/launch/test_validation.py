@@ -113,3 +113,18 @@ def test_a_world_that_cannot_listen_is_reported_and_nothing_is_left(tmp_path):
     assert "world exited with status 1 before the run started" in done.stderr
     assert "Address already in use" in done.stderr
     assert wait_for(lambda: not pids_with(f"tcp/127.0.0.1:{port}"), 10)
+
+
+def test_a_drawn_start_inside_an_obstacle_is_refused_before_anything_starts(tmp_path):
+    from world.dynamics import initial_states
+
+    x, y = initial_states(catalog.plan("pentagon-cuf").scenario)[3, :2].tolist()
+    bad = tmp_path / "blocked.toml"
+    bad.write_text(GOOD + f"\n[[obstacles]]\nx = {x!r}\ny = {y!r}\nradius = 0.5\n")
+    done, out = _launch(tmp_path, str(bad))
+    assert done.returncode == 2, done.stderr
+    assert "obstacles[0]: robot 3's drawn start" in done.stderr and "blocked.toml" in done.stderr
+    assert "started" not in done.stderr and not out.exists()
+    with pytest.raises(catalog.ScenarioError, match=r"obstacles\[0\]"):
+        catalog.plan(str(bad))
+    assert catalog.plan(str(bad), seed=2).scenario.obstacles    # another seed draws elsewhere
