@@ -51,6 +51,13 @@ def test_summary_says_not_reached_and_names_every_metric():
         assert words in table
 
 
+def test_summary_shows_obstacle_contacts_only_when_the_scenario_has_obstacles():
+    table = summary_table({"obstacle_collisions": 17, "min_obstacle_clearance": -0.711})
+    assert "obstacle contacts (robot-steps)  17" in table and "min obstacle clearance" in table
+    assert "-0.711 m" in table
+    assert "obstacle" not in summary_table({"obstacle_collisions": 0, "min_obstacle_clearance": None})
+
+
 def test_summary_gives_the_time_to_formation():
     assert "16.1 s" in summary_table({"time_to_formation": 16.1})
 
