@@ -14,7 +14,7 @@ from agents.config import ControllerConfig
 from agents.controller import Decider
 from agents.envelope import Envelope
 from agents.recipe import run_config
-from agents.view import LocalView, Neighbor
+from agents.view import LocalView, Neighbor, Obstacle
 from protocol.codec import decode, encode
 from protocol.messages import Command, ProtocolError
 from protocol.scenario import ScenarioError, parse_scenario
@@ -99,6 +99,13 @@ def test_a_neighbour_outside_the_envelope_is_clamped_and_reported():
     assert clamped == (1,) and view.neighbors[0].speed == pytest.approx(1.1 + 10 * 0.1 + 6 * 0.1 * math.sqrt(0.1))
     view, clamped = env.admit(_view(1.0, 2.0, x=500.0), 0.3)   # a jump in position: kept, flagged
     assert clamped == (1,) and view.neighbors[0].rel_pos == (500.0, 0.0)
+
+
+def test_a_clamped_view_keeps_the_sensed_obstacles():
+    env = Envelope(ControllerConfig())
+    seen = (Obstacle((4.0, -1.0), 0.5),)
+    view, clamped = env.admit(LocalView(1e6, (Neighbor(1, (5.0, 0.0), 0.0, 1e6, 5.0),), seen), 0.0)
+    assert clamped == (1,) and view.own_speed == 10.0 and view.obstacles == seen
 
 
 def test_the_decider_never_outputs_a_command_outside_the_limits():
