@@ -74,6 +74,11 @@ class ControllerConfig:
     smoother_iters  "iterated": at most this many smoothing passes (default 50).
     smoother_tol    "iterated": converged when a pass moves the correction (x̂_1 − x)/Δt
                     by less than this in every component (rad/s, m/s²; default 1e-3).
+    obstacle_weight w_o of the obstacle clearance cost k_obs = w_o Σ_j Σ_o max(0, m_o − d_jo)²
+                    (docs/controller.md §11; decided there: 1e4, with the evidence).
+    obstacle_margin m_o, the clearance below which the cost starts, m (decided there: 2).
+    robot_radius    r_robot, the robot's disc radius in the clearance d_jo = |p_j − c_o| − r_o − r_robot,
+                    m; a run's is the world's collision_radius (``agents.recipe.run_config``).
     """
 
     lam: float = paper.LAM
@@ -110,12 +115,16 @@ class ControllerConfig:
     smoother: str = "unscented"
     smoother_iters: int = 50
     smoother_tol: float = 1e-3
+    obstacle_weight: float = 1e4
+    obstacle_margin: float = 2.0
+    robot_radius: float = 0.2
 
     def __post_init__(self) -> None:
         positive = ("lam", "sigma_theta", "sigma_v", "sigma_theta_nb", "sigma_v_nb",
                     "q_r", "q_theta", "q_v", "dt", "horizon_T", "eps_r", "eps_theta",
-                    "eps_v", "ut_alpha", "v_min", "rho_min", "max_speed", "max_omega", "max_accel")
-        non_negative = ("beta", "ut_beta", "k_v", "k_p")
+                    "eps_v", "ut_alpha", "v_min", "rho_min", "max_speed", "max_omega", "max_accel",
+                    "obstacle_weight", "obstacle_margin")
+        non_negative = ("beta", "ut_beta", "k_v", "k_p", "robot_radius")
         for name in positive + non_negative:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)):

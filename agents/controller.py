@@ -23,8 +23,8 @@ import numpy as np
 from . import iterated, smoother
 from .config import CONTROLLERS, ConfigError, ControllerConfig
 from .envelope import Envelope, finite
-from .model import (Problem, build_problem, controlled_slice, drift_of, in_formation, model_constants,
-                    noise_schedules)
+from .model import (Problem, augmented, build_problem, controlled_slice, drift_of, in_formation, model_constants,
+                    noise_schedules, obstacle_ahead, obstacle_constants)
 from .reference import DEFAULT_LAW
 
 LINEARISE = {"iterated": 1, "iterated-posterior": 0}   # config.smoother → iterated.ipls_template's linearise
@@ -36,7 +36,8 @@ class Correction:
     """The full correction vector u = (ω, a, ω_1, a_1, …) of (12) and x̂_1.
 
     u       (2M + 2,) in the model's controlled layout (θ, v, θ_1..θ_M, v_1..v_M).
-    x1      (n,) the smoothed (CUF: horizon-averaged) mean x̂_1.
+    x1      (n,) the smoothed (CUF: horizon-averaged) mean x̂_1; (n + 2,) with obstacles
+            (the displacement p appended, docs/controller.md §11).
     status  iterated smoothers: "converged", "max_iter", "stalled" or "diverged" (CUF: the
             worst over its horizons); "" for the one-pass unscented smoother.
     iters   iterated smoothers: smoothing passes run (CUF: the most over its
@@ -90,12 +91,33 @@ def smoothing_constants(m: int, mode: str, config: ControllerConfig) -> tuple:
     return (qk, rk, is_end, ends) + ut_params(n, config)
 
 
+@functools.lru_cache(maxsize=64)
+def obstacle_smoothing_constants(m: int, mode: str, config: ControllerConfig) -> tuple:
+    """``smoothing_constants`` of the obstacle model (n = 4M + 4, 4M + 1 rows; docs/controller.md §11)."""
+    n = 4 * m + 4
+    steps, beta, ends = horizon_spec(mode, config)
+    sigma2, qdiag = obstacle_constants(config, m)
+    qk, rk = noise_schedules(sigma2, qdiag, config, steps, beta)
+    is_end = np.zeros(steps + 1, dtype=np.int64)
+    is_end[ends] = 1
+    for a in (qk, rk, is_end, ends):
+        a.setflags(write=False)
+    return (qk, rk, is_end, ends) + ut_params(n, config)
+
+
 def forward(problem: Problem, mode: str, config: ControllerConfig, reuse: bool = False):
-    """The forward unscented filter of a mode (fast backend); see ``smoother.forward_template``.
+    """The forward unscented filter of a mode (fast backend); see ``smoother.forward_template``
+    (with obstacles, ``smoother.forward_obstacle_template`` on the augmented state).
 
     reuse: write into the thread's kept storage (``smoother.ForwardKernel``):
     the result is valid until the thread's next forward pass.
     """
+    if problem.k:
+        qk, rk, is_end, ends, alpha, ut_beta, kappa = obstacle_smoothing_constants(problem.m, mode, config)
+        kernel = smoother.law_forward_obstacle(problem.law, terminal=ends.shape[0] > 0)
+        return kernel(augmented(problem), problem.m, problem.delta, problem.params, qk, rk, is_end, alpha,
+                      ut_beta, kappa, config.terminal_iters, problem.obstacles.copy(), config.obstacle_margin,
+                      reuse=reuse), ends
     qk, rk, is_end, ends, alpha, ut_beta, kappa = smoothing_constants(problem.m, mode, config)
     kernel = smoother.law_forward(problem.law, terminal=ends.shape[0] > 0)
     return kernel(problem.x0, problem.m, problem.delta, problem.params, qk, rk,
@@ -148,13 +170,16 @@ def correction(problem: Problem, mode: str, config: ControllerConfig, f0: np.nda
     """u_L of (41)/(52) for a problem (no formation-set test here); f0: f(x) if known."""
     status, iters = "", -1
     if config.smoother in LINEARISE:
+        if problem.k:
+            raise ConfigError(f"smoother: smoother={config.smoother} does not take obstacles yet; "
+                              "use smoother=unscented")
         runs = iterated_paths(problem, mode, config)
         x1 = np.mean([r[0][1] for r in runs], axis=0)     # Algorithm 1's uniform average
         iters = max(int(r[1]) for r in runs)
         status = iterated.STATUS[max(int(r[2]) for r in runs)]
     else:
         x1 = smoothed_first_mean(problem, mode, config)
-    u_full = (x1 - problem.x0) / config.dt - (drift_of(problem) if f0 is None else f0)
+    u_full = (x1[:problem.n] - problem.x0) / config.dt - (drift_of(problem) if f0 is None else f0)
     return Correction(u=u_full[controlled_slice(problem.m)].copy(), x1=x1, status=status, iters=iters)
 
 
@@ -162,7 +187,8 @@ def compute_control(view: LocalView, mode: str, config: ControllerConfig, mpc_st
     """The command of one agent for one control period.
 
     mode: "reference" (no correction), "cuf" (Algorithm 1; zero correction
-    while x ∈ F (63)), "infinite" (Algorithm 2) or "mpc" (the Fig. 8 baseline).
+    while x ∈ F (63) and no sensed obstacle is within
+    reach, docs/controller.md §11), "infinite" (Algorithm 2) or "mpc" (the Fig. 8 baseline).
     The expected neighbour corrections come in the view's order. Raises
     ``ViewError`` for a view the mode cannot use (e.g. no neighbour).
     mpc_state: an ``agents.mpc.MPCController`` held by the caller (mode "mpc"):
@@ -182,9 +208,12 @@ def compute_control(view: LocalView, mode: str, config: ControllerConfig, mpc_st
     omega_ref, accel_ref = float(f0[2 * m]), float(f0[2 * m + 1])
     inside = in_formation(problem, config)
     status, iters = "", -1
-    if mode == "reference" or (mode == "cuf" and inside):
-        u = np.zeros(2 * m + 2)
+    if mode == "reference" or (mode == "cuf" and inside and not obstacle_ahead(problem, config)):
+        u = np.zeros(2 * m + 2)     # CUF's target set: F, and no sensed obstacle within reach (§11)
     elif mode == "mpc":
+        if problem.k:
+            raise ConfigError("mode: the mpc baseline (agents/mpc.py) does not model obstacles; "
+                              "choose cuf or infinite")
         if config.reference != DEFAULT_LAW:
             raise ConfigError(f"reference: the mpc baseline writes {DEFAULT_LAW} out symbolically "
                               f"(agents/mpc.py) and cannot use {config.reference}; choose cuf or infinite")

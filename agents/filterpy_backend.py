@@ -14,7 +14,11 @@ filterpy is driven correctly for this problem (see docs/zenoh.md §4):
   inverse the fast backend uses, and the sigma-point square root is the same
   ``psd_cholesky`` (filterpy takes rows of an upper factor, so it gets Lᵀ);
 * every CUF horizon runs its own forward and backward pass (no sharing), so the
-  fast backend's shared-horizon recursion is checked, not copied.
+  fast backend's shared-horizon recursion is checked, not copied;
+* with obstacles (docs/controller.md §11) the augmented state, its displacement
+  rows and the obstacle rows of h are written here in numpy (``_obstacle_model``),
+  independently of ``model.obstacle_rows`` and the fast obstacle kernel, and every
+  row of h goes through the sigma points (no exact linear rows).
 """
 
 from __future__ import annotations
@@ -45,11 +49,34 @@ def psd_inverse(a: np.ndarray) -> np.ndarray:
     return out
 
 
+def _obstacle_model(problem: Problem, config: ControllerConfig):
+    """(fx, hx, sigma2 (n + 2,), qdiag (4M + 1,), mu (4M + 1,)) of the obstacle model, in numpy.
+
+    State (paper's x, p_x, p_y), dp = v e(θ) dt; h = (formation rows (15), then for the
+    agent and each neighbour j: sqrt(Σ_o max(0, m_o − (|p_j − c_o| − R_o))²)), p_j = p − Δ_j.
+    """
+    m, n0, dt = problem.m, problem.n, config.dt
+    centres, grown = problem.obstacles[:, :2], problem.obstacles[:, 2]
+
+    def fx(x, _dt):
+        paper = x[:n0] + dt * drift_of(problem, x[:n0])
+        return np.concatenate([paper, x[n0:] + dt * x[2 * m + 1] * np.array([np.cos(x[2 * m]), np.sin(x[2 * m])])])
+
+    def hx(x):
+        own = x[n0:]
+        robots = np.vstack([own, own - np.column_stack([x[:m], x[m:2 * m]])])       # (M + 1, 2)
+        gaps = np.linalg.norm(robots[:, None, :] - centres[None], axis=-1) - grown[None]
+        rows = np.sqrt(np.sum(np.maximum(0.0, config.obstacle_margin - gaps) ** 2, axis=1))
+        return np.concatenate([measure_of(problem, x[:n0]), rows])
+
+    sigma2 = np.concatenate([problem.sigma2, np.zeros(2)])
+    qdiag = np.concatenate([problem.qdiag, np.full(m + 1, config.obstacle_weight)])
+    mu = np.concatenate([problem.mu, np.zeros(m + 1)])
+    return fx, hx, sigma2, qdiag, mu
+
+
 def _make_ukf(problem: Problem, config: ControllerConfig) -> UnscentedKalmanFilter:
     n, p = problem.n, 3 * problem.m
-    kappa = config.kappa_for(n)
-    points = MerweScaledSigmaPoints(n, alpha=config.ut_alpha, beta=config.ut_beta, kappa=kappa,
-                                    sqrt_method=psd_sqrt_upper)
     dt = config.dt
 
     def fx(x, _dt):
@@ -57,6 +84,13 @@ def _make_ukf(problem: Problem, config: ControllerConfig) -> UnscentedKalmanFilt
 
     def hx(x):
         return measure_of(problem, x)
+
+    if problem.k:
+        fx, hx, _, _, _ = _obstacle_model(problem, config)
+        n, p = n + 2, p + problem.m + 1
+    kappa = config.kappa_for(n)
+    points = MerweScaledSigmaPoints(n, alpha=config.ut_alpha, beta=config.ut_beta, kappa=kappa,
+                                    sqrt_method=psd_sqrt_upper)
 
     ukf = UnscentedKalmanFilter(dim_x=n, dim_z=p, dt=dt, hx=hx, fx=fx, points=points)
     ukf.inv = psd_inverse
@@ -66,7 +100,7 @@ def _make_ukf(problem: Problem, config: ControllerConfig) -> UnscentedKalmanFilt
 def _jacobian(problem: Problem, x: np.ndarray) -> np.ndarray:
     """∂h/∂x (3M, n) of (15), written out in numpy for this backend."""
     m = problem.m
-    jac = np.zeros((3 * m, problem.n))
+    jac = np.zeros((3 * m, x.shape[0]))        # zero columns for the displacement p (obstacles)
     r = np.hypot(x[:m], x[m:2 * m])
     idx = np.arange(m)
     jac[idx, idx] = x[:m] / r
@@ -84,7 +118,7 @@ def _onto_formation(problem: Problem, x: np.ndarray, p_prior: np.ndarray, iters:
     cov = upper.T @ upper                      # P⁻ as its square root sees it (projected if indefinite)
     mu = np.asarray(problem.mu)
 
-    def residual(z):
+    def residual(z):                           # the formation rows only (§11)
         return float(np.sum((measure_of(problem, z) - mu) ** 2))
 
     best = residual(x)
@@ -113,15 +147,20 @@ def smooth_horizon(problem: Problem, config: ControllerConfig, steps: int, beta:
     by config.terminal_iters Newton steps onto h(x) = μ.
     """
     ukf = _make_ukf(problem, config)
-    qk, rk = noise_schedules(problem.sigma2, problem.qdiag, config, steps, beta)
-    mu = np.asarray(problem.mu, dtype=np.float64)
-    ukf.x = problem.x0.copy()
-    ukf.P = np.zeros((problem.n, problem.n))
+    sigma2, qdiag, mu, x0 = problem.sigma2, problem.qdiag, problem.mu, problem.x0
+    if problem.k:
+        _, _, sigma2, qdiag, mu = _obstacle_model(problem, config)
+        x0 = np.concatenate([x0, np.zeros(2)])     # p(0) = 0 exactly
+    qk, rk = noise_schedules(sigma2, qdiag, config, steps, beta)
+    mu = np.asarray(mu, dtype=np.float64)
+    ukf.x = x0.copy()
+    ukf.P = np.zeros((x0.size, x0.size))
     xs, ps = [ukf.x.copy()], [ukf.P.copy()]
+    forced = np.arange(mu.size) < 3 * problem.m    # (57) zeroes the formation rows' noise only
     for k in range(1, steps + 1):
         ukf.Q = np.diag(qk[k - 1])
         ukf.predict()
-        r = np.zeros((mu.size, mu.size)) if (terminal and k == steps) else np.diag(rk[k])
+        r = np.diag(np.where(forced, 0.0, rk[k])) if (terminal and k == steps) else np.diag(rk[k])
         ukf.update(mu, R=r)
         if terminal and k == steps and config.terminal_iters > 0:
             ukf.x = _onto_formation(problem, ukf.x, ukf.P_prior, config.terminal_iters)

@@ -8,13 +8,19 @@ State layout of this package (docs/controller.md §3 leaves the order free):
 Measurement (15): h(x) = (r_1..r_M, θ − θ_1..θ − θ_M, v − v_1..v − v_M), and
 μ (16) = (δ_1..δ_M, 0.., 0..). Controlled components (B's columns): θ, v, θ_m,
 v_m; Σ = λ B R⁻¹ Bᵀ (23)-(24) is diagonal with σ² there and 0 on Δx, Δy.
+
+With sensed obstacles (docs/controller.md §11) the smoother's state is augmented
+with the agent's displacement p = (p_x, p_y) from its t₀ position, in its t₀ body
+frame, appended: x = (paper's x, p_x, p_y), n = 4M + 4, dp = v e(θ) dt, and h
+gains M + 1 obstacle rows (``obstacle_rows``), target 0. ``Problem.x0`` stays
+the paper's state; ``augmented`` appends p(0) = 0.
 """
 
 from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numba
 import numpy as np
@@ -39,6 +45,9 @@ class Problem:
     params   (7,)  (k_v, k_p, v_min, rho_min, use_reference, dt, fixed_speed).
     ids      neighbour ids in layout order (ascending).
     law      the reference law, "module:function" (``ControllerConfig.reference``).
+    obstacles (K, 3) the sensed obstacles, nearest first: (c_x, c_y, r_o + r_robot), centre in
+             the t₀ body frame (the frame of x0), the radius grown by ``robot_radius``;
+             K = 0 (the paper's setting) selects the paper's kernels.
     """
 
     x0: np.ndarray
@@ -49,10 +58,16 @@ class Problem:
     params: np.ndarray
     ids: tuple[int, ...]
     law: str = reference.DEFAULT_LAW
+    obstacles: np.ndarray = field(default_factory=lambda: NO_OBSTACLES)
 
     @property
     def m(self) -> int:
         return self.delta.shape[0]
+
+    @property
+    def k(self) -> int:
+        """K, the number of sensed obstacles."""
+        return self.obstacles.shape[0]
 
     @property
     def n(self) -> int:
@@ -89,10 +104,24 @@ def build_problem(view: LocalView, config: ControllerConfig, frame_rotation: flo
     x0[2 * m] = frame_rotation
     x0[2 * m + 1] = view.own_speed
     delta = mu[:m].copy()
-    for a in (x0, delta, mu):
+    obstacles = NO_OBSTACLES
+    if view.obstacles:
+        obstacles = np.array([(ob.rel_pos[0], ob.rel_pos[1], ob.radius + config.robot_radius)
+                              for ob in view.obstacles])
+        if frame_rotation:
+            c, s = np.cos(frame_rotation), np.sin(frame_rotation)
+            ox, oy = obstacles[:, 0].copy(), obstacles[:, 1].copy()
+            obstacles[:, 0] = ox * c - oy * s
+            obstacles[:, 1] = ox * s + oy * c
+    for a in (x0, delta, mu, obstacles):
         a.setflags(write=False)
     sigma2, qdiag, params = model_constants(config, m)
-    return Problem(x0, delta, mu, sigma2, qdiag, params, tuple(nb.id for nb in nbs), config.reference)
+    return Problem(x0, delta, mu, sigma2, qdiag, params, tuple(nb.id for nb in nbs), config.reference,
+                   obstacles)
+
+
+NO_OBSTACLES = np.zeros((0, 3))
+NO_OBSTACLES.setflags(write=False)
 
 
 @functools.lru_cache(maxsize=64)
@@ -354,3 +383,147 @@ def noise_schedules(sigma2: np.ndarray, qdiag: np.ndarray, config: ControllerCon
     qk = dt * sigma2[None, :] * grow[:steps, None]
     rk = (config.lam / dt) / qdiag[None, :] * grow[:, None]
     return qk, rk
+
+
+# ---------- Obstacles (docs/controller.md §11): the augmented state and the clearance rows
+
+def augmented(problem: Problem) -> np.ndarray:
+    """x̃_0 of the obstacle model (n + 2,): the paper's x0 and p(0) = (0, 0), exactly."""
+    return np.concatenate([problem.x0, [0.0, 0.0]])
+
+
+@functools.lru_cache(maxsize=64)
+def obstacle_constants(config: ControllerConfig, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """(sigma2 (4M + 4,), qdiag (4M + 1,)) of the obstacle model, read-only.
+
+    Σ gains two zeros (dp = v e(θ) dt has no noise); Q gains w_o on each of the
+    M + 1 obstacle rows, so Cov η of a row is (λ/Δt)/w_o (× e^{βt_k}), (57)/(59).
+    """
+    sigma2, qdiag, _ = model_constants(config, m)
+    sigma2 = np.concatenate([sigma2, [0.0, 0.0]])
+    qdiag = np.concatenate([qdiag, np.full(m + 1, config.obstacle_weight)])
+    for a in (sigma2, qdiag):
+        a.setflags(write=False)
+    return sigma2, qdiag
+
+
+@numba.njit(cache=True, error_model="numpy")
+def obstacle_rows(x, m, obstacles, margin, out):
+    """The obstacle rows of h for one augmented state x (4M + 4,), into out (M + 1,).
+
+    out[0] is the agent's, out[1 + j] neighbour j's (layout order):
+    h_j = sqrt(Σ_o φ(d_jo)²), φ(d) = max(0, m_o − d), d_jo = |p_j − c_o| − R_o,
+    with p_0 = p, p_{1+j} = p − Δ_j, obstacles (K, 3) rows (c_x, c_y, R_o = r_o + r_robot).
+    """
+    px = x[4 * m + 2]
+    py = x[4 * m + 3]
+    for j in range(m + 1):
+        qx, qy = px, py
+        if j > 0:
+            qx = px - x[j - 1]
+            qy = py - x[m + j - 1]
+        acc = 0.0
+        for o in range(obstacles.shape[0]):
+            ex = qx - obstacles[o, 0]
+            ey = qy - obstacles[o, 1]
+            phi = margin - (np.sqrt(ex * ex + ey * ey) - obstacles[o, 2])
+            if phi > 0.0:
+                acc += phi * phi
+        out[j] = np.sqrt(acc)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def obstacle_rows_jacobian(x, m, obstacles, margin, out):
+    """∂h_obs/∂x (M + 1, 4M + 4) of ``obstacle_rows`` at x (zero rows where h_j = 0).
+
+    With g_j = −(1/h_j) Σ_o φ_o (p_j − c_o)/|p_j − c_o|: ∂h_j/∂p = g_j and, for a
+    neighbour row, ∂h_j/∂(Δx_j, Δy_j) = −g_j (p_j = p − Δ_j). For the iterated smoother.
+    """
+    for i in range(out.shape[0]):
+        for l in range(out.shape[1]):
+            out[i, l] = 0.0
+    px = x[4 * m + 2]
+    py = x[4 * m + 3]
+    for j in range(m + 1):
+        qx, qy = px, py
+        if j > 0:
+            qx = px - x[j - 1]
+            qy = py - x[m + j - 1]
+        acc = 0.0
+        gx = 0.0
+        gy = 0.0
+        for o in range(obstacles.shape[0]):
+            ex = qx - obstacles[o, 0]
+            ey = qy - obstacles[o, 1]
+            r = np.sqrt(ex * ex + ey * ey)
+            phi = margin - (r - obstacles[o, 2])
+            if phi > 0.0:
+                acc += phi * phi
+                if r > 0.0:
+                    gx -= phi * ex / r
+                    gy -= phi * ey / r
+        h = np.sqrt(acc)
+        if h > 0.0:
+            out[j, 4 * m + 2] = gx / h
+            out[j, 4 * m + 3] = gy / h
+            if j > 0:
+                out[j, j - 1] = -gx / h
+                out[j, m + j - 1] = -gy / h
+
+
+def drift_points_obstacle_template(sig, same, m, delta, params, tc, ts, oc, os_, dt, prop,
+                                   xq, cq, sq, fx, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd):
+    """``drift_points_template`` for the augmented state (npts, 4M + 4): the paper's drift,
+    then dp = v e(θ) (the displacement rows). fx, xq (4M + 4,)."""
+    n = sig.shape[1]
+    for q in range(sig.shape[0]):
+        if same[q]:
+            for i in range(n):
+                prop[q, i] = prop[0, i]
+            continue
+        for i in range(n):
+            xq[i] = sig[q, i]
+        for a in range(m):
+            cq[a] = tc[q, a]
+            sq[a] = ts[q, a]
+        drift_cs(xq, m, delta, params, oc[q], os_[q], cq, sq, fx,  # noqa: F821 (bound per law)
+                 dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
+        v = xq[2 * m + 1]
+        fx[n - 2] = v * oc[q]
+        fx[n - 1] = v * os_[q]
+        for i in range(n):
+            prop[q, i] = xq[i] + dt * fx[i]
+
+
+@functools.lru_cache(maxsize=None)
+def law_points_obstacle(spec: str):
+    """``drift_points_obstacle_template`` compiled with the law ``spec`` (memoised; compiled at
+    its first call, so a run without obstacles never compiles it)."""
+    _, drift_cs, suffix = law_drift(spec)
+    return specialise(drift_points_obstacle_template, suffix, options=NO_RC, drift_cs=drift_cs)
+
+
+def obstacle_ahead(problem: Problem, config: ControllerConfig) -> bool:
+    """Whether a sensed obstacle is within reach: CUF's target set is F ∩ {not this} (§11).
+
+    True iff some modelled robot j (the agent and each neighbour), moving straight
+    at its current velocity for the longest horizon τ_Nτ, comes within the margin
+    m_o of a sensed obstacle: min over the segment p_j + s v_j e(θ_j), 0 ≤ s ≤ τ_Nτ,
+    of d_jo < m_o (s = 0 included: k_obs > 0 now). A formed team moves as one body
+    at a common velocity, so this is where the reference law takes it.
+    """
+    if problem.k == 0:
+        return False
+    x = problem.x0.tolist()
+    m = problem.m
+    reach = config.taus[-1]
+    robots = [(0.0, 0.0, x[2 * m], x[2 * m + 1])]
+    robots += [(-x[j], -x[m + j], x[2 * m + 2 + j], x[3 * m + 2 + j]) for j in range(m)]
+    for px, py, th, v in robots:
+        ux, uy = v * reach * math.cos(th), v * reach * math.sin(th)
+        seg2 = ux * ux + uy * uy
+        for cx, cy, rad in problem.obstacles.tolist():
+            s = 0.0 if seg2 == 0.0 else min(1.0, max(0.0, ((cx - px) * ux + (cy - py) * uy) / seg2))
+            if math.hypot(px + s * ux - cx, py + s * uy - cy) - rad < config.obstacle_margin:
+                return True
+    return False

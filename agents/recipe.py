@@ -3,7 +3,8 @@
 Every process and study that runs a scenario's controller builds its
 ``ControllerConfig`` here, in this order:
 
-    agents.config defaults  <  Δt = world.dt, the actuation limits = Scenario.limits()
+    agents.config defaults  <  Δt = world.dt, robot_radius = world.collision_radius,
+                               the actuation limits = Scenario.limits()
                             <  the scenario's [controller] table  <  --param overrides
 
 The launcher validates a run with it before anything starts (so a table an
@@ -61,7 +62,9 @@ def overrides(params: Params) -> dict[str, Any]:
 def controller_table(scenario: Scenario | None, params: Params = None) -> dict[str, Any]:
     """The controller table a run's agents use: Δt from ``world.dt``, then the scenario's
     ``[controller]`` table, then the overrides (not yet validated)."""
-    table: dict[str, Any] = {} if scenario is None else {"dt": scenario.world.dt, **scenario.controller_params}
+    table: dict[str, Any] = {} if scenario is None else {"dt": scenario.world.dt,
+                                                         "robot_radius": scenario.world.collision_radius,
+                                                         **scenario.controller_params}
     table.update(overrides(params))
     return table
 
@@ -111,6 +114,9 @@ def run_config(scenario: Scenario | None, params: Params = None) -> ControllerCo
         raise ConfigError(text) from None
     if scenario is not None:
         _check_limits(config, scenario)
+        if scenario.obstacles and config.smoother != "unscented":
+            raise ConfigError(f"controller.smoother: smoother={config.smoother} does not take obstacles yet "
+                              "(the scenario has [[obstacles]]); use smoother=unscented")
     return config
 
 

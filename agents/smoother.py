@@ -102,7 +102,7 @@ import numpy as np
 
 from . import reference
 from .jitcache import JIT_OPTIONS, install, specialise
-from .model import drift_scratch, law_drift, law_points, measure
+from .model import drift_scratch, law_drift, law_points, law_points_obstacle, measure, obstacle_rows
 
 install()
 
@@ -749,8 +749,9 @@ class ForwardKernel:
                 np.empty((steps + 1, n, n)), np.empty((steps + 1, n, n)), np.empty((steps + 1, n, n)),
                 np.empty(steps + 1, dtype=np.bool_), np.empty((steps + 1, n)))
 
-    def __call__(self, x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, terminal_iters,
+    def __call__(self, x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, terminal_iters, *extra,
                  reuse: bool = False) -> tuple:
+        """extra: the kernel's arguments after terminal_iters (the obstacle kernel's obstacles, margin)."""
         steps, n = qk.shape[0], x0.shape[0]
         if reuse:
             kept = getattr(self._local, "store", {})
@@ -761,7 +762,8 @@ class ForwardKernel:
                 store = kept[(steps, n)] = self.storage(steps, n)
         else:
             store = self.storage(steps, n)
-        half = self.kernel(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, terminal_iters, *store)
+        half = self.kernel(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, terminal_iters, *extra,
+                           *store)
         return store + (half,)
 
 
@@ -777,6 +779,188 @@ def law_forward(spec: str, terminal: bool = True) -> ForwardKernel:
         return ForwardKernel(specialise(forward_template, spec_suffix(spec), drift_points=points,
                                         terminal_update=terminal_update))
     return ForwardKernel(specialise(forward_template, spec_suffix(spec), name="noterminal",
+                                    drift_points=points, terminal_update=no_terminal_update))
+
+
+def forward_obstacle_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, terminal_iters,
+                              obstacles, margin, m_pred, m_filt, lfilt, dprop, lpred, wpred, proj, m_end):
+    """``forward_template`` for the obstacle model (docs/controller.md §11), the same storage out.
+
+    x0 (4M + 4,) the augmented state (``model.augmented``: p(0) = 0); qk (N, 4M + 4);
+    rk (N+1, 4M + 1) the diagonals of Cov η for h = (formation rows (15), obstacle
+    rows ``model.obstacle_rows``), the obstacle rows' (λ/Δt)/w_o (× e^{βt_k});
+    obstacles (K, 3) (c_x, c_y, r_o + r_robot) in the t₀ body frame; margin m_o.
+    Used only for views with K ≥ 1 (compiled at its first call, per law and mode).
+
+    The prediction is the paper kernel's, with the displacement rows dp = v e(θ)
+    (``model.law_points_obstacle``). The update sends the 2M + 1 nonlinear rows (the
+    distances and the obstacle rows) through the sigma points of (m⁻_k, P⁻_k), the
+    linear heading and speed rows exactly, as ``forward_template`` does. The CUF
+    terminal update (57) sets only the formation rows' noise to zero: the obstacle
+    rows keep theirs (a cost, not a constraint: "hit F with zero clearance cost"
+    has no solution when F itself is within the margin), and the Newton projection
+    moves the mean onto the formation rows' h(x) = μ alone (``terminal_projection``).
+    """
+    n = x0.shape[0]
+    pf = 3 * m                                  # formation rows (15)
+    nz = 2 * m + 1                              # nonlinear rows: r_1..r_M, then the M + 1 obstacle rows
+    p = pf + m + 1
+    steps = qk.shape[0]
+    delta = delta.copy()        # writable copies: one compiled variant of the law's code
+    params = params.copy()
+    obstacles = obstacles.copy()
+    dt = params[5]
+    mu = np.zeros(p)
+    for j in range(m):
+        mu[j] = delta[j]
+    wm, wc, c = ut_weights(n, alpha, beta, kappa)
+    sqrt_c = np.sqrt(c)
+    half = sqrt_c * wm[1]
+    npts = 2 * n + 1
+
+    proj[0] = False
+    for i in range(n):
+        m_pred[0, i] = 0.0
+    mean = x0.copy()
+    cov = np.zeros((n, n))
+    for i in range(n):
+        m_filt[0, i] = mean[i]
+    wtmp = np.empty((n, n))
+    pp = np.empty((n, n))
+    gram = np.empty((n, n))
+    tv = np.empty((n, 1))
+    ls = np.empty((p, p))
+    ws = np.empty((p, p))
+    s0 = np.empty((p, p))
+    sig = np.empty((npts, n))
+    prop = np.empty((npts, n))
+    dev = np.empty((npts, n))
+    wdev = np.empty((npts, n))
+    zs = np.empty((npts, nz))                   # the nonlinear rows at the update's sigma points
+    zdev = np.empty((npts, nz))
+    wzdev = np.empty((npts, nz))
+    zbar = np.empty(nz)
+    szz = np.empty((nz, nz))
+    hob = np.empty(m + 1)
+    ycol = np.empty((n, p))                     # [(√c/2c) Δr | (A L)ᵀ | (√c/2c) Δh_obs]
+    cxz = np.empty((n, p))
+    tw = np.empty((p, n))
+    fx = np.empty(n)
+    mp = np.empty(n)
+    innov = np.empty((p, 1))
+    v = np.empty((p, 1))
+    xq = np.empty(n)
+    cq, sq = np.empty(m), np.empty(m)
+    tc, ts = np.empty((npts, m)), np.empty((npts, m))
+    oc, os_ = np.empty(npts), np.empty(npts)
+    same = np.zeros(npts, dtype=np.bool_)
+    dx, dy, vnb, pdx, pdy, pc, ps, pv, pd = drift_scratch(m)
+
+    for k in range(1, steps + 1):
+        # Predict (S(16)-(18)), as forward_template.
+        lower = lfilt[k]
+        psd_cholesky(cov, lower, wtmp)
+        sigma_points(mean, lower, sqrt_c, sig)
+        for a in range(m):
+            tc[0, a] = np.cos(mean[2 * m + 2 + a])
+            ts[0, a] = np.sin(mean[2 * m + 2 + a])
+        oc[0] = np.cos(mean[2 * m])
+        os_[0] = np.sin(mean[2 * m])
+        for j in range(n):
+            zero = True
+            for i in range(j, n):
+                if lower[i, j] != 0.0:
+                    zero = False
+                    break
+            same[1 + j] = zero
+            same[1 + n + j] = zero
+            if zero:
+                continue
+            for a in range(m):
+                tc[1 + j, a], ts[1 + j, a], tc[1 + n + j, a], ts[1 + n + j, a] = _shift(
+                    tc[0, a], ts[0, a], sqrt_c * lower[2 * m + 2 + a, j])
+            oc[1 + j], os_[1 + j], oc[1 + n + j], os_[1 + n + j] = _shift(oc[0], os_[0], sqrt_c * lower[2 * m, j])
+        drift_points(sig, same, m, delta, params, tc, ts, oc, os_, dt, prop,  # noqa: F821 (bound per law)
+                     xq, cq, sq, fx, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
+        weighted_mean(prop, wm, mp)
+        weighted_cov(prop, mp, wc, dev, wdev, pp)
+        for i in range(n):
+            pp[i, i] += qk[k - 1, i]
+            m_pred[k, i] = mp[i]
+        plus_minus(prop, n, dprop[k])
+
+        # Update (S(19)-(24)): the nonlinear rows through the sigma points, the linear ones exactly.
+        lower = lpred[k]
+        proj[k] = psd_cholesky(pp, lower, wpred[k])
+        sigma_points(mp, lower, sqrt_c, sig)
+        for q in range(npts):
+            for i in range(n):
+                xq[i] = sig[q, i]
+            for a in range(m):
+                zs[q, a] = np.sqrt(xq[a] * xq[a] + xq[m + a] * xq[m + a])
+            obstacle_rows(xq, m, obstacles, margin, hob)
+            for b in range(m + 1):
+                zs[q, m + b] = hob[b]
+        weighted_mean(zs, wm, zbar)
+        weighted_cov(zs, zbar, wc, zdev, wzdev, szz)
+        for j in range(n):
+            for a in range(m):
+                ycol[j, a] = half * (zs[1 + j, a] - zs[1 + n + j, a])
+                ycol[j, m + a] = lower[2 * m, j] - lower[2 * m + 2 + a, j]
+                ycol[j, 2 * m + a] = lower[2 * m + 1, j] - lower[3 * m + 2 + a, j]
+            for b in range(m + 1):
+                ycol[j, pf + b] = half * (zs[1 + j, m + b] - zs[1 + n + j, m + b])
+        np.dot(lower, ycol, cxz)
+        np.dot(ycol.T, ycol, s0)                   # exact for the linear rows and their cross terms
+        for a in range(nz):                        # the nonlinear block: the full unscented covariance
+            ra = a if a < m else pf + a - m
+            for b in range(nz):
+                rb = b if b < m else pf + b - m
+                s0[ra, rb] = szz[a, b]
+        for a in range(m):
+            innov[a, 0] = mu[a] - zbar[a]
+            innov[m + a, 0] = mu[m + a] - (mp[2 * m] - mp[2 * m + 2 + a])
+            innov[2 * m + a, 0] = mu[2 * m + a] - (mp[2 * m + 1] - mp[3 * m + 2 + a])
+        for b in range(m + 1):
+            innov[pf + b, 0] = -zbar[m + b]
+
+        for j in range(pf, p):                     # the obstacle rows keep their noise, also at the end
+            s0[j, j] += rk[k, j]
+        if is_end[k] != 0:
+            terminal_update(k, s0, innov, cxz, mp, lower, m, mu, terminal_iters,  # noqa: F821 (bound per mode)
+                            m_end, ls, ws, v, tv)
+        for j in range(pf):
+            s0[j, j] += rk[k, j]
+        pr = psd_cholesky(s0, ls, ws)
+        for j in range(p):
+            v[j, 0] = innov[j, 0]
+            for i in range(n):
+                tw[j, i] = cxz[i, j]
+        psd_whiten(ls, ws, pr, tw)
+        psd_whiten(ls, ws, pr, v)
+        np.dot(tw.T, v, tv)
+        np.dot(tw.T, tw, gram)
+        for i in range(n):
+            mean[i] = mp[i] + tv[i, 0]
+            for l in range(n):
+                cov[i, l] = pp[i, l] - gram[i, l]
+        for i in range(n):
+            m_filt[k, i] = mean[i]
+    return half
+
+
+@functools.lru_cache(maxsize=None)
+def law_forward_obstacle(spec: str, terminal: bool = True) -> ForwardKernel:
+    """``forward_obstacle_template`` compiled with the law ``spec`` (memoised), as ``law_forward``.
+
+    Call it with ``*extra = (obstacles (K, 3), margin)``. Compiled at the first call:
+    a run whose views never hold an obstacle never compiles it.
+    """
+    points = law_points_obstacle(spec)
+    if terminal:
+        return ForwardKernel(specialise(forward_obstacle_template, spec_suffix(spec), drift_points=points,
+                                        terminal_update=terminal_update))
+    return ForwardKernel(specialise(forward_obstacle_template, spec_suffix(spec), name="noterminal",
                                     drift_points=points, terminal_update=no_terminal_update))
 
 
