@@ -12,7 +12,9 @@ order::
        "neighbors": [{"id": 1, "omega_corr": …, "accel_corr": …}],
        "in_formation": false, "compute_ms": …}
 
-All quantities are in the agent's body frame (docs/controller.md §6); ``params``
+An optional ``"obstacles": [[x, y, radius], ...]`` lists sensed disc obstacles, centre in the
+body frame, nearest first (docs/controller.md §11). All quantities are in the agent's body
+frame (docs/controller.md §6); ``params``
 takes any controller config field by name, among them the reference law under
 test: ``"params": {"reference": "mypackage.laws:my_law"}`` (signature in
 ``agents.reference``; the paper's closing proposal: test your own law). A bad query answers
@@ -30,9 +32,9 @@ from typing import Any, TextIO
 from .config import CONTROLLERS, ConfigError
 from .recipe import run_config
 from .controller import compute_control
-from .view import LocalView, Neighbor, ViewError
+from .view import LocalView, Neighbor, Obstacle, ViewError
 
-QUERY_FIELDS = {"mode", "own_speed", "neighbors", "params"}
+QUERY_FIELDS = {"mode", "own_speed", "neighbors", "params", "obstacles"}
 NEIGHBOR_FIELDS = {"id", "rel_pos", "rel_heading", "speed", "delta"}
 
 
@@ -85,7 +87,18 @@ def parse_query(line: str) -> tuple[LocalView, str, dict]:
             neighbors.append(Neighbor(nb["id"], tuple(pos), nb["rel_heading"], nb["speed"], nb["delta"]))
         except ViewError as exc:
             raise QueryError(f"{where}: {exc}") from None
-    return LocalView(query["own_speed"], tuple(neighbors)), mode, params
+    raw = query.get("obstacles", [])
+    if not isinstance(raw, list):
+        raise QueryError("obstacles: expected a list of [x, y, radius]")
+    obstacles = []
+    for k, ob in enumerate(raw):
+        if not isinstance(ob, list) or len(ob) != 3:
+            raise QueryError(f"obstacles[{k}]: expected [x, y, radius]")
+        try:
+            obstacles.append(Obstacle((ob[0], ob[1]), ob[2]))
+        except ViewError as exc:
+            raise QueryError(f"obstacles[{k}]: {exc}") from None
+    return LocalView(query["own_speed"], tuple(neighbors), tuple(obstacles)), mode, params
 
 
 def answer(line: str, configs: dict) -> dict:

@@ -78,3 +78,23 @@ def test_probe_accepts_a_reference_law_and_names_a_bad_one():
     assert code == 1 and len(out) == 3
     assert out[1]["omega_ref"] != out[0]["omega_ref"]     # another law, another reference
     assert out[2]["error"].startswith("reference: ")
+
+
+def test_probe_takes_obstacles_in_the_body_frame_and_they_move_the_correction():
+    from agents.config import ControllerConfig
+    from agents.controller import compute_control
+    from agents.view import LocalView, Neighbor, Obstacle
+
+    with_obstacle = _with(obstacles=[[4.0, 0.5, 1.0]])
+    code, out = _probe([json.dumps(GOOD), with_obstacle])
+    assert code == 0
+    assert out[1]["omega_corr"] != out[0]["omega_corr"]
+    view = LocalView(1.0, (Neighbor(1, (8.0, 2.0), 0.2, 1.2, 5.0),), (Obstacle((4.0, 0.5), 1.0),))
+    assert out[1]["omega_corr"] == compute_control(view, "infinite", ControllerConfig()).omega_corr
+
+
+def test_probe_answers_a_bad_obstacle_with_an_error_naming_it():
+    code, out = _probe([_with(obstacles=[[4.0, 0.5, -1.0]]), _with(obstacles=[[4.0, 0.5]])])
+    assert code == 1
+    assert "obstacles[0]" in out[0]["error"] and "radius" in out[0]["error"]
+    assert "obstacles[0]" in out[1]["error"] and "[x, y, radius]" in out[1]["error"]
