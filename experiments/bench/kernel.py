@@ -16,6 +16,9 @@ noisy (compare ratios, not absolute figures across runs):
   so their times should agree to noise.
 * the filterpy backend at M = 4 (``--no-filterpy`` skips it): same states,
   ratio filterpy / fast.
+* the obstacle kernel at M = 4 with K = 4 and 8 sensed obstacles (``--no-obstacles``
+  skips it; docs/controller.md §11): the same states with discs 0.5-6 m from robot 0,
+  rounds alternating with the obstacle-free views; ratio against them.
 * ``--smoother NAME`` (e.g. ``iterated``): that smoother against the default
   at M = 4 and 16 (and any other ``--sizes``), both modes, at ``--lam``
   (default 1, where it iterates most), rounds alternating; ratio NAME / default.
@@ -96,6 +99,25 @@ def scene_views(m: int, count: int, seed: int) -> list[LocalView]:
         states = np.column_stack([p, th, v])
         views.append(local_view(states, 0, range(1, m + 1), formation_of(deltas)))
     return views
+
+
+def with_obstacles(views: list[LocalView], k: int, seed: int) -> list[LocalView]:
+    """The views with k discs (radius 0.5-1.5 m) each 0.5-6 m (clearance) from robot 0, nearest first."""
+    import dataclasses
+
+    from agents.view import Obstacle
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for view in views:
+        gaps = np.sort(rng.uniform(0.5, 6.0, k))
+        discs = []
+        for gap in gaps:
+            r, a = rng.uniform(0.5, 1.5), rng.uniform(-np.pi, np.pi)
+            d = gap + r + ControllerConfig().robot_radius
+            discs.append(Obstacle((d * np.cos(a), d * np.sin(a)), r))
+        out.append(dataclasses.replace(view, obstacles=tuple(discs)))
+    return out
 
 
 def view_fields(view: LocalView) -> list:
@@ -223,6 +245,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="a source tree to time in the same run (its agents/ package)")
     parser.add_argument("--no-laws", action="store_true", help="skip the reference-law comparison at M = 4")
     parser.add_argument("--no-filterpy", action="store_true", help="skip the filterpy baseline at M = 4")
+    parser.add_argument("--no-obstacles", action="store_true", help="skip the obstacle kernel at M = 4")
     parser.add_argument("--smoother", metavar="NAME",
                         help="time this smoother (e.g. iterated) against the default at M = 4 and 16 only")
     parser.add_argument("--lam", type=float, default=1.0, help="λ of the --smoother comparison (default 1)")
@@ -277,6 +300,20 @@ def main(argv: list[str] | None = None) -> int:
             ref = statistics.median(per_law[LAWS[0]])
             for law in LAWS:
                 print(f"  {mode:>8} {law:40s} {_fmt(per_law[law])}  {statistics.median(per_law[law]) / ref:5.2f}x")
+
+    if not args.no_obstacles and 4 in sizes:
+        print("obstacle kernel at M = 4 (same states, same run; ratio against the views without obstacles):")
+        plain = scene_views(4, args.states, seed=4)
+        for mode in BENCHED_MODES:
+            for k in (4, 8):
+                views = with_obstacles(plain, k, seed=k)
+                time_round(views[:1], mode, ControllerConfig())          # its first call compiles it
+                here, base = [], []
+                for _ in range(args.rounds):
+                    base += time_round(plain, mode, ControllerConfig())
+                    here += time_round(views, mode, ControllerConfig())
+                print(f"  {mode:>8} K = {k}: {_fmt(here)}   without {_fmt(base)}  "
+                      f"{statistics.median(here) / statistics.median(base):5.2f}x", flush=True)
 
     if not args.no_filterpy and 4 in sizes:
         slow = ControllerConfig(backend="filterpy")
