@@ -76,3 +76,20 @@ def test_in_process_and_distributed_runs_write_the_same_trajectory_at_any_valid_
     assert a.completed_steps == b.completed_steps == 20
     assert np.array_equal(a.states, b.states)
     assert np.array_equal(a.applied[:-1], b.applied[:-1])
+
+
+def test_the_recipe_takes_the_robot_radius_from_the_worlds_collision_radius_then_the_overrides():
+    sc = load_scenario(catalog.resolve("pentagon-cuf"))
+    sc = dataclasses.replace(sc, world=dataclasses.replace(sc.world, collision_radius=0.35))
+    assert run_config(sc).robot_radius == 0.35
+    assert run_config(sc, ["robot_radius=0.5"]).robot_radius == 0.5
+
+
+def test_a_scenario_with_obstacles_refuses_the_iterated_smoother_naming_the_field():
+    from protocol.scenario import ObstacleSpec
+
+    sc = load_scenario(catalog.resolve("pentagon-cuf"))
+    sc = dataclasses.replace(sc, obstacles=(ObstacleSpec(40.0, 40.0, 1.0),))
+    assert run_config(sc).smoother == "unscented"
+    with pytest.raises(ConfigError, match=r"controller\.smoother: smoother=iterated does not take obstacles"):
+        run_config(sc, ["smoother='iterated'"])
