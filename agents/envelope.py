@@ -89,7 +89,7 @@ class Envelope:
             out.append(nb)
         own = min(max(view.own_speed, self.lo), self.hi)
         if changed or own != view.own_speed:
-            view = LocalView(own, tuple(out))
+            view = LocalView(own, tuple(out), view.obstacles)
         return view, tuple(flagged)
 
     def bound(self, result: ControlResult, own_speed: float) -> tuple[ControlResult, bool]:

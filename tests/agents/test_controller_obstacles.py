@@ -201,3 +201,13 @@ def test_the_iterated_smoother_refuses_obstacles_naming_the_alternative(which):
 def test_the_mpc_baseline_refuses_obstacles():
     with pytest.raises(ConfigError, match="obstacles"):
         controller.compute_control(_heading_at_disc(2.0), "mpc", ControllerConfig())
+
+
+def test_the_envelope_keeps_the_obstacles_of_a_view_it_clamps():
+    from agents.envelope import Envelope
+
+    config = ControllerConfig(max_speed=3.0)
+    view = LocalView(2.0, (Neighbor(1, (-5.0, 0.0), 0.0, 9.0, 5.0),), (Obstacle((6.0, 0.3), 1.0),))
+    admitted, clamped = Envelope(config).admit(view)
+    assert clamped == (1,) and admitted.neighbors[0].speed == 3.0
+    assert admitted.obstacles == view.obstacles
