@@ -17,7 +17,11 @@ formation). Channels (names fixed: tests, the shipped layout and users rely on t
                                                 (``formation_edges``) coloured by |r_mn - δ_mn|
                                                 (green 0 -> red >= EDGE_ERROR_RED m), every row;
                                                 "trails": the last TRAIL_POINTS positions, one
-                                                every TRAIL_EVERY steps, sent at those steps
+                                                every TRAIL_EVERY steps, sent at those steps;
+                                                "obstacle/<k>" (k: the scenario's [[obstacles]]
+                                                order): a grey disc of the obstacle's radius at
+                                                its centre, every row (static, but a Foxglove
+                                                client that connects or seeks later sees them)
     /robot_<i>/state  JSON (ROBOT_STATE_SCHEMA) x, y, θ, v, ω_ref, a_ref, ω_corr, a_corr,
                                                 compute_ms, fallback and its reason
     /metrics          JSON (METRICS_SCHEMA)     formation error Σ_{m<n}|r_mn − δ_mn|, min pair
@@ -64,6 +68,8 @@ ALL_PAIRS_MAX = 12       # up to this many robots every pair is a /metrics pair
 EDGE_ERROR_RED = 2.0     # |r − δ| (m) drawn fully red
 GLYPH_LENGTH = 1.2       # unicycle triangle, nose to tail, m
 GLYPH_WIDTH = 0.7        # m
+OBSTACLE_HEIGHT = 0.02   # m, an obstacle's disc (a flat cylinder) ...
+OBSTACLE_Z = -0.03       # m, ... centred here: under the robots' glyphs and discs at z = 0
 
 
 def robot_frame(i: int) -> str:
@@ -116,8 +122,8 @@ ERROR_EVENTS = {"error"}
 
 
 # ------------------------------------------------------------------ pure parts
-from foxglove.messages import (Color, CylinderPrimitive, FrameTransform, LinePrimitive,  # noqa: E402
-                               LinePrimitiveLineType, Log, LogLevel, Point3, Pose, PosesInFrame,
+from foxglove.messages import (Color, CylinderPrimitive, FrameTransform, KeyValuePair,  # noqa: E402
+                               LinePrimitive, LinePrimitiveLineType, Log, LogLevel, Point3, Pose, PosesInFrame,
                                Quaternion, SceneEntity, SceneUpdate, TextPrimitive, Timestamp,
                                TriangleListPrimitive, Vector3)
 
@@ -128,6 +134,7 @@ _TRAIL = Color(r=0.12, g=0.47, b=0.71, a=0.5)
 _DISC = Color(r=0.9, g=0.2, b=0.2, a=0.35)
 _TEXT = Color(r=0.0, g=0.0, b=0.0, a=1.0)
 _EDGE = Color(r=0.5, g=0.5, b=0.5, a=1.0)
+_OBSTACLE = Color(r=0.45, g=0.45, b=0.45, a=0.85)
 _LEVELS = 32  # edge colours are quantised to this many steps (one Color object each)
 _ERROR_COLOURS = tuple(Color(r=e / (_LEVELS - 1), g=1.0 - e / (_LEVELS - 1), b=0.0, a=1.0)
                        for e in range(_LEVELS))
@@ -226,6 +233,27 @@ def robots_entity(p: Poses, radius: float, ns: int) -> SceneEntity:
     return SceneEntity(timestamp=stamp(ns), frame_id=FRAME, id="robots",
                        triangles=[TriangleListPrimitive(pose=_IDENTITY, points=points, color=_ROBOT)],
                        texts=texts, cylinders=discs)
+
+
+def obstacle_id(k: int) -> str:
+    """The /scene entity id of obstacle k (the scenario's [[obstacles]] order)."""
+    return f"obstacle/{int(k)}"
+
+
+def obstacle_entities(obstacles: np.ndarray, ns: int) -> list[SceneEntity]:
+    """Entities "obstacle/<k>": one grey disc per obstacle (O, 3) [x, y, radius] m, world frame,
+    lifetime 0 (until replaced); metadata x, y, radius."""
+    ts = stamp(ns)
+    out = []
+    for k, (x, y, r) in enumerate(np.asarray(obstacles, dtype=float).reshape(-1, 3).tolist()):
+        disc = CylinderPrimitive(pose=Pose(position=Vector3(x=x, y=y, z=OBSTACLE_Z), orientation=_UPRIGHT),
+                                 size=Vector3(x=2 * r, y=2 * r, z=OBSTACLE_HEIGHT), bottom_scale=1.0,
+                                 top_scale=1.0, color=_OBSTACLE)
+        meta = [KeyValuePair(key="x", value=repr(x)), KeyValuePair(key="y", value=repr(y)),
+                KeyValuePair(key="radius", value=repr(r))]
+        out.append(SceneEntity(timestamp=ts, frame_id=FRAME, id=obstacle_id(k), cylinders=[disc],
+                               metadata=meta))
+    return out
 
 
 def edges_entity(p: Poses, pairs: tuple[np.ndarray, np.ndarray], r: Sequence[float],
@@ -328,15 +356,19 @@ class RunChannels:
 
     origin_ns          log time of t = 0 (ns since the epoch).
     collision_radius   m, drawn as a disc around each robot.
+    obstacles          (O, 3) [x, y, radius] of the scenario's static discs, m (None: none),
+                       drawn in every /scene update (``obstacle_entities``).
     The /robot_<i>/state channels are made at the first row (R known then).
     """
 
-    def __init__(self, context, origin_ns: int, collision_radius: float = 0.2):
+    def __init__(self, context, origin_ns: int, collision_radius: float = 0.2,
+                 obstacles: np.ndarray | None = None):
         import foxglove
         from foxglove import channels
 
         self.origin_ns = int(origin_ns)
         self.radius = float(collision_radius)
+        self.obstacles = np.zeros((0, 3)) if obstacles is None else np.asarray(obstacles, float).reshape(-1, 3)
         self._ctx = context
         self.tf = channels.FrameTransformChannel(TOPIC_TF, context=context)
         self.poses = channels.PosesInFrameChannel(TOPIC_POSES, context=context)
@@ -410,7 +442,8 @@ class RunChannels:
             self.tf.log(msg, log_time=ns)
         self.poses.log(poses_in_frame(p, ns), log_time=ns)
         entities = [robots_entity(p, self.radius, ns),
-                    edges_entity(p, edges, pair_distances(p, edges), deltas, ns)]
+                    edges_entity(p, edges, pair_distances(p, edges), deltas, ns),
+                    *obstacle_entities(self.obstacles, ns)]
         # Trails change every TRAIL_EVERY steps; a SceneUpdate replaces only the entities it
         # holds, so the trails are sent then (and at the first and final rows) only.
         if step % TRAIL_EVERY == 0 or not self._trail or row.get("final"):
@@ -485,6 +518,8 @@ class McapRecord:
         import foxglove
         from foxglove.mcap import MCAPWriteOptions
 
+        from .record import scenario_obstacles
+
         self.path = path
         self.context = foxglove.Context()
         # compression_threads=0: zstd on this thread, no pool competing with the agents' cores
@@ -492,7 +527,8 @@ class McapRecord:
                                           writer_options=MCAPWriteOptions(compression_threads=0))
         for name, record in run_metadata(scenario_text, meta).items():
             self._writer.write_metadata(name, record)
-        self.channels = RunChannels(self.context, origin_of(meta), collision_radius)
+        self.channels = RunChannels(self.context, origin_of(meta), collision_radius,
+                                    scenario_obstacles(scenario_text))
         self._closed = False
 
     def line(self, stream: str, body: Mapping[str, Any]) -> None:

@@ -234,7 +234,8 @@ class Record:
     step_metrics {name: (K,)} of the rows' "metrics" (NaN where absent),
     solver_status (K lists of R str, "" where no solver) and solver_iters (K, R) (−1 where none),
     received (K, R, 2) the command totals as received (equal to ``applied`` on rows where the
-    limits clipped nothing), clamped (K lists of R tuples of neighbour ids an agent clamped).
+    limits clipped nothing), clamped (K lists of R tuples of neighbour ids an agent clamped);
+    obstacles (O, 3) [x, y, radius] of the scenario's static discs (a property of scenario_text).
     """
 
     run_dir: Path | None
@@ -263,6 +264,23 @@ class Record:
     def completed_steps(self) -> int:
         """Steps integrated (rows with commands)."""
         return int(len(self.t) - (1 if self.has_final else 0))
+
+    @property
+    def obstacles(self) -> np.ndarray:
+        """(O, 3) the scenario's O static disc obstacles [x, y, radius], m, world frame ((0, 3): none)."""
+        return scenario_obstacles(self.scenario_text)
+
+
+def scenario_obstacles(scenario_text: str) -> np.ndarray:
+    """(O, 3) [x, y, radius] of a scenario text's O ``[[obstacles]]``, in file order, m.
+
+    Parsed with ``protocol.scenario.parse_scenario`` (the one parser; its error names
+    the field); an empty text is the default scenario, which has none: (0, 3).
+    """
+    from protocol.scenario import parse_scenario
+
+    obstacles = parse_scenario(scenario_text).obstacles
+    return np.array([[o.x, o.y, o.radius] for o in obstacles], dtype=float).reshape(len(obstacles), 3)
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:
