@@ -5,10 +5,16 @@
 Robots are unicycle triangles (nose along θ) with trails of the last ``--trail``
 simulated seconds; the formation's edges (``world.foxglove_channels.formation_edges``:
 a polygon's sides, a line's consecutive pairs) are coloured by |r_mn − δ_mn|
-(green 0 to red ≥ 2 m, as in the live view); the time and the formation error
-E = Σ_{m<n}|r_mn − δ_mn| are overlaid top left, the formation in force (name and
-version) above the axes on the right (``LABEL_BOX``), so a formation change (Fig. 9) shows as a new edge set and a
-new label. One frame every ``speed / fps`` simulated seconds (the nearest recorded
+(green 0 to red ≥ 2 m, as in the live view); the scenario's obstacles are filled grey
+discs of their true radius (``viewing.plots.draw_obstacles``; equal aspect, inside the
+axis limits). The time and the formation's error are overlaid top left (``Frame.overlay``):
+E = Σ_{m<n}|r_mn − δ_mn| for a polygon, line or explicit matrix; for a lattice or a
+point set (``SHAPE_ERRORS``), where the all-pairs sum grows with the team and means
+little, the run summary's two errors instead (``world.metrics``): E_pair, the mean
+|r − δ| over the target's neighbour pairs, and E_shape, the RMS distance to the shape
+after the best rigid motion (Procrustes). The formation in force (name and version)
+is above the axes on the right (``LABEL_BOX``), so a formation change (Fig. 9) shows
+as a new edge set and a new label. One frame every ``speed / fps`` simulated seconds (the nearest recorded
 row at or before it), played at ``fps``: ``speed`` × real time.
 
 ``.gif`` is written with Pillow (matplotlib's PillowWriter); ``.mp4`` with ffmpeg,
@@ -32,6 +38,7 @@ import numpy as np
 EXIT_OK, EXIT_USAGE = 0, 2
 EDGE_ERROR_RED = 2.0  # m, as world.foxglove_channels
 LABEL_BOX = (0.5, 0.0, 1.0, 0.06)  # the formation label's part of a frame (x0, y0, x1, y1), fractions from top left
+SHAPE_ERRORS = ("lattice", "points")  # formations whose overlay shows E_pair and E_shape, not E
 
 
 class AnimateError(ValueError):
@@ -40,7 +47,8 @@ class AnimateError(ValueError):
 
 @dataclass(frozen=True)
 class Frame:
-    """What one frame shows: the row drawn, its time, the formation, the edges."""
+    """What one frame shows: the row drawn, its time, the formation, the edges, the errors (m;
+    None where undefined): E all pairs, E_pair and E_shape (``world.metrics.shape_series``)."""
 
     row: int
     t: float
@@ -48,6 +56,20 @@ class Frame:
     formation_name: str
     edges: tuple[tuple[int, int], ...]
     error: float | None
+    neighbor_error: float | None = None
+    shape_error: float | None = None
+
+    def overlay(self) -> str:
+        """The overlay text: the time and the errors that mean something for this formation."""
+        if self.formation_name in SHAPE_ERRORS:
+            errors = [f"E_pair  = {_metres(self.neighbor_error)}", f"E_shape = {_metres(self.shape_error)}"]
+        else:
+            errors = [f"E = {_metres(self.error)}"]
+        return "\n".join([f"t = {self.t:6.1f} s", *errors])
+
+
+def _metres(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:7.2f} m"
 
 
 def frame_rows(t: np.ndarray, fps: float, speed: float) -> np.ndarray:
@@ -63,11 +85,16 @@ def frame_rows(t: np.ndarray, fps: float, speed: float) -> np.ndarray:
 def describe_frames(rec, fps: float, speed: float) -> list[Frame]:
     """The frames of a ``world.record.Record``."""
     from world.foxglove_channels import formation_edges
+    from world.metrics import shape_series, shape_targets
 
     names = {int(e["version"]): str(e.get("name", "")) for e in rec.events if e.get("kind") == "formation"}
     edges_of: dict[int, tuple[tuple[int, int], ...]] = {}
+    rows = frame_rows(rec.t, fps, speed)
+    # The run summary's neighbour-pair and shape errors (the same functions), at the frames' rows
+    nb, sh = shape_series(rec.states[rows], rec.deltas[rows], rec.formation_version[rows],
+                          shape_targets(rec.events))
     out = []
-    for k in frame_rows(rec.t, fps, speed).tolist():
+    for n, k in enumerate(rows.tolist()):
         v = int(rec.formation_version[k])
         d = rec.deltas[k]
         known = bool(np.all(np.isfinite(d)))
@@ -79,7 +106,9 @@ def describe_frames(rec, fps: float, speed: float) -> list[Frame]:
             r = np.linalg.norm(p[:, None] - p[None, :], axis=-1)
             iu = np.triu_indices(len(p), 1)
             err = float(np.sum(np.abs(r[iu] - d[iu])))
-        out.append(Frame(k, float(rec.t[k]), v, names.get(v, ""), edges_of[v], err))
+        out.append(Frame(k, float(rec.t[k]), v, names.get(v, ""), edges_of[v], err,
+                         float(nb[n]) if np.isfinite(nb[n]) else None,
+                         float(sh[n]) if np.isfinite(sh[n]) else None))
     return out
 
 
@@ -103,32 +132,24 @@ def _glyph(x: float, y: float, th: float, size: float) -> np.ndarray:
     return body @ np.array([[c, s], [-s, c]]) + (x, y)
 
 
-def animate(run_dir: Path, out: Path | None = None, fps: float = 20.0, speed: float = 4.0,
-            trail: float = 5.0, dpi: int = 80) -> tuple[Path, int]:
-    """Write the animation; returns (path, frame count)."""
+def figure(rec, frames: Sequence[Frame], title: str, trail: float = 5.0, dpi: int = 80):
+    """(fig, draw) of a ``world.record.Record``'s animation: ``draw(i)`` sets frame i's artists
+    (and returns them). The axes hold every robot position and every obstacle, equal aspect."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib import animation, colors
+    from matplotlib import colors
     from matplotlib.collections import LineCollection, PolyCollection
 
-    from viewing.export import ExportError, load_run
-    from world.record import read_record
+    from viewing.plots import draw_obstacles
 
-    if not fps > 0 or not speed > 0 or not trail >= 0:
-        raise AnimateError("--fps and --speed must be > 0 and --trail >= 0")
-    run_dir = Path(run_dir)
-    try:
-        load_run(run_dir)  # names a missing or broken file
-    except ExportError as exc:
-        raise AnimateError(str(exc)) from None
-    rec = read_record(run_dir)
-    out = Path(out) if out is not None else run_dir / "plots" / "run.gif"
-    writer = _writer(out, fps)
-    frames = describe_frames(rec, fps, speed)
     xy = rec.states[:, :, :2]
+    obstacles = rec.obstacles
     lo, hi = np.nanmin(xy, axis=(0, 1)), np.nanmax(xy, axis=(0, 1))
+    if len(obstacles):
+        lo = np.minimum(lo, np.min(obstacles[:, :2] - obstacles[:, 2:], axis=0))
+        hi = np.maximum(hi, np.max(obstacles[:, :2] + obstacles[:, 2:], axis=0))
     span = float(max(hi[0] - lo[0], hi[1] - lo[1], 10.0))
     mid = (lo + hi) / 2
     size = max(span / 25.0, 0.8)
@@ -143,12 +164,12 @@ def animate(run_dir: Path, out: Path | None = None, fps: float = 20.0, speed: fl
     ax.set_ylim(mid[1] - 0.55 * span, mid[1] + 0.55 * span)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    title = rec.meta.get("scenario_file") or run_dir.name
     # Labels above the axes, where nothing else is drawn: the formation's label changes
     # the pixels of LABEL_BOX only when the formation does.
-    fig.text(0.02, 0.985, Path(str(title)).stem, ha="left", va="top", fontsize=10)
+    fig.text(0.02, 0.985, title, ha="left", va="top", fontsize=10)
     cmap = colors.LinearSegmentedColormap.from_list("err", [(0, 0.8, 0), (1, 0, 0)])
     norm = colors.Normalize(0.0, EDGE_ERROR_RED, clip=True)
+    draw_obstacles(ax, obstacles, zorder=0.5)
     edges = LineCollection([], cmap=cmap, norm=norm, linewidths=2.0, zorder=2)
     trails = LineCollection([], colors=[(0.12, 0.47, 0.71, 0.45)], linewidths=1.0, zorder=1)
     robots = PolyCollection([], facecolors=[(0.12, 0.47, 0.71)], edgecolors="k", linewidths=0.5, zorder=3)
@@ -170,11 +191,38 @@ def animate(run_dir: Path, out: Path | None = None, fps: float = 20.0, speed: fl
         if f.edges:
             d = rec.deltas[f.row]
             edges.set_array(np.array([abs(np.hypot(*(s[a, :2] - s[b, :2])) - d[a, b]) for a, b in f.edges]))
-        err = "n/a" if f.error is None else f"{f.error:7.2f} m"
-        clock.set_text(f"t = {f.t:6.1f} s\nE = {err}")
+        clock.set_text(f.overlay())
         shape.set_text(f"formation v{f.formation_version}: {f.formation_name or '?'}")
         return robots, trails, edges, clock, shape
 
+    return fig, draw
+
+
+def animate(run_dir: Path, out: Path | None = None, fps: float = 20.0, speed: float = 4.0,
+            trail: float = 5.0, dpi: int = 80) -> tuple[Path, int]:
+    """Write the animation; returns (path, frame count)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib import animation
+
+    from viewing.export import ExportError, load_run
+    from world.record import read_record
+
+    if not fps > 0 or not speed > 0 or not trail >= 0:
+        raise AnimateError("--fps and --speed must be > 0 and --trail >= 0")
+    run_dir = Path(run_dir)
+    try:
+        load_run(run_dir)  # names a missing or broken file
+    except ExportError as exc:
+        raise AnimateError(str(exc)) from None
+    rec = read_record(run_dir)
+    out = Path(out) if out is not None else run_dir / "plots" / "run.gif"
+    writer = _writer(out, fps)
+    frames = describe_frames(rec, fps, speed)
+    title = Path(str(rec.meta.get("scenario_file") or run_dir.name)).stem
+    fig, draw = figure(rec, frames, title, trail, dpi)
     out.parent.mkdir(parents=True, exist_ok=True)
     anim = animation.FuncAnimation(fig, draw, frames=len(frames), blit=False)
     try:

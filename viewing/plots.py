@@ -1,7 +1,8 @@
 """Figures of a recorded run, like the paper's Figs. 4-7 (from the record, never live).
 
     trajectories.png     paths in the plane, robots drawn as unicycle triangles at
-                         chosen times, the formation drawn at the end (Figs. 4, 6)
+                         chosen times, the formation drawn at the end (Figs. 4, 6),
+                         the scenario's obstacles as filled grey discs (true radius)
     distances.png        inter-agent distances r_mn(t) with the nominal δ (Figs. 5, 7)
     headings.png         headings θ_i(t)
     speeds.png           speeds v_i(t)
@@ -18,13 +19,15 @@ import itertools
 import json
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
 FIGURES = ("trajectories.png", "distances.png", "headings.png", "speeds.png", "formation_error.png")
+OBSTACLE_FACE = (0.55, 0.55, 0.55)   # the scenario's static obstacles: filled grey discs ...
+OBSTACLE_EDGE = (0.3, 0.3, 0.3)      # ... with a darker rim (the live view's grey)
 
 
 class RecordError(ValueError):
@@ -40,6 +43,8 @@ class Run:
     deltas   (K, R, R) nominal distances δ_mn in force at each step, m (None if unknown).
     time_to_formation  s, or None.
     title    scenario name and controller.
+    obstacles (O, 3) [x, y, radius] of the scenario's static discs, m (``Record.obstacles``;
+             (0, 3) without the world package).
     """
 
     t: np.ndarray
@@ -47,6 +52,7 @@ class Run:
     deltas: np.ndarray | None
     time_to_formation: float | None
     title: str
+    obstacles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     @property
     def delta(self) -> np.ndarray | None:
@@ -184,8 +190,9 @@ def load_run(run_dir: str | Path) -> Run:
         ttf = metrics.get("time_to_formation")
     except (OSError, ValueError):
         pass
+    obstacles = record.obstacles if record is not None else np.zeros((0, 3))
     return Run(t=t, states=states, deltas=deltas, time_to_formation=ttf,
-               title=title or run_dir.name)
+               title=title or run_dir.name, obstacles=obstacles)
 
 
 # ----------------------------------------------------------------- figures
@@ -212,6 +219,19 @@ def outline_pairs(delta: np.ndarray) -> list[tuple[int, int]]:
     return [(m, n) for m, n in pairs if abs(delta[m, n] - smallest) <= 1e-9 * max(1.0, smallest)]
 
 
+def draw_obstacles(ax, obstacles: np.ndarray, zorder: float = 0.5) -> list:
+    """Filled grey discs of the obstacles (O, 3) [x, y, radius], m, on ``ax``; returns the patches.
+
+    Circles in data units: round with the true radius when the axes' aspect is equal.
+    ``add_patch`` puts them in the data limits, so autoscaled axes include them.
+    """
+    from matplotlib.patches import Circle
+
+    return [ax.add_patch(Circle((x, y), r, facecolor=OBSTACLE_FACE, edgecolor=OBSTACLE_EDGE, linewidth=0.8,
+                                zorder=zorder, label="obstacle" if k == 0 else None))
+            for k, (x, y, r) in enumerate(np.asarray(obstacles, dtype=float).reshape(-1, 3).tolist())]
+
+
 def _triangle(x: float, y: float, theta: float, size: float) -> np.ndarray:
     """Vertices of a unicycle glyph: an isosceles triangle pointing along θ."""
     pts = np.array([[1.0, 0.0], [-0.6, 0.5], [-0.6, -0.5]]) * size
@@ -226,13 +246,45 @@ def _draw_times(run: Run, times: Sequence[float] | None) -> list[int]:
     return sorted({int(np.argmin(np.abs(t - tt))) for tt in times})
 
 
+def trajectories_figure(run: Run, times: Sequence[float] | None = None):
+    """The trajectories figure (Figs. 4, 6): paths, robots drawn at ``times`` (default five,
+    evenly spaced), the formation at the end, the obstacles as grey discs; equal aspect."""
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Polygon
+
+    t, s = run.t, run.states
+    count = s.shape[1]
+    colors = plt.get_cmap("tab10")(np.arange(count) % 10)
+    fig, ax = plt.subplots(figsize=(7, 7))
+    span = float(np.ptp(s[:, :, :2].reshape(-1, 2), axis=0).max()) or 1.0
+    size = span / 40.0
+    draw_obstacles(ax, run.obstacles)
+    for i in range(count):
+        ax.plot(s[:, i, 0], s[:, i, 1], color=colors[i], lw=1, label=f"robot {i}")
+    for k in _draw_times(run, times):
+        for i in range(count):
+            x, y, th = s[k, i, :3]
+            ax.add_patch(Polygon(_triangle(x, y, th, size), closed=True, fc=colors[i], ec="k", lw=0.5))
+        ax.annotate(f"{t[k]:.1f}s", s[k, 0, :2], xytext=(4, 4), textcoords="offset points",
+                    fontsize=7, alpha=0.8)
+    if run.delta is not None:
+        for j, (m, n) in enumerate(outline_pairs(run.delta)):
+            ax.plot(s[-1, [m, n], 0], s[-1, [m, n], 1], "k--", lw=1,
+                    label="formation at end" if j == 0 else None)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"{run.title}: trajectories")
+    ax.legend(fontsize=7, loc="best")
+    return fig
+
+
 def plot_run(run_dir: str | Path, out_dir: str | Path | None = None,
              times: Sequence[float] | None = None) -> list[Path]:
     """Write the PNG figures of a run; returns their paths."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Polygon
 
     run = load_run(run_dir)
     out = Path(out_dir) if out_dir is not None else Path(run_dir) / "plots"
@@ -252,28 +304,7 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None,
         if run.time_to_formation is not None:
             ax.axvline(run.time_to_formation, color="k", ls=":", lw=1, label="formation reached")
 
-    # Trajectories with robots drawn at chosen times (Figs. 4, 6)
-    fig, ax = plt.subplots(figsize=(7, 7))
-    span = float(np.ptp(s[:, :, :2].reshape(-1, 2), axis=0).max()) or 1.0
-    size = span / 40.0
-    for i in range(count):
-        ax.plot(s[:, i, 0], s[:, i, 1], color=colors[i], lw=1, label=f"robot {i}")
-    for k in _draw_times(run, times):
-        for i in range(count):
-            x, y, th = s[k, i, :3]
-            ax.add_patch(Polygon(_triangle(x, y, th, size), closed=True, fc=colors[i], ec="k", lw=0.5))
-        ax.annotate(f"{t[k]:.1f}s", s[k, 0, :2], xytext=(4, 4), textcoords="offset points",
-                    fontsize=7, alpha=0.8)
-    if run.delta is not None:
-        for j, (m, n) in enumerate(outline_pairs(run.delta)):
-            ax.plot(s[-1, [m, n], 0], s[-1, [m, n], 1], "k--", lw=1,
-                    label="formation at end" if j == 0 else None)
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title(f"{run.title}: trajectories")
-    ax.legend(fontsize=7, loc="best")
-    save(fig, "trajectories.png")
+    save(trajectories_figure(run, times), "trajectories.png")
 
     # Inter-agent distances with the nominal δ (Figs. 5, 7)
     r, pairs = pair_distances(s)

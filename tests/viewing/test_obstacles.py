@@ -92,3 +92,109 @@ def test_a_run_without_obstacles_has_no_obstacle_entities(runs):
     scenes = _scenes(runs["without"] / "run.mcap")
     assert scenes and not [e.id for s in scenes for e in s.entities if e.id.startswith("obstacle")]
     assert {e.id for e in scenes[0].entities} == {"robots", "edges", "trails"}
+
+
+# ----------------------------------------------------------------- GIF/MP4 and plots
+def _discs(ax) -> list[tuple[float, float, float]]:
+    from matplotlib.patches import Circle
+
+    return [(*p.center, p.radius) for p in ax.patches if isinstance(p, Circle)]
+
+
+def _inside(ax, obstacles) -> bool:
+    (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+    return all(x0 <= x - r and x + r <= x1 and y0 <= y - r and y + r <= y1 for x, y, r in obstacles)
+
+
+def test_the_animation_draws_each_obstacle_as_a_grey_disc_of_its_radius_inside_the_axes(runs, tmp_path):
+    import matplotlib.pyplot as plt
+    from PIL import Image
+
+    from viewing import animate
+    from world.record import read_record
+
+    rec = read_record(runs["with"])
+    frames = animate.describe_frames(rec, 5, 3)
+    fig, draw = animate.figure(rec, frames, "with", dpi=50)
+    draw(0)
+    fig.canvas.draw()
+    ax = fig.axes[0]
+    assert _discs(ax) == list(OBSTACLES) and ax.get_aspect() == 1.0 and _inside(ax, OBSTACLES)
+    centres = ax.transData.transform([(x, y) for x, y, _ in OBSTACLES])   # pixels from bottom left
+    height = fig.canvas.get_width_height()[1]
+    plt.close(fig)
+    out, count = animate.animate(runs["with"], tmp_path / "run.gif", fps=5, speed=3, dpi=50)
+    assert count == len(frames)
+    with Image.open(out) as im:
+        rgb = np.asarray(im.convert("RGB"), dtype=int)
+    for px, py in centres:   # the GIF, read back: grey where the obstacles are
+        r, g, b = rgb[int(round(height - py)), int(round(px))]
+        assert max(r, g, b) - min(r, g, b) < 12 and 100 < r < 180
+
+
+def test_the_animation_of_a_run_without_obstacles_has_no_discs(runs, tmp_path):
+    import matplotlib.pyplot as plt
+
+    from viewing import animate
+    from world.record import read_record
+
+    rec = read_record(runs["without"])
+    fig, draw = animate.figure(rec, animate.describe_frames(rec, 5, 3), "without", dpi=50)
+    draw(0)
+    assert _discs(fig.axes[0]) == []
+    plt.close(fig)
+    assert animate.animate(runs["without"], tmp_path / "run.gif", fps=5, speed=3, dpi=50)[1] > 1
+
+
+def test_the_trajectory_plot_draws_the_obstacles_as_grey_discs_inside_its_limits(runs):
+    import matplotlib.pyplot as plt
+
+    from viewing import plots
+
+    run = plots.load_run(runs["with"])
+    fig = plots.trajectories_figure(run)
+    fig.canvas.draw()
+    ax = fig.axes[0]
+    assert _discs(ax) == list(OBSTACLES) and ax.get_aspect() == 1.0 and _inside(ax, OBSTACLES)
+    assert all(p.get_facecolor()[:3] == plots.OBSTACLE_FACE for p in ax.patches if p.get_label() == "obstacle")
+    plt.close(fig)
+    fig = plots.trajectories_figure(plots.load_run(runs["without"]))
+    assert _discs(fig.axes[0]) == []
+    plt.close(fig)
+
+
+# ----------------------------------------------------------------- the overlay's errors
+POINTS = 'shape = "points"\npoints = [[0.0, 0.0], [5.0, 0.0], [2.5, 4.0]]'
+LATTICE = 'shape = "lattice"\nlattice = "square"\nspacing = 4.0'
+
+
+@pytest.mark.parametrize("formation, name", [(POINTS, "points"), (LATTICE, "lattice")])
+def test_the_overlay_of_a_lattice_or_point_set_shows_the_summarys_pair_and_shape_errors(tmp_path, formation,
+                                                                                     name):
+    from viewing import animate
+    from world.record import read_record
+
+    rec = read_record(_record(tmp_path / name, formation, obstacles=False))
+    frames = animate.describe_frames(rec, 5, 3)
+    steps = [f for f in frames if f.row < rec.completed_steps]   # rows the world wrote its metrics on
+    assert frames and steps and all(f.formation_name == name for f in frames)
+    for f in steps:   # the world's own per-row metrics (world.metrics.StepMetrics, trajectory.jsonl)
+        assert f.neighbor_error == pytest.approx(rec.step_metrics["neighbor_error"][f.row], rel=1e-9)
+        assert f.shape_error == pytest.approx(rec.step_metrics["shape_error"][f.row], rel=1e-9, abs=1e-12)
+    text = frames[0].overlay()
+    assert "E_pair" in text and "E_shape" in text and "E =" not in text
+    assert f"{frames[0].neighbor_error:7.2f} m" in text and f"{frames[0].shape_error:7.2f} m" in text
+
+
+def test_the_overlay_of_a_polygon_shows_the_all_pairs_error(runs):
+    from viewing import animate
+    from world.record import read_record
+
+    rec = read_record(runs["with"])
+    frames = animate.describe_frames(rec, 5, 3)
+    assert all(f.formation_name == "polygon" for f in frames)
+    for f in frames:
+        if f.row < rec.completed_steps:
+            assert f.error == pytest.approx(rec.step_metrics["formation_error"][f.row], rel=1e-9)
+    text = frames[0].overlay()
+    assert f"E = {frames[0].error:7.2f} m" in text and "E_pair" not in text
