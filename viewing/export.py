@@ -116,13 +116,19 @@ def load_run(run_dir: Path) -> tuple[list[dict], list[dict], str, dict, float]:
 
 def export(run_dir: Path, out: Path | None = None) -> Path:
     """Write the MCAP of ``run_dir`` to ``out`` (default RUN_DIR/run.mcap); returns its path."""
+    from protocol.scenario import ScenarioError
     from world.foxglove_channels import McapRecord, record_order
+    from world.record import scenario_obstacles
 
     rows, events, scenario_text, meta, radius = load_run(Path(run_dir))
+    try:
+        obstacles = scenario_obstacles(scenario_text)
+    except ScenarioError as exc:
+        raise ExportError(f"{Path(run_dir) / 'scenario.toml'}: {exc}") from None
     out = Path(out) if out is not None else Path(run_dir) / "run.mcap"
     tmp = out.with_name(out.name + ".tmp")
     try:
-        with McapRecord(tmp, scenario_text, meta, radius) as record:
+        with McapRecord(tmp, scenario_text, meta, radius, obstacles) as record:
             for stream, line in record_order(rows, events):
                 record.line(stream, line)
     except (KeyError, TypeError, ValueError) as exc:

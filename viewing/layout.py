@@ -5,7 +5,9 @@ Built with ``foxglove.layouts`` (the SDK's typed layout model) over the channels
 checks the shipped file is what this builds). Panels:
 
     left    3D panel, top-down (orthographic, looking down z) on the fixed frame ``world``:
-            /scene (robots, trails, edges) and /poses, transforms hidden
+            /scene (robots, trails, edges, the obstacles ``obstacle/<k>``) and /poses,
+            transforms hidden; /scene is shown whole, in the entities' own colours (no
+            entity filter, no colour override), so a scenario's obstacles need no setting
     right   plot of the formation error and the min pair distance (/metrics);
             plot of the pair distances r_mn against δ_mn (Figs. 5, 7: the first
             ``PAIRS`` pairs, i.e. every pair of a pentagon); log panel on /events;

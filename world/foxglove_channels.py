@@ -510,15 +510,17 @@ def origin_of(meta: Mapping[str, Any]) -> int:
 class McapRecord:
     """``run.mcap`` of a run: a foxglove Context with one MCAP writer and the run's channels.
 
+    collision_radius and obstacles ((O, 3) [x, y, radius], m) as ``RunChannels``: the
+    scenario's (``world.record.scenario_obstacles`` of the scenario text).
+
     Use as a context manager or call ``close()`` on every stop path (an unclosed
     file has no summary and readers reject it: ``launch export`` rebuilds it).
     """
 
-    def __init__(self, path, scenario_text: str, meta: Mapping[str, Any], collision_radius: float = 0.2):
+    def __init__(self, path, scenario_text: str, meta: Mapping[str, Any], collision_radius: float = 0.2,
+                 obstacles: np.ndarray | None = None):
         import foxglove
         from foxglove.mcap import MCAPWriteOptions
-
-        from .record import scenario_obstacles
 
         self.path = path
         self.context = foxglove.Context()
@@ -527,8 +529,7 @@ class McapRecord:
                                           writer_options=MCAPWriteOptions(compression_threads=0))
         for name, record in run_metadata(scenario_text, meta).items():
             self._writer.write_metadata(name, record)
-        self.channels = RunChannels(self.context, origin_of(meta), collision_radius,
-                                    scenario_obstacles(scenario_text))
+        self.channels = RunChannels(self.context, origin_of(meta), collision_radius, obstacles)
         self._closed = False
 
     def line(self, stream: str, body: Mapping[str, Any]) -> None:

@@ -114,7 +114,8 @@ class RunWriter:
         if mcap:
             from .foxglove_channels import McapRecord
 
-            self._mcap = McapRecord(self.dir / "run.mcap", scenario_text, self.meta, collision_radius)
+            self._mcap = McapRecord(self.dir / "run.mcap", scenario_text, self.meta, collision_radius,
+                                    scenario_obstacles(scenario_text))
             self._taps.append(self._mcap.line)
 
     def add_tap(self, tap) -> None:

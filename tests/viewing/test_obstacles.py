@@ -198,3 +198,47 @@ def test_the_overlay_of_a_polygon_shows_the_all_pairs_error(runs):
             assert f.error == pytest.approx(rec.step_metrics["formation_error"][f.row], rel=1e-9)
     text = frames[0].overlay()
     assert f"E = {frames[0].error:7.2f} m" in text and "E_pair" not in text
+
+
+# ----------------------------------------------------------------- the shipped layout
+def test_the_layouts_3d_panel_shows_every_scene_entity_in_its_own_colour():
+    import json
+
+    from viewing import layout
+
+    def panels(node):
+        if isinstance(node, dict):
+            if node.get("type") == "panel":
+                yield node
+            for v in node.values():
+                yield from panels(v)
+        elif isinstance(node, list):
+            for v in node:
+                yield from panels(v)
+
+    (scene,) = [p for p in panels(json.loads(layout.LAYOUT_FILE.read_text())) if p["panelType"] == "ThreeDee"]
+    config = scene["config"]
+    assert config["fixedFrame"] == "world" and config["cameraState"]["perspective"] is False   # top-down
+    # /scene whole: no colour override (grey stays grey), no conversion, no per-entity settings
+    assert config["topics"]["/scene"] == {"visible": True}
+    assert "namespaces" not in json.dumps(config)
+
+
+def test_the_worlds_own_run_mcap_draws_the_obstacles_as_the_export_does(tmp_path):
+    """The distributed runtime (world and agent processes): the world's RunWriter writes them too."""
+    from tests.support import free_port, kill_group, launch_argv, start
+    from viewing.export import export
+
+    path = tmp_path / "obstacles.toml"
+    path.write_text(ROBOTS.format(name="obstacles", formation=TRIANGLE) + TABLES)
+    p = start(launch_argv(str(path), "--out", str(tmp_path / "run"), "--port", str(free_port()), "--quiet"),
+              tmp_path / "launch.log")
+    try:
+        assert p.wait(120) == 0, (tmp_path / "launch.log").read_text()[-3000:]
+    finally:
+        kill_group(p)
+    world = _scenes(tmp_path / "run" / "run.mcap")
+    ids = [sorted(e.id for e in s.entities if e.id.startswith("obstacle/")) for s in world]
+    assert world and all(i == ["obstacle/0", "obstacle/1"] for i in ids)
+    exported = _scenes(export(tmp_path / "run", tmp_path / "exported.mcap"))
+    assert [s.SerializeToString() for s in world] == [s.SerializeToString() for s in exported]
