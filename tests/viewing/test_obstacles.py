@@ -72,7 +72,8 @@ def test_a_record_gives_its_scenarios_obstacles_in_file_order(runs):
 
 def test_every_scene_update_holds_one_grey_disc_per_obstacle_at_its_centre_with_its_radius(runs):
     scenes = _scenes(runs["with"] / "run.mcap")
-    assert len(scenes) == len(trajectory_rows(runs["with"]))   # a Foxglove client that connects or seeks later gets them at once
+    # every row's update: a Foxglove client that connects, or a player that seeks, gets them at once
+    assert len(scenes) == len(trajectory_rows(runs["with"]))
     for scene in scenes:
         found = {e.id: e for e in scene.entities if e.id.startswith("obstacle/")}
         assert sorted(found) == ["obstacle/0", "obstacle/1"]
