@@ -207,6 +207,7 @@ def animate(run_dir: Path, out: Path | None = None, fps: float = 20.0, speed: fl
     import matplotlib.pyplot as plt
     from matplotlib import animation
 
+    from protocol.scenario import ScenarioError
     from viewing.export import ExportError, load_run
     from world.record import read_record
 
@@ -218,6 +219,10 @@ def animate(run_dir: Path, out: Path | None = None, fps: float = 20.0, speed: fl
     except ExportError as exc:
         raise AnimateError(str(exc)) from None
     rec = read_record(run_dir)
+    try:
+        rec.obstacles   # the scenario as run, parsed (its error names the field)
+    except ScenarioError as exc:
+        raise AnimateError(f"{run_dir / 'scenario.toml'}: {exc}") from None
     out = Path(out) if out is not None else run_dir / "plots" / "run.gif"
     writer = _writer(out, fps)
     frames = describe_frames(rec, fps, speed)

@@ -190,7 +190,12 @@ def load_run(run_dir: str | Path) -> Run:
         ttf = metrics.get("time_to_formation")
     except (OSError, ValueError):
         pass
-    obstacles = record.obstacles if record is not None else np.zeros((0, 3))
+    obstacles = np.zeros((0, 3))
+    if record is not None:
+        try:
+            obstacles = record.obstacles
+        except ValueError as exc:   # protocol.scenario.ScenarioError: plot the rest, but say why
+            print(f"plot: {run_dir / 'scenario.toml'}: {exc}; the obstacles are not drawn")
     return Run(t=t, states=states, deltas=deltas, time_to_formation=ttf,
                title=title or run_dir.name, obstacles=obstacles)
 

@@ -243,3 +243,19 @@ def test_the_worlds_own_run_mcap_draws_the_obstacles_as_the_export_does(tmp_path
     assert world and all(i == ["obstacle/0", "obstacle/1"] for i in ids)
     exported = _scenes(export(tmp_path / "run", tmp_path / "exported.mcap"))
     assert [s.SerializeToString() for s in world] == [s.SerializeToString() for s in exported]
+
+
+def test_a_record_whose_obstacle_does_not_parse_is_named_by_animate_and_skipped_by_plot(runs, tmp_path, capsys):
+    import shutil
+
+    from viewing import animate, plots
+
+    run = tmp_path / "run"
+    shutil.copytree(runs["with"], run)
+    text = (run / "scenario.toml").read_text()
+    (run / "scenario.toml").write_text(text.replace("radius = 0.75", "radius = -0.75"))
+    assert animate.main([str(run), "--out", str(tmp_path / "run.gif")]) == 2
+    err = capsys.readouterr().err
+    assert "scenario.toml" in err and "obstacles[1].radius" in err
+    assert plots.load_run(run).obstacles.shape == (0, 3)
+    assert "the obstacles are not drawn" in capsys.readouterr().out
