@@ -119,7 +119,8 @@ class RunWriter:
         if mcap:
             from .foxglove_channels import McapRecord
 
-            self._mcap = McapRecord(self.dir / "run.mcap", scenario_text, self.meta, collision_radius)
+            self._mcap = McapRecord(self.dir / "run.mcap", scenario_text, self.meta, collision_radius,
+                                    scenario_obstacles(scenario_text))
             self._taps.append(self._mcap.line)
 
     def add_meta(self, **items: Any) -> None:
@@ -250,7 +251,8 @@ class Record:
     step_metrics {name: (K,)} of the rows' "metrics" (NaN where absent),
     solver_status (K lists of R str, "" where no solver) and solver_iters (K, R) (−1 where none),
     received (K, R, 2) the command totals as received (equal to ``applied`` on rows where the
-    limits clipped nothing), clamped (K lists of R tuples of neighbour ids an agent clamped).
+    limits clipped nothing), clamped (K lists of R tuples of neighbour ids an agent clamped);
+    obstacles (O, 3) [x, y, radius] of the scenario's static discs (a property of scenario_text).
     """
 
     run_dir: Path | None
@@ -283,13 +285,22 @@ class Record:
     @functools.cached_property
     def obstacles(self) -> np.ndarray:
         """(K, 3) [x, y, radius] of the run's static obstacles, m, world frame, from the recorded
-        scenario (``protocol.scenario.parse_scenario``; (0, 3) without obstacles or scenario text).
+        scenario (``scenario_obstacles``; (0, 3) without obstacles or scenario text).
         Raises ``ScenarioError`` when the recorded scenario does not parse."""
-        if not self.scenario_text.strip():
-            return np.zeros((0, 3))
-        from protocol.scenario import parse_scenario
+        return scenario_obstacles(self.scenario_text)
 
-        return obstacle_array(parse_scenario(self.scenario_text).obstacles)
+
+def scenario_obstacles(scenario_text: str) -> np.ndarray:
+    """(K, 3) [x, y, radius] of a scenario text's ``[[obstacles]]``, in file order, m.
+
+    Parsed with ``protocol.scenario.parse_scenario`` (the one parser; its error names
+    the field); an empty text has none: (0, 3).
+    """
+    if not scenario_text.strip():
+        return np.zeros((0, 3))
+    from protocol.scenario import parse_scenario
+
+    return obstacle_array(parse_scenario(scenario_text).obstacles)
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:
