@@ -51,7 +51,8 @@ KINDS: dict[str, type] = {
 _KIND_OF = {cls: kind for kind, cls in KINDS.items()}
 _FIELDS = {cls: tuple(f.name for f in dataclasses.fields(cls)) for cls in KINDS.values()}
 OPTIONAL: dict[type, dict[str, Any]] = {Command: {"clamped_neighbors": ()},   # field -> default (absent)
-                                        Observation: {"obstacles": ()}}
+                                        Observation: {"obstacles": ()},
+                                        RecordLine: {"obstacles": ()}}
 
 M = TypeVar("M")
 
@@ -86,6 +87,8 @@ def encode(message: Any) -> bytes:
     elif kind == "world_state":
         body["ids"] = list(message.ids)
         body["states"] = [list(s) for s in message.states]
+    elif kind == "record_line" and "obstacles" in body:
+        body["obstacles"] = [list(ob) for ob in message.obstacles]
     elif kind == "formation":
         body["deltas"] = [list(row) for row in message.deltas]
         body["points"] = [list(p) for p in message.points]

@@ -452,12 +452,16 @@ class RecordLine:
     body              the line: a JSON object (str keys; None, bool, int, finite float, str,
                       lists, maps; at most MAX_RECORD_DEPTH deep). Its fields are checked by
                       the viewer that draws them (``world.foxglove_channels``).
+    obstacles         the scenario's static obstacles, (x, y, radius) in m, world frame, on
+                      every line so that a viewer that joins late draws them (optional on
+                      the wire: absent means none).
     """
 
     stream: str
     origin_ns: int
     collision_radius: float
     body: dict
+    obstacles: tuple[tuple[float, float, float], ...] = ()
 
     def __post_init__(self) -> None:
         if self.stream not in RECORD_STREAMS:
@@ -468,4 +472,15 @@ class RecordLine:
             raise ProtocolError(f"record_line.body: expected a map, got {type(self.body).__name__}")
         if not _json_plain(self.body):
             _set(self, "body", _json_value("record_line.body", self.body))
+        if self.obstacles:
+            obstacles = []
+            for k, ob in enumerate(_seq("record_line.obstacles", self.obstacles, MAX_ROBOTS)):
+                x, y, r = (_float(f"record_line.obstacles[{k}][{j}]", v)
+                           for j, v in enumerate(_seq(f"record_line.obstacles[{k}]", ob, exact=3)))
+                if r <= 0:
+                    raise ProtocolError(f"record_line.obstacles[{k}][2]: radius must be > 0, got {r}")
+                obstacles.append((x, y, r))
+            _set(self, "obstacles", tuple(obstacles))
+        else:
+            _set(self, "obstacles", ())
 

@@ -107,11 +107,13 @@ class LiveView:
         if n <= LOG_FIRST or n % 1000 == 0:
             say(f"rejected ({reason}): {detail}" + (f" [{n} so far]" if n > LOG_FIRST else ""))
 
-    def _ensure(self, origin_ns: int, radius: float) -> Any:
+    def _ensure(self, origin_ns: int, radius: float, obstacles=()) -> Any:
         if self.channels is None:
+            import numpy as np
+
             from world.foxglove_channels import RunChannels
 
-            self.channels = RunChannels(self.context, origin_ns, radius)
+            self.channels = RunChannels(self.context, origin_ns, radius, np.array(obstacles, float).reshape(-1, 3))
             for version, deltas in self._formations.items():
                 self.channels.set_formation(version, deltas)
         return self.channels
@@ -179,7 +181,7 @@ class LiveView:
             if self.last_step is not None and step <= self.last_step:
                 return  # already drawn from the world state
         try:
-            self._ensure(line.origin_ns, line.collision_radius).line(line.stream, body)
+            self._ensure(line.origin_ns, line.collision_radius, line.obstacles).line(line.stream, body)
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             self.reject("field", f"record line ({line.stream}): {exc!r}")
             return

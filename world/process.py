@@ -93,8 +93,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
-def _viewer_tap(link, origin_ns: int, radius: float):
-    """Record lines to {ns}/viewer/record while a viewer subscribes (never raises)."""
+def _viewer_tap(link, origin_ns: int, radius: float, obstacles=()):
+    """Record lines to {ns}/viewer/record while a viewer subscribes (never raises);
+    ``obstacles``: the scenario's (x, y, radius) discs, on every line for late joiners."""
     from protocol.codec import encode
     from protocol.messages import ProtocolError, RecordLine
 
@@ -102,7 +103,7 @@ def _viewer_tap(link, origin_ns: int, radius: float):
         if not link.viewers:
             return
         try:
-            link.publish_record(encode(RecordLine(stream, origin_ns, radius, line)))
+            link.publish_record(encode(RecordLine(stream, origin_ns, radius, line, obstacles)))
         except ProtocolError as exc:  # e.g. a line over the payload limit: viewers miss it
             print(f"world: record line not sent to viewers: {exc}", file=sys.stderr, flush=True)
         except Exception as exc:  # the session closing: viewers are never worth a crash
@@ -155,7 +156,8 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_ERROR
         with node, open_plant(sc, args.wait_agents, stop.is_set) as plant:
             link = WorldLink(node, Keys(sc.network.namespace), sc.robots.count)
-            writer.add_tap(_viewer_tap(link, writer.meta["log_time_origin_ns"], sc.world.collision_radius))
+            writer.add_tap(_viewer_tap(link, writer.meta["log_time_origin_ns"], sc.world.collision_radius,
+                                          tuple((o.x, o.y, o.radius) for o in sc.obstacles)))
             stepper = Stepper(sc, link, writer, wait_agents=args.wait_agents, should_stop=stop.is_set,
                               plant=plant, pace=args.pace)
             log(f"{transport.describe()}, namespace {sc.network.namespace!r}, {sc.robots.count} robots, "

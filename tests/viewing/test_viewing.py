@@ -542,3 +542,32 @@ def test_the_live_view_draws_at_most_max_rate_rows_the_newest_first():
         every.offer(row(step))
         every.draw_due(0.0)
     assert every.channels.rows == 5 and every.skipped == 0
+
+
+def test_the_live_view_draws_the_obstacles_the_world_sends_on_its_record_lines():
+    import foxglove
+
+    from protocol.codec import decode, encode
+    from protocol.messages import RecordLine
+    from viewing.live import LiveView
+    from world.process import _viewer_tap
+
+    sent = []
+
+    class Link:
+        viewers = 1
+
+        def publish_record(self, data):
+            sent.append(data)
+
+    tap = _viewer_tap(Link(), 1, 0.2, ((3.0, -1.0, 0.5), (6.0, 2.0, 1.25)))
+    body = {"step": 0, "t": 0.0, "states": [[0.0, 0.0, 0.0, 1.0]] * 2, "commands": [[0.0] * 4] * 2,
+            "compute_ms": [0.1, 0.1], "fallback": [], "formation_version": 0}
+    tap("step", body)
+    line = decode(sent[0], expect=RecordLine)
+    assert line.obstacles == ((3.0, -1.0, 0.5), (6.0, 2.0, 1.25))
+    view = LiveView(foxglove.Context())
+    view.record(view.decode_record(sent[0]))
+    np.testing.assert_array_equal(view.channels.obstacles, [[3.0, -1.0, 0.5], [6.0, 2.0, 1.25]])
+    assert RecordLine("step", 1, 0.2, body).obstacles == ()          # none: absent on the wire
+    assert b"obstacles" not in encode(RecordLine("step", 1, 0.2, body))
