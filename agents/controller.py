@@ -41,12 +41,17 @@ class Correction:
             worst over its horizons); "" for the one-pass unscented smoother.
     iters   iterated smoothers: smoothing passes run (CUF: the most over its
             horizons); -1 for the one-pass smoother.
+    noises  "iterated": per horizon the (N_i, n) noises of the returned path (the next
+            step's warm start, ``iterated.WarmStart``); () otherwise.
+    started "iterated": per horizon whether Gauss–Newton started from the offered warm path.
     """
 
     u: np.ndarray
     x1: np.ndarray
     status: str = ""
     iters: int = -1
+    noises: tuple = ()
+    started: tuple = ()
 
 
 def horizon_spec(mode: str, config: ControllerConfig) -> tuple[int, float, np.ndarray]:
@@ -135,30 +140,45 @@ def iterated_horizons(m: int, mode: str, config: ControllerConfig) -> tuple:
     return horizons, alpha, ut_beta, kappa
 
 
-def iterated_paths(problem: Problem, mode: str, config: ControllerConfig) -> list[tuple]:
-    """[(path (N_i+1, n), passes, status, residuals), ...] of the iterated smoother, one per horizon."""
+def iterated_paths(problem: Problem, mode: str, config: ControllerConfig, warm: tuple = ()) -> list[tuple]:
+    """[(path (N_i+1, n), passes, status, residuals, firsts, noises, started), ...] of the iterated
+    smoother, one per horizon (``iterated.ipls_template``); warm: per horizon the (N_i, n) noises
+    Gauss–Newton may start from (``iterated.WarmStart.initial``), () for the prior path."""
     horizons, alpha, ut_beta, kappa = iterated_horizons(problem.m, mode, config)
     kernel = iterated.law_kernel(problem.law)
+    none = np.zeros((0, problem.n))
     return [kernel(problem.x0, problem.m, problem.delta, problem.params, q_i, r_i, alpha, ut_beta, kappa,
-                   config.smoother_iters, config.smoother_tol, LINEARISE[config.smoother])
-            for q_i, r_i in horizons]
+                   config.smoother_iters, config.smoother_tol, LINEARISE[config.smoother],
+                   warm[i] if warm else none)
+            for i, (q_i, r_i) in enumerate(horizons)]
 
 
-def correction(problem: Problem, mode: str, config: ControllerConfig, f0: np.ndarray | None = None) -> Correction:
-    """u_L of (41)/(52) for a problem (no formation-set test here); f0: f(x) if known."""
-    status, iters = "", -1
+def iterated_steps(m: int, mode: str, config: ControllerConfig) -> tuple[int, ...]:
+    """N_i of each of the iterated smoother's horizons (the shapes of a warm start)."""
+    return tuple(q_i.shape[0] for q_i, _ in iterated_horizons(m, mode, config)[0])
+
+
+def correction(problem: Problem, mode: str, config: ControllerConfig, f0: np.ndarray | None = None,
+               warm: tuple = ()) -> Correction:
+    """u_L of (41)/(52) for a problem (no formation-set test here); f0: f(x) if known;
+    warm: the iterated smoother's warm start (``iterated_paths``)."""
+    status, iters, noises, started = "", -1, (), ()
     if config.smoother in LINEARISE:
-        runs = iterated_paths(problem, mode, config)
+        runs = iterated_paths(problem, mode, config, warm)
         x1 = np.mean([r[0][1] for r in runs], axis=0)     # Algorithm 1's uniform average
         iters = max(int(r[1]) for r in runs)
         status = iterated.STATUS[max(int(r[2]) for r in runs)]
+        noises = tuple(r[5] for r in runs)
+        started = tuple(bool(r[6]) for r in runs)
     else:
         x1 = smoothed_first_mean(problem, mode, config)
     u_full = (x1 - problem.x0) / config.dt - (drift_of(problem) if f0 is None else f0)
-    return Correction(u=u_full[controlled_slice(problem.m)].copy(), x1=x1, status=status, iters=iters)
+    return Correction(u=u_full[controlled_slice(problem.m)].copy(), x1=x1, status=status, iters=iters,
+                      noises=noises, started=started)
 
 
-def compute_control(view: LocalView, mode: str, config: ControllerConfig, mpc_state=None) -> ControlResult:
+def compute_control(view: LocalView, mode: str, config: ControllerConfig, mpc_state=None,
+                    warm: iterated.WarmStart | None = None, t: float | None = None) -> ControlResult:
     """The command of one agent for one control period.
 
     mode: "reference" (no correction), "cuf" (Algorithm 1; zero correction
@@ -168,6 +188,8 @@ def compute_control(view: LocalView, mode: str, config: ControllerConfig, mpc_st
     mpc_state: an ``agents.mpc.MPCController`` held by the caller (mode "mpc"):
     each solve is warm-started from its previous solution, shifted; None solves
     cold. Mode "mpc" reports IPOPT's status and iterations in the result.
+    warm: an ``iterated.WarmStart`` held by the caller (``smoother = "iterated"``), t the
+    view's time, s: Gauss–Newton starts from the previous step's path, shifted (None: cold).
     """
     start = time.perf_counter()
     if mode not in CONTROLLERS:
@@ -184,6 +206,8 @@ def compute_control(view: LocalView, mode: str, config: ControllerConfig, mpc_st
     status, iters = "", -1
     if mode == "reference" or (mode == "cuf" and inside):
         u = np.zeros(2 * m + 2)
+        if warm is not None:
+            warm.clear()                # no path this step: the next one starts cold
     elif mode == "mpc":
         if config.reference != DEFAULT_LAW:
             raise ConfigError(f"reference: the mpc baseline writes {DEFAULT_LAW} out symbolically "
@@ -193,8 +217,12 @@ def compute_control(view: LocalView, mode: str, config: ControllerConfig, mpc_st
         u = ctl.correction(problem, config)
         status, iters = ctl.last.status, ctl.last.iters
     else:
-        corr = correction(problem, mode, config, f0)
+        key = (mode, config, problem.ids)
+        offer = () if warm is None else warm.initial(key, t, config.dt, iterated_steps(m, mode, config))
+        corr = correction(problem, mode, config, f0, offer)
         u, status, iters = corr.u, corr.status, corr.iters
+        if warm is not None and corr.noises:
+            warm.keep(key, t, corr.noises, corr.started, bool(offer))
         if not np.all(np.isfinite(u)):
             raise FloatingPointError(f"smoother returned a non-finite correction for mode {mode!r}")
         if config.fixed_speed:      # speeds carry no noise and no control (rounding aside)
@@ -258,7 +286,8 @@ class Decider:
     answer the same observation with the same command. Holds what one agent keeps
     between steps: its config for each formation's ``use_reference`` (a copy, never
     recompiled), the MPC baseline's warm start (``mpc``: its ``agents.mpc.MPCConfig``,
-    None for the baseline's default), and its ``agents.envelope.Envelope`` (the
+    None for the baseline's default), the iterated smoother's (``warm``, an
+    ``iterated.WarmStart``; None for the other smoothers), and its ``agents.envelope.Envelope`` (the
     neighbours' history): every view passes the envelope before the controller, every
     result is checked finite (else the reference law) and bounded after it.
     """
@@ -271,6 +300,7 @@ class Decider:
         self._mpc = None
         self.envelope = Envelope(config)
         self._mpc_config = mpc
+        self.warm = iterated.WarmStart() if config.smoother == "iterated" else None
 
     def config_for(self, use_reference: bool) -> ControllerConfig:
         """The config with the formation's ``use_reference`` (Fig. 9 drops the law)."""
@@ -288,7 +318,7 @@ class Decider:
                 from .mpc import MPCController
                 self._mpc = (MPCController(self.config) if self._mpc_config is None
                              else MPCController(self.config, self._mpc_config))
-            result = compute_control(view, self.mode, config, self._mpc)
+            result = compute_control(view, self.mode, config, self._mpc, self.warm, t)
             if finite(result):
                 return self._bounded(result, view, clamped)
             raise FloatingPointError(f"mode {self.mode!r} returned a non-finite command")

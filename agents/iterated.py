@@ -182,7 +182,7 @@ def merit_template(path, eps, qk, rk, mu, m, one, hz):
     return _path_cost(path, eps, qk, rk, mu, hx)
 
 
-def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, tol, linearise):
+def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, tol, linearise, eps0):
     """Iterated posterior-linearisation RTS smoother of one fixed-interval problem.
 
     x0 (n,) the state x̃_0 (P_0 = 0); delta (M,), params (7,) as in
@@ -194,13 +194,20 @@ def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, to
     linearisation, IPLS); 1: about N(x̂_k, LIN_FLOOR · I), i.e. the derivatives
     at the smoothed path (Gauss–Newton: the iterated extended RTS smoother,
     whose fixed point is the most likely path).
+    eps0 (N, n): Gauss–Newton's warm start, the noises ε_0..ε_{N−1} of a path
+    (``WarmStart``; the noiseless components are ignored); its roll-out is the
+    first linearisation point when its path cost (A) is lower than the prior
+    path's (z = 0), else the prior path is. eps0 of another length (e.g.
+    (0, n)): start from the prior path. Ignored by IPLS.
     ``propagate`` (F at sigma points) and ``measure_points`` (h) are globals
     bound per model (``law_kernel``).
 
     Returns (path (N+1, n) smoothed means x̂_0..x̂_N of the returned pass,
     passes run, status code (index into ``STATUS``), residuals (max_iter,)
     with residuals[j − 1] = |x̂_1 − x̄_1|_∞ / Δt of pass j + 1 (NaN where not
-    run), firsts (max_iter, n) x̂_1 of every pass (NaN where not run)).
+    run), firsts (max_iter, n) x̂_1 of every pass (NaN where not run),
+    noises (N, n) ε of the returned path (Gauss–Newton; zeros for IPLS),
+    started 1 if Gauss–Newton started from eps0, else 0).
     """
     n = x0.shape[0]
     p = 3 * m
@@ -304,8 +311,31 @@ def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, to
                 ml[k + 1, i] = img[0, i]
     first = 1 if linearise == 1 else 0
     j_old = 0.0
+    started = 0
     if linearise == 1:
         j_old = _merit(ml, eps_old, qk, rk, mu, m, one, hz)
+        if eps0.shape[0] == steps:
+            # Warm start: the previous step's path, shifted, unless the prior path is more
+            # likely (the guard against starting in a worse local mode of (53)).
+            for i in range(n):
+                trial[0, i] = x0[i]
+            for k in range(steps):
+                for i in range(n):
+                    eps_t[k, i] = eps0[k, i] if qk[k, i] > 0.0 else 0.0
+                    one[0, i] = trial[k, i]
+                propagate(one, img, m, delta, params)  # noqa: F821
+                for i in range(n):
+                    trial[k + 1, i] = img[0, i] + eps_t[k, i]
+            j_w = _merit(trial, eps_t, qk, rk, mu, m, one, hz)
+            if j_w < j_old:
+                started = 1
+                j_old = j_w
+                for k in range(steps + 1):
+                    for i in range(n):
+                        ml[k, i] = trial[k, i]
+                for k in range(steps):
+                    for i in range(n):
+                        eps_old[k, i] = eps_t[k, i]
     for it in range(first, max_iter + first):
         passes = it + 1 - first
         for i in range(n):
@@ -558,7 +588,59 @@ def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, to
         for k in range(steps + 1):
             for i in range(n):
                 best[k, i] = ms[k, i] if status != 2 else np.nan
-    return best, passes, status, residuals, firsts
+    if linearise == 0:
+        eps_old[:, :] = 0.0
+    return best, passes, status, residuals, firsts, eps_old, started
+
+
+class WarmStart:
+    """One agent's last Gauss–Newton paths, the next control step's start (held by ``agents.controller.Decider``).
+
+    What is kept is the noises ε_0..ε_{N_i−1} of each horizon's returned path: on the
+    controlled components (θ, v, θ_m, v_m) they are increments of headings and speeds,
+    unchanged by the rotation and translation between the body frames of two steps
+    (the relative state is frame-invariant, section 3), so the next step's roll-out
+    from its own x̃_0 is the same physical plan, continued. The next step starts from
+    them shifted by the steps elapsed (ε_k ← ε_{k+s}, zeros appended; s = 1 when the
+    times are unknown), per horizon (CUF: each τ_i is its own receding problem).
+    Valid only for the same mode, config and neighbour id set (the layout and the
+    model); otherwise, or after a step that ran no smoother, the next step starts
+    cold from the prior path. The kernel itself still picks the prior path when the
+    warm path's cost (A) is higher (``ipls_template``'s eps0).
+
+    counts: starts by kind, "warm" (kernel started from the kept path), "prior" (offered
+    it, the prior path was more likely), "cold" (nothing valid to offer).
+    """
+
+    def __init__(self) -> None:
+        self.key = None
+        self.t: float | None = None
+        self.noises: tuple = ()
+        self.counts = {"warm": 0, "prior": 0, "cold": 0}
+
+    def clear(self) -> None:
+        """Forget the kept paths (the next step starts cold)."""
+        self.key, self.t, self.noises = None, None, ()
+
+    def initial(self, key, t: float | None, dt: float, steps: tuple[int, ...]) -> tuple:
+        """Per horizon the (N_i, n) warm-start noises for ``key`` at time ``t`` (s), or () for a cold start."""
+        if self.key is None or key != self.key or len(steps) != len(self.noises):
+            return ()
+        shift = 1 if t is None or self.t is None else int(round((t - self.t) / dt))
+        out = []
+        for n_i, eps in zip(steps, self.noises):
+            if shift < 0 or shift >= n_i or eps.shape[0] != n_i:
+                return ()
+            e = np.zeros_like(eps)
+            e[:n_i - shift] = eps[shift:]
+            out.append(e)
+        return tuple(out)
+
+    def keep(self, key, t: float | None, noises: tuple, started: tuple[bool, ...], offered: bool) -> None:
+        """Store this step's noises and count how it started."""
+        kind = ("warm" if any(started) else "prior") if offered else "cold"
+        self.counts[kind] += 1
+        self.key, self.t, self.noises = key, t, tuple(np.array(e) for e in noises)
 
 
 @functools.lru_cache(maxsize=None)

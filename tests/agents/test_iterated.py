@@ -74,8 +74,8 @@ def test_linear_gaussian_one_pass_is_exact_and_the_second_confirms_it(linearise,
     delta = np.array([2.0])
     params = np.zeros(7)
     params[5] = 0.1
-    path, passes, status, residuals, firsts = kernel(x0, 1, delta, params, qk, rk, 1.0, 0.0, 3.0 - N_X,
-                                                     10, 1e-9, linearise)
+    path, passes, status, residuals, firsts, _, _ = kernel(x0, 1, delta, params, qk, rk, 1.0, 0.0, 3.0 - N_X,
+                                                           10, 1e-9, linearise, np.zeros((0, N_X)))
     mu = np.zeros(N_Z)
     mu[0] = 2.0
     np.testing.assert_allclose(path[1:], _exact_posterior(x0, qk, rk, mu), atol=1e-10)
@@ -97,7 +97,7 @@ def test_iterated_reaches_the_most_likely_path_of_an_independent_levenberg_marqu
     cfg = config.replace(smoother="iterated", smoother_tol=1e-6, smoother_iters=300)
     checked = 0
     for problem in problems:
-        path, _, status, _, _ = controller.iterated_paths(problem, "infinite", cfg)[0]
+        path, _, status, *_ = controller.iterated_paths(problem, "infinite", cfg)[0]
         if iterated.STATUS[status] != "converged":
             continue
         model = pi_smc.problem_model(problem, config)
