@@ -145,12 +145,16 @@ def iterated_paths(problem: Problem, mode: str, config: ControllerConfig, warm: 
     smoother, one per horizon (``iterated.ipls_template``); warm: per horizon the (N_i, n) noises
     Gauss–Newton may start from (``iterated.WarmStart.initial``), () for the prior path."""
     horizons, alpha, ut_beta, kappa = iterated_horizons(problem.m, mode, config)
-    kernel = iterated.law_kernel(problem.law)
     none = np.zeros((0, problem.n))
+    if config.smoother == "iterated":
+        kernel = iterated.law_gauss_newton(problem.law)
+        return [kernel(problem.x0, problem.m, problem.delta, problem.params, q_i, r_i, alpha, ut_beta, kappa,
+                       config.smoother_iters, config.smoother_tol, warm[i] if warm else none)
+                for i, (q_i, r_i) in enumerate(horizons)]
+    kernel = iterated.law_kernel(problem.law)
     return [kernel(problem.x0, problem.m, problem.delta, problem.params, q_i, r_i, alpha, ut_beta, kappa,
-                   config.smoother_iters, config.smoother_tol, LINEARISE[config.smoother],
-                   warm[i] if warm else none)
-            for i, (q_i, r_i) in enumerate(horizons)]
+                   config.smoother_iters, config.smoother_tol, LINEARISE[config.smoother], none)
+            for q_i, r_i in horizons]
 
 
 def iterated_steps(m: int, mode: str, config: ControllerConfig) -> tuple[int, ...]:

@@ -593,6 +593,439 @@ def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, to
     return best, passes, status, residuals, firsts, eps_old, started
 
 
+def f_linear_template(x, m, delta, params, hstep, fbar, amat):
+    """F(x) = x + Δt f(x) (54) into fbar (n,) and its central-difference Jacobian into amat (n, n).
+
+    Column j from F(x ± hstep e_j): 2n drift evaluations. The headings' cos/sin are
+    computed once and only the perturbed heading's are recomputed (they were most of
+    the drift's cost at the sigma points). Off the diagonal, a component of f that does
+    not depend on x_j gives an exact zero (the x_i part of F cancels exactly), which
+    the Gauss–Newton pass uses to multiply by A sparsely. ``drift_cs`` is bound per
+    reference law (``law_kernel``).
+    """
+    n = x.shape[0]
+    dt = params[5]
+    xq = np.empty(n)
+    fx = np.empty(n)
+    fm = np.empty(n)
+    cq = np.empty(m)
+    sq = np.empty(m)
+    dx, dy, vnb, pdx, pdy, pc, ps, pv, pd = drift_scratch(m)
+    for i in range(n):
+        xq[i] = x[i]
+    for a in range(m):
+        cq[a] = np.cos(x[2 * m + 2 + a])
+        sq[a] = np.sin(x[2 * m + 2 + a])
+    c0 = np.cos(x[2 * m])
+    s0 = np.sin(x[2 * m])
+    drift_cs(xq, m, delta, params, c0, s0, cq, sq, fx, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)  # noqa: F821
+    for i in range(n):
+        fbar[i] = x[i] + dt * fx[i]
+    scale = dt / (2.0 * hstep)
+    for j in range(n):
+        a = j - 2 * m - 2
+        for side in range(2):
+            xq[j] = x[j] + hstep if side == 0 else x[j] - hstep
+            c, s = c0, s0
+            if j == 2 * m:
+                c = np.cos(xq[j])
+                s = np.sin(xq[j])
+            elif 0 <= a < m:
+                cq[a] = np.cos(xq[j])
+                sq[a] = np.sin(xq[j])
+            drift_cs(xq, m, delta, params, c, s, cq, sq, fx if side == 0 else fm,  # noqa: F821
+                     dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
+        xq[j] = x[j]
+        if 0 <= a < m:
+            cq[a] = np.cos(x[j])
+            sq[a] = np.sin(x[j])
+        for i in range(n):
+            amat[i, j] = scale * (fx[i] - fm[i])
+        amat[j, j] += 1.0
+
+
+def f_linear_points_template(x, m, delta, params, hstep, fbar, amat):
+    """``f_linear_template`` for any model's F at points (``propagate``, bound per model): 2n + 1 points."""
+    n = x.shape[0]
+    pts = np.empty((2 * n + 1, n))
+    img = np.empty((2 * n + 1, n))
+    for q in range(2 * n + 1):
+        for i in range(n):
+            pts[q, i] = x[i]
+    for j in range(n):
+        pts[1 + j, j] += hstep
+        pts[1 + n + j, j] -= hstep
+    propagate(pts, img, m, delta, params)  # noqa: F821
+    for i in range(n):
+        fbar[i] = img[0, i]
+        for j in range(n):
+            amat[i, j] = (img[1 + j, i] - img[1 + n + j, i]) / (2.0 * hstep)
+
+
+def h_linear_template(x, m, hstep, pts, zs, hbar, hmat):
+    """h(x) (15) into hbar (p,) and its central-difference Jacobian into hmat (p, n); pts
+    (2n + 1, n), zs (2n + 1, p) scratch. ``measure_points`` is bound per model."""
+    n = x.shape[0]
+    for q in range(2 * n + 1):
+        for i in range(n):
+            pts[q, i] = x[i]
+    for j in range(n):
+        pts[1 + j, j] += hstep
+        pts[1 + n + j, j] -= hstep
+    measure_points(pts, m, zs)  # noqa: F821
+    for r in range(zs.shape[1]):
+        hbar[r] = zs[0, r]
+        for j in range(n):
+            hmat[r, j] = (zs[1 + j, r] - zs[1 + n + j, r]) / (2.0 * hstep)
+
+
+@numba.njit(**JIT_OPTIONS)
+def _cholesky(a, low):
+    """low (d, d) lower with low lowᵀ = a (a symmetric positive definite); False if it is not."""
+    d = a.shape[0]
+    for j in range(d):
+        acc = a[j, j]
+        for l in range(j):
+            acc -= low[j, l] * low[j, l]
+        if not acc > 0.0:
+            return False
+        low[j, j] = np.sqrt(acc)
+        for i in range(j + 1, d):
+            acc = a[i, j]
+            for l in range(j):
+                acc -= low[i, l] * low[j, l]
+            low[i, j] = acc / low[j, j]
+        for i in range(j):
+            low[i, j] = 0.0
+    return True
+
+
+@numba.njit(**JIT_OPTIONS)
+def _forward_solve(low, b):
+    """b (d, c) ← low⁻¹ b in place."""
+    d = low.shape[0]
+    for c in range(b.shape[1]):
+        for i in range(d):
+            acc = b[i, c]
+            for l in range(i):
+                acc -= low[i, l] * b[l, c]
+            b[i, c] = acc / low[i, i]
+
+
+@numba.njit(**JIT_OPTIONS)
+def _backward_solve(low, b):
+    """b (d, c) ← low⁻ᵀ b in place."""
+    d = low.shape[0]
+    for c in range(b.shape[1]):
+        for i in range(d - 1, -1, -1):
+            acc = b[i, c]
+            for l in range(i + 1, d):
+                acc -= low[l, i] * b[l, c]
+            b[i, c] = acc / low[i, i]
+
+
+def gauss_newton_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, tol, eps0):
+    """Gauss–Newton on the path cost (A) of one fixed-interval problem (``smoother = "iterated"``).
+
+    Arguments and return as ``ipls_template`` with linearise = 1 (docs/iterated.md,
+    "One Gauss–Newton pass"); the same iteration, computed for its cost:
+
+    * linearisation at the roll-out x̄: A_k = ∂F/∂x, H_k = ∂h/∂x by central differences
+      (``f_linear``, ``h_linear``; spread √c · √LIN_FLOOR, the sigma points' of the regression);
+    * the Gauss–Newton step, the minimiser of (A) with F and h replaced by their
+      linearisations, by the Riccati recursion of that linear-quadratic problem in the
+      whitened noises δz (control dimension d = noisy components, d < n), backward
+      from V_N = H_Nᵀ W_N H_N, v_N = H_Nᵀ W_N r_N (r = h(x̄) − μ, W = R⁻¹):
+
+          Q_zz = I + Sᵀ V S,  Q_zx = Sᵀ V A,  Q_z = z̄ + Sᵀ v      (S = diag √q on the noisy components)
+          K = −Q_zz⁻¹ Q_zx,  k = −Q_zz⁻¹ Q_z
+          V ← Hᵀ W H + Aᵀ V A − Q_zxᵀ Q_zz⁻¹ Q_zx,  v ← Hᵀ W r + Aᵀ v + Q_zxᵀ k
+
+      then forward δx_0 = 0, δz_k = k_k + K_k δx_k, δx_{k+1} = A_k δx_k + S δz_k.
+      It is the same quadratic problem the linear RTS smoother of ``ipls_template``
+      solves (so the same step and fixed point), at O(N (n² d + n · nnz(A))) instead of
+      O(N n³): A = diag + a sparse remainder (each neighbour's rows depend on its own
+      and the agent's components only);
+    * W = 1 / max(R, R_FLOOR), the merit's weights, so the CUF terminal condition (57)
+      is the merit's (a variance of R_FLOOR), not an exact constraint the merit cannot see.
+
+    ``f_linear``, ``h_linear``, ``propagate`` and ``_merit`` are globals bound per model.
+    """
+    n = x0.shape[0]
+    p = 3 * m
+    steps = qk.shape[0]
+    delta = delta.copy()
+    params = params.copy()
+    dt = params[5]
+    mu = np.zeros(p)
+    for j in range(m):
+        mu[j] = delta[j]
+    c = alpha * alpha * (n + kappa)
+    hstep = np.sqrt(c * LIN_FLOOR)
+    noisy = np.zeros(n, dtype=np.int64)
+    d = 0
+    for i in range(n):
+        if qk[0, i] > 0.0:
+            noisy[d] = i
+            d += 1
+    sc = np.zeros((steps, d))
+    for k in range(steps):
+        for a in range(d):
+            sc[k, a] = np.sqrt(qk[k, noisy[a]])
+
+    ml = np.zeros((steps + 1, n))
+    trial = np.zeros((steps + 1, n))
+    eps_old = np.zeros((steps, n))
+    eps_t = np.zeros((steps, n))
+    eps_new = np.zeros((steps, n))
+    amats = np.zeros((steps, n, n))
+    nz_i = np.zeros((steps, n * n), dtype=np.int64)
+    nz_j = np.zeros((steps, n * n), dtype=np.int64)
+    nz_count = np.zeros(steps, dtype=np.int64)
+    hmats = np.zeros((steps + 1, p, n))
+    resid = np.zeros((steps + 1, p))
+    gains = np.zeros((steps, d, n))
+    ffs = np.zeros((steps, d))
+    fbar = np.empty(n)
+    hbar = np.empty(p)
+    hpts = np.empty((2 * n + 1, n))
+    hzs = np.empty((2 * n + 1, p))
+    one = np.empty((1, n))
+    img = np.empty((1, n))
+    hz = np.empty((1, p))
+    vv = np.zeros((n, n))
+    vn = np.zeros(n)
+    va = np.zeros((n, n))
+    vnew = np.zeros((n, n))
+    qzz = np.zeros((d, d))
+    low = np.zeros((d, d))
+    qzx = np.zeros((d, n))
+    qz = np.zeros((d, 1))
+    tmpf = np.zeros((d, 1))
+    dxv = np.zeros(n)
+    dxn = np.zeros(n)
+    wt = np.zeros((steps + 1, p))
+    for k in range(1, steps + 1):
+        for r in range(p):
+            wt[k, r] = 1.0 / max(rk[k, r], R_FLOOR)
+    residuals = np.full(max_iter, np.nan)
+    firsts = np.full((max_iter, n), np.nan)
+
+    # The prior's mean path x̄_{k+1} = F(x̄_k) (z = 0), or the warm start when more likely.
+    for i in range(n):
+        ml[0, i] = x0[i]
+        trial[0, i] = x0[i]
+    for k in range(steps):
+        for i in range(n):
+            one[0, i] = ml[k, i]
+        propagate(one, img, m, delta, params)  # noqa: F821
+        for i in range(n):
+            ml[k + 1, i] = img[0, i]
+    j_old = _merit(ml, eps_old, qk, rk, mu, m, one, hz)  # noqa: F821
+    started = 0
+    if eps0.shape[0] == steps:
+        for k in range(steps):
+            for i in range(n):
+                eps_t[k, i] = eps0[k, i] if qk[k, i] > 0.0 else 0.0
+                one[0, i] = trial[k, i]
+            propagate(one, img, m, delta, params)  # noqa: F821
+            for i in range(n):
+                trial[k + 1, i] = img[0, i] + eps_t[k, i]
+        j_w = _merit(trial, eps_t, qk, rk, mu, m, one, hz)  # noqa: F821
+        if j_w < j_old:
+            started = 1
+            j_old = j_w
+            for k in range(steps + 1):
+                for i in range(n):
+                    ml[k, i] = trial[k, i]
+            for k in range(steps):
+                for i in range(n):
+                    eps_old[k, i] = eps_t[k, i]
+
+    passes = 0
+    status = 1
+    for it in range(max_iter):
+        passes = it + 1
+        # --- Linearise about the roll-out ml -----------------------------------
+        for k in range(steps + 1):
+            if k < steps:
+                f_linear(ml[k], m, delta, params, hstep, fbar, amats[k])  # noqa: F821
+                cnt = 0
+                for i in range(n):
+                    for j in range(n):
+                        if i != j and amats[k, i, j] != 0.0:
+                            nz_i[k, cnt] = i
+                            nz_j[k, cnt] = j
+                            cnt += 1
+                nz_count[k] = cnt
+            if k >= 1:
+                h_linear(ml[k], m, hstep, hpts, hzs, hbar, hmats[k])  # noqa: F821
+                for r in range(p):
+                    resid[k, r] = hbar[r] - mu[r]
+        # --- Backward Riccati recursion -----------------------------------------
+        for i in range(n):
+            vn[i] = 0.0
+            for j in range(n):
+                vv[i, j] = 0.0
+        k = steps
+        for r in range(p):
+            w = wt[k, r]
+            for i in range(n):
+                hri = hmats[k, r, i]
+                if hri != 0.0:
+                    vn[i] += hri * w * resid[k, r]
+                    for j in range(n):
+                        vv[i, j] += hri * w * hmats[k, r, j]
+        ok = True
+        for k in range(steps - 1, -1, -1):
+            # va = V A (A = diag + sparse remainder)
+            for i in range(n):
+                for j in range(n):
+                    va[i, j] = vv[i, j] * amats[k, j, j]
+            for e in range(nz_count[k]):
+                a_r = nz_i[k, e]
+                a_c = nz_j[k, e]
+                val = amats[k, a_r, a_c]
+                for i in range(n):
+                    va[i, a_c] += vv[i, a_r] * val
+            for a in range(d):
+                ia = noisy[a]
+                for b in range(d):
+                    qzz[a, b] = sc[k, a] * vv[ia, noisy[b]] * sc[k, b]
+                qzz[a, a] += 1.0
+                for j in range(n):
+                    qzx[a, j] = sc[k, a] * va[ia, j]
+                qz[a, 0] = eps_old[k, ia] / sc[k, a] + sc[k, a] * vn[ia]
+            if not _cholesky(qzz, low):
+                ok = False
+                break
+            # K = −Q_zz⁻¹ Q_zx, k = −Q_zz⁻¹ Q_z; Y = L⁻¹ Q_zx for the Schur term.
+            _forward_solve(low, qzx)
+            _forward_solve(low, qz)
+            for a in range(d):
+                for j in range(n):
+                    gains[k, a, j] = -qzx[a, j]
+                ffs[k, a] = -qz[a, 0]
+            _backward_solve(low, gains[k])
+            for a in range(d):
+                tmpf[a, 0] = ffs[k, a]
+            _backward_solve(low, tmpf)
+            for a in range(d):
+                ffs[k, a] = tmpf[a, 0]
+            if k == 0:
+                break
+            # v ← Hᵀ W r + Aᵀ v − Yᵀ (L⁻¹ Q_z)
+            for i in range(n):
+                dxv[i] = amats[k, i, i] * vn[i]
+            for e in range(nz_count[k]):
+                dxv[nz_j[k, e]] += amats[k, nz_i[k, e], nz_j[k, e]] * vn[nz_i[k, e]]
+            for j in range(n):
+                acc = 0.0
+                for a in range(d):
+                    acc += qzx[a, j] * qz[a, 0]
+                vn[j] = dxv[j] - acc
+            # V ← Hᵀ W H + Aᵀ (V A) − Yᵀ Y
+            for i in range(n):
+                aii = amats[k, i, i]
+                for j in range(n):
+                    vnew[i, j] = aii * va[i, j]
+            for e in range(nz_count[k]):
+                a_r = nz_i[k, e]
+                a_c = nz_j[k, e]
+                val = amats[k, a_r, a_c]
+                for j in range(n):
+                    vnew[a_c, j] += val * va[a_r, j]
+            for i in range(n):
+                for j in range(i, n):
+                    acc = 0.0
+                    for a in range(d):
+                        acc += qzx[a, i] * qzx[a, j]
+                    s_ij = 0.5 * (vnew[i, j] + vnew[j, i]) - acc
+                    vv[i, j] = s_ij
+                    vv[j, i] = s_ij
+            for r in range(p):
+                w = wt[k, r]
+                for i in range(n):
+                    hri = hmats[k, r, i]
+                    if hri != 0.0:
+                        vn[i] += hri * w * resid[k, r]
+                        for j in range(n):
+                            vv[i, j] += hri * w * hmats[k, r, j]
+        if not ok:
+            status = 2
+            break
+        # --- Forward: the step's noises, δx_{k+1} = A δx_k + S δz_k -------------
+        for i in range(n):
+            dxv[i] = 0.0
+        full = 0.0
+        for k in range(steps):
+            for i in range(n):
+                eps_new[k, i] = 0.0
+            for a in range(d):
+                acc = ffs[k, a]
+                for j in range(n):
+                    acc += gains[k, a, j] * dxv[j]
+                eps_new[k, noisy[a]] = eps_old[k, noisy[a]] + sc[k, a] * acc
+            for i in range(n):
+                dxn[i] = amats[k, i, i] * dxv[i]
+            for e in range(nz_count[k]):
+                dxn[nz_i[k, e]] += amats[k, nz_i[k, e], nz_j[k, e]] * dxv[nz_j[k, e]]
+            for a in range(d):
+                dxn[noisy[a]] += eps_new[k, noisy[a]] - eps_old[k, noisy[a]]
+            for i in range(n):
+                dxv[i] = dxn[i]
+            if k == 0:
+                for i in range(n):
+                    full = max(full, abs(dxv[i]) / dt)
+        finite = True
+        for k in range(steps):
+            for i in range(n):
+                if not np.isfinite(eps_new[k, i]):
+                    finite = False
+        if not finite:
+            status = 2
+            break
+        # --- Backtracking line search on (A) -------------------------------------
+        step = 1.0
+        accepted = False
+        j_t = j_old
+        for _ls in range(30):
+            for k in range(steps):
+                for i in range(n):
+                    eps_t[k, i] = eps_old[k, i] + step * (eps_new[k, i] - eps_old[k, i])
+            for k in range(steps):
+                for i in range(n):
+                    one[0, i] = trial[k, i]
+                propagate(one, img, m, delta, params)  # noqa: F821
+                for i in range(n):
+                    trial[k + 1, i] = img[0, i] + eps_t[k, i]
+            j_t = _merit(trial, eps_t, qk, rk, mu, m, one, hz)  # noqa: F821
+            if j_t < j_old:
+                accepted = True
+                break
+            step *= 0.5
+        if not accepted:
+            status = 0 if full < tol else 3
+            break
+        res = 0.0
+        for i in range(n):
+            res = max(res, abs(trial[1, i] - ml[1, i]) / dt)
+        residuals[it] = res
+        for k in range(steps + 1):
+            for i in range(n):
+                ml[k, i] = trial[k, i]
+        for k in range(steps):
+            for i in range(n):
+                eps_old[k, i] = eps_t[k, i]
+        j_old = j_t
+        for i in range(n):
+            firsts[it, i] = ml[1, i]
+        if res < tol:
+            status = 0
+            break
+    return ml, passes, status, residuals, firsts, eps_old, started
+
+
 class WarmStart:
     """One agent's last Gauss–Newton paths, the next control step's start (held by ``agents.controller.Decider``).
 
@@ -652,12 +1085,32 @@ def law_kernel(spec: str):
     return specialise(ipls_template, suffix, propagate=prop, measure_points=measure_points, _merit=merit)
 
 
+@functools.lru_cache(maxsize=None)
+def law_gauss_newton(spec: str):
+    """``gauss_newton_template`` compiled with the reference law ``spec`` (memoised compiled code)."""
+    _, drift_cs, suffix = law_drift(spec)
+    prop = specialise(propagate_template, suffix, drift_cs=drift_cs)
+    merit = specialise(merit_template, suffix, measure_points=measure_points)
+    f_lin = specialise(f_linear_template, suffix, drift_cs=drift_cs)
+    h_lin = specialise(h_linear_template, suffix, measure_points=measure_points)
+    return specialise(gauss_newton_template, suffix, propagate=prop, _merit=merit, f_linear=f_lin, h_linear=h_lin)
+
+
 def model_kernel(propagate, measure_points, suffix: str):
     """``ipls_template`` with any model's F and h at sigma points (numba functions with the
     signatures of ``propagate_template`` and ``smoother.measure_points``): for tests on
     models other than (12)/(15), e.g. a linear-Gaussian one where one pass is exact."""
     merit = specialise(merit_template, suffix, measure_points=measure_points)
     return specialise(ipls_template, suffix, propagate=propagate, measure_points=measure_points, _merit=merit)
+
+
+def model_gauss_newton(propagate, measure_points, suffix: str):
+    """``gauss_newton_template`` with any model's F and h at points (as ``model_kernel``)."""
+    merit = specialise(merit_template, suffix, measure_points=measure_points)
+    f_lin = specialise(f_linear_points_template, suffix, propagate=propagate)
+    h_lin = specialise(h_linear_template, suffix, measure_points=measure_points)
+    return specialise(gauss_newton_template, suffix, propagate=propagate, _merit=merit, f_linear=f_lin,
+                      h_linear=h_lin)
 
 
 ipls = law_kernel(reference.DEFAULT_LAW)

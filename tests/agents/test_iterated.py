@@ -170,3 +170,49 @@ def test_probe_accepts_the_smoother_field():
 def test_bad_smoother_settings_name_the_field(changes, field):
     with pytest.raises(ConfigError, match=field):
         ControllerConfig(**changes)
+
+
+@pytest.mark.parametrize("mode", ["infinite", "cuf"])
+def test_the_riccati_gauss_newton_kernel_takes_the_sigma_point_kernels_steps(mode):
+    """``gauss_newton_template`` (the "iterated" kernel) solves the same linearised problem as
+    ``ipls_template`` with linearise = 1 (the linear RTS smoother of the Jacobian model): the
+    same residual of every pass to rounding, hence the same path. (CUF: the old kernel's passes
+    keep the exact terminal zero (57), the new one the merit's variance R_FLOOR; with weights of
+    10⁸ the two drift apart after the first passes, so there only the first pass is compared.)"""
+    problems, config = _states(4, 3, 21)
+    cfg = config.replace(smoother="iterated", taus=(1.0, 2.0))
+    horizons, alpha, ut_beta, kappa = controller.iterated_horizons(4, mode, cfg)
+    q, r = horizons[-1]
+    none = np.zeros((0, 18))
+    for problem in problems:
+        args = (problem.x0, 4, problem.delta, problem.params, q, r, alpha, ut_beta, kappa, 8, 1e-12)
+        old = iterated.law_kernel(problem.law)(*args, 1, none)
+        new = iterated.law_gauss_newton(problem.law)(*args, none)
+        if mode == "cuf":
+            np.testing.assert_allclose(new[3][0], old[3][0], rtol=1e-3, atol=1e-3)
+            continue
+        assert old[1] == new[1]
+        ran = ~np.isnan(old[3])
+        np.testing.assert_allclose(new[3][ran], old[3][ran], rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(new[0][1], old[0][1], atol=1e-6)
+
+
+@pytest.mark.parametrize("terminal", [False, True])
+def test_the_riccati_gauss_newton_kernel_is_exact_on_a_linear_gaussian_model(terminal):
+    kernel = iterated.model_gauss_newton(_linear_propagate, _linear_measure, "test_linear")
+    steps = 15
+    x0 = _RNG.normal(size=N_X)
+    qk = np.tile(np.array([0, 0, 1, 1, 0.5, 0.5]) * 1e-2, (steps, 1))
+    rk = np.full((steps + 1, N_Z), 0.3)
+    if terminal:
+        rk[steps] = 0.0
+    params = np.zeros(7)
+    params[5] = 0.1
+    path, passes, status, *_ = kernel(x0, 1, np.array([2.0]), params, qk, rk, 1.0, 0.0, 3.0 - N_X, 10, 1e-9,
+                                      np.zeros((0, N_X)))
+    mu = np.zeros(N_Z)
+    mu[0] = 2.0
+    if terminal:      # the merit's terminal variance is R_FLOOR, not 0
+        rk[steps] = iterated.R_FLOOR
+    np.testing.assert_allclose(path[1:], _exact_posterior(x0, qk, rk, mu), atol=1e-7)
+    assert iterated.STATUS[status] == "converged"
