@@ -73,7 +73,8 @@ class ControllerConfig:
                     posterior-linearisation smoother (same module), kept for comparison.
     smoother_iters  "iterated": at most this many smoothing passes (default 50).
     smoother_tol    "iterated": converged when a pass moves the correction (x̂_1 − x)/Δt
-                    by less than this in every component (rad/s, m/s²; default 1e-3).
+                    by less than this in every component (rad/s, m/s²; default 1e-2: on the 30 far
+                    states at λ = 1 it keeps the accuracy of 1e-3 against the SMC estimate, docs/iterated.md).
     """
 
     lam: float = paper.LAM
@@ -109,7 +110,7 @@ class ControllerConfig:
     reverse: bool = True
     smoother: str = "unscented"
     smoother_iters: int = 50
-    smoother_tol: float = 1e-3
+    smoother_tol: float = 1e-2
 
     def __post_init__(self) -> None:
         positive = ("lam", "sigma_theta", "sigma_v", "sigma_theta_nb", "sigma_v_nb",

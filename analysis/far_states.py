@@ -123,24 +123,26 @@ def resmooth(tag: str) -> None:
         f.write_text("".join(json.dumps(r) + "\n" for r in recs))
 
 
-def tradeoff(tag: str, caps=(3, 5, 10, 20, 50)) -> list[dict]:
+def tradeoff(tag: str, caps=(3, 5, 10, 20, 50), tols=(3e-3, 1e-2, 3e-2)) -> list[dict]:
     """Accuracy against the saved SMC estimates when the iterated smoother stops after ``caps``
-    passes (cost ∝ passes): written to ``<tag>_tradeoff.json``."""
+    passes (cost ∝ passes; tolerance the default), then at the default cap with the looser
+    ``tols`` (rad/s, m/s²): written to ``<tag>_tradeoff.json``."""
     recs = load(tag)
     states = draw_states(tag.split("_")[0], 1 + max(r["index"] for r in recs), recs[0].get("seed", 0))
     rows = []
-    for cap in caps:
+    default = ControllerConfig()
+    for cap, tol in [(c, default.smoother_tol) for c in caps] + [(default.smoother_iters, t) for t in tols]:
         us, ms = [], []
         for r in recs:
             st = states[r["index"]]
-            config = ControllerConfig(lam=r["lam"], smoother="iterated", smoother_iters=cap)
+            config = ControllerConfig(lam=r["lam"], smoother="iterated", smoother_iters=cap, smoother_tol=tol)
             problem = build_problem(local_view(st["states"], st["robot"], None, st["deltas"]), config)
             t0 = time.perf_counter()
             us.append(correction(problem, "infinite", config).u[:2])
             ms.append((time.perf_counter() - t0) * 1e3)
         d = np.abs(np.array(us) - np.array([r["smc"]["u"][:2] for r in recs]))
         um = np.array([r["smc"]["u"][0] for r in recs])
-        rows.append({"passes_cap": cap, "median_abs_diff_omega": float(np.median(d[:, 0])),
+        rows.append({"passes_cap": cap, "tol": tol, "median_abs_diff_omega": float(np.median(d[:, 0])),
                      "median_abs_diff_accel": float(np.median(d[:, 1])),
                      "corr_omega": float(np.corrcoef(np.array(us)[:, 0], um)[0, 1]), "median_ms": float(np.median(ms))})
     (OUT / f"{tag}_tradeoff.json").write_text(json.dumps(rows, indent=1))

@@ -104,10 +104,11 @@ def closed_text(rows: list | None) -> str:
 def tradeoff_text(rows: list | None) -> str:
     if not rows:
         return "(not run)"
-    out = ["| at most passes | median abs dω | median abs da | corr ω | median ms |", "|---|---|---|---|---|"]
+    out = ["| at most passes | tolerance | median abs dω | median abs da | corr ω | median ms |",
+           "|---|---|---|---|---|---|"]
     for r in rows:
-        out.append(f"| {r['passes_cap']} | {r['median_abs_diff_omega']:.3f} | {r['median_abs_diff_accel']:.3f} | "
-                   f"{r['corr_omega']:.4f} | {r['median_ms']:.0f} |")
+        out.append(f"| {r['passes_cap']} | {r.get('tol', 1e-3):g} | {r['median_abs_diff_omega']:.3f} | "
+                   f"{r['median_abs_diff_accel']:.3f} | {r['corr_omega']:.4f} | {r['median_ms']:.0f} |")
     return "\n".join(out)
 
 

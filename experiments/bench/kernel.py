@@ -19,6 +19,9 @@ noisy (compare ratios, not absolute figures across runs):
 * ``--smoother NAME`` (e.g. ``iterated``): that smoother against the default
   at M = 4 and 16 (and any other ``--sizes``), both modes, at ``--lam``
   (default 1, where it iterates most), rounds alternating; ratio NAME / default.
+* ``--closed-loop SCENARIO`` (the "iterated" row): the views an iterated episode of
+  SCENARIO asks for (``--param``, e.g. ``lam=1``), timed with the default smoother and
+  the iterated one cold and warm (``agents.iterated.WarmStart``), alternating view by view.
 
 The states are world states (positions, headings, speeds of M + 1 robots), each seen by
 robot 0 through ``analysis.closedloop.local_view`` (the world's sensing, the wire's
@@ -208,6 +211,61 @@ def compare_smoother(name: str, lam: float, sizes: list[int], states: int, round
     return 0
 
 
+def compare_closed_loop(scenario: str, params: list[str], duration: float, robots: int, rounds: int,
+                        json_out: Path | None = None) -> int:
+    """Per correction on the views an ``"iterated"`` episode actually asks for: the default, the
+    iterated smoother cold (from the prior path) and warm (``iterated.WarmStart``, as the
+    ``Decider`` runs it), the three alternating view by view (same run); medians and ratios."""
+    from agents import iterated
+    from analysis.closedloop import local_view, run_recorded
+    from launch import catalog
+    plan = catalog.with_params(catalog.plan(scenario, duration=duration), ["smoother=iterated", *params])
+    _, rec = run_recorded(plan.scenario, plan.config)
+    mode = plan.scenario.controller
+    other = plan.config
+    base = other.replace(smoother="unscented")
+    times = {"default": [], "cold": [], "warm": []}
+    passes = {"cold": [], "warm": []}
+    counts = {"warm": 0, "prior": 0, "cold": 0}
+    for _ in range(rounds):
+        for i in range(min(robots, rec.states.shape[1])):
+            warm = iterated.WarmStart()
+            for k in range(rec.completed_steps):
+                view = local_view(rec.states[k], i, None, rec.deltas[k])
+                for kind in ("default", "cold", "warm"):
+                    t0 = time.perf_counter()
+                    if kind == "warm":
+                        cmd = compute_control(view, mode, other, None, warm, float(rec.t[k]))
+                    else:
+                        cmd = compute_control(view, mode, base if kind == "default" else other)
+                    times[kind].append((time.perf_counter() - t0) * 1e3)
+                    if kind != "default" and cmd.solver_iters >= 0:
+                        passes[kind].append(cmd.solver_iters)
+            for key in counts:
+                counts[key] += warm.counts[key]
+    med = {k: statistics.median(v) for k, v in times.items()}
+    mean = {k: statistics.fmean(v) for k, v in times.items()}
+    row = {"scenario": scenario, "params": params, "mode": mode, "m": int(rec.states.shape[1]) - 1,
+           "duration": duration, "tol": other.smoother_tol, "corrections": len(times["default"]),
+           **{f"{k}_median_ms": v for k, v in med.items()}, **{f"{k}_mean_ms": v for k, v in mean.items()},
+           "ratio_cold": med["cold"] / med["default"], "ratio_warm": med["warm"] / med["default"],
+           "ratio_mean_cold": mean["cold"] / mean["default"], "ratio_mean_warm": mean["warm"] / mean["default"],
+           "median_passes_cold": statistics.median(passes["cold"]),
+           "median_passes_warm": statistics.median(passes["warm"]),
+           "mean_passes_warm": statistics.fmean(passes["warm"]), "starts": counts}
+    print(f"{scenario} {' '.join(params)} ({mode}, M = {row['m']}, {row['corrections']} corrections of "
+          f"{duration:g} s, tol {other.smoother_tol:g}): default {med['default']:.2f} ms, iterated cold "
+          f"{med['cold']:.2f} ms ({row['ratio_cold']:.1f}x, median {row['median_passes_cold']:g} passes), warm "
+          f"{med['warm']:.2f} ms ({row['ratio_warm']:.1f}x, median {row['median_passes_warm']:g} passes); "
+          f"means {row['ratio_mean_cold']:.1f}x, {row['ratio_mean_warm']:.1f}x; starts {counts}", flush=True)
+    if json_out is not None:
+        rows = json.loads(json_out.read_text()) if json_out.is_file() else []
+        rows = [r for r in rows if (r["scenario"], r["params"]) != (scenario, params)] + [row]
+        json_out.parent.mkdir(parents=True, exist_ok=True)
+        json_out.write_text(json.dumps(rows, indent=1))
+    return 0
+
+
 def _fmt(samples: list[float]) -> str:
     return f"{statistics.median(samples):9.3f} {min(samples):8.3f}"
 
@@ -228,11 +286,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--lam", type=float, default=1.0, help="λ of the --smoother comparison (default 1)")
     parser.add_argument("--modes", default=",".join(BENCHED_MODES), help="--smoother: modes (default infinite,cuf)")
     parser.add_argument("--json", type=Path, metavar="FILE", help="--smoother: also write the rows to FILE")
+    parser.add_argument("--closed-loop", metavar="SCENARIO",
+                        help="--smoother iterated: time default, iterated cold and warm on the views of an "
+                             "iterated episode of SCENARIO (--param, --duration, --robots)")
+    parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                        help="--closed-loop: a [controller] override, e.g. lam=1; repeatable")
+    parser.add_argument("--duration", type=float, default=6.0, help="--closed-loop: episode length, s (default 6)")
+    parser.add_argument("--robots", type=int, default=2, help="--closed-loop: robots whose views are timed (default 2)")
     parser.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.serve:
         return serve(sys.stdin, sys.stdout)
     sizes = [int(s) for s in args.sizes.split(",")]
+    if args.closed_loop is not None:
+        return compare_closed_loop(args.closed_loop, args.param, args.duration, args.robots,
+                                   max(1, args.rounds // 5), args.json)
     if args.smoother is not None:
         return compare_smoother(args.smoother, args.lam, [m for m in sizes if m in (4, 16)] or sizes,
                                 args.states, args.rounds, args.json, tuple(args.modes.split(",")))

@@ -3,6 +3,7 @@ and the default path untouched."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import io
 
@@ -216,3 +217,49 @@ def test_the_riccati_gauss_newton_kernel_is_exact_on_a_linear_gaussian_model(ter
         rk[steps] = iterated.R_FLOOR
     np.testing.assert_allclose(path[1:], _exact_posterior(x0, qk, rk, mu), atol=1e-7)
     assert iterated.STATUS[status] == "converged"
+
+
+def _view_ids(view, ids):
+    return dataclasses.replace(view, neighbors=tuple(dataclasses.replace(nb, id=i) for nb, i in zip(view.neighbors, ids)))
+
+
+def test_the_decider_warm_starts_only_with_the_same_neighbour_set():
+    view = random_view(np.random.default_rng(30), 2)
+    config = ControllerConfig(lam=1.0, smoother="iterated")
+    decide = controller.Decider("infinite", config)
+    first = decide(view, True, 0.0).result
+    assert decide.warm.counts == {"warm": 0, "prior": 0, "cold": 1}
+    assert first.solver_status in iterated.STATUS and first.solver_iters >= 1
+    again = decide(view, True, 0.1).result
+    assert decide.warm.counts["warm"] + decide.warm.counts["prior"] == 1
+    assert again.solver_status in iterated.STATUS and again.solver_iters >= 1
+    other = _view_ids(view, [nb.id + 10 for nb in view.neighbors])       # same scene, other robots
+    changed = decide(other, True, 0.2).result
+    assert decide.warm.counts["cold"] == 2
+    cold = controller.compute_control(other, "infinite", config)
+    assert (changed.omega_corr, changed.accel_corr, changed.solver_iters) == (cold.omega_corr, cold.accel_corr,
+                                                                              cold.solver_iters)
+
+
+def test_a_warm_start_less_likely_than_the_prior_path_is_not_taken():
+    view = random_view(np.random.default_rng(31), 2)
+    config = ControllerConfig(lam=1.0, smoother="iterated")
+    problem = build_problem(view, config)
+    steps = controller.iterated_steps(problem.m, "infinite", config)
+    bad = (np.full((steps[0], problem.n), 5.0),)           # 5 rad, 5 m/s per step: absurd
+    cold = controller.correction(problem, "infinite", config)
+    offered = controller.correction(problem, "infinite", config, warm=bad)
+    assert offered.started == (False,) and cold.started == (False,)
+    assert np.array_equal(offered.u, cold.u)
+
+
+def test_the_warm_start_shifts_by_the_steps_elapsed_and_clears():
+    warm = iterated.WarmStart()
+    eps = np.arange(12.0).reshape(4, 3)
+    warm.keep("k", 1.0, (eps,), (False,), False)
+    np.testing.assert_array_equal(warm.initial("k", 1.2, 0.1, (4,))[0], np.vstack([eps[2:], np.zeros((2, 3))]))
+    np.testing.assert_array_equal(warm.initial("k", None, 0.1, (4,))[0], np.vstack([eps[1:], np.zeros((1, 3))]))
+    assert warm.initial("other", 1.1, 0.1, (4,)) == ()
+    assert warm.initial("k", 1.5, 0.1, (4,)) == ()         # the whole horizon has passed
+    warm.clear()
+    assert warm.initial("k", 1.1, 0.1, (4,)) == ()
