@@ -121,6 +121,26 @@ def cost_target(rows: list | None) -> str:
             f"({ratio:.0f}× for the infinite horizon, median {r4[0]['median_passes']:g} passes).")
 
 
+def closed_loop_cost_text(rows: list | None) -> str:
+    """The per-correction cost on an iterated episode's own views (``bench.kernel --closed-loop``)."""
+    if not rows:
+        return "(not run)"
+    out = ["| scenario | mode | M | tolerance | corrections | default median ms | iterated cold ms (ratio, passes) | "
+           "iterated warm ms (ratio, passes) | ratio of means cold, warm | starts |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['scenario']} {' '.join(r['params'])} | {r['mode']} | {r['m']} | {r['tol']:g} | "
+                   f"{r['corrections']} | {r['default_median_ms']:.2f} | {r['cold_median_ms']:.1f} "
+                   f"({r['ratio_cold']:.1f}×, {r['median_passes_cold']:g}) | {r['warm_median_ms']:.1f} "
+                   f"({r['ratio_warm']:.1f}×, {r['median_passes_warm']:g}) | {r['ratio_mean_cold']:.1f}×, "
+                   f"{r['ratio_mean_warm']:.1f}× | {r['starts']} |")
+    r4 = [r for r in rows if r["m"] == 4 and r["mode"] == "infinite"]
+    if r4:
+        ratio = r4[0]["ratio_warm"]
+        out.append(f"\nTarget ≤ 5× the default at M = 4, in closed loop with the warm start: "
+                   f"{'met' if ratio <= 5 else 'NOT met'} ({ratio:.1f}× for the infinite horizon).")
+    return "\n".join(out)
+
+
 def _load_json(path: Path):
     return json.loads(path.read_text()) if path.is_file() else None
 
@@ -161,7 +181,8 @@ def write() -> None:
         cost_target=cost_target(bench),
         validation=validation_text(val), bench=bench_text(bench), closed=closed_text(closed),
         other=other, states_table=state_table(far),
-        tradeoff=tradeoff_text(_load_json(fs.OUT / "far_lam1_tradeoff.json")))
+        tradeoff=tradeoff_text(_load_json(fs.OUT / "far_lam1_tradeoff.json")),
+        closed_cost=closed_loop_cost_text(_load_json(fs.OUT / "closed_loop_cost.json")))
     REPORT.write_text(text)
 
 
