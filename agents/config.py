@@ -73,7 +73,8 @@ class ControllerConfig:
                     posterior-linearisation smoother (same module), kept for comparison.
     smoother_iters  "iterated": at most this many smoothing passes (default 50).
     smoother_tol    "iterated": converged when a pass moves the correction (x̂_1 − x)/Δt
-                    by less than this in every component (rad/s, m/s²; default 1e-3).
+                    by less than this in every component (rad/s, m/s²; default 1e-2: on the 30 far
+                    states at λ = 1 it keeps the accuracy of 1e-3 against the SMC estimate, docs/iterated.md).
     obstacle_weight w_o of the obstacle clearance cost k_obs = w_o Σ_j Σ_o max(0, m_o − d_jo)²
                     (docs/controller.md §11; decided there: 1e4, with the evidence).
     obstacle_margin m_o, the clearance below which the cost starts, m (decided there: 2).
@@ -114,7 +115,7 @@ class ControllerConfig:
     reverse: bool = True
     smoother: str = "unscented"
     smoother_iters: int = 50
-    smoother_tol: float = 1e-3
+    smoother_tol: float = 1e-2
     obstacle_weight: float = 1e4
     obstacle_margin: float = 2.0
     robot_radius: float = 0.2

@@ -104,10 +104,11 @@ def closed_text(rows: list | None) -> str:
 def tradeoff_text(rows: list | None) -> str:
     if not rows:
         return "(not run)"
-    out = ["| at most passes | median abs dω | median abs da | corr ω | median ms |", "|---|---|---|---|---|"]
+    out = ["| at most passes | tolerance | median abs dω | median abs da | corr ω | median ms |",
+           "|---|---|---|---|---|---|"]
     for r in rows:
-        out.append(f"| {r['passes_cap']} | {r['median_abs_diff_omega']:.3f} | {r['median_abs_diff_accel']:.3f} | "
-                   f"{r['corr_omega']:.4f} | {r['median_ms']:.0f} |")
+        out.append(f"| {r['passes_cap']} | {r.get('tol', 1e-3):g} | {r['median_abs_diff_omega']:.3f} | "
+                   f"{r['median_abs_diff_accel']:.3f} | {r['corr_omega']:.4f} | {r['median_ms']:.0f} |")
     return "\n".join(out)
 
 
@@ -118,6 +119,26 @@ def cost_target(rows: list | None) -> str:
     ratio = r4[0]["ratio_of_medians"]
     return (f"Target ≤ 5× the default at M = 4: {'met' if ratio <= 5 else 'NOT met'} "
             f"({ratio:.0f}× for the infinite horizon, median {r4[0]['median_passes']:g} passes).")
+
+
+def closed_loop_cost_text(rows: list | None) -> str:
+    """The per-correction cost on an iterated episode's own views (``bench.kernel --closed-loop``)."""
+    if not rows:
+        return "(not run)"
+    out = ["| scenario | mode | M | tolerance | corrections | default median ms | iterated cold ms (ratio, passes) | "
+           "iterated warm ms (ratio, passes) | ratio of means cold, warm | starts |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['scenario']} {' '.join(r['params'])} | {r['mode']} | {r['m']} | {r['tol']:g} | "
+                   f"{r['corrections']} | {r['default_median_ms']:.2f} | {r['cold_median_ms']:.1f} "
+                   f"({r['ratio_cold']:.1f}×, {r['median_passes_cold']:g}) | {r['warm_median_ms']:.1f} "
+                   f"({r['ratio_warm']:.1f}×, {r['median_passes_warm']:g}) | {r['ratio_mean_cold']:.1f}×, "
+                   f"{r['ratio_mean_warm']:.1f}× | {r['starts']} |")
+    r4 = [r for r in rows if r["m"] == 4 and r["mode"] == "infinite"]
+    if r4:
+        ratio = r4[0]["ratio_warm"]
+        out.append(f"\nTarget ≤ 5× the default at M = 4, in closed loop with the warm start: "
+                   f"{'met' if ratio <= 5 else 'NOT met'} ({ratio:.1f}× for the infinite horizon).")
+    return "\n".join(out)
 
 
 def _load_json(path: Path):
@@ -160,7 +181,8 @@ def write() -> None:
         cost_target=cost_target(bench),
         validation=validation_text(val), bench=bench_text(bench), closed=closed_text(closed),
         other=other, states_table=state_table(far),
-        tradeoff=tradeoff_text(_load_json(fs.OUT / "far_lam1_tradeoff.json")))
+        tradeoff=tradeoff_text(_load_json(fs.OUT / "far_lam1_tradeoff.json")),
+        closed_cost=closed_loop_cost_text(_load_json(fs.OUT / "closed_loop_cost.json")))
     REPORT.write_text(text)
 
 

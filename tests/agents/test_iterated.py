@@ -3,6 +3,7 @@ and the default path untouched."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import io
 
@@ -74,8 +75,8 @@ def test_linear_gaussian_one_pass_is_exact_and_the_second_confirms_it(linearise,
     delta = np.array([2.0])
     params = np.zeros(7)
     params[5] = 0.1
-    path, passes, status, residuals, firsts = kernel(x0, 1, delta, params, qk, rk, 1.0, 0.0, 3.0 - N_X,
-                                                     10, 1e-9, linearise)
+    path, passes, status, residuals, firsts, _, _ = kernel(x0, 1, delta, params, qk, rk, 1.0, 0.0, 3.0 - N_X,
+                                                           10, 1e-9, linearise, np.zeros((0, N_X)))
     mu = np.zeros(N_Z)
     mu[0] = 2.0
     np.testing.assert_allclose(path[1:], _exact_posterior(x0, qk, rk, mu), atol=1e-10)
@@ -97,7 +98,7 @@ def test_iterated_reaches_the_most_likely_path_of_an_independent_levenberg_marqu
     cfg = config.replace(smoother="iterated", smoother_tol=1e-6, smoother_iters=300)
     checked = 0
     for problem in problems:
-        path, _, status, _, _ = controller.iterated_paths(problem, "infinite", cfg)[0]
+        path, _, status, *_ = controller.iterated_paths(problem, "infinite", cfg)[0]
         if iterated.STATUS[status] != "converged":
             continue
         model = pi_smc.problem_model(problem, config)
@@ -170,3 +171,95 @@ def test_probe_accepts_the_smoother_field():
 def test_bad_smoother_settings_name_the_field(changes, field):
     with pytest.raises(ConfigError, match=field):
         ControllerConfig(**changes)
+
+
+@pytest.mark.parametrize("mode", ["infinite", "cuf"])
+def test_the_riccati_gauss_newton_kernel_takes_the_sigma_point_kernels_steps(mode):
+    """``gauss_newton_template`` (the "iterated" kernel) solves the same linearised problem as
+    ``ipls_template`` with linearise = 1 (the linear RTS smoother of the Jacobian model): the
+    same residual of every pass to rounding, hence the same path. (CUF: the old kernel's passes
+    keep the exact terminal zero (57), the new one the merit's variance R_FLOOR; with weights of
+    10⁸ the two drift apart after the first passes, so there only the first pass is compared.)"""
+    problems, config = _states(4, 3, 21)
+    cfg = config.replace(smoother="iterated", taus=(1.0, 2.0))
+    horizons, alpha, ut_beta, kappa = controller.iterated_horizons(4, mode, cfg)
+    q, r = horizons[-1]
+    none = np.zeros((0, 18))
+    for problem in problems:
+        args = (problem.x0, 4, problem.delta, problem.params, q, r, alpha, ut_beta, kappa, 8, 1e-12)
+        old = iterated.law_kernel(problem.law)(*args, 1, none)
+        new = iterated.law_gauss_newton(problem.law)(*args, none)
+        if mode == "cuf":
+            np.testing.assert_allclose(new[3][0], old[3][0], rtol=1e-3, atol=1e-3)
+            continue
+        assert old[1] == new[1]
+        ran = ~np.isnan(old[3])
+        np.testing.assert_allclose(new[3][ran], old[3][ran], rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(new[0][1], old[0][1], atol=1e-6)
+
+
+@pytest.mark.parametrize("terminal", [False, True])
+def test_the_riccati_gauss_newton_kernel_is_exact_on_a_linear_gaussian_model(terminal):
+    kernel = iterated.model_gauss_newton(_linear_propagate, _linear_measure, "test_linear")
+    steps = 15
+    x0 = _RNG.normal(size=N_X)
+    qk = np.tile(np.array([0, 0, 1, 1, 0.5, 0.5]) * 1e-2, (steps, 1))
+    rk = np.full((steps + 1, N_Z), 0.3)
+    if terminal:
+        rk[steps] = 0.0
+    params = np.zeros(7)
+    params[5] = 0.1
+    path, passes, status, *_ = kernel(x0, 1, np.array([2.0]), params, qk, rk, 1.0, 0.0, 3.0 - N_X, 10, 1e-9,
+                                      np.zeros((0, N_X)))
+    mu = np.zeros(N_Z)
+    mu[0] = 2.0
+    if terminal:      # the merit's terminal variance is R_FLOOR, not 0
+        rk[steps] = iterated.R_FLOOR
+    np.testing.assert_allclose(path[1:], _exact_posterior(x0, qk, rk, mu), atol=1e-7)
+    assert iterated.STATUS[status] == "converged"
+
+
+def _view_ids(view, ids):
+    return dataclasses.replace(view, neighbors=tuple(dataclasses.replace(nb, id=i) for nb, i in zip(view.neighbors, ids)))
+
+
+def test_the_decider_warm_starts_only_with_the_same_neighbour_set():
+    view = random_view(np.random.default_rng(30), 2)
+    config = ControllerConfig(lam=1.0, smoother="iterated")
+    decide = controller.Decider("infinite", config)
+    first = decide(view, True, 0.0).result
+    assert decide.warm.counts == {"warm": 0, "prior": 0, "cold": 1}
+    assert first.solver_status in iterated.STATUS and first.solver_iters >= 1
+    again = decide(view, True, 0.1).result
+    assert decide.warm.counts["warm"] + decide.warm.counts["prior"] == 1
+    assert again.solver_status in iterated.STATUS and again.solver_iters >= 1
+    other = _view_ids(view, [nb.id + 10 for nb in view.neighbors])       # same scene, other robots
+    changed = decide(other, True, 0.2).result
+    assert decide.warm.counts["cold"] == 2
+    cold = controller.compute_control(other, "infinite", config)
+    assert (changed.omega_corr, changed.accel_corr, changed.solver_iters) == (cold.omega_corr, cold.accel_corr,
+                                                                              cold.solver_iters)
+
+
+def test_a_warm_start_less_likely_than_the_prior_path_is_not_taken():
+    view = random_view(np.random.default_rng(31), 2)
+    config = ControllerConfig(lam=1.0, smoother="iterated")
+    problem = build_problem(view, config)
+    steps = controller.iterated_steps(problem.m, "infinite", config)
+    bad = (np.full((steps[0], problem.n), 5.0),)           # 5 rad, 5 m/s per step: absurd
+    cold = controller.correction(problem, "infinite", config)
+    offered = controller.correction(problem, "infinite", config, warm=bad)
+    assert offered.started == (False,) and cold.started == (False,)
+    assert np.array_equal(offered.u, cold.u)
+
+
+def test_the_warm_start_shifts_by_the_steps_elapsed_and_clears():
+    warm = iterated.WarmStart()
+    eps = np.arange(12.0).reshape(4, 3)
+    warm.keep("k", 1.0, (eps,), (False,), False)
+    np.testing.assert_array_equal(warm.initial("k", 1.2, 0.1, (4,))[0], np.vstack([eps[2:], np.zeros((2, 3))]))
+    np.testing.assert_array_equal(warm.initial("k", None, 0.1, (4,))[0], np.vstack([eps[1:], np.zeros((1, 3))]))
+    assert warm.initial("other", 1.1, 0.1, (4,)) == ()
+    assert warm.initial("k", 1.5, 0.1, (4,)) == ()         # the whole horizon has passed
+    warm.clear()
+    assert warm.initial("k", 1.1, 0.1, (4,)) == ()
