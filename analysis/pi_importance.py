@@ -66,22 +66,27 @@ def smoother_feedback(problem: Problem, config: ControllerConfig, knot_every: in
 
     info: the nominal corrections ū_k (N, nc) and the wall time of building it.
     """
-    t0 = time.perf_counter()
-    m, n, dt = problem.m, problem.n, config.dt
-    cs = controlled_slice(m)
-    steps = config.horizon_steps
-
     def u_s(x: np.ndarray) -> np.ndarray:
         return correction(dataclasses.replace(problem, x0=np.ascontiguousarray(x)), "infinite", config).u
 
+    return linearised_feedback(u_s, lambda x: drift_of(problem, x), problem.x0, controlled_slice(problem.m),
+                               config.dt, config.horizon_steps, knot_every, fd_step)
+
+
+def linearised_feedback(u_s, drift, x0: np.ndarray, cs: slice, dt: float, steps: int, knot_every: int = 10,
+                        fd_step: float = 1e-4) -> tuple[pim.Proposal, dict]:
+    """A state feedback u_s(x) (nc,) linearised along its own Euler closed loop from x0
+    (drift f(x) (n,), control on the components ``cs``), as a proposal; (proposal, info)."""
+    t0 = time.perf_counter()
+    n = x0.size
     xbar = np.empty((steps + 1, n))
     ubar = np.empty((steps, cs.stop - cs.start))
-    xbar[0] = problem.x0
+    xbar[0] = x0
     for k in range(steps):
         ubar[k] = u_s(xbar[k])
         push = np.zeros(n)
         push[cs] = ubar[k]
-        xbar[k + 1] = xbar[k] + dt * (drift_of(problem, xbar[k]) + push)
+        xbar[k + 1] = xbar[k] + dt * (drift(xbar[k]) + push)
     knots = list(range(0, steps, knot_every))
     jac = {}
     for k in knots:
