@@ -109,6 +109,26 @@ def consensus(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min
     return omega, accel
 
 
+CRUISE_SPEED = 1.0   # m/s, v_c of flocking_cruise
+CRUISE_GAIN = 0.5    # 1/s, k_c of flocking_cruise
+
+
+@numba.njit(cache=True, error_model="numpy")
+def flocking_cruise(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min):
+    """The paper's law (:func:`flocking`) with cruise control: a_R gains k_c (v_c − v_i).
+
+    A formation with the paper's law has no goal, so among obstacles it has no
+    reason to move on: under the cost (14) + (O2) stopping in front of a field is
+    what the smoother (and the path integral) prefer (docs/controller.md §11).
+    The cruise term, local and frame-free (own speed only; the heading stays the
+    team's), keeps the team moving at v_c = ``CRUISE_SPEED`` with gain
+    k_c = ``CRUISE_GAIN``; it does not see obstacles, so avoiding them is still
+    the correction's alone. In formation at speed v_c it vanishes with the rest.
+    """
+    omega, accel = flocking(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min)
+    return omega, accel + CRUISE_GAIN * (CRUISE_SPEED - v)
+
+
 @numba.njit(cache=True, error_model="numpy")
 def pair_reference_law_cs(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min):
     """:func:`flocking` for an agent whose only neighbour is one other (Fig. 1), scalars.

@@ -1,11 +1,11 @@
 """Does the team get through clutter? Reference law, CUF and infinite horizon among obstacles.
 
 The base is the shipped ``pentagon-obstacles`` scenario (five robots, CUF at
-λ = 100, a spread pentagon start heading +x at 2 m/s, no stop at F): its own
-field, and fields of three densities drawn per seed on the team's path
-(``obstacle_field``: ``DENSITIES`` discs of radius 0.6-1.5 m, at least
-``GAP`` m apart, in the corridor x ∈ [6, 26] m, |y| ≤ 8 m in front of the
-start, none within 1 m of a robot's start). Seeds 1..N, the same start, world
+λ = 100, a spread pentagon start heading +x at 2 m/s, the paper's law with
+cruise control, no stop at F): its own field, and fields of three densities
+drawn per seed on the team's path (``obstacle_field``: ``DENSITIES`` discs of
+radius 0.6-1.5 m, at least ``GAP`` m apart, in the corridor x ∈ [6, 46] m,
+|y| ≤ 8 m in front of the start, none within 1 m of a robot's start). Seeds 1..N, the same start, world
 noise and field for every controller (common random numbers).
 
 Controllers: the reference law alone (no correction: it does not see
@@ -39,10 +39,10 @@ from protocol.scenario import ObstacleSpec, Scenario, load_scenario
 
 OUT = Path(__file__).resolve().parents[1] / "results" / "analysis" / "obstacles"
 BASE = "pentagon-obstacles"
-DENSITIES = {"sparse": 4, "medium": 8, "dense": 12}   # discs in the corridor
-CORRIDOR = (6.0, 26.0, -8.0, 8.0)                       # x0, x1, y0, y1 (m), in front of the start
+DENSITIES = {"sparse": 4, "medium": 7, "dense": 10}    # discs in the corridor
+CORRIDOR = (6.0, 46.0, -8.0, 8.0)                       # x0, x1, y0, y1 (m), in front of the start
 RADII = (0.6, 1.5)
-GAP = 1.0                                               # m between discs' surfaces
+GAP = 3.0                                               # m between discs' surfaces
 START_CLEAR = 1.0                                       # m between a disc and a robot's start
 CONTROLLERS = ("reference", "cuf", "infinite")
 FIELD_SEED = 17                                         # the field stream: (FIELD_SEED, density, seed)

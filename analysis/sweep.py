@@ -154,7 +154,9 @@ def episode(sc: Scenario, mode: str, config: ControllerConfig, stop_when_formed:
     ttf = m["time_to_formation"]
     return {"success": ttf is not None and ttf <= DURATION + 1e-9, "time_to_formation": ttf,
             "formation_error_final": m["formation_error_final"], "min_distance": m["min_distance"],
-            "collisions": m["collisions"], "state_cost": state_cost, "control_effort": effort,
+            "collisions": m["collisions"], "obstacle_collisions": m.get("obstacle_collisions", 0),
+            "min_obstacle_clearance": m.get("min_obstacle_clearance"),
+            "state_cost": state_cost, "control_effort": effort,
             "compute_ms_median": m["compute_ms_median"], "steps": m["completed_steps"],
             "wall_s": time.perf_counter() - t_wall}
 
