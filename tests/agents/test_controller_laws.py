@@ -116,3 +116,33 @@ def test_a_bad_reference_is_a_config_error_naming_the_field(value, says):
 def test_a_mode_with_its_own_model_of_the_law_refuses_a_user_law():
     with pytest.raises(ConfigError, match="reference"):
         compute_control(random_view(np.random.default_rng(1), 1), "mpc", ControllerConfig(reference=CONSENSUS))
+
+
+CRUISE = "agents.reference:flocking_cruise"
+
+
+def test_the_cruise_law_is_the_papers_law_plus_cruise_control_on_the_speed():
+    rng = np.random.default_rng(8)
+    for _ in range(3):
+        view = random_view(rng, 3)
+        paper = drift_of(build_problem(view, ControllerConfig()))
+        problem = build_problem(view, ControllerConfig(reference=CRUISE))
+        cruise = drift_of(problem)
+        m, v = problem.m, problem.x0[2 * problem.m + 1]
+        assert cruise[2 * m] == pytest.approx(paper[2 * m], abs=1e-12)               # ω_R unchanged
+        assert cruise[2 * m + 1] == pytest.approx(
+            paper[2 * m + 1] + reference.CRUISE_GAIN * (reference.CRUISE_SPEED - v), abs=1e-12)
+    formed = _pentagon_view(speed=reference.CRUISE_SPEED)      # in formation at v_c it vanishes
+    f = drift_of(build_problem(formed, ControllerConfig(reference=CRUISE)))
+    assert abs(f[2 * 4]) < 1e-9 and abs(f[2 * 4 + 1]) < 1e-9
+
+
+def test_the_cruise_law_with_obstacles_matches_the_filterpy_oracle():
+    from tests.agents.test_controller_obstacles import _near_obstacles
+    config = ControllerConfig(reference=CRUISE)
+    rng = np.random.default_rng(17)
+    for _ in range(3):
+        problem = build_problem(_near_obstacles(rng, random_view(rng, 3), config.robot_radius), config)
+        fast = controller.correction(problem, "infinite", config)
+        oracle = controller.correction(problem, "infinite", config.replace(backend="filterpy"))
+        np.testing.assert_allclose(fast.u, oracle.u, rtol=1e-6, atol=1e-7)   # the obstacle oracle tests' tolerance
