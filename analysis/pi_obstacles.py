@@ -170,7 +170,7 @@ def check_state(idx: int, st: dict, config: ControllerConfig, paths: int, seed: 
     rec = {"index": idx, "tier": st["tier"], "clearance": st["clearance"],
            "obstacles": len(body), "u_smoother": u_s.tolist(), "u_no_obstacles": u_plain.tolist(),
            "u_mc": est.u.tolist(), "se": est.se.tolist(), "se_batch": est.se_batch.tolist(),
-           "z": ((u_s - est.u) / est.se).tolist(), "ess": est.ess, "paths": est.paths,
+           "z": ((u_s - est.u) / np.maximum(est.se, 1e-12)).tolist(), "ess": est.ess, "paths": est.paths,
            "is_seconds": est.seconds + info["build_s"], "plain_ess": mc.ess, "plain_paths": mc.paths,
            "smoother_ms": smoother_ms}
     if smc is not None:
@@ -224,6 +224,27 @@ def summarise(records: list[dict]) -> dict:
             out[name] = pim.summarise(sel)["overall"]
     eff = [abs(r["u_smoother"][0] - r["u_no_obstacles"][0]) for r in records]
     out["obstacle_effect_omega_median"] = float(np.median(eff)) if eff else None
+    with_smc = [r for r in records if "smc" in r]
+    if len(with_smc) > 2:
+        us = np.array([r["u_smoother"][:2] for r in with_smc])
+        sm = np.array([r["smc"]["u"][:2] for r in with_smc])
+        se = np.maximum(np.array([r["smc"]["se"][:2] for r in with_smc]), 1e-12)
+        z = np.abs(us - sm) / se
+        out["smc"] = {"states": len(with_smc),
+                      "median_abs_diff_omega": float(np.median(np.abs(us[:, 0] - sm[:, 0]))),
+                      "median_abs_diff_accel": float(np.median(np.abs(us[:, 1] - sm[:, 1]))),
+                      "corr_omega": float(np.corrcoef(us[:, 0], sm[:, 0])[0, 1]),
+                      "corr_accel": float(np.corrcoef(us[:, 1], sm[:, 1])[0, 1]),
+                      "median_abs_z_omega": float(np.median(z[:, 0])),
+                      "within_2se_omega": float(np.mean(z[:, 0] <= 2.0)),
+                      "median_accel_bias": float(np.median(us[:, 1] - sm[:, 1])),
+                      "median_se": [float(np.median(se[:, 0])), float(np.median(se[:, 1]))]}
+        for name, sel in (("smc_close", [r for r in with_smc if r["clearance"] < CLOSE]),
+                          ("smc_mid", [r for r in with_smc if r["clearance"] >= CLOSE])):
+            if len(sel) > 2:
+                a = np.array([r["u_smoother"][:2] for r in sel]) - np.array([r["smc"]["u"][:2] for r in sel])
+                out[name] = {"states": len(sel), "median_abs_diff_omega": float(np.median(np.abs(a[:, 0]))),
+                             "median_abs_diff_accel": float(np.median(np.abs(a[:, 1])))}
     return out
 
 

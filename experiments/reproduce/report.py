@@ -513,6 +513,92 @@ def far_states_section(summary_path: Path) -> str:
             "[FAR_STATES.md](FAR_STATES.md) (`python -m analysis.far_states_report`).\n")
 
 
+def obstacles_section(analysis_dir: Path) -> str:
+    """The obstacle section: the study (``python -m analysis.obstacle_study``) and the
+    path-integral check near obstacles (``python -m analysis.pi_obstacles``), from their JSON;
+    empty without the study."""
+    import json
+
+    study_path = analysis_dir / "obstacles" / "study.json"
+    if not study_path.exists():
+        return ""
+    from analysis import obstacle_study
+
+    study = json.loads(study_path.read_text(encoding="utf-8"))
+    cfg, summ = study["config"], study["summary"]
+    look = {(c["density"], c["mode"]): c for c in summ}
+    fields = list(dict.fromkeys(c["density"] for c in summ))
+    smoothers = [c for c in summ if c["mode"] != "reference"]
+    clean = [c for c in smoothers if c["seeds_with_contact"] == 0]
+    ref_hit = [c for c in summ if c["mode"] == "reference" and c["seeds_with_contact"] > 0]
+    lines = [
+        "## Obstacles: the correction avoids them, from local sensing",
+        "",
+        f"`pentagon-obstacles` (CUF, λ = {cfg['lam']:g}, the paper's law with cruise control, obstacle weight and "
+        "margin the controller's defaults, docs/controller.md §11) and the same start among fields drawn per seed on "
+        f"the team's path: {', '.join(f'{k} ({v} discs)' for k, v in cfg['densities'].items())} in the corridor "
+        f"x ∈ [{cfg['corridor'][0]:g}, {cfg['corridor'][1]:g}] m, |y| ≤ {cfg['corridor'][3]:g} m, at least "
+        f"{cfg['gap']:g} m apart; {cfg['seeds']} seeds each, {cfg['duration']:g} s, the same field, start and "
+        "noise for every controller (`python -m analysis.obstacle_study`, the runtime's own loop in process). "
+        "A contact is a robot-step with the robot's disc overlapping an obstacle.",
+        "",
+        obstacle_study.markdown_table(summ),
+        "",
+        f"- The smoothers had no contact in {len(clean)} of {len(smoothers)} (field, controller) cells"
+        + ("." if len(clean) == len(smoothers) else ": " + "; ".join(
+            f"{c['density']} {c['mode']}: {c['seeds_with_contact']}/{c['seeds']} seeds, {c['contacts']} contacts, "
+            f"closest {c['min_clearance']:.2f} m" for c in smoothers if c["seeds_with_contact"]) + "."),
+        f"- The reference law touched obstacles in {len(ref_hit)} of {len([c for c in summ if c['mode'] == 'reference'])} "
+        "fields (" + ", ".join(f"{c['density']}: {c['seeds_with_contact']}/{c['seeds']} seeds"
+                              for c in summ if c["mode"] == "reference") + ").",
+    ]
+    for f in fields:
+        c = look.get((f, "cuf"))
+        if c:
+            lines.append(f"- CUF on the {f} field reached F in {c['reached_f']}/{c['seeds']} seeds"
+                         + ("" if c["time_to_formation_median"] is None else
+                            f" (median {c['time_to_formation_median']:.1f} s)") + ".")
+    lines += ["", "![obstacle study](analysis/obstacles/study.png)", ""]
+    gif = analysis_dir.parent / "figures" / "pentagon-obstacles.gif"
+    if gif.exists():
+        lines += ["CUF on the shipped field, seed 1 (`python -m launch animate RUN_DIR`): the discs in grey.", "",
+                  "![pentagon-obstacles](figures/pentagon-obstacles.gif)", ""]
+    pi_path = analysis_dir / "pi_obstacles" / "pi_obstacles.json"
+    if pi_path.exists():
+        pi = json.loads(pi_path.read_text(encoding="utf-8"))
+        pc, ps = pi["config"], pi["summary"]
+        lines += ["### Near obstacles: the smoother against the path integral", "",
+                  f"{pc['states']} states (a pentagon near formation, robot 0 at a clearance of 0.2-3 m to one to "
+                  f"three discs ahead), λ = {pc['lam']:g}, obstacle weight {pc['obstacle_weight']:g}, margin "
+                  f"{pc['obstacle_margin']:g} m, the infinite horizon; the obstacle cost written independently of "
+                  "the controller (`python -m analysis.pi_obstacles`)."]
+        ess = [st["ess"] for st in pi["states"]]
+        plain = [st["plain_ess"] for st in pi["states"]]
+        lines.append(f"- Importance sampling with the smoother's own feedback as the proposal: median ESS "
+                     f"{float(np.median(ess)):.0f} of {pi['states'][0]['paths']} paths (plain Monte Carlo: median "
+                     f"{float(np.median(plain)):.0f} of {pi['states'][0]['plain_paths']}); {len(ps['excluded_low_ess'])} "
+                     f"of {pc['states']} states below ESS {pim_min_ess()}: there it degenerates.")
+        if "smc" in ps:
+            b = ps["smc"]
+            lines.append(f"- Against the tempered SMC estimate (`analysis.pi_smc`, independent runs): median |Δω| "
+                         f"{b['median_abs_diff_omega']:.3f} rad/s, median |Δa| {b['median_abs_diff_accel']:.3f} m/s², "
+                         f"correlation of ω {b['corr_omega']:.3f}, of a {b['corr_accel']:.3f}; median |z| of ω "
+                         f"{b['median_abs_z_omega']:.2f}, within 2 SE {b['within_2se_omega']:.0%}; the smoother's a "
+                         f"minus the SMC's: median {b['median_accel_bias']:+.3f} m/s².")
+        if "trusted" in ps:
+            t = ps["trusted"]["omega"]
+            lines.append(f"- Against importance sampling where its ESS ≥ {pim_min_ess()}: median |z| of ω "
+                         f"{t['median_abs_z']:.2f}, within 2 SE {t['within_2se']:.0%}, correlation "
+                         f"{t['correlation']:.3f}.")
+        lines += ["", "![pi near obstacles](analysis/pi_obstacles/pi_obstacles.png)", ""]
+    return "\n".join(lines) + "\n"
+
+
+def pim_min_ess() -> str:
+    from analysis.pi_montecarlo import MIN_ESS
+    return f"{MIN_ESS:.0f}"
+
+
 def write_results(r, wall_s: float) -> Path:
     from string import Template
     s = r.s
@@ -571,6 +657,7 @@ def write_results(r, wall_s: float) -> Path:
     swarm = r.out / "tables" / "swarm-100.md"  # python -m experiments.swarm_results --section
     v["swarm_section"] = swarm.read_text(encoding="utf-8") if swarm.exists() else ""
     v["far_states_section"] = far_states_section(r.out / "analysis" / "far_states" / "summary.json")
+    v["obstacles_section"] = obstacles_section(r.out / "analysis")
     term = r.data.get("terminal") or {}
     t1 = (term.get("by_seed") or {}).get(1) or (term.get("by_seed") or {}).get("1") or {}
     v["sweep_check"] = (f"25.2 s in the runtime record, {t1['default']:.1f} s here" if t1.get("default") is not None
