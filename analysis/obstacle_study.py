@@ -163,18 +163,24 @@ def plot(summary: list[dict], path: Path) -> None:
 
 
 def run(out_dir: Path, seeds: int, duration: float | None = None, progress: bool = False,
-        densities=("shipped", *DENSITIES)) -> dict:
+        densities=("shipped", *DENSITIES), part: tuple[int, int] = (0, 1)) -> dict:
+    """Run (or resume) the study. part (i, n): only every n-th remaining episode from the
+    i-th, into ``episodes.part<i>.jsonl`` (n processes side by side; the summary reads all)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     base = load_scenario(SCENARIOS / f"{BASE}.toml")
     duration = base.duration if duration is None else duration
     log = out_dir / "episodes.jsonl"
     done = {}
-    if log.exists():
-        for line in log.read_text(encoding="utf-8").splitlines():
-            r = json.loads(line)
-            if r.get("duration") == duration:
-                done[r["key"]] = r
+    for f in [log] + sorted(out_dir.glob("episodes.part*.jsonl")):
+        if f.exists():
+            for line in f.read_text(encoding="utf-8").splitlines():
+                r = json.loads(line)
+                if r.get("duration") == duration:
+                    done[r["key"]] = r
     todo = [c for c in cases(seeds, densities) if c.key not in done]
+    if part != (0, 1):
+        todo = todo[part[0]::part[1]]
+        log = out_dir / f"episodes.part{part[0]}.jsonl"
     bar = None
     if progress:
         from tqdm import tqdm
@@ -191,7 +197,7 @@ def run(out_dir: Path, seeds: int, duration: float | None = None, progress: bool
                 bar.update(1)
     if bar is not None:
         bar.close()
-    rows = list(done.values())
+    rows = [r for r in done.values() if r["seed"] <= seeds and r["density"] in densities]
     summary = summarise(rows)
     result = {"config": {"base": BASE, "seeds": seeds, "duration": duration, "densities": DENSITIES,
                          "corridor": CORRIDOR, "radii": RADII, "gap": GAP, "controllers": CONTROLLERS,
@@ -209,11 +215,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=None, help="episode length, s (default: the scenario's)")
     ap.add_argument("--quick", action="store_true", help="2 seeds, 8 s, the shipped field only (a smoke run)")
     ap.add_argument("--out", type=Path, default=OUT, help=f"output directory (default {OUT})")
+    ap.add_argument("--part", default="0/1", metavar="I/N",
+                    help="run every N-th remaining episode from the I-th (N processes side by side)")
     args = ap.parse_args(argv)
+    part = tuple(int(v) for v in args.part.split("/"))
     if args.quick:
         result = run(args.out, 2, 8.0, progress=True, densities=("shipped",))
     else:
-        result = run(args.out, args.seeds, args.duration, progress=sys.stderr.isatty())
+        result = run(args.out, args.seeds, args.duration, progress=sys.stderr.isatty(), part=part)
     print(markdown_table(result["summary"]))
     print(f"wrote {args.out}/study.json, study.md and study.png")
     return 0

@@ -90,3 +90,18 @@ def test_the_shipped_obstacle_scenarios_are_valid_and_state_their_obstacle_cost(
     assert config.obstacle_weight == 1e4 and config.obstacle_margin == 2.0
     assert config.robot_radius == sc.world.collision_radius
     assert config.reference == "agents.reference:flocking_cruise"
+
+
+@pytest.mark.slow
+def test_pentagon_obstacles_the_correction_avoids_the_field_the_reference_law_does_not():
+    """30 s of the shipped scenario on the runtime's own loop: CUF without a contact, the
+    reference law (blind to obstacles) in contact, on the same seed."""
+    from agents.recipe import run_config
+    from analysis.sweep import episode
+    from protocol.scenario import load_scenario
+    sc = load_scenario(obstacle_study.SCENARIOS / "pentagon-obstacles.toml").with_overrides(seed=7, duration=30.0)
+    cuf = episode(sc, "cuf", run_config(sc))
+    ref = episode(sc, "reference", run_config(sc))
+    assert cuf["obstacle_collisions"] == 0 and cuf["min_obstacle_clearance"] > 0.2
+    assert ref["obstacle_collisions"] > 0 and ref["min_obstacle_clearance"] < 0
+    assert cuf["collisions"] == 0
