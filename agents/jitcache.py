@@ -38,7 +38,10 @@ import types
 from pathlib import Path
 
 KERNEL_SOURCES = ("reference.py", "model.py", "smoother.py", "iterated.py", "jitcache.py")
-JIT_OPTIONS = {"cache": True, "error_model": "numpy"}
+JIT_OPTIONS = {"cache": True, "error_model": "numpy", "no_cfunc_wrapper": True}
+INLINE = dict(JIT_OPTIONS, inline="always")
+"""Options of small kernel helpers: numba inlines them into their callers (no library of their own to
+optimise and to generate machine code for: first-run compile time)."""
 PACKAGE_DIR = Path(__file__).resolve().parent
 CPU_NAME = "generic"
 

@@ -197,7 +197,7 @@ def drift_cs_template(x, m, delta, params, c, s, cnb, snb, out, dx, dy, vnb, pdx
             out[3 * m + 2 + j] = 0.0
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(**JIT_OPTIONS)
 def drift_scratch(m):
     """The nine separate scratch arrays of ``drift_cs``: dx, dy, vnb (M,), pdx..pd (1,)."""
     return (np.empty(m), np.empty(m), np.empty(m), np.empty(1), np.empty(1), np.empty(1),
@@ -291,7 +291,7 @@ drift = law_drift(reference.DEFAULT_LAW)[0]
 trig (2, M + 1) scratch (``drift_template``)."""
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(**JIT_OPTIONS)
 def measure(x, m, out):
     """h(x) of (15) for one state x (n,), written into out (3M,)."""
     th = x[2 * m]
@@ -407,7 +407,7 @@ def obstacle_constants(config: ControllerConfig, m: int) -> tuple[np.ndarray, np
     return sigma2, qdiag
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(**JIT_OPTIONS)
 def obstacle_rows(x, m, obstacles, margin, out):
     """The obstacle rows of h for one augmented state x (4M + 4,), into out (M + 1,).
 
@@ -432,7 +432,7 @@ def obstacle_rows(x, m, obstacles, margin, out):
         out[j] = np.sqrt(acc)
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(**JIT_OPTIONS)
 def obstacle_rows_jacobian(x, m, obstacles, margin, out):
     """∂h_obs/∂x (M + 1, 4M + 4) of ``obstacle_rows`` at x (zero rows where h_j = 0).
 

@@ -101,7 +101,7 @@ import numba
 import numpy as np
 
 from . import reference
-from .jitcache import JIT_OPTIONS, install, specialise
+from .jitcache import INLINE, JIT_OPTIONS, install, specialise
 from .model import drift_scratch, law_drift, law_points, law_points_obstacle, measure, obstacle_rows
 
 install()
@@ -236,7 +236,7 @@ def psd_cholesky(a, out, pinv_w):
     return True
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def _copy2(src, dst):
     """dst[:, :] = src for (d, k) arrays, as a loop (numba's slice assignment
     compiles a formatted shape-mismatch error: seconds of compile time)."""
@@ -335,7 +335,7 @@ def psd_solve(lower, pinv_w, projected, b):
             b[i, c] *= inv
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def ut_weights(n, alpha, beta, kappa):
     """Scaled-UT weights (Wm (2n+1,), Wc (2n+1,), c = α²(n+κ)) (Särkkä S(9)-(10))."""
     c = alpha * alpha * (n + kappa)
@@ -350,7 +350,7 @@ def ut_weights(n, alpha, beta, kappa):
     return wm, wc, c
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def sigma_points(mean, lower, sqrt_c, out):
     n = mean.shape[0]
     for i in range(n):
@@ -362,7 +362,7 @@ def sigma_points(mean, lower, sqrt_c, out):
             out[1 + n + j, i] = mean[i] - d
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def weighted_mean(points, wm, out):
     for i in range(points.shape[1]):
         acc = 0.0
@@ -371,7 +371,7 @@ def weighted_mean(points, wm, out):
         out[i] = acc
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def weighted_cov(points, mean, wc, dev, wdev, out):
     """out (d, d) = Σ_q Wc_q (points_q − mean)(points_q − mean)ᵀ; dev, wdev (npts, d) scratch."""
     for q in range(points.shape[0]):
@@ -382,7 +382,7 @@ def weighted_cov(points, mean, wc, dev, wdev, out):
     np.dot(dev.T, wdev, out)
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def plus_minus(points, n, out):
     """out[j] = points[1 + j] − points[1 + n + j]: the symmetric sigma-point differences."""
     for j in range(n):
@@ -484,7 +484,7 @@ def terminal_projection(start, lower, m, mu, iters):
     return best
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def _shift(ca, sa, d):
     """(cos(a + d), sin(a + d), cos(a − d), sin(a − d)) from cos a, sin a."""
     if d == 0.0:
@@ -538,7 +538,7 @@ def terminal_update(k, s0, innov, cxz, mp, lower, m, mu, terminal_iters, m_end, 
             m_end[k, i] = moved[i]
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def no_terminal_update(k, s0, innov, cxz, mp, lower, m, mu, terminal_iters, m_end, ls, ws, v, tv):
     """The infinite horizon's stand-in for ``terminal_update`` (never called: no ends)."""
     return
