@@ -113,22 +113,78 @@ TRSM_MIN_D = 24
 """From this size on (and 8 or more right-hand sides), ``psd_whiten`` calls BLAS's dtrsm."""
 
 
-def _bind_scipy(module: str, name: str, nargs: int):
+def _bind_scipy(module: str, name: str, nargs: int, returns: str = "void"):
     """scipy's LAPACK/BLAS routine ``name`` as a numba external function (all arguments
-    pointers). Bound by symbol name (registered with LLVM here), so the kernels that call
-    it stay cacheable; numba's own linear algebra goes the same way to scipy."""
+    pointers; the result a numba type name, "void" or "float64"). Bound by symbol name
+    (registered with LLVM here), so the kernels that call it stay cacheable; numba's own
+    linear algebra goes the same way to scipy."""
     import llvmlite.binding as ll
     from numba import types
     from numba.extending import get_cython_function_address
 
     symbol = f"agents_{name}"
     ll.add_symbol(symbol, get_cython_function_address(module, name))
-    return types.ExternalFunction(symbol, types.void(*([types.voidptr] * nargs)))
+    return types.ExternalFunction(symbol, getattr(types, returns)(*([types.voidptr] * nargs)))
 
 
 _dpotrf = _bind_scipy("scipy.linalg.cython_lapack", "dpotrf", 5)
 _dtrsm = _bind_scipy("scipy.linalg.cython_blas", "dtrsm", 11)
-_CHARS = np.frombuffer(b"ULNRT", dtype=np.uint8).copy()   # Fortran flags: uplo, side, trans, diag
+_dgemm = _bind_scipy("scipy.linalg.cython_blas", "dgemm", 13)
+_dgemv = _bind_scipy("scipy.linalg.cython_blas", "dgemv", 11)
+_ddot = _bind_scipy("scipy.linalg.cython_blas", "ddot", 5, "float64")
+_dsyevd = _bind_scipy("scipy.linalg.cython_lapack", "dsyevd", 11)
+_CHARS = np.frombuffer(b"ULNRTV", dtype=np.uint8).copy()   # Fortran flags: uplo, side, trans, diag, jobz
+
+
+@numba.njit("void(float64[:, ::1], boolean, float64[:, ::1], boolean, float64[:, ::1])", **JIT_OPTIONS)
+def _mm(a, ta, b, tb, out):
+    """out (r, s) = op(a) op(b), op(x) = xᵀ if its flag (ta, tb) is set, for C-contiguous 2-D arrays.
+
+    The BLAS call numba's ``np.dot(x, y, out)`` makes for these operands (dgemm; dgemv for
+    a one-column or one-row result, ddot for 1 × 1), bound directly: the same bits, but one compiled
+    function for every layout instead of one ``np.dot`` variant per layout, each with
+    its own shape checks and error messages (first-run compile time). Its signature is
+    declared: else numba would compile one variant per literal (ta, tb) of the callers.
+    """
+    rows, cols = out.shape[0], out.shape[1]
+    inner = a.shape[0] if ta else a.shape[1]
+    if inner == 0:
+        for i in range(rows):
+            for c in range(cols):
+                out[i, c] = 0.0
+        return
+    ints = np.empty(6, dtype=np.int32)
+    scal = np.empty(2)
+    scal[0] = 1.0
+    scal[1] = 0.0
+    ints[5] = 1
+    if cols == 1 and rows == 1:                 # vector · vector: ddot
+        ints[0] = inner
+        out[0, 0] = _ddot(ints[0:].ctypes, a.ctypes, ints[5:].ctypes, b.ctypes, ints[5:].ctypes)
+        return
+    if cols == 1:                               # matrix · vector: gemv on a (row-major a is aᵀ)
+        ints[0] = a.shape[1]
+        ints[1] = a.shape[0]
+        ints[2] = a.shape[1]
+        _dgemv(_CHARS[2 if ta else 4:].ctypes, ints[0:].ctypes, ints[1:].ctypes, scal.ctypes, a.ctypes,
+               ints[2:].ctypes, b.ctypes, ints[5:].ctypes, scal[1:].ctypes, out.ctypes, ints[5:].ctypes)
+        return
+    if rows == 1:                               # vector · matrix: gemv on b
+        ints[0] = b.shape[1]
+        ints[1] = b.shape[0]
+        ints[2] = b.shape[1]
+        _dgemv(_CHARS[4 if tb else 2:].ctypes, ints[0:].ctypes, ints[1:].ctypes, scal.ctypes, b.ctypes,
+               ints[2:].ctypes, a.ctypes, ints[5:].ctypes, scal[1:].ctypes, out.ctypes, ints[5:].ctypes)
+        return
+    # Row-major C = op(a) op(b) is column-major Cᵀ = op(b)ᵀ op(a)ᵀ.
+    ints[0] = cols
+    ints[1] = rows
+    ints[2] = inner
+    ints[3] = b.shape[1]
+    ints[4] = a.shape[1]
+    _dgemm(_CHARS[4 if tb else 2:].ctypes, _CHARS[4 if ta else 2:].ctypes, ints[0:].ctypes, ints[1:].ctypes,
+           ints[2:].ctypes, scal.ctypes, b.ctypes, ints[3:].ctypes, a.ctypes, ints[4:].ctypes, scal[1:].ctypes,
+           out.ctypes, ints[0:].ctypes)
 
 
 @numba.njit(**JIT_OPTIONS)
@@ -191,6 +247,39 @@ def _cholesky_lapack(a, out, tol):
 
 
 @numba.njit(**JIT_OPTIONS)
+def _eigh(sym, w, vt):
+    """Eigenvalues w (n,) ascending and eigenvectors, vt[j] that of w[j], of a symmetric sym (n, n).
+
+    LAPACK's dsyevd as numba's ``np.linalg.eigh`` calls it (jobz 'V', uplo 'L', the
+    optimal workspace from a query): the same bits. sym is symmetric, so its row-major
+    copy is its column-major one, and the column-major eigenvectors are the rows of vt.
+    Bound directly: numba's eigh compiles its copies, checks and error messages (about
+    a second of first-run compilation). A failed decomposition (or a non-finite sym)
+    leaves NaN in w, so the correction is not finite and the agent falls back (``Decider``).
+    """
+    n = sym.shape[0]
+    for i in range(n):
+        for j in range(n):
+            vt[i, j] = sym[i, j]
+    ints = np.empty(5, dtype=np.int32)          # n, lwork, liwork, info, the iwork query
+    ints[0] = n
+    ints[1] = -1
+    ints[2] = -1
+    query = np.empty(1)
+    _dsyevd(_CHARS[5:].ctypes, _CHARS[1:].ctypes, ints[0:].ctypes, vt.ctypes, ints[0:].ctypes, w.ctypes,
+            query.ctypes, ints[1:].ctypes, ints[4:].ctypes, ints[2:].ctypes, ints[3:].ctypes)
+    ints[1] = np.int32(query[0])
+    ints[2] = ints[4]
+    work = np.empty(max(1, ints[1]))
+    iwork = np.empty(max(1, ints[2]), dtype=np.int32)
+    _dsyevd(_CHARS[5:].ctypes, _CHARS[1:].ctypes, ints[0:].ctypes, vt.ctypes, ints[0:].ctypes, w.ctypes,
+            work.ctypes, ints[1:].ctypes, iwork.ctypes, ints[2:].ctypes, ints[3:].ctypes)
+    if ints[3] != 0:
+        for j in range(n):
+            w[j] = np.nan
+
+
+@numba.njit(**JIT_OPTIONS)
 def psd_cholesky(a, out, pinv_w):
     """Square root of a PSD-or-nearly-PSD a (n, n): L (out) with L Lᵀ = a⁺.
 
@@ -220,7 +309,9 @@ def psd_cholesky(a, out, pinv_w):
     for i in range(n):
         for j in range(n):
             sym[i, j] = 0.5 * (a[i, j] + a[j, i])
-    w, v = np.linalg.eigh(sym)
+    w = np.empty(n)
+    vt = np.empty((n, n))                       # Vᵀ: row j the eigenvector of w[j]
+    _eigh(sym, w, vt)
     # The most negative eigenvalue measures how wrong the unscented estimate is:
     # positive eigenvalues below its magnitude are within that error, carry no
     # information, and would only amplify rounding in the gains; drop them too.
@@ -230,8 +321,12 @@ def psd_cholesky(a, out, pinv_w):
         w[j] = lam
         scale = 1.0 / np.sqrt(lam) if lam > 0.0 else 0.0
         for i in range(n):
-            pinv_w[i, j] = v[i, j] * scale
-    np.dot(v * w, v.T, sym)                     # the projection V Λ_+ Vᵀ, into sym
+            pinv_w[i, j] = vt[j, i] * scale
+    vw = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            vw[i, j] = vt[j, i] * w[j]
+    _mm(vw, False, vt, False, sym)              # the projection V Λ_+ Vᵀ, into sym
     _cholesky_semidefinite(sym, out, tol)
     return True
 
@@ -379,7 +474,7 @@ def weighted_cov(points, mean, wc, dev, wdev, out):
             d = points[q, i] - mean[i]
             dev[q, i] = d
             wdev[q, i] = wc[q] * d
-    np.dot(dev.T, wdev, out)
+    _mm(dev, True, wdev, False, out)
 
 
 @numba.njit(**INLINE)
@@ -453,14 +548,14 @@ def terminal_projection(start, lower, m, mu, iters):
         if best_res < 1e-20:
             break
         _measure_jacobian(x, m, jac)
-        np.dot(lower.T, jac.T, lt_ht)             # Lᵀ Hᵀ (n, p)
-        np.dot(lt_ht.T, lt_ht, s)                 # H P⁻ Hᵀ
+        _mm(lower, True, jac, True, lt_ht)        # Lᵀ Hᵀ (n, p)
+        _mm(lt_ht, True, lt_ht, False, s)         # H P⁻ Hᵀ
         for j in range(p):
             rhs[j, 0] = mu[j] - hx[j]
         pr = psd_cholesky(s, ls, ws)
         psd_solve(ls, ws, pr, rhs)
-        np.dot(lt_ht, rhs, g2)                    # full = x + L (Lᵀ Hᵀ rhs)
-        np.dot(lower, g2, step_full)
+        _mm(lt_ht, False, rhs, False, g2)         # full = x + L (Lᵀ Hᵀ rhs)
+        _mm(lower, False, g2, False, step_full)
         for i in range(n):
             full[i] = x[i] + step_full[i, 0]
         # Backtracking on the residual: far from F the linearisation overshoots.
@@ -509,8 +604,8 @@ def measure_points(points, m, out):
 @numba.njit(**JIT_OPTIONS)
 def _filter_update(mp, pp, tw, v, mean, cov, tv, gram):
     """mean = m⁻ + Tᵀ v, cov = P⁻ − Tᵀ T for T = tw (p, n), v (p, 1); tv (n, 1), gram (n, n) scratch."""
-    np.dot(tw.T, v, tv)
-    np.dot(tw.T, tw, gram)
+    _mm(tw, True, v, False, tv)
+    _mm(tw, True, tw, False, gram)
     n = mp.shape[0]
     for i in range(n):
         mean[i] = mp[i] + tv[i, 0]
@@ -529,7 +624,7 @@ def terminal_update(k, s0, innov, cxz, mp, lower, m, mu, terminal_iters, m_end, 
     for j in range(p):
         v[j, 0] = innov[j, 0]
     psd_solve(ls, ws, pr, v)
-    np.dot(cxz, v, tv)
+    _mm(cxz, False, v, False, tv)
     for i in range(n):
         m_end[k, i] = mp[i] + tv[i, 0]
     if terminal_iters > 0:
@@ -693,8 +788,8 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
                 ycol[j, a] = half * (rs[1 + j, a] - rs[1 + n + j, a])
                 ycol[j, m + a] = lower[2 * m, j] - lower[2 * m + 2 + a, j]
                 ycol[j, 2 * m + a] = lower[2 * m + 1, j] - lower[3 * m + 2 + a, j]
-        np.dot(lower, ycol, cxz)                # C[x_k, z_k] = L [half Δr | (A L)ᵀ]
-        np.dot(ycol.T, ycol, s0)                   # (AL)(AL)ᵀ and C[r, z_lin]; C[r, r] below
+        _mm(lower, False, ycol, False, cxz)     # C[x_k, z_k] = L [half Δr | (A L)ᵀ]
+        _mm(ycol, True, ycol, False, s0)           # (AL)(AL)ᵀ and C[r, z_lin]; C[r, r] below
         for a in range(m):
             for b in range(m):
                 s0[a, b] = srr[a, b]
@@ -717,8 +812,8 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
                 tw[j, i] = cxz[i, j]
         psd_whiten(ls, ws, pr, tw)
         psd_whiten(ls, ws, pr, v)
-        np.dot(tw.T, v, tv)
-        np.dot(tw.T, tw, gram)
+        _mm(tw, True, v, False, tv)
+        _mm(tw, True, tw, False, gram)
         for i in range(n):
             mean[i] = mp[i] + tv[i, 0]
             for l in range(n):
@@ -910,8 +1005,8 @@ def forward_obstacle_template(x0, m, delta, params, qk, rk, is_end, alpha, beta,
                 ycol[j, 2 * m + a] = lower[2 * m + 1, j] - lower[3 * m + 2 + a, j]
             for b in range(m + 1):
                 ycol[j, pf + b] = half * (zs[1 + j, m + b] - zs[1 + n + j, m + b])
-        np.dot(lower, ycol, cxz)
-        np.dot(ycol.T, ycol, s0)                   # exact for the linear rows and their cross terms
+        _mm(lower, False, ycol, False, cxz)
+        _mm(ycol, True, ycol, False, s0)           # exact for the linear rows and their cross terms
         for a in range(nz):                        # the nonlinear block: the full unscented covariance
             ra = a if a < m else pf + a - m
             for b in range(nz):
@@ -938,8 +1033,8 @@ def forward_obstacle_template(x0, m, delta, params, qk, rk, is_end, alpha, beta,
                 tw[j, i] = cxz[i, j]
         psd_whiten(ls, ws, pr, tw)
         psd_whiten(ls, ws, pr, v)
-        np.dot(tw.T, v, tv)
-        np.dot(tw.T, tw, gram)
+        _mm(tw, True, v, False, tv)
+        _mm(tw, True, tw, False, gram)
         for i in range(n):
             mean[i] = mp[i] + tv[i, 0]
             for l in range(n):
