@@ -110,6 +110,9 @@ PIVOT_RTOL = 1e-12
 LAPACK_MIN_N = 50
 """From this n on, ``psd_cholesky`` tries LAPACK's dpotrf first (faster than the loop there)."""
 TRSM_MIN_D = 24
+SYRK_MIN_D = 30
+"""From this size on, the symmetric products (covariances, Gram matrices) are BLAS's dsyrk on one
+triangle, mirrored; below, one general product (docs/benchmarks.md §2)."""
 """From this size on (and 8 or more right-hand sides), ``psd_whiten`` calls BLAS's dtrsm."""
 
 
@@ -132,6 +135,7 @@ _dtrsm = _bind_scipy("scipy.linalg.cython_blas", "dtrsm", 11)
 _dgemm = _bind_scipy("scipy.linalg.cython_blas", "dgemm", 13)
 _dgemv = _bind_scipy("scipy.linalg.cython_blas", "dgemv", 11)
 _ddot = _bind_scipy("scipy.linalg.cython_blas", "ddot", 5, "float64")
+_dsyrk = _bind_scipy("scipy.linalg.cython_blas", "dsyrk", 10)
 _dsyevd = _bind_scipy("scipy.linalg.cython_lapack", "dsyevd", 11)
 _CHARS = np.frombuffer(b"ULNRTV", dtype=np.uint8).copy()   # Fortran flags: uplo, side, trans, diag, jobz
 
@@ -244,6 +248,83 @@ def _cholesky_lapack(a, out, tol):
     if ok:
         return True
     return _cholesky_semidefinite(a, out, tol)
+
+
+@numba.njit(**JIT_OPTIONS)
+def _syrk(a, start, alpha, beta, out):
+    """out ← α Aᵀ A + β out for A = a[start:] (k, d) C-contiguous, out (d, d), on the lower
+    triangle only: BLAS's dsyrk (half a product's work; ``_mirror`` fills the upper)."""
+    d = out.shape[0]
+    ints = np.empty(2, dtype=np.int32)
+    ints[0] = d
+    ints[1] = a.shape[0] - start
+    scal = np.empty(2)
+    scal[0] = alpha
+    scal[1] = beta
+    if ints[1] > 0:     # row-major AᵀA is column-major A' A'ᵀ (A' = Aᵀ, lda = d); 'U' there is our lower
+        _dsyrk(_CHARS[0:].ctypes, _CHARS[2:].ctypes, ints[0:].ctypes, ints[1:].ctypes, scal[0:].ctypes,
+               a[start:].ctypes, ints[0:].ctypes, scal[1:].ctypes, out.ctypes, ints[0:].ctypes)
+    elif beta == 0.0:
+        for i in range(d):
+            for j in range(i + 1):
+                out[i, j] = 0.0
+
+
+@numba.njit(**INLINE)
+def _mirror(out):
+    """The upper triangle of out (d, d) from its lower one (after ``_syrk``)."""
+    for i in range(out.shape[0]):
+        for j in range(i + 1, out.shape[0]):
+            out[i, j] = out[j, i]
+
+
+@numba.njit(**INLINE)
+def weighted_cov_sym(points, mean, wc, dev, wdev, out):
+    """``weighted_cov`` for the UT's weights (every Wc_q equal for q ≥ 1); dev, wdev (npts, d) scratch.
+
+    From d = ``SYRK_MIN_D`` on: Wc_1 DᵀD over the non-centre deviations plus Wc_0 d_0 d_0ᵀ
+    (the centre weight may be negative), each a symmetric rank-k product (``_syrk``, half
+    the work of the general product). Below, ``weighted_cov``'s one general product
+    (the BLAS calls' overhead outweighs the work saved there).
+    """
+    d = points.shape[1]
+    if d < SYRK_MIN_D:
+        weighted_cov(points, mean, wc, dev, wdev, out)
+        return
+    for q in range(points.shape[0]):
+        for i in range(d):
+            dev[q, i] = points[q, i] - mean[i]
+    _syrk(dev, 1, wc[1], 0.0, out)
+    _syrk(dev[0:1], 0, wc[0], 1.0, out)
+    _mirror(out)
+
+
+@numba.njit(**INLINE)
+def _gram_into(a, out):
+    """out (d, d) = aᵀ a for a (k, d): ``_syrk`` from d = ``SYRK_MIN_D`` on, else one general product."""
+    if out.shape[0] < SYRK_MIN_D:
+        _mm(a, True, a, False, out)
+        return
+    _syrk(a, 0, 1.0, 0.0, out)
+    _mirror(out)
+
+
+@numba.njit(**INLINE)
+def _downdate(pp, tw, gram, cov):
+    """cov = P⁻ − TᵀT for pp = P⁻ (n, n), tw = T (p, n); gram (n, n) scratch (``_syrk`` from
+    n = ``SYRK_MIN_D`` on, fused: cov ← P⁻, then cov ← cov − TᵀT)."""
+    n = pp.shape[0]
+    if n < SYRK_MIN_D:
+        _mm(tw, True, tw, False, gram)
+        for i in range(n):
+            for l in range(n):
+                cov[i, l] = pp[i, l] - gram[i, l]
+        return
+    for i in range(n):
+        for l in range(i + 1):
+            cov[i, l] = pp[i, l]
+    _syrk(tw, 0, -1.0, 1.0, cov)
+    _mirror(cov)
 
 
 @numba.njit(**JIT_OPTIONS)
@@ -754,7 +835,7 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
         drift_points(sig, same, m, delta, params, tc, ts, oc, os_, dt, prop,  # noqa: F821 (bound per law)
                      xq, cq, sq, fx, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
         weighted_mean(prop, wm, mp)
-        weighted_cov(prop, mp, wc, dev, wdev, pp)
+        weighted_cov_sym(prop, mp, wc, dev, wdev, pp)
         for i in range(n):
             pp[i, i] += qk[k - 1, i]
             m_pred[k, i] = mp[i]
@@ -782,14 +863,14 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
                     rs[1 + j, a] = np.sqrt(xp * xp + yp * yp)
                     rs[1 + n + j, a] = np.sqrt(xm * xm + ym * ym)
         weighted_mean(rs, wm, rbar)
-        weighted_cov(rs, rbar, wc, rdev, wrdev, srr)
+        weighted_cov_sym(rs, rbar, wc, rdev, wrdev, srr)
         for j in range(n):
             for a in range(m):
                 ycol[j, a] = half * (rs[1 + j, a] - rs[1 + n + j, a])
                 ycol[j, m + a] = lower[2 * m, j] - lower[2 * m + 2 + a, j]
                 ycol[j, 2 * m + a] = lower[2 * m + 1, j] - lower[3 * m + 2 + a, j]
         _mm(lower, False, ycol, False, cxz)     # C[x_k, z_k] = L [half Δr | (A L)ᵀ]
-        _mm(ycol, True, ycol, False, s0)           # (AL)(AL)ᵀ and C[r, z_lin]; C[r, r] below
+        _gram_into(ycol, s0)                       # (AL)(AL)ᵀ and C[r, z_lin]; C[r, r] below
         for a in range(m):
             for b in range(m):
                 s0[a, b] = srr[a, b]
@@ -813,11 +894,9 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
         psd_whiten(ls, ws, pr, tw)
         psd_whiten(ls, ws, pr, v)
         _mm(tw, True, v, False, tv)
-        _mm(tw, True, tw, False, gram)
         for i in range(n):
             mean[i] = mp[i] + tv[i, 0]
-            for l in range(n):
-                cov[i, l] = pp[i, l] - gram[i, l]
+        _downdate(pp, tw, gram, cov)               # P = P⁻ − TᵀT
         for i in range(n):
             m_filt[k, i] = mean[i]
     return half
@@ -978,7 +1057,7 @@ def forward_obstacle_template(x0, m, delta, params, qk, rk, is_end, alpha, beta,
         drift_points(sig, same, m, delta, params, tc, ts, oc, os_, dt, prop,  # noqa: F821 (bound per law)
                      xq, cq, sq, fx, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
         weighted_mean(prop, wm, mp)
-        weighted_cov(prop, mp, wc, dev, wdev, pp)
+        weighted_cov_sym(prop, mp, wc, dev, wdev, pp)
         for i in range(n):
             pp[i, i] += qk[k - 1, i]
             m_pred[k, i] = mp[i]
@@ -997,7 +1076,7 @@ def forward_obstacle_template(x0, m, delta, params, qk, rk, is_end, alpha, beta,
             for b in range(m + 1):
                 zs[q, m + b] = hob[b]
         weighted_mean(zs, wm, zbar)
-        weighted_cov(zs, zbar, wc, zdev, wzdev, szz)
+        weighted_cov_sym(zs, zbar, wc, zdev, wzdev, szz)
         for j in range(n):
             for a in range(m):
                 ycol[j, a] = half * (zs[1 + j, a] - zs[1 + n + j, a])
@@ -1006,7 +1085,7 @@ def forward_obstacle_template(x0, m, delta, params, qk, rk, is_end, alpha, beta,
             for b in range(m + 1):
                 ycol[j, pf + b] = half * (zs[1 + j, m + b] - zs[1 + n + j, m + b])
         _mm(lower, False, ycol, False, cxz)
-        _mm(ycol, True, ycol, False, s0)           # exact for the linear rows and their cross terms
+        _gram_into(ycol, s0)                       # exact for the linear rows and their cross terms
         for a in range(nz):                        # the nonlinear block: the full unscented covariance
             ra = a if a < m else pf + a - m
             for b in range(nz):
@@ -1034,11 +1113,9 @@ def forward_obstacle_template(x0, m, delta, params, qk, rk, is_end, alpha, beta,
         psd_whiten(ls, ws, pr, tw)
         psd_whiten(ls, ws, pr, v)
         _mm(tw, True, v, False, tv)
-        _mm(tw, True, tw, False, gram)
         for i in range(n):
             mean[i] = mp[i] + tv[i, 0]
-            for l in range(n):
-                cov[i, l] = pp[i, l] - gram[i, l]
+        _downdate(pp, tw, gram, cov)               # P = P⁻ − TᵀT
         for i in range(n):
             m_filt[k, i] = mean[i]
     return half
