@@ -64,12 +64,18 @@ sampling and same-run A/B against the previous kernel):
 * h's heading and speed rows are linear: their unscented moments are exact
   functions of (m⁻, L) (``forward_template``), so only the M distances go
   through the 2n + 1 points and the weighted sums.
-* Linear algebra: the general products stay BLAS (``np.dot`` into
-  preallocated outputs; in the kernel, measured faster here than hand loops
-  and than dsyrk/dtrmm up to n = 66); Cholesky factors and triangular solves are
-  loops for small sizes and LAPACK dpotrf / BLAS dtrsm from ``LAPACK_MIN_N``
-  / ``TRSM_MIN_D`` on (scipy's routines bound by symbol name, so the kernels
-  stay cacheable; the loop still decides zero pivots and indefiniteness).
+* Linear algebra: the general products stay BLAS, called directly (``_mm``:
+  the dgemm/dgemv/ddot calls numba's ``np.dot`` makes, so the same bits, but
+  one compiled function for every layout); from n = ``SYRK_MIN_D`` on, the
+  symmetric ones (the weighted covariances as Wc_1 DᵀD + Wc_0 d_0 d_0ᵀ, the
+  innovation's linear block, P⁻ − TᵀT) are dsyrk on one triangle, mirrored
+  (half the work; below that size the calls' overhead outweighs it). Hand
+  loops were slower than BLAS here up to n = 66. Cholesky factors and
+  triangular solves are loops for small sizes and LAPACK dpotrf / BLAS dtrsm
+  from ``LAPACK_MIN_N`` / ``TRSM_MIN_D`` on, the projection's eigenvectors
+  LAPACK dsyevd (``_eigh``, as numba's eigh calls it) (scipy's routines bound
+  by symbol name, so the kernels stay cacheable; the loop still decides zero
+  pivots and indefiniteness).
 * Memory: the forward kernel writes into per-step storage it is given
   (``ForwardKernel``); the controller reuses one per thread and size, so a
   correction touches no fresh pages (at M = 16 they are 14 MB, and their page
@@ -77,7 +83,10 @@ sampling and same-run A/B against the previous kernel):
 * Compilation: one kernel per law and per mode (``law_forward(spec,
   terminal)``): the infinite horizon's has no CUF terminal update and Newton
   projection; no ``np.linalg.cholesky`` and no array slice assignment in the
-  kernels (numba compiles a formatted shape-error path for each). The code is
+  kernels (numba compiles a formatted shape-error path for each); no ``np.dot``
+  and no ``np.linalg.eigh`` either (their copies, checks and per-layout
+  variants), and the small helpers are inlined by numba (``INLINE``: no
+  library of their own to optimise and to emit). The code is
   compiled for a fixed CPU (numba's generic x86-64) and cached by a hash of
   the kernel sources (``agents.jitcache``): faster than host-tuned code here,
   and the cache is independent of the host, of file times and of the path.
