@@ -64,12 +64,18 @@ sampling and same-run A/B against the previous kernel):
 * h's heading and speed rows are linear: their unscented moments are exact
   functions of (m⁻, L) (``forward_template``), so only the M distances go
   through the 2n + 1 points and the weighted sums.
-* Linear algebra: the general products stay BLAS (``np.dot`` into
-  preallocated outputs; in the kernel, measured faster here than hand loops
-  and than dsyrk/dtrmm up to n = 66); Cholesky factors and triangular solves are
-  loops for small sizes and LAPACK dpotrf / BLAS dtrsm from ``LAPACK_MIN_N``
-  / ``TRSM_MIN_D`` on (scipy's routines bound by symbol name, so the kernels
-  stay cacheable; the loop still decides zero pivots and indefiniteness).
+* Linear algebra: the general products stay BLAS, called directly (``_mm``:
+  the dgemm/dgemv/ddot calls numba's ``np.dot`` makes, so the same bits, but
+  one compiled function for every layout); from n = ``SYRK_MIN_D`` on, the
+  symmetric ones (the weighted covariances as Wc_1 DᵀD + Wc_0 d_0 d_0ᵀ, the
+  innovation's linear block, P⁻ − TᵀT) are dsyrk on one triangle, mirrored
+  (half the work; below that size the calls' overhead outweighs it). Hand
+  loops were slower than BLAS here up to n = 66. Cholesky factors and
+  triangular solves are loops for small sizes and LAPACK dpotrf / BLAS dtrsm
+  from ``LAPACK_MIN_N`` / ``TRSM_MIN_D`` on, the projection's eigenvectors
+  LAPACK dsyevd (``_eigh``, as numba's eigh calls it) (scipy's routines bound
+  by symbol name, so the kernels stay cacheable; the loop still decides zero
+  pivots and indefiniteness).
 * Memory: the forward kernel writes into per-step storage it is given
   (``ForwardKernel``); the controller reuses one per thread and size, so a
   correction touches no fresh pages (at M = 16 they are 14 MB, and their page
@@ -77,7 +83,10 @@ sampling and same-run A/B against the previous kernel):
 * Compilation: one kernel per law and per mode (``law_forward(spec,
   terminal)``): the infinite horizon's has no CUF terminal update and Newton
   projection; no ``np.linalg.cholesky`` and no array slice assignment in the
-  kernels (numba compiles a formatted shape-error path for each). The code is
+  kernels (numba compiles a formatted shape-error path for each); no ``np.dot``
+  and no ``np.linalg.eigh`` either (their copies, checks and per-layout
+  variants), and the small helpers are inlined by numba (``INLINE``: no
+  library of their own to optimise and to emit). The code is
   compiled for a fixed CPU (numba's generic x86-64) and cached by a hash of
   the kernel sources (``agents.jitcache``): faster than host-tuned code here,
   and the cache is independent of the host, of file times and of the path.
@@ -101,7 +110,7 @@ import numba
 import numpy as np
 
 from . import reference
-from .jitcache import JIT_OPTIONS, install, specialise
+from .jitcache import INLINE, JIT_OPTIONS, install, specialise
 from .model import drift_scratch, law_drift, law_points, law_points_obstacle, measure, obstacle_rows
 
 install()
@@ -110,25 +119,85 @@ PIVOT_RTOL = 1e-12
 LAPACK_MIN_N = 50
 """From this n on, ``psd_cholesky`` tries LAPACK's dpotrf first (faster than the loop there)."""
 TRSM_MIN_D = 24
+SYRK_MIN_D = 30
+"""From this size on, the symmetric products (covariances, Gram matrices) are BLAS's dsyrk on one
+triangle, mirrored; below, one general product (docs/benchmarks.md §2)."""
 """From this size on (and 8 or more right-hand sides), ``psd_whiten`` calls BLAS's dtrsm."""
 
 
-def _bind_scipy(module: str, name: str, nargs: int):
+def _bind_scipy(module: str, name: str, nargs: int, returns: str = "void"):
     """scipy's LAPACK/BLAS routine ``name`` as a numba external function (all arguments
-    pointers). Bound by symbol name (registered with LLVM here), so the kernels that call
-    it stay cacheable; numba's own linear algebra goes the same way to scipy."""
+    pointers; the result a numba type name, "void" or "float64"). Bound by symbol name
+    (registered with LLVM here), so the kernels that call it stay cacheable; numba's own
+    linear algebra goes the same way to scipy."""
     import llvmlite.binding as ll
     from numba import types
     from numba.extending import get_cython_function_address
 
     symbol = f"agents_{name}"
     ll.add_symbol(symbol, get_cython_function_address(module, name))
-    return types.ExternalFunction(symbol, types.void(*([types.voidptr] * nargs)))
+    return types.ExternalFunction(symbol, getattr(types, returns)(*([types.voidptr] * nargs)))
 
 
 _dpotrf = _bind_scipy("scipy.linalg.cython_lapack", "dpotrf", 5)
 _dtrsm = _bind_scipy("scipy.linalg.cython_blas", "dtrsm", 11)
-_CHARS = np.frombuffer(b"ULNRT", dtype=np.uint8).copy()   # Fortran flags: uplo, side, trans, diag
+_dgemm = _bind_scipy("scipy.linalg.cython_blas", "dgemm", 13)
+_dgemv = _bind_scipy("scipy.linalg.cython_blas", "dgemv", 11)
+_ddot = _bind_scipy("scipy.linalg.cython_blas", "ddot", 5, "float64")
+_dsyrk = _bind_scipy("scipy.linalg.cython_blas", "dsyrk", 10)
+_dsyevd = _bind_scipy("scipy.linalg.cython_lapack", "dsyevd", 11)
+_CHARS = np.frombuffer(b"ULNRTV", dtype=np.uint8).copy()   # Fortran flags: uplo, side, trans, diag, jobz
+
+
+@numba.njit("void(float64[:, ::1], boolean, float64[:, ::1], boolean, float64[:, ::1])", **JIT_OPTIONS)
+def _mm(a, ta, b, tb, out):
+    """out (r, s) = op(a) op(b), op(x) = xᵀ if its flag (ta, tb) is set, for C-contiguous 2-D arrays.
+
+    The BLAS call numba's ``np.dot(x, y, out)`` makes for these operands (dgemm; dgemv for
+    a one-column or one-row result, ddot for 1 × 1), bound directly: the same bits, but one compiled
+    function for every layout instead of one ``np.dot`` variant per layout, each with
+    its own shape checks and error messages (first-run compile time). Its signature is
+    declared: else numba would compile one variant per literal (ta, tb) of the callers.
+    """
+    rows, cols = out.shape[0], out.shape[1]
+    inner = a.shape[0] if ta else a.shape[1]
+    if inner == 0:
+        for i in range(rows):
+            for c in range(cols):
+                out[i, c] = 0.0
+        return
+    ints = np.empty(6, dtype=np.int32)
+    scal = np.empty(2)
+    scal[0] = 1.0
+    scal[1] = 0.0
+    ints[5] = 1
+    if cols == 1 and rows == 1:                 # vector · vector: ddot
+        ints[0] = inner
+        out[0, 0] = _ddot(ints[0:].ctypes, a.ctypes, ints[5:].ctypes, b.ctypes, ints[5:].ctypes)
+        return
+    if cols == 1:                               # matrix · vector: gemv on a (row-major a is aᵀ)
+        ints[0] = a.shape[1]
+        ints[1] = a.shape[0]
+        ints[2] = a.shape[1]
+        _dgemv(_CHARS[2 if ta else 4:].ctypes, ints[0:].ctypes, ints[1:].ctypes, scal.ctypes, a.ctypes,
+               ints[2:].ctypes, b.ctypes, ints[5:].ctypes, scal[1:].ctypes, out.ctypes, ints[5:].ctypes)
+        return
+    if rows == 1:                               # vector · matrix: gemv on b
+        ints[0] = b.shape[1]
+        ints[1] = b.shape[0]
+        ints[2] = b.shape[1]
+        _dgemv(_CHARS[4 if tb else 2:].ctypes, ints[0:].ctypes, ints[1:].ctypes, scal.ctypes, b.ctypes,
+               ints[2:].ctypes, a.ctypes, ints[5:].ctypes, scal[1:].ctypes, out.ctypes, ints[5:].ctypes)
+        return
+    # Row-major C = op(a) op(b) is column-major Cᵀ = op(b)ᵀ op(a)ᵀ.
+    ints[0] = cols
+    ints[1] = rows
+    ints[2] = inner
+    ints[3] = b.shape[1]
+    ints[4] = a.shape[1]
+    _dgemm(_CHARS[4 if tb else 2:].ctypes, _CHARS[4 if ta else 2:].ctypes, ints[0:].ctypes, ints[1:].ctypes,
+           ints[2:].ctypes, scal.ctypes, b.ctypes, ints[3:].ctypes, a.ctypes, ints[4:].ctypes, scal[1:].ctypes,
+           out.ctypes, ints[0:].ctypes)
 
 
 @numba.njit(**JIT_OPTIONS)
@@ -191,6 +260,116 @@ def _cholesky_lapack(a, out, tol):
 
 
 @numba.njit(**JIT_OPTIONS)
+def _syrk(a, start, alpha, beta, out):
+    """out ← α Aᵀ A + β out for A = a[start:] (k, d) C-contiguous, out (d, d), on the lower
+    triangle only: BLAS's dsyrk (half a product's work; ``_mirror`` fills the upper)."""
+    d = out.shape[0]
+    ints = np.empty(2, dtype=np.int32)
+    ints[0] = d
+    ints[1] = a.shape[0] - start
+    scal = np.empty(2)
+    scal[0] = alpha
+    scal[1] = beta
+    if ints[1] > 0:     # row-major AᵀA is column-major A' A'ᵀ (A' = Aᵀ, lda = d); 'U' there is our lower
+        _dsyrk(_CHARS[0:].ctypes, _CHARS[2:].ctypes, ints[0:].ctypes, ints[1:].ctypes, scal[0:].ctypes,
+               a[start:].ctypes, ints[0:].ctypes, scal[1:].ctypes, out.ctypes, ints[0:].ctypes)
+    elif beta == 0.0:
+        for i in range(d):
+            for j in range(i + 1):
+                out[i, j] = 0.0
+
+
+@numba.njit(**INLINE)
+def _mirror(out):
+    """The upper triangle of out (d, d) from its lower one (after ``_syrk``)."""
+    for i in range(out.shape[0]):
+        for j in range(i + 1, out.shape[0]):
+            out[i, j] = out[j, i]
+
+
+@numba.njit(**INLINE)
+def weighted_cov_sym(points, mean, wc, dev, wdev, out):
+    """``weighted_cov`` for the UT's weights (every Wc_q equal for q ≥ 1); dev, wdev (npts, d) scratch.
+
+    From d = ``SYRK_MIN_D`` on: Wc_1 DᵀD over the non-centre deviations plus Wc_0 d_0 d_0ᵀ
+    (the centre weight may be negative), each a symmetric rank-k product (``_syrk``, half
+    the work of the general product). Below, ``weighted_cov``'s one general product
+    (the BLAS calls' overhead outweighs the work saved there).
+    """
+    d = points.shape[1]
+    if d < SYRK_MIN_D:
+        weighted_cov(points, mean, wc, dev, wdev, out)
+        return
+    for q in range(points.shape[0]):
+        for i in range(d):
+            dev[q, i] = points[q, i] - mean[i]
+    _syrk(dev, 1, wc[1], 0.0, out)
+    _syrk(dev[0:1], 0, wc[0], 1.0, out)
+    _mirror(out)
+
+
+@numba.njit(**INLINE)
+def _gram_into(a, out):
+    """out (d, d) = aᵀ a for a (k, d): ``_syrk`` from d = ``SYRK_MIN_D`` on, else one general product."""
+    if out.shape[0] < SYRK_MIN_D:
+        _mm(a, True, a, False, out)
+        return
+    _syrk(a, 0, 1.0, 0.0, out)
+    _mirror(out)
+
+
+@numba.njit(**INLINE)
+def _downdate(pp, tw, gram, cov):
+    """cov = P⁻ − TᵀT for pp = P⁻ (n, n), tw = T (p, n); gram (n, n) scratch (``_syrk`` from
+    n = ``SYRK_MIN_D`` on, fused: cov ← P⁻, then cov ← cov − TᵀT)."""
+    n = pp.shape[0]
+    if n < SYRK_MIN_D:
+        _mm(tw, True, tw, False, gram)
+        for i in range(n):
+            for l in range(n):
+                cov[i, l] = pp[i, l] - gram[i, l]
+        return
+    for i in range(n):
+        for l in range(i + 1):
+            cov[i, l] = pp[i, l]
+    _syrk(tw, 0, -1.0, 1.0, cov)
+    _mirror(cov)
+
+
+@numba.njit(**JIT_OPTIONS)
+def _eigh(sym, w, vt):
+    """Eigenvalues w (n,) ascending and eigenvectors, vt[j] that of w[j], of a symmetric sym (n, n).
+
+    LAPACK's dsyevd as numba's ``np.linalg.eigh`` calls it (jobz 'V', uplo 'L', the
+    optimal workspace from a query): the same bits. sym is symmetric, so its row-major
+    copy is its column-major one, and the column-major eigenvectors are the rows of vt.
+    Bound directly: numba's eigh compiles its copies, checks and error messages (about
+    a second of first-run compilation). A failed decomposition (or a non-finite sym)
+    leaves NaN in w, so the correction is not finite and the agent falls back (``Decider``).
+    """
+    n = sym.shape[0]
+    for i in range(n):
+        for j in range(n):
+            vt[i, j] = sym[i, j]
+    ints = np.empty(5, dtype=np.int32)          # n, lwork, liwork, info, the iwork query
+    ints[0] = n
+    ints[1] = -1
+    ints[2] = -1
+    query = np.empty(1)
+    _dsyevd(_CHARS[5:].ctypes, _CHARS[1:].ctypes, ints[0:].ctypes, vt.ctypes, ints[0:].ctypes, w.ctypes,
+            query.ctypes, ints[1:].ctypes, ints[4:].ctypes, ints[2:].ctypes, ints[3:].ctypes)
+    ints[1] = np.int32(query[0])
+    ints[2] = ints[4]
+    work = np.empty(max(1, ints[1]))
+    iwork = np.empty(max(1, ints[2]), dtype=np.int32)
+    _dsyevd(_CHARS[5:].ctypes, _CHARS[1:].ctypes, ints[0:].ctypes, vt.ctypes, ints[0:].ctypes, w.ctypes,
+            work.ctypes, ints[1:].ctypes, iwork.ctypes, ints[2:].ctypes, ints[3:].ctypes)
+    if ints[3] != 0:
+        for j in range(n):
+            w[j] = np.nan
+
+
+@numba.njit(**JIT_OPTIONS)
 def psd_cholesky(a, out, pinv_w):
     """Square root of a PSD-or-nearly-PSD a (n, n): L (out) with L Lᵀ = a⁺.
 
@@ -220,7 +399,9 @@ def psd_cholesky(a, out, pinv_w):
     for i in range(n):
         for j in range(n):
             sym[i, j] = 0.5 * (a[i, j] + a[j, i])
-    w, v = np.linalg.eigh(sym)
+    w = np.empty(n)
+    vt = np.empty((n, n))                       # Vᵀ: row j the eigenvector of w[j]
+    _eigh(sym, w, vt)
     # The most negative eigenvalue measures how wrong the unscented estimate is:
     # positive eigenvalues below its magnitude are within that error, carry no
     # information, and would only amplify rounding in the gains; drop them too.
@@ -230,13 +411,17 @@ def psd_cholesky(a, out, pinv_w):
         w[j] = lam
         scale = 1.0 / np.sqrt(lam) if lam > 0.0 else 0.0
         for i in range(n):
-            pinv_w[i, j] = v[i, j] * scale
-    np.dot(v * w, v.T, sym)                     # the projection V Λ_+ Vᵀ, into sym
+            pinv_w[i, j] = vt[j, i] * scale
+    vw = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            vw[i, j] = vt[j, i] * w[j]
+    _mm(vw, False, vt, False, sym)              # the projection V Λ_+ Vᵀ, into sym
     _cholesky_semidefinite(sym, out, tol)
     return True
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def _copy2(src, dst):
     """dst[:, :] = src for (d, k) arrays, as a loop (numba's slice assignment
     compiles a formatted shape-mismatch error: seconds of compile time)."""
@@ -335,7 +520,7 @@ def psd_solve(lower, pinv_w, projected, b):
             b[i, c] *= inv
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def ut_weights(n, alpha, beta, kappa):
     """Scaled-UT weights (Wm (2n+1,), Wc (2n+1,), c = α²(n+κ)) (Särkkä S(9)-(10))."""
     c = alpha * alpha * (n + kappa)
@@ -350,7 +535,7 @@ def ut_weights(n, alpha, beta, kappa):
     return wm, wc, c
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def sigma_points(mean, lower, sqrt_c, out):
     n = mean.shape[0]
     for i in range(n):
@@ -362,7 +547,7 @@ def sigma_points(mean, lower, sqrt_c, out):
             out[1 + n + j, i] = mean[i] - d
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def weighted_mean(points, wm, out):
     for i in range(points.shape[1]):
         acc = 0.0
@@ -371,7 +556,7 @@ def weighted_mean(points, wm, out):
         out[i] = acc
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def weighted_cov(points, mean, wc, dev, wdev, out):
     """out (d, d) = Σ_q Wc_q (points_q − mean)(points_q − mean)ᵀ; dev, wdev (npts, d) scratch."""
     for q in range(points.shape[0]):
@@ -379,10 +564,10 @@ def weighted_cov(points, mean, wc, dev, wdev, out):
             d = points[q, i] - mean[i]
             dev[q, i] = d
             wdev[q, i] = wc[q] * d
-    np.dot(dev.T, wdev, out)
+    _mm(dev, True, wdev, False, out)
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def plus_minus(points, n, out):
     """out[j] = points[1 + j] − points[1 + n + j]: the symmetric sigma-point differences."""
     for j in range(n):
@@ -453,14 +638,14 @@ def terminal_projection(start, lower, m, mu, iters):
         if best_res < 1e-20:
             break
         _measure_jacobian(x, m, jac)
-        np.dot(lower.T, jac.T, lt_ht)             # Lᵀ Hᵀ (n, p)
-        np.dot(lt_ht.T, lt_ht, s)                 # H P⁻ Hᵀ
+        _mm(lower, True, jac, True, lt_ht)        # Lᵀ Hᵀ (n, p)
+        _mm(lt_ht, True, lt_ht, False, s)         # H P⁻ Hᵀ
         for j in range(p):
             rhs[j, 0] = mu[j] - hx[j]
         pr = psd_cholesky(s, ls, ws)
         psd_solve(ls, ws, pr, rhs)
-        np.dot(lt_ht, rhs, g2)                    # full = x + L (Lᵀ Hᵀ rhs)
-        np.dot(lower, g2, step_full)
+        _mm(lt_ht, False, rhs, False, g2)         # full = x + L (Lᵀ Hᵀ rhs)
+        _mm(lower, False, g2, False, step_full)
         for i in range(n):
             full[i] = x[i] + step_full[i, 0]
         # Backtracking on the residual: far from F the linearisation overshoots.
@@ -484,7 +669,7 @@ def terminal_projection(start, lower, m, mu, iters):
     return best
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def _shift(ca, sa, d):
     """(cos(a + d), sin(a + d), cos(a − d), sin(a − d)) from cos a, sin a."""
     if d == 0.0:
@@ -509,8 +694,8 @@ def measure_points(points, m, out):
 @numba.njit(**JIT_OPTIONS)
 def _filter_update(mp, pp, tw, v, mean, cov, tv, gram):
     """mean = m⁻ + Tᵀ v, cov = P⁻ − Tᵀ T for T = tw (p, n), v (p, 1); tv (n, 1), gram (n, n) scratch."""
-    np.dot(tw.T, v, tv)
-    np.dot(tw.T, tw, gram)
+    _mm(tw, True, v, False, tv)
+    _mm(tw, True, tw, False, gram)
     n = mp.shape[0]
     for i in range(n):
         mean[i] = mp[i] + tv[i, 0]
@@ -529,7 +714,7 @@ def terminal_update(k, s0, innov, cxz, mp, lower, m, mu, terminal_iters, m_end, 
     for j in range(p):
         v[j, 0] = innov[j, 0]
     psd_solve(ls, ws, pr, v)
-    np.dot(cxz, v, tv)
+    _mm(cxz, False, v, False, tv)
     for i in range(n):
         m_end[k, i] = mp[i] + tv[i, 0]
     if terminal_iters > 0:
@@ -538,7 +723,7 @@ def terminal_update(k, s0, innov, cxz, mp, lower, m, mu, terminal_iters, m_end, 
             m_end[k, i] = moved[i]
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def no_terminal_update(k, s0, innov, cxz, mp, lower, m, mu, terminal_iters, m_end, ls, ws, v, tv):
     """The infinite horizon's stand-in for ``terminal_update`` (never called: no ends)."""
     return
@@ -659,7 +844,7 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
         drift_points(sig, same, m, delta, params, tc, ts, oc, os_, dt, prop,  # noqa: F821 (bound per law)
                      xq, cq, sq, fx, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
         weighted_mean(prop, wm, mp)
-        weighted_cov(prop, mp, wc, dev, wdev, pp)
+        weighted_cov_sym(prop, mp, wc, dev, wdev, pp)
         for i in range(n):
             pp[i, i] += qk[k - 1, i]
             m_pred[k, i] = mp[i]
@@ -687,14 +872,14 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
                     rs[1 + j, a] = np.sqrt(xp * xp + yp * yp)
                     rs[1 + n + j, a] = np.sqrt(xm * xm + ym * ym)
         weighted_mean(rs, wm, rbar)
-        weighted_cov(rs, rbar, wc, rdev, wrdev, srr)
+        weighted_cov_sym(rs, rbar, wc, rdev, wrdev, srr)
         for j in range(n):
             for a in range(m):
                 ycol[j, a] = half * (rs[1 + j, a] - rs[1 + n + j, a])
                 ycol[j, m + a] = lower[2 * m, j] - lower[2 * m + 2 + a, j]
                 ycol[j, 2 * m + a] = lower[2 * m + 1, j] - lower[3 * m + 2 + a, j]
-        np.dot(lower, ycol, cxz)                # C[x_k, z_k] = L [half Δr | (A L)ᵀ]
-        np.dot(ycol.T, ycol, s0)                   # (AL)(AL)ᵀ and C[r, z_lin]; C[r, r] below
+        _mm(lower, False, ycol, False, cxz)     # C[x_k, z_k] = L [half Δr | (A L)ᵀ]
+        _gram_into(ycol, s0)                       # (AL)(AL)ᵀ and C[r, z_lin]; C[r, r] below
         for a in range(m):
             for b in range(m):
                 s0[a, b] = srr[a, b]
@@ -717,12 +902,10 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
                 tw[j, i] = cxz[i, j]
         psd_whiten(ls, ws, pr, tw)
         psd_whiten(ls, ws, pr, v)
-        np.dot(tw.T, v, tv)
-        np.dot(tw.T, tw, gram)
+        _mm(tw, True, v, False, tv)
         for i in range(n):
             mean[i] = mp[i] + tv[i, 0]
-            for l in range(n):
-                cov[i, l] = pp[i, l] - gram[i, l]
+        _downdate(pp, tw, gram, cov)               # P = P⁻ − TᵀT
         for i in range(n):
             m_filt[k, i] = mean[i]
     return half
@@ -883,7 +1066,7 @@ def forward_obstacle_template(x0, m, delta, params, qk, rk, is_end, alpha, beta,
         drift_points(sig, same, m, delta, params, tc, ts, oc, os_, dt, prop,  # noqa: F821 (bound per law)
                      xq, cq, sq, fx, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
         weighted_mean(prop, wm, mp)
-        weighted_cov(prop, mp, wc, dev, wdev, pp)
+        weighted_cov_sym(prop, mp, wc, dev, wdev, pp)
         for i in range(n):
             pp[i, i] += qk[k - 1, i]
             m_pred[k, i] = mp[i]
@@ -902,7 +1085,7 @@ def forward_obstacle_template(x0, m, delta, params, qk, rk, is_end, alpha, beta,
             for b in range(m + 1):
                 zs[q, m + b] = hob[b]
         weighted_mean(zs, wm, zbar)
-        weighted_cov(zs, zbar, wc, zdev, wzdev, szz)
+        weighted_cov_sym(zs, zbar, wc, zdev, wzdev, szz)
         for j in range(n):
             for a in range(m):
                 ycol[j, a] = half * (zs[1 + j, a] - zs[1 + n + j, a])
@@ -910,8 +1093,8 @@ def forward_obstacle_template(x0, m, delta, params, qk, rk, is_end, alpha, beta,
                 ycol[j, 2 * m + a] = lower[2 * m + 1, j] - lower[3 * m + 2 + a, j]
             for b in range(m + 1):
                 ycol[j, pf + b] = half * (zs[1 + j, m + b] - zs[1 + n + j, m + b])
-        np.dot(lower, ycol, cxz)
-        np.dot(ycol.T, ycol, s0)                   # exact for the linear rows and their cross terms
+        _mm(lower, False, ycol, False, cxz)
+        _gram_into(ycol, s0)                       # exact for the linear rows and their cross terms
         for a in range(nz):                        # the nonlinear block: the full unscented covariance
             ra = a if a < m else pf + a - m
             for b in range(nz):
@@ -938,12 +1121,10 @@ def forward_obstacle_template(x0, m, delta, params, qk, rk, is_end, alpha, beta,
                 tw[j, i] = cxz[i, j]
         psd_whiten(ls, ws, pr, tw)
         psd_whiten(ls, ws, pr, v)
-        np.dot(tw.T, v, tv)
-        np.dot(tw.T, tw, gram)
+        _mm(tw, True, v, False, tv)
         for i in range(n):
             mean[i] = mp[i] + tv[i, 0]
-            for l in range(n):
-                cov[i, l] = pp[i, l] - gram[i, l]
+        _downdate(pp, tw, gram, cov)               # P = P⁻ − TᵀT
         for i in range(n):
             m_filt[k, i] = mean[i]
     return half
