@@ -162,16 +162,67 @@ def iterated_horizons(m: int, mode: str, config: ControllerConfig) -> tuple:
     return horizons, alpha, ut_beta, kappa
 
 
+@functools.lru_cache(maxsize=64)
+def iterated_obstacle_horizons(m: int, k: int, mode: str, config: ControllerConfig) -> tuple:
+    """``iterated_horizons`` of the obstacle model (n = 4M + 4) with K sensed obstacles, read-only.
+
+    The rows are the formation rows (15) and K (M + 1) per-pair obstacle rows φ(d_jo)
+    (``model.obstacle_pair_rows``), each with the noise (O5) of §11's aggregate rows,
+    (λ/Δt)/w_o (× e^{βt_k}): the same cost k_obs. CUF: only the formation rows get the
+    terminal zero (57); the obstacle rows keep their noise (docs/controller.md §11.3).
+    """
+    qk, rk, _, ends, alpha, ut_beta, kappa = obstacle_smoothing_constants(m, mode, config)
+    rk = np.concatenate([rk[:, :3 * m], np.repeat(rk[:, 3 * m:3 * m + 1], k * (m + 1), axis=1)], axis=1)
+    if mode == "infinite":
+        horizons = ((qk, rk),)
+    else:
+        horizons = []
+        for end in ends:
+            q_i = qk[:end].copy()
+            r_i = rk[:end + 1].copy()
+            r_i[end, :3 * m] = 0.0
+            horizons.append((q_i, r_i))
+        horizons = tuple(horizons)
+    for q_i, r_i in horizons:
+        q_i.setflags(write=False)
+        r_i.setflags(write=False)
+    return horizons, alpha, ut_beta, kappa
+
+
+def _warm_width(eps: np.ndarray, n: int) -> np.ndarray:
+    """A warm start's noises (N_i, n') for a state of n components: the displacement p of the
+    obstacle model (the last two) has no noise, so a start kept with or without obstacles fits
+    the other by dropping or appending two zero columns."""
+    if eps.shape[1] == n:
+        return eps
+    if eps.shape[1] > n:
+        return np.ascontiguousarray(eps[:, :n])
+    return np.concatenate([eps, np.zeros((eps.shape[0], n - eps.shape[1]))], axis=1)
+
+
 def iterated_paths(problem: Problem, mode: str, config: ControllerConfig, warm: tuple = ()) -> list[tuple]:
     """[(path (N_i+1, n), passes, status, residuals, firsts, noises, started), ...] of the iterated
     smoother, one per horizon (``iterated.ipls_template``); warm: per horizon the (N_i, n) noises
-    Gauss–Newton may start from (``iterated.WarmStart.initial``), () for the prior path."""
+    Gauss–Newton may start from (``iterated.WarmStart.initial``), () for the prior path.
+    With sensed obstacles ("iterated" only) n = 4M + 4, the augmented state of
+    docs/controller.md §11 (``iterated.law_gauss_newton_obstacle``)."""
+    if problem.k and config.smoother == "iterated":
+        horizons, alpha, ut_beta, kappa = iterated_obstacle_horizons(problem.m, problem.k, mode, config)
+        kernel = iterated.law_gauss_newton_obstacle(problem.law)
+        x0, n = augmented(problem), problem.n + 2
+        none = np.zeros((0, n))
+        obstacles = problem.obstacles.copy()
+        return [kernel(x0, problem.m, problem.delta, problem.params, q_i, r_i, alpha, ut_beta, kappa,
+                       config.smoother_iters, config.smoother_tol, _warm_width(warm[i], n) if warm else none,
+                       obstacles, config.obstacle_margin)
+                for i, (q_i, r_i) in enumerate(horizons)]
     horizons, alpha, ut_beta, kappa = iterated_horizons(problem.m, mode, config)
     none = np.zeros((0, problem.n))
     if config.smoother == "iterated":
         kernel = iterated.law_gauss_newton(problem.law)
         return [kernel(problem.x0, problem.m, problem.delta, problem.params, q_i, r_i, alpha, ut_beta, kappa,
-                       config.smoother_iters, config.smoother_tol, warm[i] if warm else none)
+                       config.smoother_iters, config.smoother_tol,
+                       _warm_width(warm[i], problem.n) if warm else none, np.zeros((0, 3)), 0.0)
                 for i, (q_i, r_i) in enumerate(horizons)]
     kernel = iterated.law_kernel(problem.law)
     return [kernel(problem.x0, problem.m, problem.delta, problem.params, q_i, r_i, alpha, ut_beta, kappa,
@@ -190,9 +241,9 @@ def correction(problem: Problem, mode: str, config: ControllerConfig, f0: np.nda
     warm: the iterated smoother's warm start (``iterated_paths``)."""
     status, iters, noises, started = "", -1, (), ()
     if config.smoother in LINEARISE:
-        if problem.k:
-            raise ConfigError(f"smoother: smoother={config.smoother} does not take obstacles yet; "
-                              "use smoother=unscented")
+        if problem.k and config.smoother != "iterated":
+            raise ConfigError(f"smoother: smoother={config.smoother} does not take obstacles; "
+                              "use smoother=iterated or smoother=unscented")
         runs = iterated_paths(problem, mode, config, warm)
         x1 = np.mean([r[0][1] for r in runs], axis=0)     # Algorithm 1's uniform average
         iters = max(int(r[1]) for r in runs)

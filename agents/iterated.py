@@ -89,7 +89,7 @@ import numpy as np
 
 from . import reference
 from .jitcache import JIT_OPTIONS, specialise
-from .model import drift_scratch, law_drift
+from .model import drift_scratch, law_drift, obstacle_pair_rows, obstacle_pair_rows_jacobian
 from .smoother import (measure_points, plus_minus, sigma_points, weighted_cov, weighted_mean,
                        psd_cholesky, psd_solve, psd_whiten, ut_weights)
 
@@ -180,6 +180,67 @@ def merit_template(path, eps, qk, rk, mu, m, one, hz):
         for j in range(mu.shape[0]):
             hx[k, j] = hz[0, j]
     return _path_cost(path, eps, qk, rk, mu, hx)
+
+
+def merit_rows_template(path, eps, qk, rk, mu, m, one, hz, obstacles, margin):
+    """``merit_template`` with the Gauss–Newton kernel's obstacle arguments: h by ``measure_rows``
+    (bound per model: ``measure_plain_template``, or ``measure_obstacle_points`` with the obstacles)."""
+    hx = np.zeros((path.shape[0], mu.shape[0]))
+    for k in range(1, path.shape[0]):
+        for i in range(path.shape[1]):
+            one[0, i] = path[k, i]
+        measure_rows(one, m, hz, obstacles, margin)  # noqa: F821 (bound per model)
+        for j in range(mu.shape[0]):
+            hx[k, j] = hz[0, j]
+    return _path_cost(path, eps, qk, rk, mu, hx)
+
+
+def measure_plain_template(points, m, out, obstacles, margin):
+    """``measure_points`` (bound per model) with the obstacle arguments, unused."""
+    measure_points(points, m, out)  # noqa: F821 (bound per model)
+
+
+@numba.njit(**JIT_OPTIONS)
+def measure_obstacle_points(points, m, out, obstacles, margin):
+    """h of the obstacle model at every row of points (npts, 4M + 4) into out (npts, 3M + K(M + 1)):
+    the formation rows (15), then the per-pair obstacle rows φ(d_jo) (``model.obstacle_pair_rows``)."""
+    measure_points(points, m, out)
+    rows = np.empty(out.shape[1] - 3 * m)
+    x = np.empty(points.shape[1])
+    for q in range(points.shape[0]):
+        for i in range(points.shape[1]):
+            x[i] = points[q, i]
+        obstacle_pair_rows(x, m, obstacles, margin, rows)
+        for r in range(rows.shape[0]):
+            out[q, 3 * m + r] = rows[r]
+
+
+def propagate_obstacle_template(points, out, m, delta, params):
+    """``propagate_template`` for the augmented state (npts, 4M + 4) of docs/controller.md §11:
+    F of (54) on the paper's components and p + Δt v e(θ) (O3, Euler, no noise)."""
+    dt = params[5]
+    n = points.shape[1]
+    n0 = n - 2
+    xq = np.empty(n0)
+    fx = np.empty(n0)
+    cq = np.empty(m)
+    sq = np.empty(m)
+    dx, dy, vnb, pdx, pdy, pc, ps, pv, pd = drift_scratch(m)
+    for q in range(points.shape[0]):
+        for i in range(n0):
+            xq[i] = points[q, i]
+        for a in range(m):
+            cq[a] = np.cos(xq[2 * m + 2 + a])
+            sq[a] = np.sin(xq[2 * m + 2 + a])
+        c0 = np.cos(xq[2 * m])
+        s0 = np.sin(xq[2 * m])
+        drift_cs(xq, m, delta, params, c0, s0, cq, sq, fx,  # noqa: F821
+                 dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
+        for i in range(n0):
+            out[q, i] = xq[i] + dt * fx[i]
+        v = xq[2 * m + 1]
+        out[q, n0] = points[q, n0] + dt * v * c0
+        out[q, n0 + 1] = points[q, n0 + 1] + dt * v * s0
 
 
 def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, tol, linearise, eps0):
@@ -662,9 +723,10 @@ def f_linear_points_template(x, m, delta, params, hstep, fbar, amat):
             amat[i, j] = (img[1 + j, i] - img[1 + n + j, i]) / (2.0 * hstep)
 
 
-def h_linear_template(x, m, hstep, pts, zs, hbar, hmat):
+def h_linear_template(x, m, hstep, pts, zs, hbar, hmat, obstacles, margin):
     """h(x) (15) into hbar (p,) and its central-difference Jacobian into hmat (p, n); pts
-    (2n + 1, n), zs (2n + 1, p) scratch. ``measure_points`` is bound per model."""
+    (2n + 1, n), zs (2n + 1, p) scratch. ``measure_points`` is bound per model; obstacles,
+    margin unused (the signature of ``h_linear_obstacle_template``)."""
     n = x.shape[0]
     for q in range(2 * n + 1):
         for i in range(n):
@@ -677,6 +739,68 @@ def h_linear_template(x, m, hstep, pts, zs, hbar, hmat):
         hbar[r] = zs[0, r]
         for j in range(n):
             hmat[r, j] = (zs[1 + j, r] - zs[1 + n + j, r]) / (2.0 * hstep)
+
+
+def f_linear_obstacle_template(x, m, delta, params, hstep, fbar, amat):
+    """``f_linear_template`` for the augmented state x (4M + 4,): the paper's block by
+    ``f_linear_paper`` (bound per law), the displacement's rows (O3) exactly:
+    p' = p + Δt v e(θ), ∂p'/∂p = I, ∂p'/∂θ = Δt v (−sin θ, cos θ), ∂p'/∂v = Δt e(θ);
+    f does not depend on p (zero columns)."""
+    n = x.shape[0]
+    n0 = n - 2
+    dt = params[5]
+    xs = np.empty(n0)
+    fs = np.empty(n0)
+    a0 = np.empty((n0, n0))
+    for i in range(n0):
+        xs[i] = x[i]
+    f_linear_paper(xs, m, delta, params, hstep, fs, a0)  # noqa: F821
+    for i in range(n):
+        for j in range(n):
+            amat[i, j] = 0.0
+    for i in range(n0):
+        fbar[i] = fs[i]
+        for j in range(n0):
+            amat[i, j] = a0[i, j]
+    v = x[2 * m + 1]
+    c = np.cos(x[2 * m])
+    s = np.sin(x[2 * m])
+    fbar[n0] = x[n0] + dt * v * c
+    fbar[n0 + 1] = x[n0 + 1] + dt * v * s
+    amat[n0, n0] = 1.0
+    amat[n0 + 1, n0 + 1] = 1.0
+    amat[n0, 2 * m] = -dt * v * s
+    amat[n0, 2 * m + 1] = dt * c
+    amat[n0 + 1, 2 * m] = dt * v * c
+    amat[n0 + 1, 2 * m + 1] = dt * s
+
+
+@numba.njit(**JIT_OPTIONS)
+def h_linear_obstacle(x, m, hstep, pts, zs, hbar, hmat, obstacles, margin):
+    """h of the obstacle model at x (4M + 4,) into hbar (3M + K(M + 1),) and its Jacobian into hmat:
+    the formation rows (15) by central differences (as ``h_linear_template``), the per-pair
+    obstacle rows and their derivative exactly (``model.obstacle_pair_rows``, ``_jacobian``)."""
+    n = x.shape[0]
+    p0 = 3 * m
+    for q in range(2 * n + 1):
+        for i in range(n):
+            pts[q, i] = x[i]
+    for j in range(n):
+        pts[1 + j, j] += hstep
+        pts[1 + n + j, j] -= hstep
+    measure_points(pts, m, zs)
+    for r in range(p0):
+        hbar[r] = zs[0, r]
+        for j in range(n):
+            hmat[r, j] = (zs[1 + j, r] - zs[1 + n + j, r]) / (2.0 * hstep)
+    rows = np.empty(hbar.shape[0] - p0)
+    jac = np.empty((rows.shape[0], n))
+    obstacle_pair_rows(x, m, obstacles, margin, rows)
+    obstacle_pair_rows_jacobian(x, m, obstacles, margin, jac)
+    for r in range(rows.shape[0]):
+        hbar[p0 + r] = rows[r]
+        for j in range(n):
+            hmat[p0 + r, j] = jac[r, j]
 
 
 @numba.njit(**JIT_OPTIONS)
@@ -724,7 +848,8 @@ def _backward_solve(low, b):
             b[i, c] = acc / low[i, i]
 
 
-def gauss_newton_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, tol, eps0):
+def gauss_newton_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, tol, eps0, obstacles,
+                          margin):
     """Gauss–Newton on the path cost (A) of one fixed-interval problem (``smoother = "iterated"``).
 
     Arguments and return as ``ipls_template`` with linearise = 1 (docs/iterated.md,
@@ -749,10 +874,15 @@ def gauss_newton_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_
     * W = 1 / max(R, R_FLOOR), the merit's weights, so the CUF terminal condition (57)
       is the merit's (a variance of R_FLOOR), not an exact constraint the merit cannot see.
 
+    obstacles (K, 3), margin: the sensed obstacles and m_o of the obstacle model
+    (docs/iterated.md, "Obstacles"; ``law_gauss_newton_obstacle``): x0 the augmented state
+    (4M + 4,), rk (N+1, 3M + K(M + 1)) with the per-pair rows' noise; the paper's model
+    (``law_gauss_newton``) ignores them (pass ``model.NO_OBSTACLES``, 0).
+
     ``f_linear``, ``h_linear``, ``propagate`` and ``_merit`` are globals bound per model.
     """
     n = x0.shape[0]
-    p = 3 * m
+    p = rk.shape[1]
     steps = qk.shape[0]
     delta = delta.copy()
     params = params.copy()
@@ -821,7 +951,7 @@ def gauss_newton_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_
         propagate(one, img, m, delta, params)  # noqa: F821
         for i in range(n):
             ml[k + 1, i] = img[0, i]
-    j_old = _merit(ml, eps_old, qk, rk, mu, m, one, hz)  # noqa: F821
+    j_old = _merit(ml, eps_old, qk, rk, mu, m, one, hz, obstacles, margin)  # noqa: F821
     started = 0
     if eps0.shape[0] == steps:
         for k in range(steps):
@@ -831,7 +961,7 @@ def gauss_newton_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_
             propagate(one, img, m, delta, params)  # noqa: F821
             for i in range(n):
                 trial[k + 1, i] = img[0, i] + eps_t[k, i]
-        j_w = _merit(trial, eps_t, qk, rk, mu, m, one, hz)  # noqa: F821
+        j_w = _merit(trial, eps_t, qk, rk, mu, m, one, hz, obstacles, margin)  # noqa: F821
         if j_w < j_old:
             started = 1
             j_old = j_w
@@ -859,7 +989,7 @@ def gauss_newton_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_
                             cnt += 1
                 nz_count[k] = cnt
             if k >= 1:
-                h_linear(ml[k], m, hstep, hpts, hzs, hbar, hmats[k])  # noqa: F821
+                h_linear(ml[k], m, hstep, hpts, hzs, hbar, hmats[k], obstacles, margin)  # noqa: F821
                 for r in range(p):
                     resid[k, r] = hbar[r] - mu[r]
         # --- Backward Riccati recursion -----------------------------------------
@@ -999,7 +1129,7 @@ def gauss_newton_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_
                 propagate(one, img, m, delta, params)  # noqa: F821
                 for i in range(n):
                     trial[k + 1, i] = img[0, i] + eps_t[k, i]
-            j_t = _merit(trial, eps_t, qk, rk, mu, m, one, hz)  # noqa: F821
+            j_t = _merit(trial, eps_t, qk, rk, mu, m, one, hz, obstacles, margin)  # noqa: F821
             if j_t < j_old:
                 accepted = True
                 break
@@ -1087,13 +1217,32 @@ def law_kernel(spec: str):
 
 @functools.lru_cache(maxsize=None)
 def law_gauss_newton(spec: str):
-    """``gauss_newton_template`` compiled with the reference law ``spec`` (memoised compiled code)."""
+    """``gauss_newton_template`` compiled with the reference law ``spec`` (memoised compiled code).
+
+    Call it with ``model.NO_OBSTACLES, 0.0`` as the obstacle arguments (unused by this model)."""
     _, drift_cs, suffix = law_drift(spec)
     prop = specialise(propagate_template, suffix, drift_cs=drift_cs)
-    merit = specialise(merit_template, suffix, measure_points=measure_points)
+    plain = specialise(measure_plain_template, suffix, measure_points=measure_points)
+    merit = specialise(merit_rows_template, suffix, measure_rows=plain)
     f_lin = specialise(f_linear_template, suffix, drift_cs=drift_cs)
     h_lin = specialise(h_linear_template, suffix, measure_points=measure_points)
     return specialise(gauss_newton_template, suffix, propagate=prop, _merit=merit, f_linear=f_lin, h_linear=h_lin)
+
+
+@functools.lru_cache(maxsize=None)
+def law_gauss_newton_obstacle(spec: str):
+    """``gauss_newton_template`` on the obstacle model (docs/iterated.md, "Obstacles") with the law
+    ``spec`` (memoised; compiled at its first call, so a run without obstacles never compiles it).
+
+    Call it with the augmented x0 (``model.augmented``), the per-pair rows' schedules
+    (``controller.iterated_obstacle_horizons``), the obstacles (K, 3) and the margin m_o."""
+    _, drift_cs, suffix = law_drift(spec)
+    prop = specialise(propagate_obstacle_template, suffix, drift_cs=drift_cs)
+    merit = specialise(merit_rows_template, suffix, name="obstacle", measure_rows=measure_obstacle_points)
+    f_paper = specialise(f_linear_template, suffix, drift_cs=drift_cs)
+    f_lin = specialise(f_linear_obstacle_template, suffix, f_linear_paper=f_paper)
+    return specialise(gauss_newton_template, suffix, name="obstacle", propagate=prop, _merit=merit,
+                      f_linear=f_lin, h_linear=h_linear_obstacle)
 
 
 def model_kernel(propagate, measure_points, suffix: str):
@@ -1105,8 +1254,10 @@ def model_kernel(propagate, measure_points, suffix: str):
 
 
 def model_gauss_newton(propagate, measure_points, suffix: str):
-    """``gauss_newton_template`` with any model's F and h at points (as ``model_kernel``)."""
-    merit = specialise(merit_template, suffix, measure_points=measure_points)
+    """``gauss_newton_template`` with any model's F and h at points (as ``model_kernel``; obstacle
+    arguments unused)."""
+    plain = specialise(measure_plain_template, suffix, measure_points=measure_points)
+    merit = specialise(merit_rows_template, suffix, measure_rows=plain)
     f_lin = specialise(f_linear_points_template, suffix, propagate=propagate)
     h_lin = specialise(h_linear_template, suffix, measure_points=measure_points)
     return specialise(gauss_newton_template, suffix, propagate=propagate, _merit=merit, f_linear=f_lin,

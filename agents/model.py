@@ -471,6 +471,57 @@ def obstacle_rows_jacobian(x, m, obstacles, margin, out):
                 out[j, m + j - 1] = -gy / h
 
 
+@numba.njit(cache=True, error_model="numpy")
+def obstacle_pair_rows(x, m, obstacles, margin, out):
+    """The per-pair obstacle rows for one augmented state x (4M + 4,), into out (K (M + 1),).
+
+    out[j K + o] = φ(d_jo) = max(0, m_o − d_jo), robot j = 0 the agent, 1 + j neighbour j
+    (layout order), d_jo as ``obstacle_rows``: Σ_o out[j K + o]² = ``obstacle_rows``' h_j², so
+    the cost w_o Σ out² is k_obs (O2) row by row. The iterated smoother's rows (docs/iterated.md).
+    """
+    kk = obstacles.shape[0]
+    px = x[4 * m + 2]
+    py = x[4 * m + 3]
+    for j in range(m + 1):
+        qx, qy = px, py
+        if j > 0:
+            qx = px - x[j - 1]
+            qy = py - x[m + j - 1]
+        for o in range(kk):
+            ex = qx - obstacles[o, 0]
+            ey = qy - obstacles[o, 1]
+            out[j * kk + o] = max(0.0, margin - (np.sqrt(ex * ex + ey * ey) - obstacles[o, 2]))
+
+
+@numba.njit(cache=True, error_model="numpy")
+def obstacle_pair_rows_jacobian(x, m, obstacles, margin, out):
+    """∂/∂x (K (M + 1), 4M + 4) of ``obstacle_pair_rows`` at x: for φ_jo > 0,
+    ∂φ_jo/∂p = −(p_j − c_o)/|p_j − c_o| and, for a neighbour row, ∂φ_jo/∂(Δx_j, Δy_j) its
+    negative (p_j = p − Δ_j); zero rows where φ_jo = 0 (the one-sided derivative outside the margin)."""
+    for i in range(out.shape[0]):
+        for l in range(out.shape[1]):
+            out[i, l] = 0.0
+    kk = obstacles.shape[0]
+    px = x[4 * m + 2]
+    py = x[4 * m + 3]
+    for j in range(m + 1):
+        qx, qy = px, py
+        if j > 0:
+            qx = px - x[j - 1]
+            qy = py - x[m + j - 1]
+        for o in range(kk):
+            ex = qx - obstacles[o, 0]
+            ey = qy - obstacles[o, 1]
+            r = np.sqrt(ex * ex + ey * ey)
+            if margin - (r - obstacles[o, 2]) > 0.0 and r > 0.0:
+                row = j * kk + o
+                out[row, 4 * m + 2] = -ex / r
+                out[row, 4 * m + 3] = -ey / r
+                if j > 0:
+                    out[row, j - 1] = ex / r
+                    out[row, m + j - 1] = ey / r
+
+
 def drift_points_obstacle_template(sig, same, m, delta, params, tc, ts, oc, os_, dt, prop,
                                    xq, cq, sq, fx, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd):
     """``drift_points_template`` for the augmented state (npts, 4M + 4): the paper's drift,

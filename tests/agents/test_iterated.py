@@ -188,7 +188,7 @@ def test_the_riccati_gauss_newton_kernel_takes_the_sigma_point_kernels_steps(mod
     for problem in problems:
         args = (problem.x0, 4, problem.delta, problem.params, q, r, alpha, ut_beta, kappa, 8, 1e-12)
         old = iterated.law_kernel(problem.law)(*args, 1, none)
-        new = iterated.law_gauss_newton(problem.law)(*args, none)
+        new = iterated.law_gauss_newton(problem.law)(*args, none, np.zeros((0, 3)), 0.0)
         if mode == "cuf":
             np.testing.assert_allclose(new[3][0], old[3][0], rtol=1e-3, atol=1e-3)
             continue
@@ -210,7 +210,7 @@ def test_the_riccati_gauss_newton_kernel_is_exact_on_a_linear_gaussian_model(ter
     params = np.zeros(7)
     params[5] = 0.1
     path, passes, status, *_ = kernel(x0, 1, np.array([2.0]), params, qk, rk, 1.0, 0.0, 3.0 - N_X, 10, 1e-9,
-                                      np.zeros((0, N_X)))
+                                      np.zeros((0, N_X)), np.zeros((0, 3)), 0.0)
     mu = np.zeros(N_Z)
     mu[0] = 2.0
     if terminal:      # the merit's terminal variance is R_FLOOR, not 0
