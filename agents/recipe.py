@@ -114,9 +114,9 @@ def run_config(scenario: Scenario | None, params: Params = None) -> ControllerCo
         raise ConfigError(text) from None
     if scenario is not None:
         _check_limits(config, scenario)
-        if scenario.obstacles and config.smoother != "unscented":
-            raise ConfigError(f"controller.smoother: smoother={config.smoother} does not take obstacles yet "
-                              "(the scenario has [[obstacles]]); use smoother=unscented")
+        if scenario.obstacles and config.smoother not in ("unscented", "iterated"):
+            raise ConfigError(f"controller.smoother: smoother={config.smoother} does not take obstacles "
+                              "(the scenario has [[obstacles]]); use smoother=iterated or smoother=unscented")
     return config
 
 

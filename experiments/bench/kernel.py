@@ -18,7 +18,8 @@ noisy (compare ratios, not absolute figures across runs):
   ratio filterpy / fast.
 * the obstacle kernel at M = 4 with K = 4 and 8 sensed obstacles (``--no-obstacles``
   skips it; docs/controller.md §11): the same states with discs 0.5-6 m from robot 0,
-  rounds alternating with the obstacle-free views; ratio against them.
+  rounds alternating with the obstacle-free views; ratio against them. Then ``smoother =
+  "iterated"`` (cold) on the K = 4 views against the unscented obstacle kernel.
 * ``--smoother NAME`` (e.g. ``iterated``): that smoother against the default
   at M = 4 and 16 (and any other ``--sizes``), both modes, at ``--lam``
   (default 1, where it iterates most), rounds alternating; ratio NAME / default.
@@ -382,6 +383,17 @@ def main(argv: list[str] | None = None) -> int:
                     here += time_round(views, mode, ControllerConfig())
                 print(f"  {mode:>8} K = {k}: {_fmt(here)}   without {_fmt(base)}  "
                       f"{statistics.median(here) / statistics.median(base):5.2f}x", flush=True)
+        iterated = ControllerConfig(smoother="iterated")
+        views = with_obstacles(plain, 4, seed=4)
+        print("smoother = iterated with obstacles at M = 4, K = 4 (cold; ratio against the unscented obstacle kernel):")
+        for mode in BENCHED_MODES:
+            time_round(views[:1], mode, iterated)                          # its first call compiles it
+            here, base = [], []
+            for _ in range(args.rounds):
+                base += time_round(views, mode, ControllerConfig())
+                here += time_round(views, mode, iterated)
+            print(f"  {mode:>8} K = 4: {_fmt(here)}   unscented {_fmt(base)}  "
+                  f"{statistics.median(here) / statistics.median(base):5.2f}x", flush=True)
 
     if not args.no_filterpy and 4 in sizes:
         slow = ControllerConfig(backend="filterpy")

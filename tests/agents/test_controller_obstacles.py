@@ -3,7 +3,7 @@
 The fast obstacle kernel against the filterpy oracle of the same augmented model,
 the paper's kernel untouched where obstacles cannot matter, frame invariance, a
 robot heading at an obstacle turned away, CUF's target set, and the clear refusals
-(iterated smoother, mpc baseline). Oracle tolerances are those of
+(the IPLS smoother, mpc baseline). Oracle tolerances are those of
 tests/agents/test_controller_oracle.py.
 """
 
@@ -191,10 +191,9 @@ def test_obstacle_rows_are_the_clearance_penalty_and_their_jacobian_its_derivati
     np.testing.assert_allclose(jac, numeric, atol=1e-6)
 
 
-@pytest.mark.parametrize("which", ["iterated", "iterated-posterior"])
-def test_the_iterated_smoother_refuses_obstacles_naming_the_alternative(which):
-    config = ControllerConfig(smoother=which)
-    with pytest.raises(ConfigError, match="smoother=unscented"):
+def test_the_posterior_linearisation_smoother_refuses_obstacles_naming_the_alternatives():
+    config = ControllerConfig(smoother="iterated-posterior")     # "iterated": tests/agents/test_iterated_obstacles.py
+    with pytest.raises(ConfigError, match="smoother=iterated or smoother=unscented"):
         controller.compute_control(_heading_at_disc(2.0), "infinite", config)
 
 

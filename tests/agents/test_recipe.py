@@ -85,11 +85,13 @@ def test_the_recipe_takes_the_robot_radius_from_the_worlds_collision_radius_then
     assert run_config(sc, ["robot_radius=0.5"]).robot_radius == 0.5
 
 
-def test_a_scenario_with_obstacles_refuses_the_iterated_smoother_naming_the_field():
+def test_a_scenario_with_obstacles_takes_gauss_newton_and_refuses_ipls_naming_the_field():
     from protocol.scenario import ObstacleSpec
 
     sc = load_scenario(catalog.resolve("pentagon-cuf"))
     sc = dataclasses.replace(sc, obstacles=(ObstacleSpec(40.0, 40.0, 1.0),))
     assert run_config(sc).smoother == "unscented"
-    with pytest.raises(ConfigError, match=r"controller\.smoother: smoother=iterated does not take obstacles"):
-        run_config(sc, ["smoother='iterated'"])
+    assert run_config(sc, ["smoother='iterated'"]).smoother == "iterated"
+    with pytest.raises(ConfigError, match=r"controller\.smoother: smoother=iterated-posterior does not take "
+                                          r"obstacles"):
+        run_config(sc, ["smoother='iterated-posterior'"])
