@@ -159,9 +159,11 @@ class Laplace:
 
 
 def most_likely_path(model: PathModel, z0: np.ndarray | None = None, max_iter: int = 300,
-                     rtol: float = 1e-11) -> Laplace:
+                     rtol: float = 1e-11, factor: bool = True) -> Laplace:
     """Levenberg–Marquardt on ½|r(z)|² from z0 (default 0: the prior's mean path, independent
-    of any smoother) (Nocedal & Wright 10.3), then the factor of the Gauss–Newton Hessian JᵀJ."""
+    of any smoother) (Nocedal & Wright 10.3), then the factor of the Gauss–Newton Hessian JᵀJ
+    (factor False: chol None, for a caller that needs only the mode; near obstacles at λ = 1
+    JᵀJ + I reaches 10²² and its factor fails in floating point)."""
     d = model.noisy.size
     z = np.zeros((model.steps, d)) if z0 is None else z0.copy()
     big = z.size
@@ -192,6 +194,8 @@ def most_likely_path(model: PathModel, z0: np.ndarray | None = None, max_iter: i
         r, jb = residual_and_jacobian(model, z)
         if done:
             break
+    if not factor:
+        return Laplace(z=z, chol=None, iters=it, cost=float(cost))
     a = jb.T @ jb
     a[np.diag_indices(big)] += 1.0
     return Laplace(z=z, chol=np.linalg.cholesky(a), iters=it, cost=float(cost))

@@ -29,7 +29,7 @@ def _laplace(problem, view: LocalView, config: ControllerConfig):
     plain = build_problem(dataclasses.replace(view, obstacles=()), config)
     body = np.array([(*ob.rel_pos, ob.radius) for ob in view.obstacles])
     model = pi_obstacles.smc_model(plain, body, config)
-    lap = pi_smc.most_likely_path(model)
+    lap = pi_smc.most_likely_path(model, factor=False)
     return lap.z[0] * model.scales()[0] / model.dt, lap.cost, model
 
 
@@ -40,11 +40,11 @@ def _path_cost(model, path: np.ndarray) -> float:
     return 0.5 * float(r @ r)
 
 
-@pytest.mark.parametrize("lam", [100.0, 1.0])
-def test_near_obstacles_the_converged_correction_is_the_laplace_control_of_an_independent_lm(lam):
-    """Both minimise the same J (the formation rows and K (M + 1) rows φ(d_jo), weights of (O4)-(O5))
-    from the prior's mean path; where they reach the same cost they give the same first step."""
-    config = ControllerConfig(lam=lam)
+def test_near_obstacles_the_converged_correction_is_the_laplace_control_of_an_independent_lm():
+    """λ = 100: both minimise the same J (the formation rows and K (M + 1) rows φ(d_jo), weights of
+    (O4)-(O5)) from the prior's mean path; where they reach the same cost they give the same first
+    step (measured: all 12 of the first 12 states, to 8e-6)."""
+    config = ControllerConfig(lam=100.0)
     cfg = config.replace(smoother="iterated", smoother_tol=1e-6, smoother_iters=300)
     agreed = 0
     states = pi_obstacles.obstacle_states(10, np.random.default_rng(0), config.robot_radius)
@@ -60,6 +60,32 @@ def test_near_obstacles_the_converged_correction_is_the_laplace_control_of_an_in
             np.testing.assert_allclose(controller.correction(problem, "infinite", cfg).u, u_lm, atol=1e-4)
             agreed += 1
     assert agreed >= 9
+
+
+def test_at_lambda_1_the_converged_path_is_a_mode_of_the_independent_path_cost():
+    """λ = 1 near obstacles (precision Δt w_o/λ = 10³ per obstacle row): Gauss–Newton converges to
+    10⁻⁶ within 300 passes on 6 of these 10 states, the LM from the prior path on fewer (300
+    iterations, higher costs), so the check is stationarity: the LM started from the converged
+    path must not move its first step nor find a lower cost."""
+    config = ControllerConfig(lam=1.0)
+    cfg = config.replace(smoother="iterated", smoother_tol=1e-6, smoother_iters=300)
+    checked = 0
+    for st in pi_obstacles.obstacle_states(10, np.random.default_rng(0), config.robot_radius):
+        view = local_view(st["states"], 0, None, st["deltas"], obstacles=st["obstacles"])
+        problem = build_problem(view, config)
+        path, _, status, *_ = controller.iterated_paths(problem, "infinite", cfg)[0]
+        if iterated.STATUS[status] != "converged":
+            continue
+        plain = build_problem(dataclasses.replace(view, obstacles=()), config)
+        model = pi_obstacles.smc_model(plain, np.array([(*ob.rel_pos, ob.radius) for ob in view.obstacles]),
+                                       config)
+        z = (path[1:] - path[:-1] - model.dt * model.drift(path[:-1]))[:, model.noisy] / model.scales()
+        lap = pi_smc.most_likely_path(model, z0=z, max_iter=10, factor=False)
+        assert lap.cost >= _path_cost(model, path) * (1 - 1e-6)
+        np.testing.assert_allclose(controller.correction(problem, "infinite", cfg).u,
+                                   lap.z[0] * model.scales()[0] / model.dt, atol=1e-4)
+        checked += 1
+    assert checked >= 5
 
 
 def test_the_obstacles_move_the_iterated_correction():
