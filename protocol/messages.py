@@ -227,6 +227,12 @@ _COMMAND_FLOATS = tuple((name, f"command.{name}") for name in
                         ("omega", "accel", "omega_ref", "accel_ref", "omega_corr", "accel_corr", "compute_ms"))
 
 
+# Command.solver_status values that mean the solver converged (IPOPT's two successes, the
+# iterated smoother's "converged"); any other non-empty status is a command from a solver that
+# did not converge (the best iterate), counted as ``solver_not_converged`` in a run's metrics.
+CONVERGED_STATUSES = frozenset({"converged", "Solve_Succeeded", "Solved_To_Acceptable_Level"})
+
+
 @dataclass(frozen=True)
 class Command:
     """Agent ``agent_id``'s answer to its observation of step ``step``.
@@ -239,7 +245,9 @@ class Command:
     compute_ms              the controller's wall time, ms (≥ 0).
     in_formation            the agent's own view is inside F (63).
     solver_status           an optimising controller's solver status (mode "mpc": IPOPT's
-                            return status, e.g. "Solve_Succeeded"); "" for the others.
+                            return status, e.g. "Solve_Succeeded"; smoother "iterated":
+                            "converged", "max_iter", "stalled" or "diverged"); "" for the others.
+                            ``CONVERGED_STATUSES`` are the ones that count as converged.
     solver_iters            its iteration count; -1 when there is no solver.
     clamped_neighbors       ids of the neighbours this agent observed outside the physical envelope
                             (speed beyond the actuation limits, or a change between consecutive

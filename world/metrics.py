@@ -46,6 +46,7 @@ from scipy.spatial.distance import pdist
 from .sensing import neighbor_pairs, neighbor_sets, obstacle_array, obstacle_clearance, wrap
 
 from protocol.paper import COST_PARAMETERS as DEFAULTS  # noqa: E402  (the paper's values, one place)
+from protocol.messages import CONVERGED_STATUSES  # noqa: E402
 
 
 def pairwise(states: np.ndarray) -> np.ndarray:
@@ -293,8 +294,10 @@ def run_metrics(rec, scenario, *, completed: bool, rejected: Mapping[str, int],
     error ≤ ε_r, or None), completed, rejected (counts by reason),
     missed_steps, fallbacks, compute_ms_median, compute_ms_p99, cost (per
     robot), cost_total, obstacle_collisions (robot-steps in contact with an
-    obstacle, 0 without obstacles) and min_obstacle_clearance (m, None without
-    obstacles).
+    obstacle, 0 without obstacles), min_obstacle_clearance (m, None without
+    obstacles), solver_status_counts (commands per reported solver status, {}
+    without a solver) and solver_not_converged (commands whose status is not in
+    ``protocol.messages.CONVERGED_STATUSES``: the solver's best iterate was sent).
     """
     sens = scenario.sensing
     have = np.all(np.isfinite(rec.deltas.reshape(len(rec.t), -1)), axis=1) if len(rec.t) else np.zeros(0, bool)
@@ -310,6 +313,12 @@ def run_metrics(rec, scenario, *, completed: bool, rejected: Mapping[str, int],
     eps_r = scenario.eps()[0]
     contacts, clearance = obstacle_contacts(rec.states, obstacle_array(scenario.obstacles),
                                             scenario.world.collision_radius)
+    statuses: dict[str, int] = {}
+    for row in rec.solver_status:
+        for st in row:
+            if st:
+                statuses[st] = statuses.get(st, 0) + 1
+    statuses = dict(sorted(statuses.items()))
     out = {
         "time_to_formation": time_to_formation(t, mask),
         "time_to_neighbors": _first_below(t, nb, eps_r),
@@ -329,6 +338,8 @@ def run_metrics(rec, scenario, *, completed: bool, rejected: Mapping[str, int],
         "fallbacks": int(fallbacks),
         "compute_ms_median": percentile(rec.compute_ms, 50),
         "compute_ms_p99": percentile(rec.compute_ms, 99),
+        "solver_status_counts": statuses,
+        "solver_not_converged": int(sum(c for st, c in statuses.items() if st not in CONVERGED_STATUSES)),
         "cost": cost.tolist(),
         "cost_total": float(cost.sum()),
         "duration_simulated": float(rec.t[-1]) if len(rec.t) else 0.0,

@@ -25,3 +25,19 @@ def test_warm_started_steps_converge_to_the_cold_answer_on_a_closed_loop_sequenc
             agree += 1
     assert warm.counts["warm"] >= rec.completed_steps - 2       # the warm path was taken, not the prior's
     assert agree >= rec.completed_steps // 2
+
+
+def test_a_run_counts_its_non_converged_commands_in_the_metrics():
+    plan = catalog.with_params(catalog.plan("pentagon-infinite-lam1", duration=0.3),
+                               ["smoother=iterated", "smoother_iters=1", "smoother_tol=1e-12"])
+    m, rec = run_recorded(plan.scenario, plan.config)
+    commands = sum(1 for row in rec.solver_status for st in row if st)
+    assert commands == 5 * rec.completed_steps
+    assert m["solver_status_counts"] == {"max_iter": commands}
+    assert m["solver_not_converged"] == commands
+
+
+def test_the_default_smoother_reports_no_solver_in_the_metrics():
+    plan = catalog.plan("pentagon-infinite-lam1", duration=0.3)
+    m, _ = run_recorded(plan.scenario, plan.config)
+    assert (m["solver_status_counts"], m["solver_not_converged"]) == ({}, 0)
