@@ -19,6 +19,12 @@
 
 ``run_mpc_compare(out_dir, quick)`` writes ``mpc_compare.json`` and
 ``mpc_compare.png``; ``python -m analysis.mpc_compare [--quick] [--out DIR]``.
+
+3. **The iterated smoother as a third controller** (``add_iterated``, ``--add-iterated``):
+   into a saved result, the smoother ``"iterated"`` (``docs/iterated.md``) on the same
+   timing states (timed alternately with the default, same run) and the same closed loop
+   (same scenario, seed and world noise), with its status counts. Added to a saved
+   result rather than rerunning it, because the MPC loop costs tens of minutes.
 """
 
 from __future__ import annotations
@@ -38,6 +44,7 @@ from agents.recipe import run_config
 from analysis.closedloop import local_view, run_recorded
 from analysis.pi_montecarlo import pentagon_states
 from protocol.scenario import Scenario, load_scenario
+from world.record import Record
 from world import dynamics, formation
 
 SCENARIO = Path(__file__).resolve().parents[1] / "launch" / "scenarios" / "pentagon-infinite.toml"
@@ -84,6 +91,12 @@ def start_of_scenario(seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
 
 def closed_loop(scenario: Scenario, mode: str, config: ControllerConfig, duration: float,
                 mpc_config: mpc.MPCConfig) -> dict:
+    """``closed_loop_recorded`` without the record."""
+    return closed_loop_recorded(scenario, mode, config, duration, mpc_config)[0]
+
+
+def closed_loop_recorded(scenario: Scenario, mode: str, config: ControllerConfig, duration: float,
+                         mpc_config: mpc.MPCConfig) -> tuple[dict, Record]:
     """One episode of ``scenario`` with controller ``mode`` on the runtime's loop
     (``analysis.closedloop``): formation error per row and controller wall time per step.
     Mode "mpc": each robot's ``Decider`` keeps its warm-started ``MPCController`` of ``mpc_config``."""
@@ -102,7 +115,7 @@ def closed_loop(scenario: Scenario, mode: str, config: ControllerConfig, duratio
         out["mpc_status_counts"] = {st: statuses.count(st) for st in sorted(set(statuses))}
         out["mpc_iters_median"] = float(np.median(iters)) if iters.size else None
         out["mpc_iters_max"] = int(iters.max()) if iters.size else None
-    return out
+    return out, rec
 
 
 def run_mpc_compare(out_dir, quick: bool, seed: int = 0, lam: float | None = None,
@@ -127,7 +140,7 @@ def run_mpc_compare(out_dir, quick: bool, seed: int = 0, lam: float | None = Non
     mpc.nlp_for(build_problem(view0, config), config, mpc_config)
     build_s = time.perf_counter() - t0
     compute_control(view0, "infinite", config)  # compile
-    result = {"lam": config.lam, "mpc_config": {"dt": mpc_config.dt, "horizon": mpc_config.horizon,
+    result = {"lam": config.lam, "seed": seed, "mpc_config": {"dt": mpc_config.dt, "horizon": mpc_config.horizon,
                              "substeps": mpc_config.substeps, "expand": mpc_config.expand,
                              "decision_variables": 2 * 5 * mpc_config.steps},
               "mpc_build_s": build_s,
@@ -148,6 +161,58 @@ def run_mpc_compare(out_dir, quick: bool, seed: int = 0, lam: float | None = Non
     return result
 
 
+def add_iterated(out_dir, repeats: int = 3) -> dict:
+    """Add the iterated smoother to the saved ``mpc_compare.json`` in ``out_dir`` (its λ, timing
+    states and closed loop) and re-plot; returns the result.
+
+    ``result["iterated"]`` per timing state: the iterated and the default smoother's median
+    wall time over ``repeats`` alternating calls, the iterated command, status and passes;
+    ``result["closed_loop"]["iterated"]``: mode "infinite" with ``smoother = "iterated"``, each
+    robot's ``Decider`` warm-starting it, plus its status counts and passes."""
+    out = Path(out_dir)
+    result = json.loads((out / "mpc_compare.json").read_text())
+    lam, seed = result.get("lam", 100.0), result.get("seed", 0)
+    scenario = scenario_of(1, lam)
+    config = run_config(scenario)
+    iter_config = config.replace(smoother="iterated")
+    tm = result["timing"]
+    states_list = pentagon_states(1 if tm["count"] <= 3 else 4, np.random.default_rng(seed))
+    if len(states_list) != tm["count"]:
+        raise ValueError(f"{out}: {tm['count']} timing states saved, {len(states_list)} drawn from seed {seed}")
+    rows = []
+    for (tier, states, deltas), saved in zip(states_list, tm["states"]):
+        problem = build_problem(local_view(states, 0, None, deltas), config)
+        u_default = correction(problem, "infinite", config).u
+        if not np.allclose(u_default[:2], saved["u_smoother"], atol=1e-9):   # the saved run's states?
+            raise ValueError(f"{out}: the timing states drawn from seed {seed} are not the saved ones")
+        t_d, t_i = [], []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            correction(problem, "infinite", config)
+            t_d.append((time.perf_counter() - t0) * 1e3)
+            t0 = time.perf_counter()
+            c = correction(problem, "infinite", iter_config)
+            t_i.append((time.perf_counter() - t0) * 1e3)
+        rows.append({"tier": tier, "default_ms": float(np.median(t_d)), "iterated_ms": float(np.median(t_i)),
+                     "u_iterated": c.u[:2].tolist(), "status": c.status, "passes": c.iters,
+                     "u_mpc": saved["u_mpc"], "u_smoother": saved["u_smoother"]})
+    result["iterated"] = {"states": rows, "repeats": repeats,
+                          "median_default_ms": float(np.median([r["default_ms"] for r in rows])),
+                          "median_iterated_ms": float(np.median([r["iterated_ms"] for r in rows])),
+                          "converged": int(sum(r["status"] == "converged" for r in rows)), "count": len(rows)}
+    cl = result["closed_loop"]
+    loop, rec = closed_loop_recorded(scenario, "infinite", iter_config, cl["duration"], mpc.DEFAULT_MPC)
+    statuses = [st for row in rec.solver_status for st in row if st]
+    iters = rec.solver_iters[rec.solver_iters >= 0]
+    loop["status_counts"] = {st: statuses.count(st) for st in sorted(set(statuses))}
+    loop["passes_median"] = float(np.median(iters)) if iters.size else None
+    loop["passes_max"] = int(iters.max()) if iters.size else None
+    cl["iterated"] = loop
+    (out / "mpc_compare.json").write_text(json.dumps(result, indent=1))
+    plot(result, out / "mpc_compare.png")
+    return result
+
+
 def plot(result: dict, path: Path) -> None:
     """Fig. 8b: total formation error over time, MPC (red) and smoother (blue); and compute times."""
     import matplotlib
@@ -157,8 +222,10 @@ def plot(result: dict, path: Path) -> None:
     loops = result["closed_loop"]
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.2), gridspec_kw={"width_ratios": [2, 1]})
     for mode, colour, label in (("reference", "0.5", "reference law alone"), ("mpc", "tab:red", "MPC (IPOPT)"),
-                                ("infinite", "tab:blue", "Kalman smoother")):
-        ax.plot(loops[mode]["t"], loops[mode]["formation_error"], color=colour, label=label)
+                                ("infinite", "tab:blue", "Kalman smoother"),
+                                ("iterated", "tab:green", "iterated smoother")):
+        if mode in loops:
+            ax.plot(loops[mode]["t"], loops[mode]["formation_error"], color=colour, label=label)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("Σ_{i<j} |r_ij − δ_ij| (m)")
     ax.set_title(f"formation error, pentagon, seed {loops['seed']}, λ = {result.get('lam', 100.0):g} "
@@ -166,8 +233,13 @@ def plot(result: dict, path: Path) -> None:
     ax.legend()
     ax.grid(alpha=0.3)
     tm = result["timing"]
-    bx.bar(["smoother", "MPC"], [tm["median_smoother_ms"], tm["median_mpc_ms"]],
-           color=["tab:blue", "tab:red"])
+    names, values, colours = ["smoother", "MPC"], [tm["median_smoother_ms"], tm["median_mpc_ms"]], \
+        ["tab:blue", "tab:red"]
+    if "iterated" in result:
+        names.append("iterated")
+        values.append(result["iterated"]["median_iterated_ms"])
+        colours.append("tab:green")
+    bx.bar(names, values, color=colours)
     bx.set_yscale("log")
     bx.set_ylabel("compute per agent per step (ms, median)")
     bx.set_title(f"same {tm['count']} states, M = 4")
@@ -185,7 +257,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="seed of the timing states (default 0)")
     p.add_argument("--lam", type=float, default=None, help="λ of both controllers (default the paper's 100)")
     p.add_argument("--duration", type=float, default=None, help="closed-loop length, s (default 30)")
+    p.add_argument("--add-iterated", action="store_true",
+                   help="add the iterated smoother to the saved result in --out (same states and loop)")
     args = p.parse_args(argv)
+    if args.add_iterated:
+        res = add_iterated(args.out)
+        it, loop = res["iterated"], res["closed_loop"]["iterated"]
+        print(json.dumps({"median_default_ms": it["median_default_ms"], "median_iterated_ms": it["median_iterated_ms"],
+                          "converged": f"{it['converged']}/{it['count']}",
+                          "final_error": loop["formation_error"][-1], "status_counts": loop["status_counts"]},
+                         indent=1))
+        return 0
     res = run_mpc_compare(args.out, args.quick, seed=args.seed, lam=args.lam, duration=args.duration)
     cl = res["closed_loop"]
     print(json.dumps({"mpc_build_s": res["mpc_build_s"],

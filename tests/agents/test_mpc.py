@@ -3,6 +3,8 @@ solves it to optimality, and the "mpc" mode gives a usable command."""
 
 from __future__ import annotations
 
+import json
+
 import casadi as cs
 import numpy as np
 import pytest
@@ -128,6 +130,19 @@ def test_quick_comparison_writes_its_figure_and_table(tmp_path):
     loops = res["closed_loop"]
     assert loops["in_process"] and len(loops["mpc"]["formation_error"]) == len(loops["infinite"]["formation_error"])
     assert loops["mpc"]["mpc_solves"] == 5 * 3
+
+
+def test_the_iterated_smoother_is_added_on_the_saved_states_and_loop(tmp_path):
+    from analysis.mpc_compare import add_iterated, run_mpc_compare
+    run_mpc_compare(tmp_path, quick=True, lam=1.0)
+    res = add_iterated(tmp_path, repeats=1)
+    assert res["iterated"]["count"] == res["timing"]["count"] == 3
+    assert all(r["passes"] >= 1 and np.all(np.isfinite(r["u_iterated"])) for r in res["iterated"]["states"])
+    loops = res["closed_loop"]
+    assert loops["iterated"]["t"] == loops["infinite"]["t"]
+    assert sum(loops["iterated"]["status_counts"].values()) == 5 * 3
+    saved = json.loads((tmp_path / "mpc_compare.json").read_text())
+    assert "iterated" in saved["closed_loop"] and saved["lam"] == 1.0
 
 
 def test_mode_mpc_with_a_held_controller_warm_starts_and_reports_ipopt():
