@@ -37,12 +37,19 @@ compute_ms), and the episode's wall time. Results go to a JSON Lines file as
 episodes finish (resumable), seed-major so that an interrupted sweep covers
 every cell with its first seeds.
 
-Also here: the CUF terminal update's effect,
+Also here: the iterated smoother on a part of the sweep, ``smoother_study``: the
+infinite-horizon cells at λ = 1 (σ = 0.1, R ∈ {3, 5}, both speeds, seeds 1..5 by
+default, the paper's law) with ``smoother = "unscented"`` (the default) and
+``"iterated"`` on the same starts and world noise, into ``smoother_episodes.jsonl``
+(resumable) and ``smoother.json``; the iterated episodes also carry their solver
+status counts and non-converged commands (the world's metrics).
+
+And the CUF terminal update's effect,
 ``terminal_study``: ``pentagon-cuf`` (stop at F, as the scenario) with
 ``terminal_iters`` default (50 Newton steps) against 0 (the toolbox's plain
 unscented update) over 10 seeds.
 
-``python -m analysis.sweep [--seeds N] [--quick] [--out DIR] [--terminal]``.
+``python -m analysis.sweep [--seeds N] [--quick] [--out DIR] [--terminal | --smoothers]``.
 """
 
 from __future__ import annotations
@@ -155,8 +162,14 @@ def episode(sc: Scenario, mode: str, config: ControllerConfig, stop_when_formed:
     return {"success": ttf is not None and ttf <= DURATION + 1e-9, "time_to_formation": ttf,
             "formation_error_final": m["formation_error_final"], "min_distance": m["min_distance"],
             "collisions": m["collisions"], "state_cost": state_cost, "control_effort": effort,
-            "compute_ms_median": m["compute_ms_median"], "steps": m["completed_steps"],
-            "wall_s": time.perf_counter() - t_wall}
+            "compute_ms_median": m["compute_ms_median"], "compute_ms_p90": _percentile(rec.compute_ms, 90),
+            "solver_status_counts": m["solver_status_counts"], "solver_not_converged": m["solver_not_converged"],
+            "steps": m["completed_steps"], "wall_s": time.perf_counter() - t_wall}
+
+
+def _percentile(x: np.ndarray, q: float) -> float | None:
+    v = x[np.isfinite(x)]
+    return float(np.percentile(v, q)) if v.size else None
 
 
 def cells(seeds: int, quick: bool = False, laws=tuple(LAWS)) -> list[Cell]:
@@ -339,6 +352,72 @@ def plot(cells_: list[dict], path: Path, law: str = "flocking") -> None:
     plt.close(fig)
 
 
+# ------------------------------------------------------------------ the iterated smoother
+SMOOTHER_CELLS = {"sigmas": (0.1,), "sizes": (3, 5), "speeds": (1.0, 2.5)}
+STUDIED_SMOOTHERS = ("unscented", "iterated")
+
+
+def smoother_study(out_dir, seeds: int = 5, progress: bool = False, duration: float | None = None,
+                   compute: bool = True, cells_=SMOOTHER_CELLS) -> dict:
+    """The sweep's infinite-horizon λ = 1 cells of ``cells_`` (the paper's law), each with the
+    default and the iterated smoother on the same starts and noise; resumable JSONL
+    (``smoother_episodes.jsonl``; ``smoother_quick.jsonl`` with a ``duration``), summary in
+    ``smoother.json``: per (σ, size, speed, smoother) the ``summarise`` row plus the p90 of
+    compute per call (median over seeds) and the non-converged commands' share."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    log = out / ("smoother_episodes.jsonl" if duration is None else "smoother_quick.jsonl")
+    done = load_results(log)
+    jobs = [(Cell("infinite", 1.0, sg, sz, sp, seed), sm) for seed in range(1, seeds + 1)
+            for sz, sg, sp in itertools.product(cells_["sizes"], cells_["sigmas"], cells_["speeds"])
+            for sm in STUDIED_SMOOTHERS]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(jobs), desc="smoothers", unit="ep", mininterval=2.0)
+    with open(log, "a", encoding="utf-8") as fh:
+        for c, sm in jobs:
+            key = f"{sm}|{c.key}"
+            if key not in done and compute:
+                sc = scenario_for(c, duration or DURATION)
+                sc = sc.with_overrides(controller_params={**sc.controller_params, "smoother": sm})
+                rec = dataclasses.asdict(c) | {"key": key, "smoother": sm} | episode(
+                    sc, c.mode, run_config(sc, {**params_for(c), "smoother": sm}))
+                fh.write(json.dumps(rec) + "\n")
+                fh.flush()
+                done[key] = rec
+            if bar is not None:
+                bar.update(1)
+    if bar is not None:
+        bar.close()
+    rows = [r for r in done.values() if any(r["key"] == f"{sm}|{c.key}" for c, sm in jobs)]
+    have: dict[tuple, set] = {}
+    for r in rows:
+        have.setdefault(group_of(r), set()).add(r["smoother"])
+    paired = [r for r in rows if len(have[group_of(r)]) == len(STUDIED_SMOOTHERS)]
+    summary = []
+    for sm in STUDIED_SMOOTHERS:
+        mine = [r for r in paired if r["smoother"] == sm]
+        for cell in summarise(mine):
+            rs = [r for r in mine if (r["sigma"], r["size"], r["speed"]) == (cell["sigma"], cell["size"], cell["speed"])]
+            p90 = [r["compute_ms_p90"] for r in rs if r.get("compute_ms_p90") is not None]
+            commands = sum(sum(r["solver_status_counts"].values()) for r in rs)
+            statuses: dict[str, int] = {}
+            for r in rs:
+                for st, n in r["solver_status_counts"].items():
+                    statuses[st] = statuses.get(st, 0) + n
+            summary.append(cell | {"smoother": sm, "compute_ms_p90_median": float(np.median(p90)) if p90 else None,
+                                   "status_counts": dict(sorted(statuses.items())),
+                                   "not_converged_share": (sum(r["solver_not_converged"] for r in rs) / commands
+                                                           if commands else None)})
+    res = {"config": {"seeds": seeds, "duration": duration or DURATION, "cells": {k: list(v) for k, v in cells_.items()},
+                      "lam": 1.0, "law": LAWS["flocking"], "episodes_done": len(rows), "episodes_paired": len(paired)},
+           "cells": summary}
+    (out / ("smoother.json" if duration is None else "smoother_quick.json")).write_text(
+        json.dumps(res, indent=1), encoding="utf-8")
+    return res
+
+
 # ------------------------------------------------------------------ point 6
 def terminal_study(out_dir, seeds: int = 10, progress: bool = False, duration: float | None = None,
                    compute: bool = True) -> dict:
@@ -400,6 +479,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--budget", type=float, default=None, metavar="S",
                    help="start no new episode after S seconds (the rest resumes next time)")
     p.add_argument("--terminal", action="store_true", help="run the CUF terminal_iters study")
+    p.add_argument("--smoothers", action="store_true",
+                   help="the default against the iterated smoother on the λ = 1 cells σ = 0.1, R = 3, 5, "
+                        "both speeds, --seeds seeds (the saved study: --seeds 5)")
     p.add_argument("--part", default="0/1", metavar="I/N",
                    help="run every N-th remaining episode from the I-th (N workers side by side)")
     p.add_argument("--laws", default=",".join(LAWS), metavar="L[,L]",
@@ -409,6 +491,9 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [x for x in laws if x not in LAWS]
     if unknown or not laws:
         p.error(f"--laws: unknown {', '.join(unknown) or '(none given)'}; choose from {', '.join(LAWS)}")
+    if args.smoothers:
+        print(json.dumps(smoother_study(args.out, args.seeds, progress=sys.stderr.isatty())["config"], indent=1))
+        return 0
     if args.terminal:
         print(json.dumps(terminal_study(args.out, args.seeds, progress=sys.stderr.isatty()), indent=1))
         return 0

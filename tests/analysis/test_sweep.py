@@ -69,3 +69,16 @@ def test_the_second_law_is_the_model_and_the_reference_and_keeps_its_own_keys():
     a = sweep.episode(sc, "reference", sweep.config_for(paper, sc))
     b = sweep.episode(sc, "reference", sweep.config_for(other, sc))
     assert a["formation_error_final"] != b["formation_error_final"]    # the law drives the robots
+
+
+def test_smoother_study_pairs_the_default_and_the_iterated_smoother_on_the_same_cell(tmp_path):
+    one = {"sigmas": (0.1,), "sizes": (3,), "speeds": (1.0,)}
+    res = sweep.smoother_study(tmp_path, seeds=1, duration=0.5, cells_=one)
+    assert res["config"]["episodes_paired"] == 2
+    by = {c["smoother"]: c for c in res["cells"]}
+    assert by["unscented"]["status_counts"] == {} and by["unscented"]["not_converged_share"] is None
+    assert sum(by["iterated"]["status_counts"].values()) == 3 * 5      # 3 robots, 5 steps
+    lines = (tmp_path / "smoother_quick.jsonl").read_text().splitlines()
+    again = sweep.smoother_study(tmp_path, seeds=1, duration=0.5, cells_=one)     # resumed, not rerun
+    assert (tmp_path / "smoother_quick.jsonl").read_text().splitlines() == lines
+    assert again["cells"] == res["cells"]
