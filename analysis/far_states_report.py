@@ -2,7 +2,10 @@
 
 Reads ``results/analysis/far_states/`` (the state records of ``analysis.far_states``,
 ``smc_validation.json`` of ``analysis.pi_smc``, ``bench.json`` of
-``python -m experiments.bench.kernel --smoother iterated --json``, ``closed_loop.json``) and fills
+``python -m experiments.bench.kernel --smoother iterated --json``, ``closed_loop.json`` of
+``experiments.far_closed_loop``), Fig. 8 at λ = 1 with the iterated smoother
+(``results/analysis/mpc_compare_lam1``) and the sweep's λ = 1 cells
+(``results/analysis/sweep/smoother.json``), and fills
 ``analysis/templates/far_states.md``: the prose lives in the template, every number
 comes from the data.
 """
@@ -16,10 +19,13 @@ from string import Template
 import numpy as np
 
 from analysis import far_states as fs
+from protocol.messages import CONVERGED_STATUSES
 
 TEMPLATE = Path(__file__).parent / "templates" / "far_states.md"
 REPORT = Path("results/FAR_STATES.md")
 FIGURE = Path("results/figures/far_states.png")
+MPC_LAM1 = Path("results/analysis/mpc_compare_lam1/mpc_compare.json")
+SWEEP = Path("results/analysis/sweep/smoother.json")
 
 
 def _f(x, d=3):
@@ -81,23 +87,122 @@ def validation_text(val: dict | None) -> str:
 def bench_text(rows: list | None) -> str:
     if not rows:
         return "(no benchmark saved)"
-    out = ["| M | mode | default median ms | iterated median ms | ratio | median passes |", "|---|---|---|---|---|---|"]
-    for r in rows:
+    out = ["| M | mode | default median ms | iterated median ms | ratio | median passes | measured |",
+           "|---|---|---|---|---|---|---|"]
+    for r in sorted(rows, key=lambda r: (r["m"], r["mode"] != "infinite")):
         out.append(f"| {r['m']} | {r['mode']} | {r['default_median_ms']:.1f} | {r['median_ms']:.1f} | "
-                   f"{r['ratio_of_medians']:.1f}x | {r['median_passes']:g} |")
+                   f"{r['ratio_of_medians']:.1f}x | {r['median_passes']:g} | {r.get('date', 'undated')} |")
     return "\n".join(out)
 
 
-def closed_text(rows: list | None) -> str:
+def closed_summary(rows: list | None) -> list[dict]:
+    """One row per (case, smoother) of ``closed_loop.json`` (``experiments.far_closed_loop``):
+    runs, successes (F within the simulated time), time to F (median, range over the runs
+    that reached it), final error (median), closest approach, compute per correction (the
+    median over runs of each run's median and p90), status counts summed, non-converged share."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows or []:
+        groups.setdefault((r.get("case", r.get("scenario", "pentagon-infinite-lam1")), r["smoother"]), []).append(r)
+    out = []
+    for (case, smoother), rs in groups.items():
+        ttf = [r["time_to_formation"] for r in rs if r["time_to_formation"] is not None]
+        statuses: dict[str, int] = {}
+        for r in rs:
+            for st, n in (r.get("status_counts") or {}).items():
+                statuses[st] = statuses.get(st, 0) + n
+        commands = sum(statuses.values())
+        not_converged = sum(n for st, n in statuses.items() if st not in CONVERGED_STATUSES)
+        med = (lambda key: float(np.median([r[key] for r in rs if r.get(key) is not None]))
+               if any(r.get(key) is not None for r in rs) else None)
+        out.append({"case": case, "smoother": smoother, "runs": len(rs), "duration": rs[0]["duration"],
+                    "successes": len(ttf), "ttf_median": float(np.median(ttf)) if ttf else None,
+                    "ttf_min": min(ttf) if ttf else None, "ttf_max": max(ttf) if ttf else None,
+                    "final_error_median": med("formation_error_final"),
+                    "min_distance": min(r["min_distance"] for r in rs), "collisions": sum(r["collisions"] for r in rs),
+                    "compute_median": med("compute_ms_median"), "compute_p90": med("compute_ms_p90"),
+                    "status_counts": dict(sorted(statuses.items())),
+                    "not_converged_share": not_converged / commands if commands else None})
+    return out
+
+
+def _pct(x):
+    return "–" if x is None else f"{100 * x:.1f} %"
+
+
+def closed_text(rows: list | None, per_seed: bool = True) -> str:
+    """The closed-loop table of ``closed_summary`` and, with ``per_seed``, the times to F per seed."""
     if not rows:
         return "(no closed-loop runs saved)"
-    out = [f"Simulated {rows[0]['duration']:g} s per run.", "",
-           "| smoother | seed | time to F s | final formation error | min distance m | compute ms median | "
-           "iterated status counts |", "|---|---|---|---|---|---|---|"]
+    out = ["| scenario | smoother | runs | F within the run | time to F s: median (range) | final error m (median) | "
+           "min distance m | compute ms per correction: median, p90 | iterated status counts | not converged |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
+    for c in closed_summary(rows):
+        rng = "" if c["ttf_min"] is None else f" ({c['ttf_min']:.1f}-{c['ttf_max']:.1f})"
+        out.append(f"| {c['case']} | {c['smoother']} | {c['runs']} | {c['successes']}/{c['runs']} | "
+                   f"{_f(c['ttf_median'], 1)}{rng} | {_f(c['final_error_median'], 2)} | {_f(c['min_distance'], 2)} | "
+                   f"{_f(c['compute_median'], 1)}, {_f(c['compute_p90'], 1)} | {c['status_counts'] or '–'} | "
+                   f"{_pct(c['not_converged_share'])} |")
+    if not per_seed:
+        return "\n".join(out)
+    by: dict[tuple, dict] = {}
     for r in rows:
-        out.append(f"| {r['smoother']} | {r['seed']} | {_f(r['time_to_formation'], 1)} | "
-                   f"{_f(r['formation_error_final'], 2)} | {_f(r['min_distance'], 2)} | "
-                   f"{_f(r['compute_ms_median'], 1)} | {r.get('status_counts', '')} |")
+        by.setdefault((r.get("case", r.get("scenario")), r["seed"]), {})[r["smoother"]] = r
+    out += ["", "Time to F per seed, s (default → iterated; \"–\" not reached within the run):", "",
+            "| scenario | " + " | ".join(f"seed {s}" for s in sorted({k[1] for k in by})) + " |",
+            "|---|" + "---|" * len({k[1] for k in by})]
+    for case in dict.fromkeys(k[0] for k in by):
+        cells = []
+        for seed in sorted({k[1] for k in by}):
+            v = by.get((case, seed), {})
+            a, b = (v.get(sm, {}).get("time_to_formation") for sm in ("unscented", "iterated"))
+            cells.append(f"{_f(a, 1) if a is not None else '–'} → {_f(b, 1) if b is not None else '–'}"
+                         if v else "")
+        out.append(f"| {case} | " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+def mpc_text(res: dict | None) -> str:
+    """Fig. 8 at λ = 1 with the iterated smoother (``analysis.mpc_compare --add-iterated``)."""
+    if not res or "iterated" not in res:
+        return "(not run: `python -m analysis.mpc_compare --lam 1 --add-iterated --out results/analysis/mpc_compare_lam1`)"
+    tm, it, cl = res["timing"], res["iterated"], res["closed_loop"]
+    t = np.array(cl["infinite"]["t"])
+    marks = [x for x in (5.0, 10.0, 15.0) if x < cl["duration"]] + [cl["duration"]]
+    names = (("reference", "reference law alone"), ("infinite", "default smoother"),
+             ("iterated", "iterated smoother"), ("mpc", "MPC (IPOPT, warm-started)"))
+    out = ["| controller | " + " | ".join(f"error at {x:g} s, m" for x in marks) +
+           " | compute per step, all 5 robots, ms (median) | solver status counts |",
+           "|---|" + "---|" * (len(marks) + 2)]
+    for mode, label in names:
+        loop = cl[mode]
+        err = np.array(loop["formation_error"])
+        vals = [err[int(np.argmin(np.abs(t - x)))] for x in marks]
+        statuses = loop.get("status_counts") or loop.get("mpc_status_counts") or "–"
+        out.append(f"| {label} | " + " | ".join(f"{v:.2f}" for v in vals) +
+                   f" | {loop['median_step_ms_all_robots']:.1f} | {statuses} |")
+    out += ["", f"Timing states ({it['count']}, M = 4, agent 0's view, seed {res.get('seed', 0)}): default smoother "
+            f"{it['median_default_ms']:.1f} ms and iterated {it['median_iterated_ms']:.1f} ms per correction "
+            f"(medians, alternating, same run; {it['converged']}/{it['count']} converged); MPC cold "
+            f"{tm['median_mpc_ms']:.0f} ms (the saved run, {tm['mpc_converged']}/{tm['count']} converged). "
+            f"Median |ω_iterated − ω_MPC| {np.median([abs(r['u_iterated'][0] - r['u_mpc'][0]) for r in it['states']]):.3f} rad/s, "
+            f"|ω_default − ω_MPC| {np.median([abs(r['u_smoother'][0] - r['u_mpc'][0]) for r in it['states']]):.3f} rad/s."]
+    return "\n".join(out)
+
+
+def sweep_text(res: dict | None) -> str:
+    """The sweep's λ = 1 cells, default against iterated (``analysis.sweep --smoothers``)."""
+    if not res or not res.get("cells"):
+        return "(not run: `python -m analysis.sweep --smoothers --seeds 5`)"
+    cfg = res["config"]
+    out = [f"{cfg['episodes_paired']} paired episodes of {cfg['duration']:g} s, seeds 1-{cfg['seeds']}, λ = "
+           f"{cfg['lam']:g}, the paper's law.", "",
+           "| R | σ | v₀ m/s | smoother | success | time to F s (median) | final error m (median) | "
+           "state cost (median) | compute ms/call: median, p90 | not converged |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for c in sorted(res["cells"], key=lambda c: (c["size"], c["sigma"], c["speed"], c["smoother"] != "unscented")):
+        out.append(f"| {c['size']} | {c['sigma']:g} | {c['speed']:g} | {c['smoother']} | {c['successes']}/{c['seeds']} | "
+                   f"{_f(c['time_to_formation_median'], 1)} | {_f(c['formation_error_final_median'], 2)} | "
+                   f"{_f(c['state_cost_median'], 0)} | {_f(c['compute_ms_median'], 2)}, "
+                   f"{_f(c['compute_ms_p90_median'], 1)} | {_pct(c['not_converged_share'])} |")
     return "\n".join(out)
 
 
@@ -126,13 +231,13 @@ def closed_loop_cost_text(rows: list | None) -> str:
     if not rows:
         return "(not run)"
     out = ["| scenario | mode | M | tolerance | corrections | default median ms | iterated cold ms (ratio, passes) | "
-           "iterated warm ms (ratio, passes) | ratio of means cold, warm | starts |", "|---|---|---|---|---|---|---|---|---|---|"]
+           "iterated warm ms (ratio, passes) | ratio of means cold, warm | starts | measured |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         out.append(f"| {r['scenario']} {' '.join(r['params'])} | {r['mode']} | {r['m']} | {r['tol']:g} | "
                    f"{r['corrections']} | {r['default_median_ms']:.2f} | {r['cold_median_ms']:.1f} "
                    f"({r['ratio_cold']:.1f}×, {r['median_passes_cold']:g}) | {r['warm_median_ms']:.1f} "
                    f"({r['ratio_warm']:.1f}×, {r['median_passes_warm']:g}) | {r['ratio_mean_cold']:.1f}×, "
-                   f"{r['ratio_mean_warm']:.1f}× | {r['starts']} |")
+                   f"{r['ratio_mean_warm']:.1f}× | {r['starts']} | {r.get('date', 'undated')} |")
     r4 = [r for r in rows if r["m"] == 4 and r["mode"] == "infinite"]
     if r4:
         ratio = r4[0]["ratio_warm"]
@@ -182,7 +287,8 @@ def write() -> None:
         validation=validation_text(val), bench=bench_text(bench), closed=closed_text(closed),
         other=other, states_table=state_table(far),
         tradeoff=tradeoff_text(_load_json(fs.OUT / "far_lam1_tradeoff.json")),
-        closed_cost=closed_loop_cost_text(_load_json(fs.OUT / "closed_loop_cost.json")))
+        closed_cost=closed_loop_cost_text(_load_json(fs.OUT / "closed_loop_cost.json")),
+        mpc=mpc_text(_load_json(MPC_LAM1)), sweep=sweep_text(_load_json(SWEEP)))
     REPORT.write_text(text)
 
 

@@ -45,6 +45,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
+import datetime  # noqa: E402
 import json  # noqa: E402
 import statistics  # noqa: E402
 import subprocess  # noqa: E402
@@ -226,7 +227,7 @@ def compare_smoother(name: str, lam: float, sizes: list[int], states: int, round
                          "default_median_ms": statistics.median(here), "default_min_ms": min(here),
                          "median_ms": statistics.median(there), "min_ms": min(there),
                          "ratio_of_medians": statistics.median(there) / statistics.median(here),
-                         "median_passes": statistics.median(iters), "samples": len(there)})
+                         "median_passes": statistics.median(iters), "samples": len(there), "date": _today()})
             if json_out is not None:           # after every row: a long run keeps what it measured
                 json_out.parent.mkdir(parents=True, exist_ok=True)
                 json_out.write_text(json.dumps(rows, indent=1))
@@ -274,7 +275,7 @@ def compare_closed_loop(scenario: str, params: list[str], duration: float, robot
            "ratio_mean_cold": mean["cold"] / mean["default"], "ratio_mean_warm": mean["warm"] / mean["default"],
            "median_passes_cold": statistics.median(passes["cold"]),
            "median_passes_warm": statistics.median(passes["warm"]),
-           "mean_passes_warm": statistics.fmean(passes["warm"]), "starts": counts}
+           "mean_passes_warm": statistics.fmean(passes["warm"]), "starts": counts, "date": _today()}
     print(f"{scenario} {' '.join(params)} ({mode}, M = {row['m']}, {row['corrections']} corrections of "
           f"{duration:g} s, tol {other.smoother_tol:g}): default {med['default']:.2f} ms, iterated cold "
           f"{med['cold']:.2f} ms ({row['ratio_cold']:.1f}x, median {row['median_passes_cold']:g} passes), warm "
@@ -286,6 +287,11 @@ def compare_closed_loop(scenario: str, params: list[str], duration: float, robot
         json_out.parent.mkdir(parents=True, exist_ok=True)
         json_out.write_text(json.dumps(rows, indent=1))
     return 0
+
+
+def _today() -> str:
+    """The measurement's UTC date (ISO), kept with the rows it dates."""
+    return datetime.datetime.now(datetime.timezone.utc).date().isoformat()
 
 
 def _fmt(samples: list[float]) -> str:

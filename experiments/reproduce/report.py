@@ -482,27 +482,40 @@ def far_states_section(summary_path: Path) -> str:
     rows = "\n".join(f"| {FAR_STATES_NAMES.get(name, name)} | {b['median_abs_diff_omega']:.3f} | "
                      f"{b['median_abs_diff_accel']:.3f} | {b['corr_omega']:.3f} |"
                      for name, b in far["by_smoother"].items())
+    from analysis import far_states_report as fr
     base = summary_path.parent
     cost = ""
-    bench = base / "bench_m4.json"
-    if bench.exists():
-        rows_b = json.loads(bench.read_text(encoding="utf-8"))
-        cost = ("\n\nCost per correction at M = 4, λ = 1, against the default in the same run: " + "; ".join(
-            f"{r['mode']} {r['median_ms']:.0f} ms against {r['default_median_ms']:.1f} ms ({r['ratio_of_medians']:.0f}×, "
-            f"median {r['median_passes']:.0f} passes)" for r in rows_b)
-            + f" (target ≤ 5×: {'met' if max(r['ratio_of_medians'] for r in rows_b) <= 5 else 'not met'}).")
+    bench = [r for name in ("bench_m4.json", "bench_m16.json") if (base / name).exists()
+             for r in json.loads((base / name).read_text(encoding="utf-8"))]
+    if bench:
+        cost = ("\n\nCost per correction, λ = 1, random far starts, cold, against the default in the same run: " + "; ".join(
+            f"M = {r['m']} {r['mode']} {r['median_ms']:.0f} ms against {r['default_median_ms']:.1f} ms "
+            f"({r['ratio_of_medians']:.0f}×, median {r['median_passes']:.0f} passes, {r.get('date', 'undated')})"
+            for r in sorted(bench, key=lambda r: (r["m"], r["mode"] != "infinite"))) + ".")
+    warm = base / "closed_loop_cost.json"
+    if warm.exists():
+        rows_w = json.loads(warm.read_text(encoding="utf-8"))
+        cost += (" On the views of an iterated episode (M = 4), warm-started as the agent runs it: " + "; ".join(
+            f"{r['scenario']}{' ' + ' '.join(r['params']) if r['params'] else ''} {r['warm_median_ms']:.1f} ms "
+            f"against {r['default_median_ms']:.2f} ms ({r['ratio_warm']:.1f}×, cold {r['ratio_cold']:.1f}×, "
+            f"{r.get('date', 'undated')})" for r in rows_w)
+            + f" (target ≤ 5× at M = 4: {'met' if all(r['ratio_warm'] <= 5 for r in rows_w if r['mode'] == 'infinite') else 'not met'}"
+            " for the infinite horizon).")
     loop = ""
     closed = base / "closed_loop.json"
     if closed.exists():
-        runs = json.loads(closed.read_text(encoding="utf-8"))
-        def ttf(r):
-            return "not reached" if r["time_to_formation"] is None else f"{r['time_to_formation']:.1f} s"
-        by = {}
-        for r in runs:
-            by.setdefault(r["seed"], {})[r["smoother"]] = r
-        loop = ("\n\nClosed loop, `pentagon-infinite-lam1` (" + f"{runs[0]['duration']:.0f}" + " s), time to F, unscented → iterated: "
-                + "; ".join(f"seed {seed}: {ttf(v['unscented'])} → {ttf(v['iterated'])}" for seed, v in sorted(by.items())
-                            if "unscented" in v and "iterated" in v) + ".")
+        loop = ("\n\nClosed loop at λ = 1 (`python -m experiments.far_closed_loop`; success: F within the run; compute "
+                "per correction from each run's record, not a same-run ratio):\n\n"
+                + fr.closed_text(json.loads(closed.read_text(encoding="utf-8")), per_seed=False))
+    mpc_res = base.parent / "mpc_compare_lam1" / "mpc_compare.json"
+    if mpc_res.exists():
+        res = json.loads(mpc_res.read_text(encoding="utf-8"))
+        if "iterated" in res:
+            loop += "\n\nFig. 8 at λ = 1 with the iterated smoother as a third controller:\n\n" + fr.mpc_text(res)
+    sweep_res = base.parent / "sweep" / "smoother.json"
+    if sweep_res.exists():
+        loop += ("\n\nThe sweep's λ = 1 cells (σ = 0.1), default against iterated:\n\n"
+                 + fr.sweep_text(json.loads(sweep_res.read_text(encoding="utf-8"))))
     return ("## Far from formation: the smoother against the path integral\n\n"
             f"{far['states']} states at λ = 1, M = 4, formation error {lo:.1f}-{hi:.1f} m, each robot's correction "
             "against a tempered SMC estimate of the path-integral control (52) (`analysis.pi_smc`, independent "
