@@ -147,16 +147,16 @@ def closed_text(rows: list | None, per_seed: bool = True) -> str:
     by: dict[tuple, dict] = {}
     for r in rows:
         by.setdefault((r.get("case", r.get("scenario")), r["seed"]), {})[r["smoother"]] = r
-    out += ["", "Time to F per seed, s (default → iterated; \"–\" not reached within the run):", "",
+    out += ["", "Time to F per seed, s (default → iterated; \"–\" not reached within the run, n/a not run):", "",
             "| scenario | " + " | ".join(f"seed {s}" for s in sorted({k[1] for k in by})) + " |",
             "|---|" + "---|" * len({k[1] for k in by})]
     for case in dict.fromkeys(k[0] for k in by):
         cells = []
         for seed in sorted({k[1] for k in by}):
             v = by.get((case, seed), {})
-            a, b = (v.get(sm, {}).get("time_to_formation") for sm in ("unscented", "iterated"))
-            cells.append(f"{_f(a, 1) if a is not None else '–'} → {_f(b, 1) if b is not None else '–'}"
-                         if v else "")
+            ttf = [("n/a" if sm not in v else "–" if v[sm]["time_to_formation"] is None
+                    else _f(v[sm]["time_to_formation"], 1)) for sm in ("unscented", "iterated")]
+            cells.append(" → ".join(ttf) if v else "")
         out.append(f"| {case} | " + " | ".join(cells) + " |")
     return "\n".join(out)
 
