@@ -114,7 +114,15 @@ def closed_summary(rows: list | None) -> list[dict]:
         not_converged = sum(n for st, n in statuses.items() if st not in CONVERGED_STATUSES)
         med = (lambda key: float(np.median([r[key] for r in rs if r.get(key) is not None]))
                if any(r.get(key) is not None for r in rs) else None)
+        hist: dict[int, int] = {}
+        for r in rs:
+            for k, c in (r.get("passes_histogram") or {}).items():
+                hist[int(k)] = hist.get(int(k), 0) + c
+        passes = np.repeat(np.array(list(hist), dtype=float), list(hist.values())) if hist else np.zeros(0)
         out.append({"case": case, "smoother": smoother, "runs": len(rs), "duration": rs[0]["duration"],
+                    "passes_median": float(np.median(passes)) if passes.size else None,
+                    "passes_mean": float(passes.mean()) if passes.size else None,
+                    "passes_at_most_2": float(np.mean(passes <= 2)) if passes.size else None,
                     "successes": len(ttf), "ttf_median": float(np.median(ttf)) if ttf else None,
                     "ttf_min": min(ttf) if ttf else None, "ttf_max": max(ttf) if ttf else None,
                     "final_error_median": med("formation_error_final"),
@@ -134,14 +142,16 @@ def closed_text(rows: list | None, per_seed: bool = True) -> str:
     if not rows:
         return "(no closed-loop runs saved)"
     out = ["| scenario | smoother | runs | F within the run | time to F s: median (range) | final error m (median) | "
-           "min distance m | compute ms per correction: median, p90 | iterated status counts | not converged |",
-           "|---|---|---|---|---|---|---|---|---|---|"]
+           "min distance m | compute ms per correction: median, p90 | iterated status counts | not converged | "
+           "passes: median, mean, share ≤ 2 |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in closed_summary(rows):
         rng = "" if c["ttf_min"] is None else f" ({c['ttf_min']:.1f}-{c['ttf_max']:.1f})"
         out.append(f"| {c['case']} | {c['smoother']} | {c['runs']} | {c['successes']}/{c['runs']} | "
                    f"{_f(c['ttf_median'], 1)}{rng} | {_f(c['final_error_median'], 2)} | {_f(c['min_distance'], 2)} | "
                    f"{_f(c['compute_median'], 1)}, {_f(c['compute_p90'], 1)} | {c['status_counts'] or '–'} | "
-                   f"{_pct(c['not_converged_share'])} |")
+                   f"{_pct(c['not_converged_share'])} | "
+                   + ("–" if c["passes_median"] is None else
+                      f"{c['passes_median']:g}, {c['passes_mean']:.1f}, {_pct(c['passes_at_most_2'])}") + " |")
     if not per_seed:
         return "\n".join(out)
     by: dict[tuple, dict] = {}

@@ -6,8 +6,8 @@ default ``pentagon-infinite-lam1`` and ``pentagon-cuf`` at λ = 1) in process
 smoother, and writes ``results/analysis/far_states/closed_loop.json``: time to F,
 final formation error, closest approach, compute per correction (median, p90,
 p99 over every robot's commands) and, for the iterated smoother, how often each
-status was reported (the record's solver_status) and the metrics' count of
-non-converged commands. Resumable: a finished run directory is not rerun, and
+status was reported (the metrics' solver_status_counts), the count of
+non-converged commands and the histogram of passes per command. Resumable: a finished run directory is not rerun, and
 the JSON is rewritten after each run.
 """
 
@@ -45,6 +45,7 @@ def row_of(case: str, smoother: str, seed: int, duration: float, rd: Path) -> di
     m = json.loads((rd / "metrics.json").read_text())
     rec = read_record(rd)
     ms = rec.compute_ms[np.isfinite(rec.compute_ms)]
+    iters = rec.solver_iters[rec.solver_iters >= 0] if rec.solver_iters is not None else np.zeros(0, int)
     pct = (lambda q: float(np.percentile(ms, q)) if ms.size else None)
     ttf = m.get("time_to_formation")
     return {"case": case, "scenario": name, "params": params, "smoother": smoother, "seed": seed,
@@ -55,6 +56,7 @@ def row_of(case: str, smoother: str, seed: int, duration: float, rd: Path) -> di
             "compute_ms_p99": pct(99), "compute_ms_mean": float(ms.mean()) if ms.size else None,
             "status_counts": m.get("solver_status_counts", {}),
             "solver_not_converged": m.get("solver_not_converged"),
+            "passes_histogram": {int(k): int(c) for k, c in enumerate(np.bincount(iters)) if c},
             "wall_s": m.get("wall_s"), "run_dir": str(rd)}
 
 
