@@ -123,15 +123,17 @@ def resmooth(tag: str) -> None:
         f.write_text("".join(json.dumps(r) + "\n" for r in recs))
 
 
-def tradeoff(tag: str, caps=(3, 5, 10, 20, 50), tols=(3e-3, 1e-2, 3e-2)) -> list[dict]:
+def tradeoff(tag: str, caps=(3, 5, 10, 20, 50), tols=(1e-3, 3e-3, 1e-2, 3e-2)) -> list[dict]:
     """Accuracy against the saved SMC estimates when the iterated smoother stops after ``caps``
-    passes (cost ∝ passes; tolerance the default), then at the default cap with the looser
-    ``tols`` (rad/s, m/s²): written to ``<tag>_tradeoff.json``."""
+    passes (cost ∝ passes; tolerance the default), then at the default cap with the other
+    ``tols`` (rad/s, m/s²; the default's row is not repeated): written to ``<tag>_tradeoff.json``."""
     recs = load(tag)
     states = draw_states(tag.split("_")[0], 1 + max(r["index"] for r in recs), recs[0].get("seed", 0))
     rows = []
     default = ControllerConfig()
-    for cap, tol in [(c, default.smoother_tol) for c in caps] + [(default.smoother_iters, t) for t in tols]:
+    runs = [(c, default.smoother_tol) for c in caps]
+    runs += [(default.smoother_iters, t) for t in tols if (default.smoother_iters, t) not in runs]
+    for cap, tol in runs:
         us, ms = [], []
         for r in recs:
             st = states[r["index"]]

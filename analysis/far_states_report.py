@@ -250,9 +250,12 @@ def closed_loop_cost_text(rows: list | None) -> str:
                    f"{r['ratio_mean_warm']:.1f}× | {r['starts']} | {r.get('date', 'undated')} |")
     r4 = [r for r in rows if r["m"] == 4 and r["mode"] == "infinite"]
     if r4:
-        ratio = r4[0]["ratio_warm"]
-        out.append(f"\nTarget ≤ 5× the default at M = 4, in closed loop with the warm start: "
-                   f"{'met' if ratio <= 5 else 'NOT met'} ({ratio:.1f}× for the infinite horizon).")
+        ratio, mean = r4[0]["ratio_warm"], r4[0]["ratio_mean_warm"]
+        verdict = ("met" if ratio <= 5 and mean <= 5 else "met on the median, NOT on the mean" if ratio <= 5
+                   else "NOT met")
+        out.append(f"\nTarget ≤ 5× the default at M = 4, in closed loop with the warm start: {verdict} "
+                   f"(the infinite horizon: {ratio:.1f}× the median, {mean:.1f}× the mean, the default's median "
+                   f"{r4[0]['default_median_ms']:.2f} ms in that run).")
     return "\n".join(out)
 
 

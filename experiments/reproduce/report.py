@@ -495,12 +495,16 @@ def far_states_section(summary_path: Path) -> str:
     warm = base / "closed_loop_cost.json"
     if warm.exists():
         rows_w = json.loads(warm.read_text(encoding="utf-8"))
-        cost += (" On the views of an iterated episode (M = 4), warm-started as the agent runs it: " + "; ".join(
-            f"{r['scenario']}{' ' + ' '.join(r['params']) if r['params'] else ''} {r['warm_median_ms']:.1f} ms "
-            f"against {r['default_median_ms']:.2f} ms ({r['ratio_warm']:.1f}×, cold {r['ratio_cold']:.1f}×, "
-            f"{r.get('date', 'undated')})" for r in rows_w)
-            + f" (target ≤ 5× at M = 4: {'met' if all(r['ratio_warm'] <= 5 for r in rows_w if r['mode'] == 'infinite') else 'not met'}"
-            " for the infinite horizon).")
+        inf = [r for r in rows_w if r["mode"] == "infinite"]
+        verdict = ("met" if all(r["ratio_warm"] <= 5 and r["ratio_mean_warm"] <= 5 for r in inf) else
+                   "met on the median, not on the mean" if all(r["ratio_warm"] <= 5 for r in inf) else "not met")
+        cost += (" On the views of an iterated episode's first 6 s (M = 4), warm-started as the agent runs it: "
+                 + "; ".join(
+                     f"{r['scenario']}{' ' + ' '.join(r['params']) if r['params'] else ''} {r['warm_median_ms']:.1f} ms "
+                     f"against {r['default_median_ms']:.2f} ms ({r['ratio_warm']:.1f}× the median, "
+                     f"{r['ratio_mean_warm']:.1f}× the mean; cold {r['ratio_cold']:.1f}×; {r.get('date', 'undated')})"
+                     for r in rows_w)
+                 + f" (target ≤ 5× at M = 4: {verdict} for the infinite horizon).")
     loop = ""
     closed = base / "closed_loop.json"
     if closed.exists():
