@@ -399,6 +399,8 @@ class Reproduction:
                           lambda: mpc_compare.run_mpc_compare(d, self.aq, lam=1.0, duration=20.0),
                           self.aq, lambda res: "literal_euler" in res and res.get("lam") == 1.0,
                           self.s.report_only)
+        if "iterated" not in res and not self.s.report_only:    # the iterated smoother on the same loop
+            res = mpc_compare.add_iterated(d)
         self.data["mpc_compare_lam1"] = res
         self.fig("fig8_mpc_compare_lam1", d / "mpc_compare.png")
 
