@@ -248,6 +248,35 @@ def summarise(records: list[dict]) -> dict:
     return out
 
 
+def add_iterated(out_dir: Path) -> dict:
+    """Add the iterated smoother's correction (``smoother = "iterated"``, the mode's first
+    step, docs/iterated.md) to a saved check's states (the same states, redrawn from its
+    seed) and its agreement with the SMC estimate to the summary; rewrites the JSON."""
+    path = out_dir / "pi_obstacles.json"
+    result = json.loads(path.read_text(encoding="utf-8"))
+    cfg = result["config"]
+    config = ControllerConfig(lam=cfg["lam"], obstacle_weight=cfg["obstacle_weight"],
+                              obstacle_margin=cfg["obstacle_margin"], robot_radius=cfg["robot_radius"])
+    it = config.replace(smoother="iterated")
+    sts = obstacle_states(cfg["states"], np.random.default_rng(cfg["seed"]), config.robot_radius)
+    for st, rec in zip(sts, result["states"]):
+        view = local_view(st["states"], 0, None, st["deltas"], obstacles=st["obstacles"])
+        c = correction(build_problem(view, it), "infinite", it)
+        rec["u_iterated"], rec["iterated_status"], rec["iterated_passes"] = c.u.tolist(), c.status, c.iters
+    recs = [r for r in result["states"] if "smc" in r]
+    ui = np.array([r["u_iterated"][:2] for r in recs])
+    sm = np.array([r["smc"]["u"][:2] for r in recs])
+    result["summary"]["smc_iterated"] = {
+        "states": len(recs), "median_abs_diff_omega": float(np.median(np.abs(ui[:, 0] - sm[:, 0]))),
+        "median_abs_diff_accel": float(np.median(np.abs(ui[:, 1] - sm[:, 1]))),
+        "corr_omega": float(np.corrcoef(ui[:, 0], sm[:, 0])[0, 1]),
+        "corr_accel": float(np.corrcoef(ui[:, 1], sm[:, 1])[0, 1]),
+        "median_accel_bias": float(np.median(ui[:, 1] - sm[:, 1])),
+        "converged": sum(r["iterated_status"] == "converged" for r in recs)}
+    path.write_text(json.dumps(result, indent=1), encoding="utf-8")
+    return result
+
+
 def plot(records: list[dict], path: Path) -> None:
     """ω and a of the smoother against the estimate (±2 SE), coloured by clearance."""
     import matplotlib
@@ -304,7 +333,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                     help="another controller config value (e.g. obstacle_weight=500); repeatable")
     ap.add_argument("--out", type=Path, default=OUT, help=f"output directory (default {OUT})")
+    ap.add_argument("--add-iterated", action="store_true",
+                    help="add the iterated smoother's corrections to the saved check in --out and stop")
     args = ap.parse_args(argv)
+    if args.add_iterated:
+        s = add_iterated(args.out)["summary"]["smc_iterated"]
+        print(f"iterated against SMC on {s['states']} states: median |Δω| {s['median_abs_diff_omega']:.3f} rad/s, "
+              f"|Δa| {s['median_abs_diff_accel']:.3f} m/s², corr ω {s['corr_omega']:.3f}, "
+              f"{s['converged']} converged")
+        return 0
     from protocol.scenario import parse_param
     params = dict(parse_param(p) for p in args.param)
     config = ControllerConfig(lam=args.lam, **params)

@@ -602,6 +602,12 @@ def obstacles_section(analysis_dir: Path) -> str:
                          f"correlation of ω {b['corr_omega']:.3f}, of a {b['corr_accel']:.3f}; median |z| of ω "
                          f"{b['median_abs_z_omega']:.2f}, within 2 SE {b['within_2se_omega']:.0%}; the smoother's a "
                          f"minus the SMC's: median {b['median_accel_bias']:+.3f} m/s².")
+        if "smc_iterated" in ps:
+            b = ps["smc_iterated"]
+            lines.append(f"- The iterated smoother (`smoother = \"iterated\"`, the mode's first step) on the same states "
+                         f"against the same SMC estimates: median |Δω| {b['median_abs_diff_omega']:.3f} rad/s, median "
+                         f"|Δa| {b['median_abs_diff_accel']:.3f} m/s², correlation of ω {b['corr_omega']:.3f}, of a "
+                         f"{b['corr_accel']:.3f} ({b['converged']}/{b['states']} converged).")
         if "trusted" in ps:
             t = ps["trusted"]["omega"]
             lines.append(f"- Against importance sampling where its ESS ≥ {pim_min_ess()}: median |z| of ω "
