@@ -132,6 +132,7 @@ def test_quick_comparison_writes_its_figure_and_table(tmp_path):
     assert loops["mpc"]["mpc_solves"] == 5 * 3
 
 
+@pytest.mark.slow   # about 2-3 minutes: runs the closed loop of Fig. 8 with the iterated smoother
 def test_the_iterated_smoother_is_added_on_the_saved_states_and_loop(tmp_path):
     from analysis.mpc_compare import add_iterated, run_mpc_compare
     run_mpc_compare(tmp_path, quick=True, lam=1.0)

@@ -128,10 +128,10 @@ def test_a_non_finite_result_falls_back_to_the_reference_law(monkeypatch):
 
     real = controller.compute_control
 
-    def broken(view, mode, config, mpc_state=None):
+    def broken(view, mode, config, *rest):
         if mode == "cuf":
             return ControlResult(0.1, 0.0, math.inf, 0.0)
-        return real(view, mode, config, mpc_state)
+        return real(view, mode, config, *rest)
 
     monkeypatch.setattr(controller, "compute_control", broken)
     decision = Decider("cuf", ControllerConfig())(_view(1.0, 1.0), t=0.0)
