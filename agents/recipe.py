@@ -114,6 +114,12 @@ def run_config(scenario: Scenario | None, params: Params = None) -> ControllerCo
         raise ConfigError(text) from None
     if scenario is not None:
         _check_limits(config, scenario)
+        if scenario.controller == "mpc" and scenario.obstacles:
+            raise ConfigError("controller.mode: the mpc baseline (agents/mpc.py) does not model obstacles "
+                              "(the scenario has [[obstacles]]); choose cuf or infinite")
+        if scenario.controller == "mpc" and config.reference != DEFAULT_LAW:
+            raise ConfigError(f"controller.reference: the mpc baseline writes {DEFAULT_LAW} out symbolically "
+                              f"(agents/mpc.py) and cannot use {config.reference}; choose cuf or infinite")
         if scenario.obstacles and config.smoother not in ("unscented", "iterated"):
             raise ConfigError(f"controller.smoother: smoother={config.smoother} does not take obstacles "
                               "(the scenario has [[obstacles]]); use smoother=iterated or smoother=unscented")

@@ -95,3 +95,16 @@ def test_a_scenario_with_obstacles_takes_gauss_newton_and_refuses_ipls_naming_th
     with pytest.raises(ConfigError, match=r"controller\.smoother: smoother=iterated-posterior does not take "
                                           r"obstacles"):
         run_config(sc, ["smoother='iterated-posterior'"])
+
+
+def test_the_mpc_baseline_is_refused_before_a_run_with_obstacles_or_a_plug_in_law():
+    from pathlib import Path
+
+    from protocol.scenario import load_scenario
+    root = Path(__file__).resolve().parents[2]
+    sc = load_scenario(root / "launch" / "scenarios" / "pentagon-obstacles.toml").with_overrides(controller="mpc")
+    with pytest.raises(ConfigError, match="controller.mode: the mpc baseline .* obstacles"):
+        run_config(sc)
+    plain = sc.with_overrides(obstacles=())
+    with pytest.raises(ConfigError, match="controller.reference: the mpc baseline"):
+        run_config(plain)
