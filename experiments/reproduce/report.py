@@ -575,6 +575,8 @@ def obstacles_section(analysis_dir: Path) -> str:
             lines.append(f"- CUF on the {f} field reached F in {c['reached_f']}/{c['seeds']} seeds"
                          + ("" if c["time_to_formation_median"] is None else
                             f" (median {c['time_to_formation_median']:.1f} s)") + ".")
+    lines.append("- Where a smoother touches and why (the blind reference law's pull against the "
+                 "correction), and the paper's law without cruise control: docs/controller.md §11.6-§11.7.")
     lines += ["", "![obstacle study](analysis/obstacles/study.png)", ""]
     gif = analysis_dir.parent / "figures" / "pentagon-obstacles.gif"
     if gif.exists():
