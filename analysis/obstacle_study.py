@@ -38,6 +38,7 @@ from analysis.sweep import SCENARIOS, episode
 from protocol.scenario import ObstacleSpec, Scenario, load_scenario
 
 OUT = Path(__file__).resolve().parents[1] / "results" / "analysis" / "obstacles"
+FIGURE = OUT.parents[1] / "figures" / "obstacle_study.png"   # the committed copy (results/figures)
 BASE = "pentagon-obstacles"
 DENSITIES = {"sparse": 4, "medium": 7, "dense": 10}    # discs in the corridor
 CORRIDOR = (6.0, 46.0, -8.0, 8.0)                       # x0, x1, y0, y1 (m), in front of the start
@@ -206,6 +207,8 @@ def run(out_dir: Path, seeds: int, duration: float | None = None, progress: bool
     (out_dir / "study.json").write_text(json.dumps(result, indent=1), encoding="utf-8")
     (out_dir / "study.md").write_text(markdown_table(summary) + "\n", encoding="utf-8")
     plot(summary, out_dir / "study.png")
+    if out_dir.resolve() == OUT.resolve():
+        plot(summary, FIGURE)
     return result
 
 

@@ -57,6 +57,7 @@ from analysis.closedloop import local_view
 from world import formation
 
 OUT = Path(__file__).resolve().parents[1] / "results" / "analysis" / "pi_obstacles"
+FIGURE = OUT.parents[1] / "figures" / "pi_obstacles.png"   # the committed copy (results/figures)
 CLOSE = 1.0   # m: the "close" tier of clearances (< 1 m) against "mid" (1-3 m)
 
 
@@ -274,28 +275,40 @@ def add_iterated(out_dir: Path) -> dict:
         "median_accel_bias": float(np.median(ui[:, 1] - sm[:, 1])),
         "converged": sum(r["iterated_status"] == "converged" for r in recs)}
     path.write_text(json.dumps(result, indent=1), encoding="utf-8")
+    plot(result["states"], out_dir / "pi_obstacles.png")
+    if out_dir.resolve() == OUT.resolve():
+        plot(result["states"], FIGURE)
     return result
 
 
 def plot(records: list[dict], path: Path) -> None:
-    """ω and a of the smoother against the estimate (±2 SE), coloured by clearance."""
+    """ω and a of the smoothers against the path-integral estimate (the SMC one where the
+    check ran it, else importance sampling; ±2 SE), the unscented smoother coloured by
+    clearance, the iterated smoother (where added) as crosses."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.6))
     clear = np.array([r["clearance"] for r in records])
+    smc = all("smc" in r for r in records)
     for ax, col, name in zip(axes, (0, 1), ("ω (rad/s)", "a (m/s²)")):
-        mc = np.array([r["u_mc"][col] for r in records])
+        est = np.array([(r["smc"]["u"] if smc else r["u_mc"])[col] for r in records])
+        se = np.array([(r["smc"]["se"] if smc else r["se"])[col] for r in records])
         sm = np.array([r["u_smoother"][col] for r in records])
-        se = np.array([r["se"][col] for r in records])
-        ax.errorbar(mc, sm, xerr=2 * se, fmt="none", ecolor="0.7", zorder=1)
-        sc = ax.scatter(mc, sm, c=clear, cmap="viridis", s=22, zorder=2)
-        lo, hi = min(mc.min(), sm.min()), max(mc.max(), sm.max())
+        ax.errorbar(est, sm, xerr=2 * se, fmt="none", ecolor="0.7", zorder=1)
+        sc = ax.scatter(est, sm, c=clear, cmap="viridis", s=22, zorder=2, label="unscented (default)")
+        ys = [sm]
+        if all("u_iterated" in r for r in records):
+            it = np.array([r["u_iterated"][col] for r in records])
+            ax.scatter(est, it, marker="x", c="k", s=22, zorder=3, label="iterated")
+            ys.append(it)
+        lo, hi = min(est.min(), *(y.min() for y in ys)), max(est.max(), *(y.max() for y in ys))
         ax.plot([lo, hi], [lo, hi], "k--", lw=0.8)
-        ax.set_xlabel(f"path integral (Monte Carlo) {name}")
+        ax.set_xlabel(f"path integral ({'SMC' if smc else 'importance sampling'}) {name}")
         ax.set_ylabel(f"smoother {name}")
+        ax.legend(fontsize=8)
     fig.colorbar(sc, ax=axes, label="robot 0's clearance to the nearest obstacle (m)")
-    fig.suptitle("Obstacle cost: smoother correction against the path-integral estimate (52)")
+    fig.suptitle("Obstacle cost: the smoothers' correction against the path-integral control (52)")
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -321,6 +334,8 @@ def run(out_dir: Path, states: int, paths: int, config: ControllerConfig, seed: 
               "summary": summarise(records), "states": records}
     (out_dir / "pi_obstacles.json").write_text(json.dumps(result, indent=1), encoding="utf-8")
     plot(records, out_dir / "pi_obstacles.png")
+    if out_dir.resolve() == OUT.resolve():
+        plot(records, FIGURE)
     return result
 
 

@@ -577,7 +577,7 @@ def obstacles_section(analysis_dir: Path) -> str:
                             f" (median {c['time_to_formation_median']:.1f} s)") + ".")
     lines.append("- Where a smoother touches and why (the blind reference law's pull against the "
                  "correction), and the paper's law without cruise control: docs/controller.md §11.6-§11.7.")
-    lines += ["", "![obstacle study](analysis/obstacles/study.png)", ""]
+    lines += ["", "![obstacle study](figures/obstacle_study.png)", ""]
     gif = analysis_dir.parent / "figures" / "pentagon-obstacles.gif"
     if gif.exists():
         lines += ["CUF on the shipped field, seed 1 (`python -m launch animate RUN_DIR`): the discs in grey.", "",
@@ -615,7 +615,7 @@ def obstacles_section(analysis_dir: Path) -> str:
             lines.append(f"- Against importance sampling where its ESS ≥ {pim_min_ess()}: median |z| of ω "
                          f"{t['median_abs_z']:.2f}, within 2 SE {t['within_2se']:.0%}, correlation "
                          f"{t['correlation']:.3f}.")
-        lines += ["", "![pi near obstacles](analysis/pi_obstacles/pi_obstacles.png)", ""]
+        lines += ["", "![pi near obstacles](figures/pi_obstacles.png)", ""]
     return "\n".join(lines) + "\n"
 
 
