@@ -78,30 +78,17 @@ def ut_params(n: int, config: ControllerConfig) -> tuple[float, float, float]:
 
 
 @functools.lru_cache(maxsize=64)
-def smoothing_constants(m: int, mode: str, config: ControllerConfig) -> tuple:
-    """(qk, rk, is_end, ends, α, β_ut, κ) of a mode for M neighbours, read-only.
+def smoothing_constants(m: int, mode: str, config: ControllerConfig, obstacles: bool = False) -> tuple:
+    """(qk, rk, is_end, ends, α, β_ut, κ) of a mode for M neighbours, read-only; obstacles:
+    of the obstacle model (n = 4M + 4, 4M + 1 rows; docs/controller.md §11).
 
     Everything of the smoothing problem that depends on the config and M only
     (the noise schedules (56)-(59), the horizon ends, the UT parameters),
     built once (memoised: the same immutable arrays for every call).
     """
-    n = 4 * m + 2
+    n = 4 * m + (4 if obstacles else 2)
     steps, beta, ends = horizon_spec(mode, config)
-    sigma2, qdiag, _ = model_constants(config, m)
-    qk, rk = noise_schedules(sigma2, qdiag, config, steps, beta)
-    is_end = np.zeros(steps + 1, dtype=np.int64)
-    is_end[ends] = 1
-    for a in (qk, rk, is_end, ends):
-        a.setflags(write=False)
-    return (qk, rk, is_end, ends) + ut_params(n, config)
-
-
-@functools.lru_cache(maxsize=64)
-def obstacle_smoothing_constants(m: int, mode: str, config: ControllerConfig) -> tuple:
-    """``smoothing_constants`` of the obstacle model (n = 4M + 4, 4M + 1 rows; docs/controller.md §11)."""
-    n = 4 * m + 4
-    steps, beta, ends = horizon_spec(mode, config)
-    sigma2, qdiag = obstacle_constants(config, m)
+    sigma2, qdiag = obstacle_constants(config, m) if obstacles else model_constants(config, m)[:2]
     qk, rk = noise_schedules(sigma2, qdiag, config, steps, beta)
     is_end = np.zeros(steps + 1, dtype=np.int64)
     is_end[ends] = 1
@@ -118,7 +105,7 @@ def forward(problem: Problem, mode: str, config: ControllerConfig, reuse: bool =
     the result is valid until the thread's next forward pass.
     """
     if problem.k:
-        qk, rk, is_end, ends, alpha, ut_beta, kappa = obstacle_smoothing_constants(problem.m, mode, config)
+        qk, rk, is_end, ends, alpha, ut_beta, kappa = smoothing_constants(problem.m, mode, config, obstacles=True)
         kernel = smoother.law_forward_obstacle(problem.law, terminal=ends.shape[0] > 0)
         return kernel(augmented(problem), problem.m, problem.delta, problem.params, qk, rk, is_end, alpha,
                       ut_beta, kappa, config.terminal_iters, problem.obstacles.copy(), config.obstacle_margin,
@@ -139,40 +126,22 @@ def smoothed_first_mean(problem: Problem, mode: str, config: ControllerConfig) -
 
 
 @functools.lru_cache(maxsize=64)
-def iterated_horizons(m: int, mode: str, config: ControllerConfig) -> tuple:
+def iterated_horizons(m: int, mode: str, config: ControllerConfig, k: int = 0) -> tuple:
     """((qk, rk) per horizon, α, β_ut, κ) of the iterated smoother, read-only.
 
     infinite: one horizon, the schedules (58)-(59); cuf: one per τ_i, N_i
-    steps, Cov η_{N_i} = 0 (57) (each horizon is its own smoothing problem).
-    """
-    qk, rk, _, ends, alpha, ut_beta, kappa = smoothing_constants(m, mode, config)
-    if mode == "infinite":
-        horizons = ((qk, rk),)
-    else:
-        horizons = []
-        for end in ends:
-            q_i = qk[:end].copy()
-            r_i = rk[:end + 1].copy()
-            r_i[end] = 0.0
-            horizons.append((q_i, r_i))
-        horizons = tuple(horizons)
-    for q_i, r_i in horizons:
-        q_i.setflags(write=False)
-        r_i.setflags(write=False)
-    return horizons, alpha, ut_beta, kappa
+    steps, Cov η_{N_i} = 0 (57) on the formation rows (each horizon is its own
+    smoothing problem).
 
-
-@functools.lru_cache(maxsize=64)
-def iterated_obstacle_horizons(m: int, k: int, mode: str, config: ControllerConfig) -> tuple:
-    """``iterated_horizons`` of the obstacle model (n = 4M + 4) with K sensed obstacles, read-only.
-
-    The rows are the formation rows (15) and K (M + 1) per-pair obstacle rows φ(d_jo)
+    k > 0: the obstacle model (n = 4M + 4) with K sensed obstacles. The rows are the
+    formation rows (15) and K (M + 1) per-pair obstacle rows φ(d_jo)
     (``model.obstacle_pair_rows``), each with the noise (O5) of §11's aggregate rows,
     (λ/Δt)/w_o (× e^{βt_k}): the same cost k_obs. CUF: only the formation rows get the
     terminal zero (57); the obstacle rows keep their noise (docs/controller.md §11.3).
     """
-    qk, rk, _, ends, alpha, ut_beta, kappa = obstacle_smoothing_constants(m, mode, config)
-    rk = np.concatenate([rk[:, :3 * m], np.repeat(rk[:, 3 * m:3 * m + 1], k * (m + 1), axis=1)], axis=1)
+    qk, rk, _, ends, alpha, ut_beta, kappa = smoothing_constants(m, mode, config, obstacles=k > 0)
+    if k:
+        rk = np.concatenate([rk[:, :3 * m], np.repeat(rk[:, 3 * m:3 * m + 1], k * (m + 1), axis=1)], axis=1)
     if mode == "infinite":
         horizons = ((qk, rk),)
     else:
@@ -207,7 +176,7 @@ def iterated_paths(problem: Problem, mode: str, config: ControllerConfig, warm: 
     With sensed obstacles ("iterated" only) n = 4M + 4, the augmented state of
     docs/controller.md §11 (``iterated.law_gauss_newton_obstacle``)."""
     if problem.k and config.smoother == "iterated":
-        horizons, alpha, ut_beta, kappa = iterated_obstacle_horizons(problem.m, problem.k, mode, config)
+        horizons, alpha, ut_beta, kappa = iterated_horizons(problem.m, mode, config, problem.k)
         kernel = iterated.law_gauss_newton_obstacle(problem.law)
         x0, n = augmented(problem), problem.n + 2
         none = np.zeros((0, n))

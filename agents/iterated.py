@@ -1235,7 +1235,7 @@ def law_gauss_newton_obstacle(spec: str):
     ``spec`` (memoised; compiled at its first call, so a run without obstacles never compiles it).
 
     Call it with the augmented x0 (``model.augmented``), the per-pair rows' schedules
-    (``controller.iterated_obstacle_horizons``), the obstacles (K, 3) and the margin m_o."""
+    (``controller.iterated_horizons`` with k = K), the obstacles (K, 3) and the margin m_o."""
     _, drift_cs, suffix = law_drift(spec)
     prop = specialise(propagate_obstacle_template, suffix, drift_cs=drift_cs)
     merit = specialise(merit_rows_template, suffix, name="obstacle", measure_rows=measure_obstacle_points)

@@ -432,45 +432,6 @@ def obstacle_rows(x, m, obstacles, margin, out):
         out[j] = np.sqrt(acc)
 
 
-@numba.njit(**JIT_OPTIONS)
-def obstacle_rows_jacobian(x, m, obstacles, margin, out):
-    """∂h_obs/∂x (M + 1, 4M + 4) of ``obstacle_rows`` at x (zero rows where h_j = 0).
-
-    With g_j = −(1/h_j) Σ_o φ_o (p_j − c_o)/|p_j − c_o|: ∂h_j/∂p = g_j and, for a
-    neighbour row, ∂h_j/∂(Δx_j, Δy_j) = −g_j (p_j = p − Δ_j). For the iterated smoother.
-    """
-    for i in range(out.shape[0]):
-        for l in range(out.shape[1]):
-            out[i, l] = 0.0
-    px = x[4 * m + 2]
-    py = x[4 * m + 3]
-    for j in range(m + 1):
-        qx, qy = px, py
-        if j > 0:
-            qx = px - x[j - 1]
-            qy = py - x[m + j - 1]
-        acc = 0.0
-        gx = 0.0
-        gy = 0.0
-        for o in range(obstacles.shape[0]):
-            ex = qx - obstacles[o, 0]
-            ey = qy - obstacles[o, 1]
-            r = np.sqrt(ex * ex + ey * ey)
-            phi = margin - (r - obstacles[o, 2])
-            if phi > 0.0:
-                acc += phi * phi
-                if r > 0.0:
-                    gx -= phi * ex / r
-                    gy -= phi * ey / r
-        h = np.sqrt(acc)
-        if h > 0.0:
-            out[j, 4 * m + 2] = gx / h
-            out[j, 4 * m + 3] = gy / h
-            if j > 0:
-                out[j, j - 1] = -gx / h
-                out[j, m + j - 1] = -gy / h
-
-
 @numba.njit(cache=True, error_model="numpy")
 def obstacle_pair_rows(x, m, obstacles, margin, out):
     """The per-pair obstacle rows for one augmented state x (4M + 4,), into out (K (M + 1),).

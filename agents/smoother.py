@@ -679,6 +679,33 @@ def _shift(ca, sa, d):
     return ca * cd - sa * sd, sa * cd + ca * sd, ca * cd + sa * sd, sa * cd - ca * sd
 
 
+@numba.njit(**INLINE)
+def _pair_trig(mean, lower, m, n, sqrt_c, tc, ts, oc, os_, same):
+    """The headings' cos/sin at every sigma point X_0 = x̄, X_{±j} = x̄ ± √c L_j into tc, ts
+    (neighbours') and oc, os_ (own): one sin/cos of x̄'s angles and of each non-zero offset
+    per pair (``_shift``); same[q]: X_q = x̄ (a zero column of L). Shared by the forward
+    kernels (paper and obstacle models: the headings sit at the same rows of both)."""
+    for a in range(m):
+        tc[0, a] = np.cos(mean[2 * m + 2 + a])
+        ts[0, a] = np.sin(mean[2 * m + 2 + a])
+    oc[0] = np.cos(mean[2 * m])
+    os_[0] = np.sin(mean[2 * m])
+    for j in range(n):
+        zero = True
+        for i in range(j, n):
+            if lower[i, j] != 0.0:
+                zero = False
+                break
+        same[1 + j] = zero
+        same[1 + n + j] = zero
+        if zero:
+            continue
+        for a in range(m):
+            tc[1 + j, a], ts[1 + j, a], tc[1 + n + j, a], ts[1 + n + j, a] = _shift(
+                tc[0, a], ts[0, a], sqrt_c * lower[2 * m + 2 + a, j])
+        oc[1 + j], os_[1 + j], oc[1 + n + j], os_[1 + n + j] = _shift(oc[0], os_[0], sqrt_c * lower[2 * m, j])
+
+
 @numba.njit(**JIT_OPTIONS)
 def measure_points(points, m, out):
     """h (15) of every row of points (npts, n) into out (npts, 3M) (no row views)."""
@@ -822,25 +849,7 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
         sigma_points(mean, lower, sqrt_c, sig)
         # Headings' cos/sin at every point: the pair X_{±j} = x̄ ± √c L_j shares
         # one sin/cos of each offset d (cos(a ± d) = cos a cos d ∓ sin a sin d, …).
-        for a in range(m):
-            tc[0, a] = np.cos(mean[2 * m + 2 + a])
-            ts[0, a] = np.sin(mean[2 * m + 2 + a])
-        oc[0] = np.cos(mean[2 * m])
-        os_[0] = np.sin(mean[2 * m])
-        for j in range(n):
-            zero = True
-            for i in range(j, n):
-                if lower[i, j] != 0.0:
-                    zero = False
-                    break
-            same[1 + j] = zero
-            same[1 + n + j] = zero
-            if zero:
-                continue
-            for a in range(m):
-                tc[1 + j, a], ts[1 + j, a], tc[1 + n + j, a], ts[1 + n + j, a] = _shift(
-                    tc[0, a], ts[0, a], sqrt_c * lower[2 * m + 2 + a, j])
-            oc[1 + j], os_[1 + j], oc[1 + n + j], os_[1 + n + j] = _shift(oc[0], os_[0], sqrt_c * lower[2 * m, j])
+        _pair_trig(mean, lower, m, n, sqrt_c, tc, ts, oc, os_, same)
         drift_points(sig, same, m, delta, params, tc, ts, oc, os_, dt, prop,  # noqa: F821 (bound per law)
                      xq, cq, sq, fx, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
         weighted_mean(prop, wm, mp)
@@ -1044,25 +1053,7 @@ def forward_obstacle_template(x0, m, delta, params, qk, rk, is_end, alpha, beta,
         lower = lfilt[k]
         psd_cholesky(cov, lower, wtmp)
         sigma_points(mean, lower, sqrt_c, sig)
-        for a in range(m):
-            tc[0, a] = np.cos(mean[2 * m + 2 + a])
-            ts[0, a] = np.sin(mean[2 * m + 2 + a])
-        oc[0] = np.cos(mean[2 * m])
-        os_[0] = np.sin(mean[2 * m])
-        for j in range(n):
-            zero = True
-            for i in range(j, n):
-                if lower[i, j] != 0.0:
-                    zero = False
-                    break
-            same[1 + j] = zero
-            same[1 + n + j] = zero
-            if zero:
-                continue
-            for a in range(m):
-                tc[1 + j, a], ts[1 + j, a], tc[1 + n + j, a], ts[1 + n + j, a] = _shift(
-                    tc[0, a], ts[0, a], sqrt_c * lower[2 * m + 2 + a, j])
-            oc[1 + j], os_[1 + j], oc[1 + n + j], os_[1 + n + j] = _shift(oc[0], os_[0], sqrt_c * lower[2 * m, j])
+        _pair_trig(mean, lower, m, n, sqrt_c, tc, ts, oc, os_, same)
         drift_points(sig, same, m, delta, params, tc, ts, oc, os_, dt, prop,  # noqa: F821 (bound per law)
                      xq, cq, sq, fx, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
         weighted_mean(prop, wm, mp)

@@ -17,7 +17,7 @@ import pytest
 
 from agents import controller, smoother
 from agents.config import ConfigError, ControllerConfig
-from agents.model import build_problem, obstacle_rows, obstacle_rows_jacobian
+from agents.model import build_problem, obstacle_rows
 from agents.view import LocalView, Neighbor, Obstacle
 from analysis.closedloop import local_view
 from tests.support import random_view
@@ -168,7 +168,7 @@ def test_cuf_in_formation_keeps_correcting_while_an_obstacle_is_ahead():
     assert cmd.in_formation and cmd.omega_corr == 0.0 and cmd.accel_corr == 0.0
 
 
-def test_obstacle_rows_are_the_clearance_penalty_and_their_jacobian_its_derivative():
+def test_obstacle_rows_are_the_clearance_penalty():
     m, margin = 2, 2.0
     obstacles = np.array([[3.0, 0.5, 1.2], [-1.0, 4.0, 0.7]])
     x = np.array([-4.0, 1.0, 2.0, -3.0, 0.1, 1.5, 0.2, -0.1, 1.0, 1.2, 0.4, 0.6])   # 4M + 4
@@ -178,17 +178,6 @@ def test_obstacle_rows_are_the_clearance_penalty_and_their_jacobian_its_derivati
     for j, p in enumerate(robots):
         gaps = np.linalg.norm(p - obstacles[:, :2], axis=1) - obstacles[:, 2]
         assert out[j] ** 2 == pytest.approx(np.sum(np.maximum(0.0, margin - gaps) ** 2), rel=1e-12)
-    jac = np.empty((m + 1, x.size))
-    obstacle_rows_jacobian(x, m, obstacles, margin, jac)
-    numeric = np.empty_like(jac)
-    for i in range(x.size):
-        e = np.zeros(x.size)
-        e[i] = 1e-6
-        hi, lo = np.empty(m + 1), np.empty(m + 1)
-        obstacle_rows(x + e, m, obstacles, margin, hi)
-        obstacle_rows(x - e, m, obstacles, margin, lo)
-        numeric[:, i] = (hi - lo) / 2e-6
-    np.testing.assert_allclose(jac, numeric, atol=1e-6)
 
 
 def test_the_posterior_linearisation_smoother_refuses_obstacles_naming_the_alternatives():

@@ -161,7 +161,7 @@ def test_a_robot_heading_at_an_obstacle_is_turned_away_and_its_path_clears_it(mo
 def test_cuf_forces_only_the_formation_rows_at_each_horizons_end():
     """(57) with §11.3: the terminal zero noise is the formation rows'; the obstacle rows keep (O5)."""
     config = ControllerConfig(smoother="iterated", taus=CUF_TAUS)
-    horizons, *_ = controller.iterated_obstacle_horizons(1, 2, "cuf", config)
+    horizons, *_ = controller.iterated_horizons(1, "cuf", config, 2)
     for q_i, r_i in horizons:
         assert np.all(r_i[-1, :3] == 0.0) and np.all(r_i[-1, 3:] > 0.0) and r_i.shape[1] == 3 + 2 * 2
         np.testing.assert_allclose(r_i[-1, 3:], config.lam / config.dt / config.obstacle_weight)
