@@ -89,7 +89,7 @@ import numpy as np
 
 from . import reference
 from .jitcache import JIT_OPTIONS, specialise
-from .model import drift_scratch, law_drift, obstacle_pair_rows, obstacle_pair_rows_jacobian
+from .model import drift_scratch, law_drift, law_parts, obstacle_pair_rows, obstacle_pair_rows_jacobian
 from .smoother import (measure_points, plus_minus, sigma_points, weighted_cov, weighted_mean,
                        psd_cholesky, psd_solve, psd_whiten, ut_weights)
 
@@ -657,16 +657,19 @@ def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, to
 def f_linear_template(x, m, delta, params, hstep, fbar, amat):
     """F(x) = x + Δt f(x) (54) into fbar (n,) and its central-difference Jacobian into amat (n, n).
 
-    Column j from F(x ± hstep e_j): 2n drift evaluations. The headings' cos/sin are
-    computed once and only the perturbed heading's are recomputed (they were most of
-    the drift's cost at the sigma points). Off the diagonal, a component of f that does
-    not depend on x_j gives an exact zero (the x_i part of F cancels exactly), which
-    the Gauss–Newton pass uses to multiply by A sparsely. ``drift_cs`` is bound per
-    reference law (``law_kernel``).
+    Column j from F(x ± hstep e_j). The headings' cos/sin are computed once and only the
+    perturbed heading's are recomputed. A neighbour's component (Δx_j, Δy_j, θ_j, v_j) enters
+    only its kinematic rows, the agent's law and its own law (``model.drift_rows_template``):
+    those rows are evaluated, the others keep f(x) on both sides, so their entries are the
+    exact zeros the whole drift would give (the x_i part of F cancels exactly), with the same
+    bits where they are not zero; the agent's θ, v take the whole drift. The Gauss–Newton pass
+    multiplies by A sparsely using those zeros. ``drift_cs`` and ``drift_rows`` are bound per
+    reference law (``law_gauss_newton``).
     """
     n = x.shape[0]
     dt = params[5]
     xq = np.empty(n)
+    f0 = np.empty(n)
     fx = np.empty(n)
     fm = np.empty(n)
     cq = np.empty(m)
@@ -679,13 +682,24 @@ def f_linear_template(x, m, delta, params, hstep, fbar, amat):
         sq[a] = np.sin(x[2 * m + 2 + a])
     c0 = np.cos(x[2 * m])
     s0 = np.sin(x[2 * m])
-    drift_cs(xq, m, delta, params, c0, s0, cq, sq, fx, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)  # noqa: F821
+    drift_cs(xq, m, delta, params, c0, s0, cq, sq, f0, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)  # noqa: F821
     for i in range(n):
-        fbar[i] = x[i] + dt * fx[i]
+        fbar[i] = x[i] + dt * f0[i]
     scale = dt / (2.0 * hstep)
     for j in range(n):
         a = j - 2 * m - 2
+        if j < m:
+            only = j
+        elif j < 2 * m:
+            only = j - m
+        elif j < 2 * m + 2:
+            only = -1
+        elif j < 3 * m + 2:
+            only = j - 2 * m - 2
+        else:
+            only = j - 3 * m - 2
         for side in range(2):
+            out = fx if side == 0 else fm
             xq[j] = x[j] + hstep if side == 0 else x[j] - hstep
             c, s = c0, s0
             if j == 2 * m:
@@ -694,8 +708,14 @@ def f_linear_template(x, m, delta, params, hstep, fbar, amat):
             elif 0 <= a < m:
                 cq[a] = np.cos(xq[j])
                 sq[a] = np.sin(xq[j])
-            drift_cs(xq, m, delta, params, c, s, cq, sq, fx if side == 0 else fm,  # noqa: F821
-                     dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
+            if only < 0:
+                drift_cs(xq, m, delta, params, c, s, cq, sq, out,  # noqa: F821
+                         dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
+            else:
+                for i in range(n):
+                    out[i] = f0[i]
+                drift_rows(xq, m, delta, params, c, s, cq, sq, out, only,  # noqa: F821
+                           dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
         xq[j] = x[j]
         if 0 <= a < m:
             cq[a] = np.cos(x[j])
@@ -1220,11 +1240,11 @@ def law_gauss_newton(spec: str):
     """``gauss_newton_template`` compiled with the reference law ``spec`` (memoised compiled code).
 
     Call it with ``model.NO_OBSTACLES, 0.0`` as the obstacle arguments (unused by this model)."""
-    _, drift_cs, suffix = law_drift(spec)
+    _, drift_cs, drift_rows, suffix = law_parts(spec)
     prop = specialise(propagate_template, suffix, drift_cs=drift_cs)
     plain = specialise(measure_plain_template, suffix, measure_points=measure_points)
     merit = specialise(merit_rows_template, suffix, measure_rows=plain)
-    f_lin = specialise(f_linear_template, suffix, drift_cs=drift_cs)
+    f_lin = specialise(f_linear_template, suffix, drift_cs=drift_cs, drift_rows=drift_rows)
     h_lin = specialise(h_linear_template, suffix, measure_points=measure_points)
     return specialise(gauss_newton_template, suffix, propagate=prop, _merit=merit, f_linear=f_lin, h_linear=h_lin)
 
@@ -1236,10 +1256,10 @@ def law_gauss_newton_obstacle(spec: str):
 
     Call it with the augmented x0 (``model.augmented``), the per-pair rows' schedules
     (``controller.iterated_horizons`` with k = K), the obstacles (K, 3) and the margin m_o."""
-    _, drift_cs, suffix = law_drift(spec)
+    _, drift_cs, drift_rows, suffix = law_parts(spec)
     prop = specialise(propagate_obstacle_template, suffix, drift_cs=drift_cs)
     merit = specialise(merit_rows_template, suffix, name="obstacle", measure_rows=measure_obstacle_points)
-    f_paper = specialise(f_linear_template, suffix, drift_cs=drift_cs)
+    f_paper = specialise(f_linear_template, suffix, drift_cs=drift_cs, drift_rows=drift_rows)
     f_lin = specialise(f_linear_obstacle_template, suffix, f_linear_paper=f_paper)
     return specialise(gauss_newton_template, suffix, name="obstacle", propagate=prop, _merit=merit,
                       f_linear=f_lin, h_linear=h_linear_obstacle)

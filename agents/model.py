@@ -159,14 +159,30 @@ def drift_cs_template(x, m, delta, params, c, s, cnb, snb, out, dx, dy, vnb, pdx
     one-neighbour call. Whole arrays, never slices of x: every array view
     costs an atomic reference-count increment and decrement, which was 40 %
     of the smoother's time when the drift sliced x (perf, M = 4).
+    ``drift_rows`` (every row: ``only`` = −1) is bound per law (:func:`law_drift`).
+    """
+    drift_rows(x, m, delta, params, c, s, cnb, snb, out, -1, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)  # noqa: F821
+
+
+def drift_rows_template(x, m, delta, params, c, s, cnb, snb, out, only, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd):
+    """The rows of f(x) (12) that depend on neighbour ``only``'s components, or every row (``only`` < 0).
+
+    The model's structure (Fig. 1): neighbour j's rows (10)-(11) are its reference with the
+    agent as its only neighbour, so Δx_j, Δy_j, θ_j, v_j enter the kinematic rows (6)-(7) of j,
+    the agent's (8)-(9) and j's own (10)-(11), nothing else. ``only`` = j writes those rows
+    (the other rows of out are left as they were): the same arithmetic as the whole drift, so
+    a finite difference in a neighbour's component costs the agent's law and one
+    one-neighbour law instead of M + 1 laws (the iterated smoother's Jacobians,
+    ``iterated.f_linear_template``). Arguments otherwise as ``drift_cs_template``;
     ``reference_law`` is a global bound per law (:func:`law_drift`).
     """
     k_v, k_p, v_min, rho_min = params[0], params[1], params[2], params[3]
     v = x[2 * m + 1]
     for j in range(m):
-        vj = x[3 * m + 2 + j]
-        out[j] = v * c - vj * cnb[j]                  # (6)
-        out[m + j] = v * s - vj * snb[j]              # (7)
+        if only < 0 or j == only:
+            vj = x[3 * m + 2 + j]
+            out[j] = v * c - vj * cnb[j]                  # (6)
+            out[m + j] = v * s - vj * snb[j]              # (7)
     if params[4] > 0.5:
         for j in range(m):
             dx[j] = x[j]
@@ -181,6 +197,8 @@ def drift_cs_template(x, m, delta, params, c, s, cnb, snb, out, dx, dy, vnb, pdx
         ps[0] = s
         pv[0] = v
         for j in range(m):
+            if only >= 0 and j != only:
+                continue
             pdx[0] = -x[j]                            # p_j − p_i
             pdy[0] = -x[m + j]
             pd[0] = delta[j]
@@ -189,12 +207,17 @@ def drift_cs_template(x, m, delta, params, c, s, cnb, snb, out, dx, dy, vnb, pdx
             out[2 * m + 2 + j] = wj                   # (10)
             out[3 * m + 2 + j] = aj                   # (11)
     else:
-        for i in range(2 * m, 4 * m + 2):
-            out[i] = 0.0
+        out[2 * m] = 0.0
+        out[2 * m + 1] = 0.0
+        for j in range(m):
+            if only < 0 or j == only:
+                out[2 * m + 2 + j] = 0.0
+                out[3 * m + 2 + j] = 0.0
     if params[6] > 0.5:                               # fixed speeds: dv = dv_m = 0
         out[2 * m + 1] = 0.0
         for j in range(m):
-            out[3 * m + 2 + j] = 0.0
+            if only < 0 or j == only:
+                out[3 * m + 2 + j] = 0.0
 
 
 @numba.njit(**JIT_OPTIONS)
@@ -227,9 +250,15 @@ def drift_template(x, m, delta, params, out, trig):
              pdx, pdy, pc, ps, pv, pd)
 
 
-@functools.lru_cache(maxsize=None)
 def law_drift(spec: str):
-    """(drift, drift_cs, suffix) compiled with the reference law ``spec`` inlined.
+    """(drift, drift_cs, suffix) compiled with the reference law ``spec`` inlined (``law_parts``)."""
+    drift, drift_cs, _, suffix = law_parts(spec)
+    return drift, drift_cs, suffix
+
+
+@functools.lru_cache(maxsize=None)
+def law_parts(spec: str):
+    """(drift, drift_cs, drift_rows, suffix) compiled with the reference law ``spec`` inlined.
 
     The law is recompiled without numba's reference-counting runtime
     (``_nrt=False``): its nine array arguments then cost no atomic reference
@@ -242,8 +271,9 @@ def law_drift(spec: str):
     law = reference.resolve(spec) if spec != reference.DEFAULT_LAW else reference.flocking
     suffix = law_suffix(spec, law)
     inlined = numba.njit(_nrt=False, error_model="numpy")(law.py_func)
-    drift_cs = specialise(drift_cs_template, suffix, inline=True, reference_law=inlined)
-    return specialise(drift_template, suffix, drift_cs=drift_cs), drift_cs, suffix
+    rows = specialise(drift_rows_template, suffix, inline=True, reference_law=inlined)
+    drift_cs = specialise(drift_cs_template, suffix, inline=True, drift_rows=rows)
+    return specialise(drift_template, suffix, drift_cs=drift_cs), drift_cs, rows, suffix
 
 
 def drift_points_template(sig, same, m, delta, params, tc, ts, oc, os_, dt, prop,
