@@ -654,8 +654,17 @@ def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, to
     return best, passes, status, residuals, firsts, eps_old, started
 
 
-def f_linear_template(x, m, delta, params, hstep, fbar, amat):
-    """F(x) = x + Δt f(x) (54) into fbar (n,) and its central-difference Jacobian into amat (n, n).
+@numba.njit(**JIT_OPTIONS)
+def f_linear_work(n, m):
+    """The scratch of ``f_linear_template`` (allocated once per Gauss–Newton call, not per step)."""
+    dx, dy, vnb, pdx, pdy, pc, ps, pv, pd = drift_scratch(m)
+    return (np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(m), np.empty(m),
+            dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
+
+
+def f_linear_template(x, m, delta, params, hstep, fbar, amat, work):
+    """F(x) = x + Δt f(x) (54) into fbar (n,) and its central-difference Jacobian into amat (n, n);
+    work: ``f_linear_work(n, M)``.
 
     Column j from F(x ± hstep e_j). The headings' cos/sin are computed once and only the
     perturbed heading's are recomputed. A neighbour's component (Δx_j, Δy_j, θ_j, v_j) enters
@@ -668,13 +677,7 @@ def f_linear_template(x, m, delta, params, hstep, fbar, amat):
     """
     n = x.shape[0]
     dt = params[5]
-    xq = np.empty(n)
-    f0 = np.empty(n)
-    fx = np.empty(n)
-    fm = np.empty(n)
-    cq = np.empty(m)
-    sq = np.empty(m)
-    dx, dy, vnb, pdx, pdy, pc, ps, pv, pd = drift_scratch(m)
+    xq, f0, fx, fm, cq, sq, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd = work
     for i in range(n):
         xq[i] = x[i]
     for a in range(m):
@@ -725,11 +728,17 @@ def f_linear_template(x, m, delta, params, hstep, fbar, amat):
         amat[j, j] += 1.0
 
 
-def f_linear_points_template(x, m, delta, params, hstep, fbar, amat):
-    """``f_linear_template`` for any model's F at points (``propagate``, bound per model): 2n + 1 points."""
+@numba.njit(**JIT_OPTIONS)
+def f_linear_points_work(n, m):
+    """The scratch of ``f_linear_points_template``: the 2n + 1 points and their images."""
+    return np.empty((2 * n + 1, n)), np.empty((2 * n + 1, n))
+
+
+def f_linear_points_template(x, m, delta, params, hstep, fbar, amat, work):
+    """``f_linear_template`` for any model's F at points (``propagate``, bound per model): 2n + 1 points;
+    work: ``f_linear_points_work(n, M)``."""
     n = x.shape[0]
-    pts = np.empty((2 * n + 1, n))
-    img = np.empty((2 * n + 1, n))
+    pts, img = work
     for q in range(2 * n + 1):
         for i in range(n):
             pts[q, i] = x[i]
@@ -761,7 +770,14 @@ def h_linear_template(x, m, hstep, pts, zs, hbar, hmat, obstacles, margin):
             hmat[r, j] = (zs[1 + j, r] - zs[1 + n + j, r]) / (2.0 * hstep)
 
 
-def f_linear_obstacle_template(x, m, delta, params, hstep, fbar, amat):
+@numba.njit(**JIT_OPTIONS)
+def f_linear_obstacle_work(n, m):
+    """The scratch of ``f_linear_obstacle_template``: the paper block's state, image, Jacobian and work."""
+    n0 = n - 2
+    return np.empty(n0), np.empty(n0), np.empty((n0, n0)), f_linear_work(n0, m)
+
+
+def f_linear_obstacle_template(x, m, delta, params, hstep, fbar, amat, work):
     """``f_linear_template`` for the augmented state x (4M + 4,): the paper's block by
     ``f_linear_paper`` (bound per law), the displacement's rows (O3) exactly:
     p' = p + Δt v e(θ), ∂p'/∂p = I, ∂p'/∂θ = Δt v (−sin θ, cos θ), ∂p'/∂v = Δt e(θ);
@@ -769,12 +785,10 @@ def f_linear_obstacle_template(x, m, delta, params, hstep, fbar, amat):
     n = x.shape[0]
     n0 = n - 2
     dt = params[5]
-    xs = np.empty(n0)
-    fs = np.empty(n0)
-    a0 = np.empty((n0, n0))
+    xs, fs, a0, paper = work
     for i in range(n0):
         xs[i] = x[i]
-    f_linear_paper(xs, m, delta, params, hstep, fs, a0)  # noqa: F821
+    f_linear_paper(xs, m, delta, params, hstep, fs, a0, paper)  # noqa: F821
     for i in range(n):
         for j in range(n):
             amat[i, j] = 0.0
@@ -899,7 +913,8 @@ def gauss_newton_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_
     (4M + 4,), rk (N+1, 3M + K(M + 1)) with the per-pair rows' noise; the paper's model
     (``law_gauss_newton``) ignores them (pass ``model.NO_OBSTACLES``, 0).
 
-    ``f_linear``, ``h_linear``, ``propagate`` and ``_merit`` are globals bound per model.
+    ``f_linear`` (with its scratch ``f_work``), ``h_linear``, ``propagate`` and ``_merit`` are globals
+    bound per model.
     """
     n = x0.shape[0]
     p = rk.shape[1]
@@ -937,6 +952,7 @@ def gauss_newton_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_
     gains = np.zeros((steps, d, n))
     ffs = np.zeros((steps, d))
     fbar = np.empty(n)
+    fwork = f_work(n, m)  # noqa: F821 (bound per model)
     hbar = np.empty(p)
     hpts = np.empty((2 * n + 1, n))
     hzs = np.empty((2 * n + 1, p))
@@ -999,7 +1015,7 @@ def gauss_newton_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_
         # --- Linearise about the roll-out ml -----------------------------------
         for k in range(steps + 1):
             if k < steps:
-                f_linear(ml[k], m, delta, params, hstep, fbar, amats[k])  # noqa: F821
+                f_linear(ml[k], m, delta, params, hstep, fbar, amats[k], fwork)  # noqa: F821
                 cnt = 0
                 for i in range(n):
                     for j in range(n):
@@ -1246,7 +1262,8 @@ def law_gauss_newton(spec: str):
     merit = specialise(merit_rows_template, suffix, measure_rows=plain)
     f_lin = specialise(f_linear_template, suffix, drift_cs=drift_cs, drift_rows=drift_rows)
     h_lin = specialise(h_linear_template, suffix, measure_points=measure_points)
-    return specialise(gauss_newton_template, suffix, propagate=prop, _merit=merit, f_linear=f_lin, h_linear=h_lin)
+    return specialise(gauss_newton_template, suffix, propagate=prop, _merit=merit, f_linear=f_lin, f_work=f_linear_work,
+                      h_linear=h_lin)
 
 
 @functools.lru_cache(maxsize=None)
@@ -1262,7 +1279,7 @@ def law_gauss_newton_obstacle(spec: str):
     f_paper = specialise(f_linear_template, suffix, drift_cs=drift_cs, drift_rows=drift_rows)
     f_lin = specialise(f_linear_obstacle_template, suffix, f_linear_paper=f_paper)
     return specialise(gauss_newton_template, suffix, name="obstacle", propagate=prop, _merit=merit,
-                      f_linear=f_lin, h_linear=h_linear_obstacle)
+                      f_linear=f_lin, f_work=f_linear_obstacle_work, h_linear=h_linear_obstacle)
 
 
 def model_kernel(propagate, measure_points, suffix: str):
@@ -1281,7 +1298,7 @@ def model_gauss_newton(propagate, measure_points, suffix: str):
     f_lin = specialise(f_linear_points_template, suffix, propagate=propagate)
     h_lin = specialise(h_linear_template, suffix, measure_points=measure_points)
     return specialise(gauss_newton_template, suffix, propagate=propagate, _merit=merit, f_linear=f_lin,
-                      h_linear=h_lin)
+                      f_work=f_linear_points_work, h_linear=h_lin)
 
 
 ipls = law_kernel(reference.DEFAULT_LAW)
