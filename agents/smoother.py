@@ -260,19 +260,21 @@ def _cholesky_lapack(a, out, tol):
 
 
 @numba.njit(**JIT_OPTIONS)
-def _syrk(a, start, alpha, beta, out):
-    """out ← α Aᵀ A + β out for A = a[start:] (k, d) C-contiguous, out (d, d), on the lower
-    triangle only: BLAS's dsyrk (half a product's work; ``_mirror`` fills the upper)."""
+def _syrk(a, alpha, beta, out):
+    """out ← α Aᵀ A + β out for A = a (k, d) C-contiguous, out (d, d), on the lower
+    triangle only: BLAS's dsyrk (half a product's work; ``_mirror`` fills the upper).
+    The callers pass a row slice, not a start index: a literal index would compile one
+    variant per value (first-run compile time)."""
     d = out.shape[0]
     ints = np.empty(2, dtype=np.int32)
     ints[0] = d
-    ints[1] = a.shape[0] - start
+    ints[1] = a.shape[0]
     scal = np.empty(2)
     scal[0] = alpha
     scal[1] = beta
     if ints[1] > 0:     # row-major AᵀA is column-major A' A'ᵀ (A' = Aᵀ, lda = d); 'U' there is our lower
         _dsyrk(_CHARS[0:].ctypes, _CHARS[2:].ctypes, ints[0:].ctypes, ints[1:].ctypes, scal[0:].ctypes,
-               a[start:].ctypes, ints[0:].ctypes, scal[1:].ctypes, out.ctypes, ints[0:].ctypes)
+               a.ctypes, ints[0:].ctypes, scal[1:].ctypes, out.ctypes, ints[0:].ctypes)
     elif beta == 0.0:
         for i in range(d):
             for j in range(i + 1):
@@ -303,8 +305,8 @@ def weighted_cov_sym(points, mean, wc, dev, wdev, out):
     for q in range(points.shape[0]):
         for i in range(d):
             dev[q, i] = points[q, i] - mean[i]
-    _syrk(dev, 1, wc[1], 0.0, out)
-    _syrk(dev[0:1], 0, wc[0], 1.0, out)
+    _syrk(dev[1:], wc[1], 0.0, out)
+    _syrk(dev[0:1], wc[0], 1.0, out)
     _mirror(out)
 
 
@@ -314,7 +316,7 @@ def _gram_into(a, out):
     if out.shape[0] < SYRK_MIN_D:
         _mm(a, True, a, False, out)
         return
-    _syrk(a, 0, 1.0, 0.0, out)
+    _syrk(a, 1.0, 0.0, out)
     _mirror(out)
 
 
@@ -332,7 +334,7 @@ def _downdate(pp, tw, gram, cov):
     for i in range(n):
         for l in range(i + 1):
             cov[i, l] = pp[i, l]
-    _syrk(tw, 0, -1.0, 1.0, cov)
+    _syrk(tw, -1.0, 1.0, cov)
     _mirror(cov)
 
 
@@ -469,7 +471,8 @@ def psd_whiten(lower, pinv_w, projected, b):
             ints = np.empty(2, dtype=np.int32)
             ints[0] = k
             ints[1] = d
-            one = np.ones(1)
+            one = np.empty(1)
+            one[0] = 1.0
             _dtrsm(_CHARS[3:].ctypes, _CHARS[0:].ctypes, _CHARS[2:].ctypes, _CHARS[2:].ctypes,
                    ints[0:].ctypes, ints[1:].ctypes, one.ctypes, lower.ctypes, ints[1:].ctypes,
                    b.ctypes, ints[0:].ctypes)
@@ -796,7 +799,9 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
     delta = delta.copy()        # writable copies: one compiled variant of the law's code
     params = params.copy()
     dt = params[5]
-    mu = np.zeros(p)
+    mu = np.empty(p)             # np.empty and loops, not np.zeros: fewer numba internals to compile
+    for j in range(p):
+        mu[j] = 0.0
     for j in range(m):
         mu[j] = delta[j]
     wm, wc, c = ut_weights(n, alpha, beta, kappa)
@@ -809,7 +814,10 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
         m_pred[0, i] = 0.0
 
     mean = x0.copy()
-    cov = np.zeros((n, n))
+    cov = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            cov[i, j] = 0.0
     for i in range(n):
         m_filt[0, i] = mean[i]
     wtmp = np.empty((n, n))
@@ -839,7 +847,9 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
     cq, sq = np.empty(m), np.empty(m)           # whole arrays for the drift (no row views)
     tc, ts = np.empty((npts, m)), np.empty((npts, m))
     oc, os_ = np.empty(npts), np.empty(npts)
-    same = np.zeros(npts, dtype=np.bool_)       # X_q = x̄ (a zero column of L)
+    same = np.empty(npts, dtype=np.bool_)       # X_q = x̄ (a zero column of L)
+    for q in range(npts):
+        same[q] = False
     dx, dy, vnb, pdx, pdy, pc, ps, pv, pd = drift_scratch(m)
 
     for k in range(1, steps + 1):
@@ -1002,7 +1012,9 @@ def forward_obstacle_template(x0, m, delta, params, qk, rk, is_end, alpha, beta,
     params = params.copy()
     obstacles = obstacles.copy()
     dt = params[5]
-    mu = np.zeros(p)
+    mu = np.empty(p)             # np.empty and loops, not np.zeros: fewer numba internals to compile
+    for j in range(p):
+        mu[j] = 0.0
     for j in range(m):
         mu[j] = delta[j]
     wm, wc, c = ut_weights(n, alpha, beta, kappa)
@@ -1014,7 +1026,10 @@ def forward_obstacle_template(x0, m, delta, params, qk, rk, is_end, alpha, beta,
     for i in range(n):
         m_pred[0, i] = 0.0
     mean = x0.copy()
-    cov = np.zeros((n, n))
+    cov = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            cov[i, j] = 0.0
     for i in range(n):
         m_filt[0, i] = mean[i]
     wtmp = np.empty((n, n))
@@ -1045,7 +1060,9 @@ def forward_obstacle_template(x0, m, delta, params, qk, rk, is_end, alpha, beta,
     cq, sq = np.empty(m), np.empty(m)
     tc, ts = np.empty((npts, m)), np.empty((npts, m))
     oc, os_ = np.empty(npts), np.empty(npts)
-    same = np.zeros(npts, dtype=np.bool_)
+    same = np.empty(npts, dtype=np.bool_)
+    for q in range(npts):
+        same[q] = False
     dx, dy, vnb, pdx, pdy, pc, ps, pv, pd = drift_scratch(m)
 
     for k in range(1, steps + 1):
