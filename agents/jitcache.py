@@ -40,6 +40,7 @@ from pathlib import Path
 KERNEL_SOURCES = ("reference.py", "model.py", "smoother.py", "iterated.py", "jitcache.py")
 JIT_OPTIONS = {"cache": True, "error_model": "numpy", "no_cfunc_wrapper": True}
 INLINE = dict(JIT_OPTIONS, inline="always")
+HELPER = dict(JIT_OPTIONS, no_cpython_wrapper=True)
 """Options of small kernel helpers: numba inlines them into their callers (no library of their own to
 optimise and to generate machine code for: first-run compile time)."""
 PACKAGE_DIR = Path(__file__).resolve().parent

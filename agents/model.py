@@ -27,7 +27,7 @@ import numpy as np
 
 from . import reference
 from .config import ControllerConfig
-from .jitcache import JIT_OPTIONS, install, law_suffix, specialise
+from .jitcache import INLINE, JIT_OPTIONS, install, law_suffix, specialise
 from .view import LocalView
 
 install()
@@ -197,7 +197,7 @@ def drift_cs_template(x, m, delta, params, c, s, cnb, snb, out, dx, dy, vnb, pdx
             out[3 * m + 2 + j] = 0.0
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def drift_scratch(m):
     """The nine separate scratch arrays of ``drift_cs``: dx, dy, vnb (M,), pdx..pd (1,)."""
     return (np.empty(m), np.empty(m), np.empty(m), np.empty(1), np.empty(1), np.empty(1),
@@ -241,7 +241,7 @@ def law_drift(spec: str):
     """
     law = reference.resolve(spec) if spec != reference.DEFAULT_LAW else reference.flocking
     suffix = law_suffix(spec, law)
-    inlined = numba.njit(_nrt=False, error_model="numpy")(law.py_func)
+    inlined = numba.njit(_nrt=False, error_model="numpy", no_cpython_wrapper=True)(law.py_func)
     drift_cs = specialise(drift_cs_template, suffix, inline=True, reference_law=inlined)
     return specialise(drift_template, suffix, drift_cs=drift_cs), drift_cs, suffix
 

@@ -110,7 +110,7 @@ import numba
 import numpy as np
 
 from . import reference
-from .jitcache import INLINE, JIT_OPTIONS, install, specialise
+from .jitcache import HELPER, INLINE, JIT_OPTIONS, install, specialise
 from .model import drift_scratch, law_drift, law_points, law_points_obstacle, measure, obstacle_rows
 
 install()
@@ -149,7 +149,7 @@ _dsyevd = _bind_scipy("scipy.linalg.cython_lapack", "dsyevd", 11)
 _CHARS = np.frombuffer(b"ULNRTV", dtype=np.uint8).copy()   # Fortran flags: uplo, side, trans, diag, jobz
 
 
-@numba.njit("void(float64[:, ::1], boolean, float64[:, ::1], boolean, float64[:, ::1])", **JIT_OPTIONS)
+@numba.njit("void(float64[:, ::1], boolean, float64[:, ::1], boolean, float64[:, ::1])", **HELPER)
 def _mm(a, ta, b, tb, out):
     """out (r, s) = op(a) op(b), op(x) = xᵀ if its flag (ta, tb) is set, for C-contiguous 2-D arrays.
 
@@ -200,7 +200,7 @@ def _mm(a, ta, b, tb, out):
            out.ctypes, ints[0:].ctypes)
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**HELPER)
 def _cholesky_semidefinite(a, out, tol):
     """Cholesky with zero pivots (the EKF/UKF toolbox's ``schol``); False if indefinite.
 
@@ -230,7 +230,7 @@ def _cholesky_semidefinite(a, out, tol):
     return True
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**HELPER)
 def _cholesky_lapack(a, out, tol):
     """``_cholesky_semidefinite`` by LAPACK's dpotrf when every pivot exceeds tol; else the loop.
 
@@ -259,7 +259,7 @@ def _cholesky_lapack(a, out, tol):
     return _cholesky_semidefinite(a, out, tol)
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**HELPER)
 def _syrk(a, alpha, beta, out):
     """out ← α Aᵀ A + β out for A = a (k, d) C-contiguous, out (d, d), on the lower
     triangle only: BLAS's dsyrk (half a product's work; ``_mirror`` fills the upper).
@@ -338,7 +338,7 @@ def _downdate(pp, tw, gram, cov):
     _mirror(cov)
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**HELPER)
 def _eigh(sym, w, vt):
     """Eigenvalues w (n,) ascending and eigenvectors, vt[j] that of w[j], of a symmetric sym (n, n).
 
@@ -362,8 +362,8 @@ def _eigh(sym, w, vt):
             query.ctypes, ints[1:].ctypes, ints[4:].ctypes, ints[2:].ctypes, ints[3:].ctypes)
     ints[1] = np.int32(query[0])
     ints[2] = ints[4]
-    work = np.empty(max(1, ints[1]))
-    iwork = np.empty(max(1, ints[2]), dtype=np.int32)
+    work = np.empty(ints[1] if ints[1] > 1 else 1)            # max(1, ·) as a branch: no ``max``
+    iwork = np.empty(ints[2] if ints[2] > 1 else 1, dtype=np.int32)   # overload to compile
     _dsyevd(_CHARS[5:].ctypes, _CHARS[1:].ctypes, ints[0:].ctypes, vt.ctypes, ints[0:].ctypes, w.ctypes,
             work.ctypes, ints[1:].ctypes, iwork.ctypes, ints[2:].ctypes, ints[3:].ctypes)
     if ints[3] != 0:
@@ -432,7 +432,7 @@ def _copy2(src, dst):
             dst[i, c] = src[i, c]
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**HELPER)
 def _times(w, transpose, b):
     """b ← W b, or Wᵀ b, in place of b (d, k) for W (d, d): the projected steps' products
     as a loop (rare; an allocating ``np.dot`` here cost a second of first-run compilation)."""
@@ -578,7 +578,7 @@ def plus_minus(points, n, out):
             out[j, i] = points[1 + j, i] - points[1 + n + j, i]
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def _measure_jacobian(x, m, out):
     """∂h/∂x (3M, n) of (15) at x."""
     for i in range(out.shape[0]):
@@ -595,7 +595,7 @@ def _measure_jacobian(x, m, out):
         out[2 * m + j, 3 * m + 2 + j] = -1.0
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def _residual2(x, m, mu, hx):
     """|h(x) − μ|², h(x) left in hx."""
     measure(x, m, hx)
@@ -606,7 +606,7 @@ def _residual2(x, m, mu, hx):
     return acc
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def terminal_projection(start, lower, m, mu, iters):
     """The unscented terminal mean moved onto {x : h(x) = μ}, the formation (CUF's end).
 
@@ -721,7 +721,7 @@ def measure_points(points, m, out):
             out[q, 2 * m + j] = v - points[q, 3 * m + 2 + j]
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**HELPER)
 def _filter_update(mp, pp, tw, v, mean, cov, tv, gram):
     """mean = m⁻ + Tᵀ v, cov = P⁻ − Tᵀ T for T = tw (p, n), v (p, 1); tv (n, 1), gram (n, n) scratch."""
     _mm(tw, True, v, False, tv)
@@ -733,7 +733,7 @@ def _filter_update(mp, pp, tw, v, mean, cov, tv, gram):
             cov[i, l] = pp[i, l] - gram[i, l]
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def terminal_update(k, s0, innov, cxz, mp, lower, m, mu, terminal_iters, m_end, ls, ws, v, tv):
     """m_end[k]: the terminal update with Cov η = 0 (57), then (terminal_iters > 0)
     its refinement onto h(x) = μ (``terminal_projection``). s0 the innovation
@@ -1163,7 +1163,7 @@ def forward_pass(*args):
     return law_forward(reference.DEFAULT_LAW)(*args)
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def _gain_times(k, lfilt, dprop, lpred, wpred, proj, half, vec, b, t, out):
     """out = G_k vec = D_{k+1} (P⁻_{k+1})⁻¹ vec (Särkkä S(27)) from the stored factors.
 
