@@ -146,7 +146,39 @@ _dgemv = _bind_scipy("scipy.linalg.cython_blas", "dgemv", 11)
 _ddot = _bind_scipy("scipy.linalg.cython_blas", "ddot", 5, "float64")
 _dsyrk = _bind_scipy("scipy.linalg.cython_blas", "dsyrk", 10)
 _dsyevd = _bind_scipy("scipy.linalg.cython_lapack", "dsyevd", 11)
-_CHARS = np.frombuffer(b"ULNRTV", dtype=np.uint8).copy()   # Fortran flags: uplo, side, trans, diag, jobz
+
+
+def _by_reference(kind: str):
+    """An intrinsic ``f(value)`` → a pointer (voidptr) to a stack copy of value as ``kind``
+    (int32, float64 or uint8: Fortran's INTEGER, DOUBLE PRECISION and CHARACTER*1 arguments).
+
+    The slot is an alloca of the calling function's entry block, valid until it returns: the
+    BLAS/LAPACK calls take their scalar arguments this way instead of as slices of small
+    arrays (``ints[2:].ctypes``): each slice and its ``ctypes`` was a few hundred lines of
+    LLVM IR to build, optimise and emit in every module that links the caller (first-run
+    compile time). The values passed are the same, so are the results.
+    """
+    from llvmlite import ir
+    from numba.core import cgutils, types
+    from numba.extending import intrinsic
+
+    target = getattr(types, kind)
+
+    @intrinsic
+    def by_reference(typingctx, value):
+        def codegen(context, builder, signature, args):
+            slot = cgutils.alloca_once(builder, context.get_value_type(target))
+            builder.store(context.cast(builder, args[0], signature.args[0], target), slot)
+            return builder.bitcast(slot, ir.IntType(8).as_pointer())
+        return types.voidptr(value), codegen
+
+    return by_reference
+
+
+_i32 = _by_reference("int32")
+_f64 = _by_reference("float64")
+_chr = _by_reference("uint8")
+_U, _L, _N, _R, _T, _V = (ord(c) for c in "ULNRTV")    # Fortran flags: uplo, side, trans, diag, jobz
 
 
 @numba.njit("void(float64[:, ::1], boolean, float64[:, ::1], boolean, float64[:, ::1])", **HELPER)
@@ -166,38 +198,20 @@ def _mm(a, ta, b, tb, out):
             for c in range(cols):
                 out[i, c] = 0.0
         return
-    ints = np.empty(6, dtype=np.int32)
-    scal = np.empty(2)
-    scal[0] = 1.0
-    scal[1] = 0.0
-    ints[5] = 1
     if cols == 1 and rows == 1:                 # vector · vector: ddot
-        ints[0] = inner
-        out[0, 0] = _ddot(ints[0:].ctypes, a.ctypes, ints[5:].ctypes, b.ctypes, ints[5:].ctypes)
+        out[0, 0] = _ddot(_i32(inner), a.ctypes, _i32(1), b.ctypes, _i32(1))
         return
     if cols == 1:                               # matrix · vector: gemv on a (row-major a is aᵀ)
-        ints[0] = a.shape[1]
-        ints[1] = a.shape[0]
-        ints[2] = a.shape[1]
-        _dgemv(_CHARS[2 if ta else 4:].ctypes, ints[0:].ctypes, ints[1:].ctypes, scal.ctypes, a.ctypes,
-               ints[2:].ctypes, b.ctypes, ints[5:].ctypes, scal[1:].ctypes, out.ctypes, ints[5:].ctypes)
+        _dgemv(_chr(_N if ta else _T), _i32(a.shape[1]), _i32(a.shape[0]), _f64(1.0), a.ctypes,
+               _i32(a.shape[1]), b.ctypes, _i32(1), _f64(0.0), out.ctypes, _i32(1))
         return
     if rows == 1:                               # vector · matrix: gemv on b
-        ints[0] = b.shape[1]
-        ints[1] = b.shape[0]
-        ints[2] = b.shape[1]
-        _dgemv(_CHARS[4 if tb else 2:].ctypes, ints[0:].ctypes, ints[1:].ctypes, scal.ctypes, b.ctypes,
-               ints[2:].ctypes, a.ctypes, ints[5:].ctypes, scal[1:].ctypes, out.ctypes, ints[5:].ctypes)
+        _dgemv(_chr(_T if tb else _N), _i32(b.shape[1]), _i32(b.shape[0]), _f64(1.0), b.ctypes,
+               _i32(b.shape[1]), a.ctypes, _i32(1), _f64(0.0), out.ctypes, _i32(1))
         return
     # Row-major C = op(a) op(b) is column-major Cᵀ = op(b)ᵀ op(a)ᵀ.
-    ints[0] = cols
-    ints[1] = rows
-    ints[2] = inner
-    ints[3] = b.shape[1]
-    ints[4] = a.shape[1]
-    _dgemm(_CHARS[4 if tb else 2:].ctypes, _CHARS[4 if ta else 2:].ctypes, ints[0:].ctypes, ints[1:].ctypes,
-           ints[2:].ctypes, scal.ctypes, b.ctypes, ints[3:].ctypes, a.ctypes, ints[4:].ctypes, scal[1:].ctypes,
-           out.ctypes, ints[0:].ctypes)
+    _dgemm(_chr(_T if tb else _N), _chr(_T if ta else _N), _i32(cols), _i32(rows), _i32(inner), _f64(1.0),
+           b.ctypes, _i32(b.shape[1]), a.ctypes, _i32(a.shape[1]), _f64(0.0), out.ctypes, _i32(cols))
 
 
 @numba.njit(**HELPER)
@@ -244,11 +258,9 @@ def _cholesky_lapack(a, out, tol):
             out[i, l] = a[i, l]
         for l in range(i + 1, n):
             out[i, l] = 0.0
-    ints = np.empty(2, dtype=np.int32)
-    ints[0] = n
-    ints[1] = 0
-    _dpotrf(_CHARS[0:].ctypes, ints[0:].ctypes, out.ctypes, ints[0:].ctypes, ints[1:].ctypes)
-    ok = ints[1] == 0
+    info = np.empty(1, dtype=np.int32)
+    _dpotrf(_chr(_U), _i32(n), out.ctypes, _i32(n), info.ctypes)
+    ok = info[0] == 0
     if ok:
         for j in range(n):
             if out[j, j] * out[j, j] <= tol:
@@ -266,15 +278,10 @@ def _syrk(a, alpha, beta, out):
     The callers pass a row slice, not a start index: a literal index would compile one
     variant per value (first-run compile time)."""
     d = out.shape[0]
-    ints = np.empty(2, dtype=np.int32)
-    ints[0] = d
-    ints[1] = a.shape[0]
-    scal = np.empty(2)
-    scal[0] = alpha
-    scal[1] = beta
-    if ints[1] > 0:     # row-major AᵀA is column-major A' A'ᵀ (A' = Aᵀ, lda = d); 'U' there is our lower
-        _dsyrk(_CHARS[0:].ctypes, _CHARS[2:].ctypes, ints[0:].ctypes, ints[1:].ctypes, scal[0:].ctypes,
-               a.ctypes, ints[0:].ctypes, scal[1:].ctypes, out.ctypes, ints[0:].ctypes)
+    k = a.shape[0]
+    if k > 0:     # row-major AᵀA is column-major A' A'ᵀ (A' = Aᵀ, lda = d); 'U' there is our lower
+        _dsyrk(_chr(_U), _chr(_N), _i32(d), _i32(k), _f64(alpha), a.ctypes, _i32(d), _f64(beta), out.ctypes,
+               _i32(d))
     elif beta == 0.0:
         for i in range(d):
             for j in range(i + 1):
@@ -353,20 +360,18 @@ def _eigh(sym, w, vt):
     for i in range(n):
         for j in range(n):
             vt[i, j] = sym[i, j]
-    ints = np.empty(5, dtype=np.int32)          # n, lwork, liwork, info, the iwork query
-    ints[0] = n
-    ints[1] = -1
-    ints[2] = -1
+    iquery = np.empty(1, dtype=np.int32)
+    info = np.empty(1, dtype=np.int32)
     query = np.empty(1)
-    _dsyevd(_CHARS[5:].ctypes, _CHARS[1:].ctypes, ints[0:].ctypes, vt.ctypes, ints[0:].ctypes, w.ctypes,
-            query.ctypes, ints[1:].ctypes, ints[4:].ctypes, ints[2:].ctypes, ints[3:].ctypes)
-    ints[1] = np.int32(query[0])
-    ints[2] = ints[4]
-    work = np.empty(ints[1] if ints[1] > 1 else 1)            # max(1, ·) as a branch: no ``max``
-    iwork = np.empty(ints[2] if ints[2] > 1 else 1, dtype=np.int32)   # overload to compile
-    _dsyevd(_CHARS[5:].ctypes, _CHARS[1:].ctypes, ints[0:].ctypes, vt.ctypes, ints[0:].ctypes, w.ctypes,
-            work.ctypes, ints[1:].ctypes, iwork.ctypes, ints[2:].ctypes, ints[3:].ctypes)
-    if ints[3] != 0:
+    _dsyevd(_chr(_V), _chr(_L), _i32(n), vt.ctypes, _i32(n), w.ctypes, query.ctypes, _i32(-1), iquery.ctypes,
+            _i32(-1), info.ctypes)
+    lwork = np.int32(query[0])
+    liwork = iquery[0]
+    work = np.empty(lwork if lwork > 1 else 1)            # max(1, ·) as a branch: no ``max``
+    iwork = np.empty(liwork if liwork > 1 else 1, dtype=np.int32)   # overload to compile
+    _dsyevd(_chr(_V), _chr(_L), _i32(n), vt.ctypes, _i32(n), w.ctypes, work.ctypes, _i32(lwork), iwork.ctypes,
+            _i32(liwork), info.ctypes)
+    if info[0] != 0:
         for j in range(n):
             w[j] = np.nan
 
@@ -468,14 +473,8 @@ def psd_whiten(lower, pinv_w, projected, b):
                 full = False
                 break
         if full:    # b row-major is Bᵀ column-major: Bᵀ ← Bᵀ (Lᵀ)⁻¹, Lᵀ upper (side 'R')
-            ints = np.empty(2, dtype=np.int32)
-            ints[0] = k
-            ints[1] = d
-            one = np.empty(1)
-            one[0] = 1.0
-            _dtrsm(_CHARS[3:].ctypes, _CHARS[0:].ctypes, _CHARS[2:].ctypes, _CHARS[2:].ctypes,
-                   ints[0:].ctypes, ints[1:].ctypes, one.ctypes, lower.ctypes, ints[1:].ctypes,
-                   b.ctypes, ints[0:].ctypes)
+            _dtrsm(_chr(_R), _chr(_U), _chr(_N), _chr(_N), _i32(k), _i32(d), _f64(1.0), lower.ctypes, _i32(d),
+                   b.ctypes, _i32(k))
             return
     for i in range(d):
         lii = lower[i, i]
