@@ -41,6 +41,9 @@ KERNEL_SOURCES = ("reference.py", "model.py", "smoother.py", "iterated.py", "jit
 JIT_OPTIONS = {"cache": True, "error_model": "numpy", "no_cfunc_wrapper": True}
 INLINE = dict(JIT_OPTIONS, inline="always")
 HELPER = dict(JIT_OPTIONS, no_cpython_wrapper=True)
+"""Options of private kernel helpers called only from compiled code: no cpython wrapper to lower,
+optimise and emit (first-run compile time). Such a function cannot be called from Python (numba
+does not refuse it: the process crashes), so functions Python calls keep ``JIT_OPTIONS``."""
 """Options of small kernel helpers: numba inlines them into their callers (no library of their own to
 optimise and to generate machine code for: first-run compile time)."""
 PACKAGE_DIR = Path(__file__).resolve().parent

@@ -86,7 +86,8 @@ sampling and same-run A/B against the previous kernel):
   kernels (numba compiles a formatted shape-error path for each); no ``np.dot``
   and no ``np.linalg.eigh`` either (their copies, checks and per-layout
   variants), and the small helpers are inlined by numba (``INLINE``: no
-  library of their own to optimise and to emit). The code is
+  library of their own to optimise and to emit); the BLAS/LAPACK scalars go by reference to
+  stack slots (``_i32``, ``_f64``, ``_chr``), not as slices of small arrays. The code is
   compiled for a fixed CPU (numba's generic x86-64) and cached by a hash of
   the kernel sources (``agents.jitcache``): faster than host-tuned code here,
   and the cache is independent of the host, of file times and of the path.
