@@ -86,7 +86,8 @@ sampling and same-run A/B against the previous kernel):
   kernels (numba compiles a formatted shape-error path for each); no ``np.dot``
   and no ``np.linalg.eigh`` either (their copies, checks and per-layout
   variants), and the small helpers are inlined by numba (``INLINE``: no
-  library of their own to optimise and to emit). The code is
+  library of their own to optimise and to emit); the BLAS/LAPACK scalars go by reference to
+  stack slots (``_i32``, ``_f64``, ``_chr``), not as slices of small arrays. The code is
   compiled for a fixed CPU (numba's generic x86-64) and cached by a hash of
   the kernel sources (``agents.jitcache``): faster than host-tuned code here,
   and the cache is independent of the host, of file times and of the path.
@@ -110,7 +111,7 @@ import numba
 import numpy as np
 
 from . import reference
-from .jitcache import INLINE, JIT_OPTIONS, install, specialise
+from .jitcache import HELPER, INLINE, JIT_OPTIONS, install, specialise
 from .model import drift_scratch, law_drift, law_points, law_points_obstacle, measure, obstacle_rows
 
 install()
@@ -146,10 +147,42 @@ _dgemv = _bind_scipy("scipy.linalg.cython_blas", "dgemv", 11)
 _ddot = _bind_scipy("scipy.linalg.cython_blas", "ddot", 5, "float64")
 _dsyrk = _bind_scipy("scipy.linalg.cython_blas", "dsyrk", 10)
 _dsyevd = _bind_scipy("scipy.linalg.cython_lapack", "dsyevd", 11)
-_CHARS = np.frombuffer(b"ULNRTV", dtype=np.uint8).copy()   # Fortran flags: uplo, side, trans, diag, jobz
 
 
-@numba.njit("void(float64[:, ::1], boolean, float64[:, ::1], boolean, float64[:, ::1])", **JIT_OPTIONS)
+def _by_reference(kind: str):
+    """An intrinsic ``f(value)`` → a pointer (voidptr) to a stack copy of value as ``kind``
+    (int32, float64 or uint8: Fortran's INTEGER, DOUBLE PRECISION and CHARACTER*1 arguments).
+
+    The slot is an alloca of the calling function's entry block, valid until it returns: the
+    BLAS/LAPACK calls take their scalar arguments this way instead of as slices of small
+    arrays (``ints[2:].ctypes``): each slice and its ``ctypes`` was a few hundred lines of
+    LLVM IR to build, optimise and emit in every module that links the caller (first-run
+    compile time). The values passed are the same, so are the results.
+    """
+    from llvmlite import ir
+    from numba.core import cgutils, types
+    from numba.extending import intrinsic
+
+    target = getattr(types, kind)
+
+    @intrinsic
+    def by_reference(typingctx, value):
+        def codegen(context, builder, signature, args):
+            slot = cgutils.alloca_once(builder, context.get_value_type(target))
+            builder.store(context.cast(builder, args[0], signature.args[0], target), slot)
+            return builder.bitcast(slot, ir.IntType(8).as_pointer())
+        return types.voidptr(value), codegen
+
+    return by_reference
+
+
+_i32 = _by_reference("int32")
+_f64 = _by_reference("float64")
+_chr = _by_reference("uint8")
+_U, _L, _N, _R, _T, _V = (ord(c) for c in "ULNRTV")    # Fortran flags: uplo, side, trans, diag, jobz
+
+
+@numba.njit("void(float64[:, ::1], boolean, float64[:, ::1], boolean, float64[:, ::1])", **HELPER)
 def _mm(a, ta, b, tb, out):
     """out (r, s) = op(a) op(b), op(x) = xᵀ if its flag (ta, tb) is set, for C-contiguous 2-D arrays.
 
@@ -166,41 +199,23 @@ def _mm(a, ta, b, tb, out):
             for c in range(cols):
                 out[i, c] = 0.0
         return
-    ints = np.empty(6, dtype=np.int32)
-    scal = np.empty(2)
-    scal[0] = 1.0
-    scal[1] = 0.0
-    ints[5] = 1
     if cols == 1 and rows == 1:                 # vector · vector: ddot
-        ints[0] = inner
-        out[0, 0] = _ddot(ints[0:].ctypes, a.ctypes, ints[5:].ctypes, b.ctypes, ints[5:].ctypes)
+        out[0, 0] = _ddot(_i32(inner), a.ctypes, _i32(1), b.ctypes, _i32(1))
         return
     if cols == 1:                               # matrix · vector: gemv on a (row-major a is aᵀ)
-        ints[0] = a.shape[1]
-        ints[1] = a.shape[0]
-        ints[2] = a.shape[1]
-        _dgemv(_CHARS[2 if ta else 4:].ctypes, ints[0:].ctypes, ints[1:].ctypes, scal.ctypes, a.ctypes,
-               ints[2:].ctypes, b.ctypes, ints[5:].ctypes, scal[1:].ctypes, out.ctypes, ints[5:].ctypes)
+        _dgemv(_chr(_N if ta else _T), _i32(a.shape[1]), _i32(a.shape[0]), _f64(1.0), a.ctypes,
+               _i32(a.shape[1]), b.ctypes, _i32(1), _f64(0.0), out.ctypes, _i32(1))
         return
     if rows == 1:                               # vector · matrix: gemv on b
-        ints[0] = b.shape[1]
-        ints[1] = b.shape[0]
-        ints[2] = b.shape[1]
-        _dgemv(_CHARS[4 if tb else 2:].ctypes, ints[0:].ctypes, ints[1:].ctypes, scal.ctypes, b.ctypes,
-               ints[2:].ctypes, a.ctypes, ints[5:].ctypes, scal[1:].ctypes, out.ctypes, ints[5:].ctypes)
+        _dgemv(_chr(_T if tb else _N), _i32(b.shape[1]), _i32(b.shape[0]), _f64(1.0), b.ctypes,
+               _i32(b.shape[1]), a.ctypes, _i32(1), _f64(0.0), out.ctypes, _i32(1))
         return
     # Row-major C = op(a) op(b) is column-major Cᵀ = op(b)ᵀ op(a)ᵀ.
-    ints[0] = cols
-    ints[1] = rows
-    ints[2] = inner
-    ints[3] = b.shape[1]
-    ints[4] = a.shape[1]
-    _dgemm(_CHARS[4 if tb else 2:].ctypes, _CHARS[4 if ta else 2:].ctypes, ints[0:].ctypes, ints[1:].ctypes,
-           ints[2:].ctypes, scal.ctypes, b.ctypes, ints[3:].ctypes, a.ctypes, ints[4:].ctypes, scal[1:].ctypes,
-           out.ctypes, ints[0:].ctypes)
+    _dgemm(_chr(_T if tb else _N), _chr(_T if ta else _N), _i32(cols), _i32(rows), _i32(inner), _f64(1.0),
+           b.ctypes, _i32(b.shape[1]), a.ctypes, _i32(a.shape[1]), _f64(0.0), out.ctypes, _i32(cols))
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**HELPER)
 def _cholesky_semidefinite(a, out, tol):
     """Cholesky with zero pivots (the EKF/UKF toolbox's ``schol``); False if indefinite.
 
@@ -230,7 +245,7 @@ def _cholesky_semidefinite(a, out, tol):
     return True
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**HELPER)
 def _cholesky_lapack(a, out, tol):
     """``_cholesky_semidefinite`` by LAPACK's dpotrf when every pivot exceeds tol; else the loop.
 
@@ -244,11 +259,9 @@ def _cholesky_lapack(a, out, tol):
             out[i, l] = a[i, l]
         for l in range(i + 1, n):
             out[i, l] = 0.0
-    ints = np.empty(2, dtype=np.int32)
-    ints[0] = n
-    ints[1] = 0
-    _dpotrf(_CHARS[0:].ctypes, ints[0:].ctypes, out.ctypes, ints[0:].ctypes, ints[1:].ctypes)
-    ok = ints[1] == 0
+    info = np.empty(1, dtype=np.int32)
+    _dpotrf(_chr(_U), _i32(n), out.ctypes, _i32(n), info.ctypes)
+    ok = info[0] == 0
     if ok:
         for j in range(n):
             if out[j, j] * out[j, j] <= tol:
@@ -259,20 +272,17 @@ def _cholesky_lapack(a, out, tol):
     return _cholesky_semidefinite(a, out, tol)
 
 
-@numba.njit(**JIT_OPTIONS)
-def _syrk(a, start, alpha, beta, out):
-    """out ← α Aᵀ A + β out for A = a[start:] (k, d) C-contiguous, out (d, d), on the lower
-    triangle only: BLAS's dsyrk (half a product's work; ``_mirror`` fills the upper)."""
+@numba.njit(**HELPER)
+def _syrk(a, alpha, beta, out):
+    """out ← α Aᵀ A + β out for A = a (k, d) C-contiguous, out (d, d), on the lower
+    triangle only: BLAS's dsyrk (half a product's work; ``_mirror`` fills the upper).
+    The callers pass a row slice, not a start index: a literal index would compile one
+    variant per value (first-run compile time)."""
     d = out.shape[0]
-    ints = np.empty(2, dtype=np.int32)
-    ints[0] = d
-    ints[1] = a.shape[0] - start
-    scal = np.empty(2)
-    scal[0] = alpha
-    scal[1] = beta
-    if ints[1] > 0:     # row-major AᵀA is column-major A' A'ᵀ (A' = Aᵀ, lda = d); 'U' there is our lower
-        _dsyrk(_CHARS[0:].ctypes, _CHARS[2:].ctypes, ints[0:].ctypes, ints[1:].ctypes, scal[0:].ctypes,
-               a[start:].ctypes, ints[0:].ctypes, scal[1:].ctypes, out.ctypes, ints[0:].ctypes)
+    k = a.shape[0]
+    if k > 0:     # row-major AᵀA is column-major A' A'ᵀ (A' = Aᵀ, lda = d); 'U' there is our lower
+        _dsyrk(_chr(_U), _chr(_N), _i32(d), _i32(k), _f64(alpha), a.ctypes, _i32(d), _f64(beta), out.ctypes,
+               _i32(d))
     elif beta == 0.0:
         for i in range(d):
             for j in range(i + 1):
@@ -303,8 +313,8 @@ def weighted_cov_sym(points, mean, wc, dev, wdev, out):
     for q in range(points.shape[0]):
         for i in range(d):
             dev[q, i] = points[q, i] - mean[i]
-    _syrk(dev, 1, wc[1], 0.0, out)
-    _syrk(dev[0:1], 0, wc[0], 1.0, out)
+    _syrk(dev[1:], wc[1], 0.0, out)
+    _syrk(dev[0:1], wc[0], 1.0, out)
     _mirror(out)
 
 
@@ -314,7 +324,7 @@ def _gram_into(a, out):
     if out.shape[0] < SYRK_MIN_D:
         _mm(a, True, a, False, out)
         return
-    _syrk(a, 0, 1.0, 0.0, out)
+    _syrk(a, 1.0, 0.0, out)
     _mirror(out)
 
 
@@ -332,11 +342,11 @@ def _downdate(pp, tw, gram, cov):
     for i in range(n):
         for l in range(i + 1):
             cov[i, l] = pp[i, l]
-    _syrk(tw, 0, -1.0, 1.0, cov)
+    _syrk(tw, -1.0, 1.0, cov)
     _mirror(cov)
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**HELPER)
 def _eigh(sym, w, vt):
     """Eigenvalues w (n,) ascending and eigenvectors, vt[j] that of w[j], of a symmetric sym (n, n).
 
@@ -351,20 +361,18 @@ def _eigh(sym, w, vt):
     for i in range(n):
         for j in range(n):
             vt[i, j] = sym[i, j]
-    ints = np.empty(5, dtype=np.int32)          # n, lwork, liwork, info, the iwork query
-    ints[0] = n
-    ints[1] = -1
-    ints[2] = -1
+    iquery = np.empty(1, dtype=np.int32)
+    info = np.empty(1, dtype=np.int32)
     query = np.empty(1)
-    _dsyevd(_CHARS[5:].ctypes, _CHARS[1:].ctypes, ints[0:].ctypes, vt.ctypes, ints[0:].ctypes, w.ctypes,
-            query.ctypes, ints[1:].ctypes, ints[4:].ctypes, ints[2:].ctypes, ints[3:].ctypes)
-    ints[1] = np.int32(query[0])
-    ints[2] = ints[4]
-    work = np.empty(max(1, ints[1]))
-    iwork = np.empty(max(1, ints[2]), dtype=np.int32)
-    _dsyevd(_CHARS[5:].ctypes, _CHARS[1:].ctypes, ints[0:].ctypes, vt.ctypes, ints[0:].ctypes, w.ctypes,
-            work.ctypes, ints[1:].ctypes, iwork.ctypes, ints[2:].ctypes, ints[3:].ctypes)
-    if ints[3] != 0:
+    _dsyevd(_chr(_V), _chr(_L), _i32(n), vt.ctypes, _i32(n), w.ctypes, query.ctypes, _i32(-1), iquery.ctypes,
+            _i32(-1), info.ctypes)
+    lwork = np.int32(query[0])
+    liwork = iquery[0]
+    work = np.empty(lwork if lwork > 1 else 1)            # max(1, ·) as a branch: no ``max``
+    iwork = np.empty(liwork if liwork > 1 else 1, dtype=np.int32)   # overload to compile
+    _dsyevd(_chr(_V), _chr(_L), _i32(n), vt.ctypes, _i32(n), w.ctypes, work.ctypes, _i32(lwork), iwork.ctypes,
+            _i32(liwork), info.ctypes)
+    if info[0] != 0:
         for j in range(n):
             w[j] = np.nan
 
@@ -430,7 +438,7 @@ def _copy2(src, dst):
             dst[i, c] = src[i, c]
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**HELPER)
 def _times(w, transpose, b):
     """b ← W b, or Wᵀ b, in place of b (d, k) for W (d, d): the projected steps' products
     as a loop (rare; an allocating ``np.dot`` here cost a second of first-run compilation)."""
@@ -466,13 +474,8 @@ def psd_whiten(lower, pinv_w, projected, b):
                 full = False
                 break
         if full:    # b row-major is Bᵀ column-major: Bᵀ ← Bᵀ (Lᵀ)⁻¹, Lᵀ upper (side 'R')
-            ints = np.empty(2, dtype=np.int32)
-            ints[0] = k
-            ints[1] = d
-            one = np.ones(1)
-            _dtrsm(_CHARS[3:].ctypes, _CHARS[0:].ctypes, _CHARS[2:].ctypes, _CHARS[2:].ctypes,
-                   ints[0:].ctypes, ints[1:].ctypes, one.ctypes, lower.ctypes, ints[1:].ctypes,
-                   b.ctypes, ints[0:].ctypes)
+            _dtrsm(_chr(_R), _chr(_U), _chr(_N), _chr(_N), _i32(k), _i32(d), _f64(1.0), lower.ctypes, _i32(d),
+                   b.ctypes, _i32(k))
             return
     for i in range(d):
         lii = lower[i, i]
@@ -575,7 +578,7 @@ def plus_minus(points, n, out):
             out[j, i] = points[1 + j, i] - points[1 + n + j, i]
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def _measure_jacobian(x, m, out):
     """∂h/∂x (3M, n) of (15) at x."""
     for i in range(out.shape[0]):
@@ -592,7 +595,7 @@ def _measure_jacobian(x, m, out):
         out[2 * m + j, 3 * m + 2 + j] = -1.0
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def _residual2(x, m, mu, hx):
     """|h(x) − μ|², h(x) left in hx."""
     measure(x, m, hx)
@@ -603,7 +606,7 @@ def _residual2(x, m, mu, hx):
     return acc
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def terminal_projection(start, lower, m, mu, iters):
     """The unscented terminal mean moved onto {x : h(x) = μ}, the formation (CUF's end).
 
@@ -718,7 +721,7 @@ def measure_points(points, m, out):
             out[q, 2 * m + j] = v - points[q, 3 * m + 2 + j]
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**HELPER)
 def _filter_update(mp, pp, tw, v, mean, cov, tv, gram):
     """mean = m⁻ + Tᵀ v, cov = P⁻ − Tᵀ T for T = tw (p, n), v (p, 1); tv (n, 1), gram (n, n) scratch."""
     _mm(tw, True, v, False, tv)
@@ -730,7 +733,7 @@ def _filter_update(mp, pp, tw, v, mean, cov, tv, gram):
             cov[i, l] = pp[i, l] - gram[i, l]
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def terminal_update(k, s0, innov, cxz, mp, lower, m, mu, terminal_iters, m_end, ls, ws, v, tv):
     """m_end[k]: the terminal update with Cov η = 0 (57), then (terminal_iters > 0)
     its refinement onto h(x) = μ (``terminal_projection``). s0 the innovation
@@ -796,7 +799,9 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
     delta = delta.copy()        # writable copies: one compiled variant of the law's code
     params = params.copy()
     dt = params[5]
-    mu = np.zeros(p)
+    mu = np.empty(p)             # np.empty and loops, not np.zeros: fewer numba internals to compile
+    for j in range(p):
+        mu[j] = 0.0
     for j in range(m):
         mu[j] = delta[j]
     wm, wc, c = ut_weights(n, alpha, beta, kappa)
@@ -809,7 +814,10 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
         m_pred[0, i] = 0.0
 
     mean = x0.copy()
-    cov = np.zeros((n, n))
+    cov = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            cov[i, j] = 0.0
     for i in range(n):
         m_filt[0, i] = mean[i]
     wtmp = np.empty((n, n))
@@ -839,7 +847,9 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
     cq, sq = np.empty(m), np.empty(m)           # whole arrays for the drift (no row views)
     tc, ts = np.empty((npts, m)), np.empty((npts, m))
     oc, os_ = np.empty(npts), np.empty(npts)
-    same = np.zeros(npts, dtype=np.bool_)       # X_q = x̄ (a zero column of L)
+    same = np.empty(npts, dtype=np.bool_)       # X_q = x̄ (a zero column of L)
+    for q in range(npts):
+        same[q] = False
     dx, dy, vnb, pdx, pdy, pc, ps, pv, pd = drift_scratch(m)
 
     for k in range(1, steps + 1):
@@ -1002,7 +1012,9 @@ def forward_obstacle_template(x0, m, delta, params, qk, rk, is_end, alpha, beta,
     params = params.copy()
     obstacles = obstacles.copy()
     dt = params[5]
-    mu = np.zeros(p)
+    mu = np.empty(p)             # np.empty and loops, not np.zeros: fewer numba internals to compile
+    for j in range(p):
+        mu[j] = 0.0
     for j in range(m):
         mu[j] = delta[j]
     wm, wc, c = ut_weights(n, alpha, beta, kappa)
@@ -1014,7 +1026,10 @@ def forward_obstacle_template(x0, m, delta, params, qk, rk, is_end, alpha, beta,
     for i in range(n):
         m_pred[0, i] = 0.0
     mean = x0.copy()
-    cov = np.zeros((n, n))
+    cov = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            cov[i, j] = 0.0
     for i in range(n):
         m_filt[0, i] = mean[i]
     wtmp = np.empty((n, n))
@@ -1045,7 +1060,9 @@ def forward_obstacle_template(x0, m, delta, params, qk, rk, is_end, alpha, beta,
     cq, sq = np.empty(m), np.empty(m)
     tc, ts = np.empty((npts, m)), np.empty((npts, m))
     oc, os_ = np.empty(npts), np.empty(npts)
-    same = np.zeros(npts, dtype=np.bool_)
+    same = np.empty(npts, dtype=np.bool_)
+    for q in range(npts):
+        same[q] = False
     dx, dy, vnb, pdx, pdy, pc, ps, pv, pd = drift_scratch(m)
 
     for k in range(1, steps + 1):
@@ -1146,7 +1163,7 @@ def forward_pass(*args):
     return law_forward(reference.DEFAULT_LAW)(*args)
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**INLINE)
 def _gain_times(k, lfilt, dprop, lpred, wpred, proj, half, vec, b, t, out):
     """out = G_k vec = D_{k+1} (P⁻_{k+1})⁻¹ vec (Särkkä S(27)) from the stored factors.
 
