@@ -263,8 +263,8 @@ def law_parts(spec: str):
     The law is recompiled without numba's reference-counting runtime
     (``_nrt=False``): its nine array arguments then cost no atomic reference
     counts per call ((M + 1) calls per drift; perf: the share of
-    ``NRT_incref``/``NRT_decref`` fell from 42 % to 29 % of the samples, M = 4). The same pair for the same name: memoised, the
-    dispatchers are compiled code, not state. suffix names the law's
+    ``NRT_incref``/``NRT_decref`` fell from 42 % to 29 % of the samples, M = 4). The same parts
+    for the same name: memoised, the dispatchers are compiled code, not state. suffix names the law's
     compiled kernels on disk (``jitcache.law_suffix``). Raises ``reference.LawError``
     for a bad name.
     """
