@@ -251,6 +251,9 @@ def compare_closed_loop(scenario: str, params: list[str], duration: float, robot
     times = {"default": [], "cold": [], "warm": []}
     passes = {"cold": [], "warm": []}
     counts = {"warm": 0, "prior": 0, "cold": 0}
+    first = local_view(rec.states[0], 0, None, rec.deltas[0])
+    compute_control(first, mode, base)      # compile outside the timing (a first run compiles here)
+    compute_control(first, mode, other)
     for _ in range(rounds):
         for i in range(min(robots, rec.states.shape[1])):
             warm = iterated.WarmStart()
