@@ -49,6 +49,9 @@ def summary_table(metrics: dict, plan=None) -> str:
     ]
     if metrics.get("wall_per_step_ms_median") is not None:
         rows.append(("wall per step (median)", _fmt(metrics["wall_per_step_ms_median"], "ms", 2)))
+    phases = metrics.get("step_phases_ms_median")
+    if isinstance(phases, dict) and phases:      # where the world's step goes (docs/runtime.md)
+        rows.append(("  of which (medians)", ", ".join(f"{k} {_fmt(v, 'ms', 2)}" for k, v in phases.items())))
     if metrics.get("ros2_pose_to_cmd_ms_median") is not None:  # the ROS 2 backend (world.ros2plant)
         rows.append(("pose -> cmd_vel (median)", _fmt(metrics["ros2_pose_to_cmd_ms_median"], "ms", 2)))
     for key, label in (("clipped", "commands clipped (limits)"), ("speed_limited", "speeds held at a limit"),

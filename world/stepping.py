@@ -101,6 +101,13 @@ class StepStats:
     speed_limited: list[int] = field(default_factory=list)  # per robot: steps its speed was held at a bound
     clamped_neighbors: list[int] = field(default_factory=list)  # per agent: neighbours it clamped, summed
     wall_per_step_ms: list[float] = field(default_factory=list)
+    # Per step, ms: the observations out, the previous step's record written, the commands
+    # awaited, the integration (the step's serial parts and its wait; docs/runtime.md).
+    phase_ms: dict[str, list[float]] = field(
+        default_factory=lambda: {name: [] for name in STEP_PHASES})
+
+
+STEP_PHASES = ("observations", "record", "commands", "integration")
 
 
 class Stepper:
@@ -406,7 +413,9 @@ class Stepper:
             step_start = self.clock()
             history.append(self.states.copy())
             dropped = self._observations(k, t, history, graph)
+            observed = self.clock()
             self._flush()
+            flushed = self.clock()
             if realtime:
                 deadline = t0_wall + (k + 1) * self.dt
                 if step_start > deadline:
@@ -417,8 +426,13 @@ class Stepper:
             else:
                 reasons = self._collect_lockstep(k, dropped)
             reasons.update({i: "unseen" for i in self.unseen})
+            collected = self.clock()
             self._integrate(k, t, reasons)
-            self.stats.wall_per_step_ms.append((self.clock() - step_start) * 1e3)
+            done = self.clock()
+            self.stats.wall_per_step_ms.append((done - step_start) * 1e3)
+            for name, a, b in zip(STEP_PHASES, (step_start, observed, flushed, collected),
+                                  (observed, flushed, collected, done)):
+                self.stats.phase_ms[name].append((b - a) * 1e3)
             if self.pace and not realtime:
                 self._sleep_until(t0_wall + (k + 1) * self.dt / self.pace)
             k += 1
@@ -528,6 +542,8 @@ class Stepper:
             "wall_per_step_ms_median": float(np.median(wall)) if wall.size else None,
             "stepping_wall_s": s.stepping_wall_s,
             "wall_per_step_ms_p99": float(np.percentile(wall, 99)) if wall.size else None,
+            "step_phases_ms_median": ({name: float(np.median(v)) for name, v in s.phase_ms.items()}
+                                      if wall.size else None),
             "time_to_formation_live": self.time_to_formation,
             "stale_commands": s.stale_commands,
             "command_age_steps_mean": float(np.mean(s.command_ages)) if s.command_ages else None,

@@ -62,7 +62,8 @@ def runtime_pair(seed: int, duration: float, out: Path, order: int) -> dict:
                 else [sys.executable, "-m", "launch", *common, "--out", str(run_dir), "--quiet", "--no-mcap"])
         wall, _, _ = _run(argv)
         metrics = json.loads((run_dir / "metrics.json").read_text())
-        row = {"wall_s": wall, "stepping_wall_s": metrics["stepping_wall_s"], "steps": metrics["completed_steps"]}
+        row = {"wall_s": wall, "stepping_wall_s": metrics["stepping_wall_s"], "steps": metrics["completed_steps"],
+               "step_phases_ms": metrics.get("step_phases_ms_median")}
         if kind == "launch":
             phases = json.loads((run_dir / "launch_phases.json").read_text())
             stop = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()
@@ -86,7 +87,16 @@ def runtime_section(seed: int = 1, duration: float = 60.0, reps: int = 3) -> dic
             "launch_stepping_s": med("launch", "stepping_wall_s"), "launch_wall_s": med("launch", "wall_s"),
             "stepping_ratio": statistics.median(stepping), "launch_ratio": statistics.median(whole),
             "startup_s": med("launch", "startup_s"), "teardown_s": med("launch", "teardown_s"),
+            "step_phases_ms": {kind: _median_phases([p[kind]["step_phases_ms"] for p in pairs])
+                               for kind in ("inprocess", "launch")},
             "pairs": pairs}
+
+
+def _median_phases(rows: list) -> dict | None:
+    """Per phase of the world's step (``world.stepping.STEP_PHASES``), the median over runs of each
+    run's median, ms."""
+    rows = [r for r in rows if r]
+    return {name: statistics.median(r[name] for r in rows) for name in rows[0]} if rows else None
 
 
 _COMPILE = """
@@ -160,6 +170,9 @@ def main(args) -> int:
         print("(no kernel baseline module here: experiments/bench/kernel_baseline.py)")
     print(f"\nruntime: in-process stepping {r['inprocess_stepping_s']:.2f} s, launch stepping "
           f"{r['launch_stepping_s']:.2f} s, whole launch {r['launch_wall_s']:.2f} s (medians of {args.reps})")
+    for kind, phases in r["step_phases_ms"].items():
+        if phases:
+            print(f"  the world's step, {kind:9s}: " + ", ".join(f"{n} {v:.2f}" for n, v in phases.items()) + " ms")
     if args.json:
         print(json.dumps({"kernel": k, "runtime": r, "compile": c}))
     return 0

@@ -22,7 +22,7 @@ from world.record import MemoryWriter, RunWriter, read_record
 from world.stepping import Stepper
 
 TIMING = ("wall_s", "stepping_wall_s", "compute_ms_median", "compute_ms_p99", "wall_per_step_ms_median",
-          "wall_per_step_ms_p99")
+          "wall_per_step_ms_p99", "step_phases_ms_median")
 
 
 def test_a_sweep_episode_is_the_in_process_runners_episode_bit_for_bit(tmp_path):

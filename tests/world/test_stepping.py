@@ -32,6 +32,10 @@ def test_commands_are_applied_and_the_run_is_reproducible(tmp_path):
     assert a.completed_steps == 5 and not a.fallback.any()
     assert np.all(a.applied[:-1, :, 0] == 0.1)
     assert np.array_equal(a.states, b.states)
+    phases = a.metrics["step_phases_ms_median"]      # where the world's step goes, per phase
+    assert list(phases) == ["observations", "record", "commands", "integration"]
+    assert all(v >= 0 for v in phases.values())
+    assert sum(phases.values()) <= a.metrics["wall_per_step_ms_median"] * 4 + 1e-9
 
 
 def test_duplicate_future_and_stale_commands_are_rejected_and_counted(tmp_path):
