@@ -359,6 +359,27 @@ SMOOTHER_CELLS = {"sigmas": (0.1,), "sizes": (3, 5), "speeds": (1.0, 2.5)}
 STUDIED_SMOOTHERS = ("unscented", "iterated")
 
 
+def _resumable(log: Path, done: dict, jobs: list, key_of, run, desc: str, progress: bool, compute: bool) -> None:
+    """Run the jobs whose key is not in ``done`` (``compute``), appending each record to the JSONL
+    ``log`` as it finishes (a study resumes where it stopped); a tqdm bar over all jobs if asked."""
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(jobs), desc=desc, unit="ep", mininterval=2.0)
+    with open(log, "a", encoding="utf-8") as fh:
+        for job in jobs:
+            key = key_of(job)
+            if key not in done and compute:
+                rec = run(job, key)
+                fh.write(json.dumps(rec) + "\n")
+                fh.flush()
+                done[key] = rec
+            if bar is not None:
+                bar.update(1)
+    if bar is not None:
+        bar.close()
+
+
 def smoother_study(out_dir, seeds: int = 5, progress: bool = False, duration: float | None = None,
                    compute: bool = True, cells_=SMOOTHER_CELLS) -> dict:
     """The sweep's infinite-horizon λ = 1 cells of ``cells_`` (the paper's law), each with the
@@ -373,25 +394,15 @@ def smoother_study(out_dir, seeds: int = 5, progress: bool = False, duration: fl
     jobs = [(Cell("infinite", 1.0, sg, sz, sp, seed), sm) for seed in range(1, seeds + 1)
             for sz, sg, sp in itertools.product(cells_["sizes"], cells_["sigmas"], cells_["speeds"])
             for sm in STUDIED_SMOOTHERS]
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=len(jobs), desc="smoothers", unit="ep", mininterval=2.0)
-    with open(log, "a", encoding="utf-8") as fh:
-        for c, sm in jobs:
-            key = f"{sm}|{c.key}"
-            if key not in done and compute:
-                sc = scenario_for(c, duration or DURATION)
-                sc = sc.with_overrides(controller_params={**sc.controller_params, "smoother": sm})
-                rec = dataclasses.asdict(c) | {"key": key, "smoother": sm} | episode(
-                    sc, c.mode, run_config(sc, {**params_for(c), "smoother": sm}))
-                fh.write(json.dumps(rec) + "\n")
-                fh.flush()
-                done[key] = rec
-            if bar is not None:
-                bar.update(1)
-    if bar is not None:
-        bar.close()
+
+    def run(job, key):
+        c, sm = job
+        sc = scenario_for(c, duration or DURATION)
+        sc = sc.with_overrides(controller_params={**sc.controller_params, "smoother": sm})
+        return dataclasses.asdict(c) | {"key": key, "smoother": sm} | episode(
+            sc, c.mode, run_config(sc, {**params_for(c), "smoother": sm}))
+
+    _resumable(log, done, jobs, lambda job: f"{job[1]}|{job[0].key}", run, "smoothers", progress, compute)
     rows = [r for r in done.values() if any(r["key"] == f"{sm}|{c.key}" for c, sm in jobs)]
     have: dict[tuple, set] = {}
     for r in rows:
@@ -432,25 +443,14 @@ def terminal_study(out_dir, seeds: int = 10, progress: bool = False, duration: f
     base = load_scenario(SCENARIOS / "pentagon-cuf.toml")
     default_iters = ControllerConfig().terminal_iters
     jobs = [(s, ti) for s in range(1, seeds + 1) for ti in (default_iters, 0)]
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=len(jobs), desc="CUF terminal update", unit="ep", mininterval=2.0)
-    with open(log, "a", encoding="utf-8") as fh:
-        for s, ti in jobs:
-            key = f"{s}|{ti}"
-            if key not in done and compute:
-                sc = base.with_overrides(seed=s) if duration is None else \
-                    base.with_overrides(seed=s, duration=duration)
-                cfg = run_config(sc, {"terminal_iters": ti})
-                rec = {"key": key, "seed": s, "terminal_iters": ti} | episode(sc, "cuf", cfg, stop_when_formed=True)
-                fh.write(json.dumps(rec) + "\n")
-                fh.flush()
-                done[key] = rec
-            if bar is not None:
-                bar.update(1)
-    if bar is not None:
-        bar.close()
+
+    def run(job, key):
+        s, ti = job
+        sc = base.with_overrides(seed=s) if duration is None else base.with_overrides(seed=s, duration=duration)
+        cfg = run_config(sc, {"terminal_iters": ti})
+        return {"key": key, "seed": s, "terminal_iters": ti} | episode(sc, "cuf", cfg, stop_when_formed=True)
+
+    _resumable(log, done, jobs, lambda job: f"{job[0]}|{job[1]}", run, "CUF terminal update", progress, compute)
     rows = sorted(done.values(), key=lambda r: (r["seed"], -r["terminal_iters"]))
     by_seed = {}
     for r in rows:
