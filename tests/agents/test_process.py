@@ -80,13 +80,18 @@ with zenoh.open(build_config(connect=[{ep!r}, {agent_ep!r}], lease_ms=1000)) as 
         live = s.liveliness().declare_subscriber(key, zenoh.handlers.FifoChannel(8), history=True)
         live.recv()
     time.sleep(0.3)
+    # congestion control BLOCK, as the runtime's own publishers: zenoh's default DROP gives
+    # up on a message after ~1 ms without room, and on a loaded machine it lost the
+    # fragmented 256 kB one (CI, 2026-12-18: 'oversized' never reached the world)
+    def put(key, payload):
+        s.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
     for w, a in zip(to_world, to_agent):
-        s.put(k.cmd(0), w)       # at the world
-        s.put(k.obs(0), a)       # at agent 0
-    s.put(k.cmd(9), encode(Command(9, 0, 0.0, 0.0)))          # unknown agent
-    s.put(k.cmd(1), encode(Command(0, 0, 0.0, 0.0)))          # id mismatch
-    s.put(k.cmd(0), encode(Command(0, 5, 0.0, 0.0)))          # before the run: stale
-    s.put("{ns}/agent/x/cmd", encode(Command(0, 0, 0.0, 0.0)))  # a key that names no agent
+        put(k.cmd(0), w)       # at the world
+        put(k.obs(0), a)       # at agent 0
+    put(k.cmd(9), encode(Command(9, 0, 0.0, 0.0)))          # unknown agent
+    put(k.cmd(1), encode(Command(0, 0, 0.0, 0.0)))          # id mismatch
+    put(k.cmd(0), encode(Command(0, 5, 0.0, 0.0)))          # before the run: stale
+    put("{ns}/agent/x/cmd", encode(Command(0, 0, 0.0, 0.0)))  # a key that names no agent
     time.sleep(0.5)
     print("sent", flush=True)
 """
