@@ -49,6 +49,8 @@ AGENT_GRACE = 5.0    # s an agent gets after SIGTERM before SIGKILL
 WORLD_REJOIN_GRACE = 5.0  # --only agents through a router: s the world's token may be away once the router is back
 WORLD_DEATH_SIGNAL = signal.SIGTERM   # what the world gets when the launcher dies (finishes its step)
 AGENT_DEATH_SIGNAL = signal.SIGKILL   # ... and an agent
+VIEWER_READY = "view: subscribed to"  # the line viewing.live prints once its subscriptions are declared
+VIEWER_READY_S = 30.0  # s the agents wait for it (--view)
 
 
 def _say(msg: str) -> None:
@@ -149,15 +151,16 @@ def _tail_block(child: Child) -> str:
     return ("\n    " + text.replace("\n", "\n    ")) if text else " (no output)"
 
 
-def _wait_listening(router: Child, interrupt, within: float = 15.0) -> str | None:
-    """Wait until a router child prints that it is listening; None, or the failure to report."""
+def _wait_listening(child: Child, interrupt, within: float = 15.0, marker: str = "listening") -> str | None:
+    """Wait until a child prints a line with ``marker`` (a router: that it is listening);
+    None, or the failure to report."""
     up_by = time.monotonic() + within
-    while not any("listening" in line for line in router.lines) and router.running() \
+    while not any(marker in line for line in child.lines) and child.running() \
             and time.monotonic() < up_by and interrupt.signum is None:
         time.sleep(POLL)
-    if any("listening" in line for line in router.lines):
+    if any(marker in line for line in child.lines):
         return None
-    return f"{router.name} {_describe_exit(router)} before listening:{_tail_block(router)}"
+    return f"{child.name} {_describe_exit(child)} before {marker}:{_tail_block(child)}"
 
 
 def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: str,
@@ -168,8 +171,10 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
             pace: float | None = None, mcap: bool = True, view_port: int | None = None) -> int:
     """Run and return the launcher's exit status (see ``launch.cli``).
 
-    ``view_port``: also start a live viewer (``viewing.live``) serving that port; it is
-    not waited for, and its death changes nothing in the run.
+    ``view_port``: also start a live viewer (``viewing.live``) serving that port. The
+    agents start once it has subscribed (at most ``VIEWER_READY_S``, overlapping the
+    zygote's warm-up), so that it sees the run from its first step; its death, or a
+    viewer that does not come up, changes nothing in the run.
 
     ``secure``: a certificate directory (``launch.secure``): a router child listens on
     ``listen`` with mutual TLS and access control; everyone else is its client.
@@ -235,6 +240,13 @@ def execute(*, plan: catalog.Plan, ids: Sequence[int], run_dir: Path, listen: st
                 phases["zygote_ready_s"] = time.monotonic() - started
                 _say(f"zygote ready after {time.monotonic() - started:.1f} s "
                      f"(imports and warm-up {zyg.ready:.1f} s); forking {len(ids)} agents")
+
+        if viewer is not None:
+            # the run starts when its agents are up: a viewer still importing (on a loaded
+            # machine, at nice 10) would miss its beginning, or all of a short run
+            late = _wait_listening(viewer, interrupt, VIEWER_READY_S, marker=VIEWER_READY)
+            if late is not None and interrupt.signum is None:
+                _say(f"warning: the live view is not up ({late.strip()}); the run goes on without waiting for it")
 
         def start_agent(i: int) -> Child:
             argv = agent_argv(plan, i, connect, params, secure, client)

@@ -280,6 +280,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         states = node.subscribe_polled(keys.world_state, size=64)
         node.subscribe("formation", keys.formation)
         node.watch_liveliness("world", keys.alive_world)
+        # launch --view starts the agents once this line is out (launch.runner.VIEWER_READY)
         say(f"subscribed to {keys.namespace}/viewer/record, world/state, formation ({transport.describe()}); "
             f"waiting for a world on {keys.alive_world}")
         next_note = time.monotonic() + WAIT_NOTE_S

@@ -415,6 +415,14 @@ def test_live_view_serves_server_info_channels_and_transforms(viewed_run):
     assert seen["tf_frames"] >= 5
 
 
+def test_the_agents_start_once_the_live_view_has_subscribed(viewed_run):
+    """So that the view sees the run from its first step, even when its imports are slow."""
+    lines = viewed_run["log"].splitlines()
+    subscribed = next(i for i, line in enumerate(lines) if line.startswith("[viewer] view: subscribed to"))
+    started = next(i for i, line in enumerate(lines) if line.startswith("launch: started world"))
+    assert subscribed < started
+
+
 def test_a_viewed_run_is_bit_identical_to_the_same_seed_without_a_viewer(viewed_run, plain_run):
     a, b = read_record(viewed_run["dir"]), read_record(plain_run)
     assert viewed_run["code"] == 0, viewed_run["log"][-3000:]
