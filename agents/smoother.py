@@ -246,6 +246,29 @@ def _cholesky_semidefinite(a, out, tol):
 
 
 @numba.njit(**HELPER)
+def _cholesky_clamped(a, out, tol):
+    """``_cholesky_semidefinite`` for a matrix positive semi-definite up to rounding: a pivot
+    ≤ tol, negative ones included, is a zero pivot (a zero column), never a failure."""
+    n = a.shape[0]
+    for j in range(n):
+        for i in range(n):
+            out[i, j] = 0.0
+    for j in range(n):
+        d = a[j, j]
+        for k in range(j):
+            d -= out[j, k] * out[j, k]
+        if d <= tol:
+            continue
+        ljj = np.sqrt(d)
+        out[j, j] = ljj
+        for i in range(j + 1, n):
+            s = a[i, j]
+            for k in range(j):
+                s -= out[i, k] * out[j, k]
+            out[i, j] = s / ljj
+
+
+@numba.njit(**HELPER)
 def _cholesky_lapack(a, out, tol):
     """``_cholesky_semidefinite`` by LAPACK's dpotrf when every pivot exceeds tol; else the loop.
 
@@ -425,7 +448,11 @@ def psd_cholesky(a, out, pinv_w):
         for j in range(n):
             vw[i, j] = vt[j, i] * w[j]
     _mm(vw, False, vt, False, sym)              # the projection V Λ_+ Vᵀ, into sym
-    _cholesky_semidefinite(sym, out, tol)
+    if not _cholesky_semidefinite(sym, out, tol):
+        # V Λ_+ Vᵀ is positive semi-definite by construction; a pivot below −tol is the
+        # rounding of the product (measured: 3.5 % of the projections on pentagon-infinite's
+        # closed-loop states), and stopping there would leave every later column zero.
+        _cholesky_clamped(sym, out, tol)
     return True
 
 

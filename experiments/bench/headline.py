@@ -168,6 +168,11 @@ def main(args) -> int:
         print(f"{what:44s} {value:10.3f}  {target:>7s}  {'yes' if met else 'NO'}")
     if k is None:
         print("(no kernel baseline module here: experiments/bench/kernel_baseline.py)")
+    else:
+        run = k["m4_run"]
+        print(f"\nkernel on a run's views ({run['scenario']}, {run['views']} M = 4 views): {run['kernel_ms']:.2f} ms "
+              f"(median; no target); {run['projected_share']:.0%} of them project a covariance at some step, "
+              "which the random views above never do (docs/benchmarks.md §2.8)")
     print(f"\nruntime: in-process stepping {r['inprocess_stepping_s']:.2f} s, launch stepping "
           f"{r['launch_stepping_s']:.2f} s, whole launch {r['launch_wall_s']:.2f} s (medians of {args.reps})")
     for kind, phases in r["step_phases_ms"].items():

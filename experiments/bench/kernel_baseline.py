@@ -112,19 +112,24 @@ class PsdFactor:
         w = np.where(w > cut, w, 0.0)
         scale = np.divide(1.0, np.sqrt(w), out=np.zeros_like(w), where=w > 0.0)
         wmat = v * scale
-        self.lower = _schol((v * w) @ v.T, tol)
+        projected = (v * w) @ v.T
+        self.lower = _schol(projected, tol)
+        if self.lower is None:                  # rounding of the product: PSD by construction
+            self.lower = _schol(projected, tol, clamp=True)
         self.pinv = wmat @ wmat.T
 
     def solve(self, b: np.ndarray) -> np.ndarray:
         return np.linalg.solve(self.a, b) if self.pinv is None else self.pinv @ b
 
 
-def _schol(a: np.ndarray, tol: float) -> np.ndarray | None:
+def _schol(a: np.ndarray, tol: float, clamp: bool = False) -> np.ndarray | None:
+    """The toolbox's ``schol``: None if indefinite; clamp: a pivot ≤ tol, negative ones included,
+    is a zero pivot (for a matrix PSD up to rounding, as the kernel's ``_cholesky_clamped``)."""
     n = a.shape[0]
     lower = np.zeros_like(a)
     for j in range(n):
         d = a[j, j] - lower[j, :j] @ lower[j, :j]
-        if d < -tol:
+        if d < -tol and not clamp:
             return None
         if d <= tol:
             continue
@@ -266,7 +271,28 @@ def headline(states: int = 5, rounds: int = 10) -> dict:
                                        for t in _time(smoothed_first_mean, problems, mode, config)])
     out["m16"] = m16
     out["m16_ms"] = max(m16.values())
+    out["m4_run"] = run_views()
     return out
+
+
+def run_views(scenario: str = "pentagon-infinite", duration: float = 20.0, every: int = 4) -> dict:
+    """The kernel on the M = 4 views a run asks for (no target; docs/benchmarks.md §2.8): every
+    ``every``-th step of an in-process episode of ``scenario``, each robot's view; the median ms of
+    ``smoothed_first_mean`` and the share of corrections that project a covariance (P⁻) at some step,
+    which the random scene views above never do at M = 4."""
+    from agents.controller import forward
+    from analysis.closedloop import local_view, run_recorded
+    from launch import catalog
+
+    plan = catalog.plan(scenario, duration=duration)
+    _, rec = run_recorded(plan.scenario, plan.config)
+    mode, config = plan.scenario.controller, plan.config
+    problems = [build_problem(local_view(rec.states[k], i, None, rec.deltas[k]), config)
+                for k in range(0, rec.completed_steps, every) for i in range(rec.states.shape[1])]
+    projected = [bool(forward(p, mode, config)[0][6][1:].any()) for p in problems]
+    times = _time(smoothed_first_mean, problems, mode, config) + _time(smoothed_first_mean, problems, mode, config)
+    return {"scenario": scenario, "mode": mode, "views": len(problems), "kernel_ms": statistics.median(times),
+            "projected_share": float(np.mean(projected))}
 
 
 def main(argv: list[str] | None = None) -> int:

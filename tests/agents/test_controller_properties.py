@@ -217,3 +217,29 @@ def test_fixed_speed_variant_keeps_speeds_and_matches_the_oracle():
     assert fast.omega_corr != 0.0
     assert slow.omega_corr == pytest.approx(fast.omega_corr, abs=1e-9)
     assert slow.neighbors[0].omega_corr == pytest.approx(fast.neighbors[0].omega_corr, abs=1e-9)
+
+
+def test_the_projections_factor_treats_a_rounding_negative_pivot_as_zero():
+    """The PSD projection V Λ₊ Vᵀ is refactored; a pivot a little below −tol there is rounding
+    (PSD by construction), a zero column: the columns after it are still computed."""
+    import numba
+
+    @numba.njit
+    def clamped(a, out, tol):
+        smoother._cholesky_clamped(a, out, tol)
+
+    @numba.njit
+    def plain(a, out, tol):
+        return smoother._cholesky_semidefinite(a, out, tol)
+
+    rng = np.random.default_rng(3)
+    b = rng.normal(size=(5, 5))
+    a = np.zeros((6, 6))
+    a[1:, 1:] = b @ b.T
+    a[0, 0] = -1e-9                      # a zero eigenvalue on e_0, rounded below −tol
+    tol = 1e-12 * np.abs(np.diag(a)).max()
+    out = np.zeros((6, 6))
+    assert not plain(a, out, tol)         # the plain factorisation stops at the first column
+    clamped(a, out, tol)
+    assert np.all(out[:, 0] == 0.0)
+    np.testing.assert_allclose(out @ out.T, np.pad(b @ b.T, ((1, 0), (1, 0))), rtol=0, atol=1e-12)

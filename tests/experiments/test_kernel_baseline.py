@@ -36,3 +36,22 @@ def test_vectorised_drift_is_the_models():
         x = problem.x0 + rng.normal(scale=0.5, size=(7, problem.n))
         want = np.array([drift_of(problem, row) for row in x])
         np.testing.assert_allclose(drift_points_np(x, problem), want, rtol=1e-12, atol=1e-12)
+
+
+def test_numpy_baseline_agrees_on_a_runs_views_where_covariances_are_projected():
+    """The random views above rarely project; most views of a pentagon-infinite run do (indefinite
+    P⁻ from the negative centre weight: the eigenvalue cut, the projection's factor and its
+    pseudo-inverse in the gains). Both implementations agree there too."""
+    from analysis.closedloop import local_view, run_recorded
+    from launch import catalog
+
+    plan = catalog.plan("pentagon-infinite", duration=4.0)
+    _, rec = run_recorded(plan.scenario, plan.config)
+    config, projected = plan.config, 0
+    for k in range(0, rec.completed_steps, 4):
+        for i in range(rec.states.shape[1]):
+            problem = build_problem(local_view(rec.states[k], i, None, rec.deltas[k]), config)
+            projected += bool(controller.forward(problem, "infinite", config)[0][6][1:].any())
+            np.testing.assert_allclose(numpy_first_mean(problem, "infinite", config),
+                                       controller.smoothed_first_mean(problem, "infinite", config), rtol=0, atol=1e-8)
+    assert projected >= 20
