@@ -165,7 +165,11 @@ def main(args) -> int:
     c = compile_section()
     print(f"\n{'target':44s} {'measured':>10s}  {'target':>7s}  met")
     for what, value, target, met in verdicts(k, r, c):
-        print(f"{what:44s} {value:10.3f}  {target:>7s}  {'yes' if met else 'NO'}")
+        if args.quick and what.startswith("whole launch"):
+            met = None      # the targets are for the 60 s episode: start-up weighs more in 10 s
+        print(f"{what:44s} {value:10.3f}  {target:>7s}  {'--' if met is None else 'yes' if met else 'NO'}")
+    if args.quick:
+        print("(--quick: 10 s episodes; the whole-launch targets are for 60 s ones, so not judged: --)")
     if k is None:
         print("(no kernel baseline module here: experiments/bench/kernel_baseline.py)")
     else:
