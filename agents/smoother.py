@@ -216,8 +216,13 @@ def _mm(a, ta, b, tb, out):
 
 
 @numba.njit(**HELPER)
-def _cholesky_semidefinite(a, out, tol):
+def _cholesky_semidefinite(a, out, tol, floor):
     """Cholesky with zero pivots (the EKF/UKF toolbox's ``schol``); False if indefinite.
+
+    A pivot within ±tol is zero (a zero column); one below −floor means indefinite (stop,
+    False). floor = tol is ``schol``; floor = ∞ factors a matrix that is positive
+    semi-definite up to rounding, its negative pivots zero ones (``psd_cholesky``'s
+    projection).
 
     The row form (dot products over k): measured faster here than a
     column-oriented form with vectorised row updates, and than LAPACK up to
@@ -231,7 +236,7 @@ def _cholesky_semidefinite(a, out, tol):
         d = a[j, j]
         for k in range(j):
             d -= out[j, k] * out[j, k]
-        if d < -tol:
+        if d < -floor:
             return False
         if d <= tol:
             continue
@@ -243,29 +248,6 @@ def _cholesky_semidefinite(a, out, tol):
                 s -= out[i, k] * out[j, k]
             out[i, j] = s / ljj
     return True
-
-
-@numba.njit(**HELPER)
-def _cholesky_clamped(a, out, tol):
-    """``_cholesky_semidefinite`` for a matrix positive semi-definite up to rounding: a pivot
-    ≤ tol, negative ones included, is a zero pivot (a zero column), never a failure."""
-    n = a.shape[0]
-    for j in range(n):
-        for i in range(n):
-            out[i, j] = 0.0
-    for j in range(n):
-        d = a[j, j]
-        for k in range(j):
-            d -= out[j, k] * out[j, k]
-        if d <= tol:
-            continue
-        ljj = np.sqrt(d)
-        out[j, j] = ljj
-        for i in range(j + 1, n):
-            s = a[i, j]
-            for k in range(j):
-                s -= out[i, k] * out[j, k]
-            out[i, j] = s / ljj
 
 
 @numba.njit(**HELPER)
@@ -292,7 +274,7 @@ def _cholesky_lapack(a, out, tol):
                 break
     if ok:
         return True
-    return _cholesky_semidefinite(a, out, tol)
+    return _cholesky_semidefinite(a, out, tol, tol)
 
 
 @numba.njit(**HELPER)
@@ -424,7 +406,7 @@ def psd_cholesky(a, out, pinv_w):
     if n >= LAPACK_MIN_N:
         if _cholesky_lapack(a, out, tol):
             return False
-    elif _cholesky_semidefinite(a, out, tol):
+    elif _cholesky_semidefinite(a, out, tol, tol):
         return False
     sym = np.empty((n, n))
     for i in range(n):
@@ -448,11 +430,10 @@ def psd_cholesky(a, out, pinv_w):
         for j in range(n):
             vw[i, j] = vt[j, i] * w[j]
     _mm(vw, False, vt, False, sym)              # the projection V Λ_+ Vᵀ, into sym
-    if not _cholesky_semidefinite(sym, out, tol):
-        # V Λ_+ Vᵀ is positive semi-definite by construction; a pivot below −tol is the
-        # rounding of the product (measured: 3.5 % of the projections on pentagon-infinite's
-        # closed-loop states), and stopping there would leave every later column zero.
-        _cholesky_clamped(sym, out, tol)
+    # V Λ_+ Vᵀ is positive semi-definite by construction: a pivot below −tol is the rounding of
+    # the product (3.5 % of the projections on pentagon-infinite's closed-loop states), a zero
+    # pivot, not a stop that would leave every later column zero.
+    _cholesky_semidefinite(sym, out, tol, np.inf)
     return True
 
 

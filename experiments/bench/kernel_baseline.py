@@ -124,7 +124,7 @@ class PsdFactor:
 
 def _schol(a: np.ndarray, tol: float, clamp: bool = False) -> np.ndarray | None:
     """The toolbox's ``schol``: None if indefinite; clamp: a pivot ≤ tol, negative ones included,
-    is a zero pivot (for a matrix PSD up to rounding, as the kernel's ``_cholesky_clamped``)."""
+    is a zero pivot (for a matrix PSD up to rounding, as the kernel's ``_cholesky_semidefinite`` with floor = ∞)."""
     n = a.shape[0]
     lower = np.zeros_like(a)
     for j in range(n):

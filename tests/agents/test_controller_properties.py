@@ -225,12 +225,8 @@ def test_the_projections_factor_treats_a_rounding_negative_pivot_as_zero():
     import numba
 
     @numba.njit
-    def clamped(a, out, tol):
-        smoother._cholesky_clamped(a, out, tol)
-
-    @numba.njit
-    def plain(a, out, tol):
-        return smoother._cholesky_semidefinite(a, out, tol)
+    def factor(a, out, tol, floor):
+        return smoother._cholesky_semidefinite(a, out, tol, floor)
 
     rng = np.random.default_rng(3)
     b = rng.normal(size=(5, 5))
@@ -239,7 +235,7 @@ def test_the_projections_factor_treats_a_rounding_negative_pivot_as_zero():
     a[0, 0] = -1e-9                      # a zero eigenvalue on e_0, rounded below −tol
     tol = 1e-12 * np.abs(np.diag(a)).max()
     out = np.zeros((6, 6))
-    assert not plain(a, out, tol)         # the plain factorisation stops at the first column
-    clamped(a, out, tol)
+    assert not factor(a, out, tol, tol)   # schol's rule stops at the first column
+    assert factor(a, out, tol, np.inf)    # the projection's: a zero pivot
     assert np.all(out[:, 0] == 0.0)
     np.testing.assert_allclose(out @ out.T, np.pad(b @ b.T, ((1, 0), (1, 0))), rtol=0, atol=1e-12)
