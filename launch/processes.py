@@ -95,15 +95,15 @@ def _drain(stream: IO[bytes], child: Child, echo: IO[str] | None, keep_all: bool
     prefix = f"[{child.name}] "
     for raw in iter(stream.readline, b""):
         line = raw.decode("utf-8", "replace").rstrip("\n")
-        child.tail.append(line)
-        if keep_all:
-            child.lines.append(line)
-        if echo is not None:
+        if echo is not None:    # echoed before it is kept: a line the launcher acts on is already out
             try:
                 echo.write(prefix + line + "\n")
                 echo.flush()
             except (ValueError, OSError):  # the launcher's own stream closed
                 pass
+        child.tail.append(line)
+        if keep_all:
+            child.lines.append(line)
     stream.close()
 
 
