@@ -31,6 +31,7 @@ from agents.model import build_problem, measure_of
 from analysis import pi_montecarlo as pim
 from analysis.closedloop import local_view
 from analysis import pi_smc
+from analysis.resume import appended
 
 OUT = Path("results/analysis/far_states")
 SMOOTHERS = ("unscented", "iterated", "iterated-posterior")
@@ -89,15 +90,10 @@ def run(tier: str, count: int, lam: float, particles: int, moves: int, runs: int
     done = {json.loads(line)["index"] for f in _files(tag) for line in f.read_text().splitlines()
             if line.strip()}
     states = draw_states(tier, count, seed)
-    with open(log, "a", encoding="utf-8") as fh:
-        for i, st in enumerate(states):
-            if i in done or i % part[1] != part[0]:
-                continue
-            rec = check(i, st, lam, particles, moves, runs, seed)
-            fh.write(json.dumps(rec) + "\n")
-            fh.flush()
-            print(f"{tag} {i}: fe {rec['formation_error']:.1f} smc {np.round(rec['smc']['u'][:2], 3)} "
-                  + " ".join(f"{n} {np.round(rec[n]['u'][:2], 3)}" for n in SMOOTHERS), flush=True)
+    todo = [i for i in range(len(states)) if i not in done and i % part[1] == part[0]]
+    for i, rec in appended(log, todo, lambda i: check(i, states[i], lam, particles, moves, runs, seed)):
+        print(f"{tag} {i}: fe {rec['formation_error']:.1f} smc {np.round(rec['smc']['u'][:2], 3)} "
+              + " ".join(f"{n} {np.round(rec[n]['u'][:2], 3)}" for n in SMOOTHERS), flush=True)
 
 
 def resmooth(tag: str) -> None:

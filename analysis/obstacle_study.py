@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from agents.recipe import run_config
+from analysis.resume import appended
 from analysis.sweep import SCENARIOS, episode
 from protocol.scenario import ObstacleSpec, Scenario, load_scenario
 
@@ -182,22 +183,13 @@ def run(out_dir: Path, seeds: int, duration: float | None = None, progress: bool
     if part != (0, 1):
         todo = todo[part[0]::part[1]]
         log = out_dir / f"episodes.part{part[0]}.jsonl"
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=len(todo) + len(done), initial=len(done), desc="obstacle study", unit="ep")
-    with open(log, "a", encoding="utf-8") as fh:
-        for c in todo:
-            sc = scenario_for(base, c, duration)
-            m = episode(sc, c.mode, run_config(sc), stop_when_formed=False)
-            row = dataclasses.asdict(c) | {"key": c.key, "duration": duration, "obstacles": len(sc.obstacles)} | m
-            fh.write(json.dumps(row) + "\n")
-            fh.flush()
-            done[c.key] = row
-            if bar is not None:
-                bar.update(1)
-    if bar is not None:
-        bar.close()
+    def run(c):
+        sc = scenario_for(base, c, duration)
+        m = episode(sc, c.mode, run_config(sc), stop_when_formed=False)
+        return dataclasses.asdict(c) | {"key": c.key, "duration": duration, "obstacles": len(sc.obstacles)} | m
+
+    for c, row in appended(log, todo, run, progress=progress, desc="obstacle study", initial=len(done)):
+        done[c.key] = row
     rows = [r for r in done.values() if r["seed"] <= seeds and r["density"] in densities]
     summary = summarise(rows)
     result = {"config": {"base": BASE, "seeds": seeds, "duration": duration, "densities": DENSITIES,

@@ -42,7 +42,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -54,6 +53,7 @@ from agents.controller import correction
 from agents.model import Problem, build_problem, controlled_slice, drift_of, measure_of
 from analysis import pi_montecarlo as pim
 from analysis.closedloop import local_view
+from analysis.resume import appended
 
 U_CLIP = 20.0          # rad/s or m/s², bound of the proposal control (not of the estimate)
 LAMS = (1.0, 10.0, 100.0)
@@ -297,21 +297,10 @@ def run_is_check(out_dir, run_dirs: list[Path], per_run: int, paths: int, seed: 
             if r.get("paths") == paths and r["index"] < len(states):
                 done[r["index"]] = r
     todo = [i for i in range(len(states)) if i not in done and i % part[1] == part[0]] if compute else []
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=len(states), initial=len(states) - len(todo), desc="IS path-integral check",
-                   unit="state", mininterval=1.0)
-    with open(log, "a", encoding="utf-8") as fh:
-        for i in todo:
-            rec = check_state(i, states[i], paths, seed) | {"paths": paths}
-            fh.write(json.dumps(rec) + "\n")
-            fh.flush()
-            done[i] = rec
-            if bar is not None:
-                bar.update(1)
-    if bar is not None:
-        bar.close()
+    for i, rec in appended(log, todo, lambda i: check_state(i, states[i], paths, seed) | {"paths": paths},
+                           progress=progress, desc="IS path-integral check", unit="state", total=len(states),
+                           initial=len(states) - len(todo), mininterval=1.0):
+        done[i] = rec
     records = [done[i] for i in sorted(done)]
     result = {"config": {"lams": list(LAMS), "paths": paths, "states": len(records), "seed": seed,
                          "runs": [str(r) for r in run_dirs], "per_run": per_run, "proposal":

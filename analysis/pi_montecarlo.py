@@ -44,7 +44,7 @@ import numpy as np
 
 from agents.config import ControllerConfig
 from agents.controller import correction
-from agents.model import Problem, build_problem, controlled_slice, drift, measure
+from agents.model import Problem, build_problem, drift, measure
 from analysis.closedloop import local_view
 from world import formation
 

@@ -67,6 +67,7 @@ import numpy as np
 from agents.config import ControllerConfig
 from agents.recipe import run_config
 from analysis.closedloop import run_recorded
+from analysis.resume import appended
 from protocol.scenario import Scenario, load_scenario
 from world import metrics, sensing
 from world.record import Record
@@ -218,25 +219,16 @@ def run_sweep(out_dir, seeds: int = 10, quick: bool = False, progress: bool = Fa
         todo = [c for c in todo if c.group in mine]
         log = log.with_name(f"{log.stem}.part{part[0]}{log.suffix}")
     duration = QUICK["duration"] if quick else DURATION
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=len(planned), initial=len(planned) - len(todo),
-                   desc="sweep", unit="ep", mininterval=2.0)
     start = time.perf_counter()
-    with open(log, "a", encoding="utf-8") as fh:
-        for c in todo:
-            if budget_s is not None and time.perf_counter() - start > budget_s:
-                break
-            sc = scenario_for(c, duration)
-            rec = dataclasses.asdict(c) | {"key": c.key} | episode(sc, c.mode, config_for(c, sc))
-            fh.write(json.dumps(rec) + "\n")
-            fh.flush()
-            done[c.key] = rec
-            if bar is not None:
-                bar.update(1)
-    if bar is not None:
-        bar.close()
+
+    def run(c):
+        sc = scenario_for(c, duration)
+        return dataclasses.asdict(c) | {"key": c.key} | episode(sc, c.mode, config_for(c, sc))
+
+    in_budget = itertools.takewhile(lambda _: budget_s is None or time.perf_counter() - start <= budget_s, todo)
+    for c, rec in appended(log, in_budget, run, progress=progress, desc="sweep", total=len(planned),
+                           initial=len(planned) - len(todo)):
+        done[c.key] = rec
     rows = [r for r in done.values() if r.get("law", "flocking") in laws]
     # Compare controllers on common random numbers only: a (law, setting, seed) counts once all
     # of its controllers have run (parallel workers can leave some unpaired for a while).
@@ -360,24 +352,12 @@ STUDIED_SMOOTHERS = ("unscented", "iterated")
 
 
 def _resumable(log: Path, done: dict, jobs: list, key_of, run, desc: str, progress: bool, compute: bool) -> None:
-    """Run the jobs whose key is not in ``done`` (``compute``), appending each record to the JSONL
-    ``log`` as it finishes (a study resumes where it stopped); a tqdm bar over all jobs if asked."""
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=len(jobs), desc=desc, unit="ep", mininterval=2.0)
-    with open(log, "a", encoding="utf-8") as fh:
-        for job in jobs:
-            key = key_of(job)
-            if key not in done and compute:
-                rec = run(job, key)
-                fh.write(json.dumps(rec) + "\n")
-                fh.flush()
-                done[key] = rec
-            if bar is not None:
-                bar.update(1)
-    if bar is not None:
-        bar.close()
+    """Run the jobs whose key is not in ``done`` (``compute``) through ``analysis.resume.appended``,
+    keeping each record in ``done``; the bar counts all ``jobs``."""
+    todo = [job for job in jobs if key_of(job) not in done] if compute else []
+    for job, rec in appended(log, todo, lambda job: run(job, key_of(job)), progress=progress, desc=desc,
+                             total=len(jobs), initial=len(jobs) - len(todo)):
+        done[key_of(job)] = rec
 
 
 def smoother_study(out_dir, seeds: int = 5, progress: bool = False, duration: float | None = None,
