@@ -88,11 +88,15 @@ import numba
 import numpy as np
 
 from . import reference
-from .jitcache import JIT_OPTIONS, specialise
-from .model import drift_scratch, law_drift, law_parts, obstacle_pair_rows, obstacle_pair_rows_jacobian
+from .jitcache import INLINE, JIT_OPTIONS, specialise
+from .model import NO_RC, drift_scratch, law_drift, law_parts, obstacle_pair_rows, obstacle_pair_rows_jacobian
 from .smoother import (measure_points, plus_minus, sigma_points, weighted_cov, weighted_mean,
                        psd_cholesky, psd_solve, psd_whiten, ut_weights)
 
+NO_RC_HELPER = dict(NO_RC, no_cpython_wrapper=True)
+"""Options of the Gauss–Newton pass's inner functions, called only from compiled code: no reference
+counts (each array argument, view and tuple of scratch cost two atomic counts per call: 16 % of a
+pass, perf) and no allocation."""
 STATUS = ("converged", "max_iter", "diverged", "stalled")
 R_FLOOR = 1e-8
 """Variance standing in for the CUF terminal Cov η = 0 (57) in the Gauss–Newton merit (the
@@ -111,28 +115,87 @@ regression's limit as the spread → 0; sigma points √c · 3e-5 apart).
 """
 
 
-def propagate_template(points, out, m, delta, params):
-    """out (npts, n) = points + Δt f(points) row by row: F of (54), f the model (12).
-
-    ``drift_cs`` is bound per reference law (``law_kernel``).
-    """
-    dt = params[5]
-    n = points.shape[1]
-    xq = np.empty(n)
-    fx = np.empty(n)
-    cq = np.empty(m)
-    sq = np.empty(m)
+@numba.njit(**INLINE)
+def propagate_work(n, m):
+    """The scratch of ``row_template`` / ``row_obstacle_template`` (n the model's dimension): xq, fx (4M + 2,),
+    cq, sq (M,) and the nine ``drift_scratch`` arrays."""
+    n0 = 4 * m + 2
     dx, dy, vnb, pdx, pdy, pc, ps, pv, pd = drift_scratch(m)
+    return np.empty(n0), np.empty(n0), np.empty(m), np.empty(m), dx, dy, vnb, pdx, pdy, pc, ps, pv, pd
+
+
+def row_template(src, q, dst, r, m, delta, params, work):
+    """dst[r] = F(src[q]) = x + Δt f(x) (54), f the model (12); work: ``propagate_work``.
+    ``drift_cs`` is bound per reference law."""
+    dt = params[5]
+    n = src.shape[1]
+    xq, fx, cq, sq, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd = work
+    for i in range(n):
+        xq[i] = src[q, i]
+    for a in range(m):
+        cq[a] = np.cos(xq[2 * m + 2 + a])
+        sq[a] = np.sin(xq[2 * m + 2 + a])
+    drift_cs(xq, m, delta, params, np.cos(xq[2 * m]), np.sin(xq[2 * m]), cq, sq, fx,  # noqa: F821
+             dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
+    for i in range(n):
+        dst[r, i] = xq[i] + dt * fx[i]
+
+
+def row_obstacle_template(src, q, dst, r, m, delta, params, work):
+    """``row_template`` for the augmented state (4M + 4) of docs/controller.md §11: F of (54) on the
+    paper's components and p + Δt v e(θ) (O3, Euler, no noise)."""
+    dt = params[5]
+    n0 = 4 * m + 2
+    xq, fx, cq, sq, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd = work
+    for i in range(n0):
+        xq[i] = src[q, i]
+    for a in range(m):
+        cq[a] = np.cos(xq[2 * m + 2 + a])
+        sq[a] = np.sin(xq[2 * m + 2 + a])
+    c0 = np.cos(xq[2 * m])
+    s0 = np.sin(xq[2 * m])
+    drift_cs(xq, m, delta, params, c0, s0, cq, sq, fx,  # noqa: F821
+             dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
+    for i in range(n0):
+        dst[r, i] = xq[i] + dt * fx[i]
+    v = xq[2 * m + 1]
+    dst[r, n0] = src[q, n0] + dt * v * c0
+    dst[r, n0 + 1] = src[q, n0 + 1] + dt * v * s0
+
+
+def propagate_template(points, out, m, delta, params):
+    """out (npts, n) = F(points) row by row (``row``, bound per model: ``row_template`` or
+    ``row_obstacle_template``); the sigma-point form the IPLS kernel and generic models use."""
+    work = propagate_work(points.shape[1], m)
     for q in range(points.shape[0]):
+        row(points, q, out, q, m, delta, params, work)  # noqa: F821
+
+
+def rollout_template(path, eps, m, delta, params, work):
+    """path[k+1] = F(path[k]) + ε_k for k = 0..N−1 (eps (N, n)), from path[0]: a roll-out of the
+    line search, with no allocation (``row`` bound per model; work: ``propagate_work``)."""
+    for k in range(eps.shape[0]):
+        row(path, k, path, k + 1, m, delta, params, work)  # noqa: F821
+        for i in range(path.shape[1]):
+            path[k + 1, i] += eps[k, i]
+
+
+@numba.njit(**INLINE)
+def points_work(n, m):
+    """The scratch of ``rollout_points_template``: one point and its image."""
+    return np.empty((1, n)), np.empty((1, n))
+
+
+def rollout_points_template(path, eps, m, delta, params, work):
+    """``rollout_template`` for any model's F at points (``propagate``, bound per model)."""
+    one, img = work
+    n = path.shape[1]
+    for k in range(eps.shape[0]):
         for i in range(n):
-            xq[i] = points[q, i]
-        for a in range(m):
-            cq[a] = np.cos(xq[2 * m + 2 + a])
-            sq[a] = np.sin(xq[2 * m + 2 + a])
-        drift_cs(xq, m, delta, params, np.cos(xq[2 * m]), np.sin(xq[2 * m]), cq, sq, fx,  # noqa: F821
-                 dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
+            one[0, i] = path[k, i]
+        propagate(one, img, m, delta, params)  # noqa: F821
         for i in range(n):
-            out[q, i] = xq[i] + dt * fx[i]
+            path[k + 1, i] = img[0, i] + eps[k, i]
 
 
 @numba.njit(**JIT_OPTIONS)
@@ -182,16 +245,11 @@ def merit_template(path, eps, qk, rk, mu, m, one, hz):
     return _path_cost(path, eps, qk, rk, mu, hx)
 
 
-def merit_rows_template(path, eps, qk, rk, mu, m, one, hz, obstacles, margin):
-    """``merit_template`` with the Gauss–Newton kernel's obstacle arguments: h by ``measure_rows``
-    (bound per model: ``measure_plain_template``, or ``measure_obstacle_points`` with the obstacles)."""
-    hx = np.zeros((path.shape[0], mu.shape[0]))
-    for k in range(1, path.shape[0]):
-        for i in range(path.shape[1]):
-            one[0, i] = path[k, i]
-        measure_rows(one, m, hz, obstacles, margin)  # noqa: F821 (bound per model)
-        for j in range(mu.shape[0]):
-            hx[k, j] = hz[0, j]
+def merit_rows_template(path, eps, qk, rk, mu, m, hx, obstacles, margin):
+    """The path cost (53) of a roll-out (``_path_cost``) for the Gauss–Newton kernel: h of every row of
+    the path in one call of ``measure_rows`` (bound per model: ``measure_plain_template``, or
+    ``measure_obstacle_points`` with the obstacles) into the scratch hx (N + 1, p)."""
+    measure_rows(path, m, hx, obstacles, margin)  # noqa: F821 (bound per model)
     return _path_cost(path, eps, qk, rk, mu, hx)
 
 
@@ -213,34 +271,6 @@ def measure_obstacle_points(points, m, out, obstacles, margin):
         obstacle_pair_rows(x, m, obstacles, margin, rows)
         for r in range(rows.shape[0]):
             out[q, 3 * m + r] = rows[r]
-
-
-def propagate_obstacle_template(points, out, m, delta, params):
-    """``propagate_template`` for the augmented state (npts, 4M + 4) of docs/controller.md §11:
-    F of (54) on the paper's components and p + Δt v e(θ) (O3, Euler, no noise)."""
-    dt = params[5]
-    n = points.shape[1]
-    n0 = n - 2
-    xq = np.empty(n0)
-    fx = np.empty(n0)
-    cq = np.empty(m)
-    sq = np.empty(m)
-    dx, dy, vnb, pdx, pdy, pc, ps, pv, pd = drift_scratch(m)
-    for q in range(points.shape[0]):
-        for i in range(n0):
-            xq[i] = points[q, i]
-        for a in range(m):
-            cq[a] = np.cos(xq[2 * m + 2 + a])
-            sq[a] = np.sin(xq[2 * m + 2 + a])
-        c0 = np.cos(xq[2 * m])
-        s0 = np.sin(xq[2 * m])
-        drift_cs(xq, m, delta, params, c0, s0, cq, sq, fx,  # noqa: F821
-                 dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
-        for i in range(n0):
-            out[q, i] = xq[i] + dt * fx[i]
-        v = xq[2 * m + 1]
-        out[q, n0] = points[q, n0] + dt * v * c0
-        out[q, n0 + 1] = points[q, n0 + 1] + dt * v * s0
 
 
 def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, tol, linearise, eps0):
@@ -702,7 +732,6 @@ def f_linear_template(x, m, delta, params, hstep, fbar, amat, work):
         else:
             only = j - 3 * m - 2
         for side in range(2):
-            out = fx if side == 0 else fm
             xq[j] = x[j] + hstep if side == 0 else x[j] - hstep
             c, s = c0, s0
             if j == 2 * m:
@@ -712,13 +741,16 @@ def f_linear_template(x, m, delta, params, hstep, fbar, amat, work):
                 cq[a] = np.cos(xq[j])
                 sq[a] = np.sin(xq[j])
             if only < 0:
-                drift_cs(xq, m, delta, params, c, s, cq, sq, out,  # noqa: F821
+                drift_cs(xq, m, delta, params, c, s, cq, sq, fm,  # noqa: F821
                          dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
             else:
                 for i in range(n):
-                    out[i] = f0[i]
-                drift_rows(xq, m, delta, params, c, s, cq, sq, out, only,  # noqa: F821
+                    fm[i] = f0[i]
+                drift_rows(xq, m, delta, params, c, s, cq, sq, fm, only,  # noqa: F821
                            dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
+            if side == 0:
+                for i in range(n):
+                    fx[i] = fm[i]
         xq[j] = x[j]
         if 0 <= a < m:
             cq[a] = np.cos(x[j])
@@ -837,7 +869,7 @@ def h_linear_obstacle(x, m, hstep, pts, zs, hbar, hmat, obstacles, margin):
             hmat[p0 + r, j] = jac[r, j]
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**NO_RC_HELPER)
 def _cholesky(a, low):
     """low (d, d) lower with low lowᵀ = a (a symmetric positive definite); False if it is not."""
     d = a.shape[0]
@@ -858,28 +890,33 @@ def _cholesky(a, low):
     return True
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**NO_RC_HELPER)
 def _forward_solve(low, b):
-    """b (d, c) ← low⁻¹ b in place."""
+    """b (d, c) ← low⁻¹ b in place (row by row: each row's update runs along the contiguous columns,
+    with the same operations in the same order as column by column)."""
     d = low.shape[0]
-    for c in range(b.shape[1]):
-        for i in range(d):
-            acc = b[i, c]
-            for l in range(i):
-                acc -= low[i, l] * b[l, c]
-            b[i, c] = acc / low[i, i]
+    for i in range(d):
+        for l in range(i):
+            f = low[i, l]
+            for c in range(b.shape[1]):
+                b[i, c] -= f * b[l, c]
+        piv = low[i, i]
+        for c in range(b.shape[1]):
+            b[i, c] = b[i, c] / piv
 
 
-@numba.njit(**JIT_OPTIONS)
+@numba.njit(**NO_RC_HELPER)
 def _backward_solve(low, b):
-    """b (d, c) ← low⁻ᵀ b in place."""
+    """b (d, c) ← low⁻ᵀ b in place (row by row, as ``_forward_solve``)."""
     d = low.shape[0]
-    for c in range(b.shape[1]):
-        for i in range(d - 1, -1, -1):
-            acc = b[i, c]
-            for l in range(i + 1, d):
-                acc -= low[l, i] * b[l, c]
-            b[i, c] = acc / low[i, i]
+    for i in range(d - 1, -1, -1):
+        for l in range(i + 1, d):
+            f = low[l, i]
+            for c in range(b.shape[1]):
+                b[i, c] -= f * b[l, c]
+        piv = low[i, i]
+        for c in range(b.shape[1]):
+            b[i, c] = b[i, c] / piv
 
 
 def gauss_newton_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, tol, eps0, obstacles,
@@ -913,8 +950,8 @@ def gauss_newton_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_
     (4M + 4,), rk (N+1, 3M + K(M + 1)) with the per-pair rows' noise; the paper's model
     (``law_gauss_newton``) ignores them (pass ``model.NO_OBSTACLES``, 0).
 
-    ``f_linear`` (with its scratch ``f_work``), ``h_linear``, ``propagate`` and ``_merit`` are globals
-    bound per model.
+    ``f_linear`` (with its scratch ``f_work``), ``h_linear``, ``rollout`` (with its scratch ``r_work``)
+    and ``_merit`` are globals bound per model.
     """
     n = x0.shape[0]
     p = rk.shape[1]
@@ -943,29 +980,32 @@ def gauss_newton_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_
     eps_old = np.zeros((steps, n))
     eps_t = np.zeros((steps, n))
     eps_new = np.zeros((steps, n))
-    amats = np.zeros((steps, n, n))
-    nz_i = np.zeros((steps, n * n), dtype=np.int64)
-    nz_j = np.zeros((steps, n * n), dtype=np.int64)
+    # Written before they are read (each pass's linearisation, each backward step): no zero fill of
+    # about 1 MB per call.
+    amats = np.empty((steps, n, n))
+    nz_i = np.empty((steps, n * n), dtype=np.int64)
+    nz_j = np.empty((steps, n * n), dtype=np.int64)
     nz_count = np.zeros(steps, dtype=np.int64)
-    hmats = np.zeros((steps + 1, p, n))
+    hmats = np.empty((steps + 1, p, n))
     resid = np.zeros((steps + 1, p))
-    gains = np.zeros((steps, d, n))
-    ffs = np.zeros((steps, d))
+    gains = np.empty((steps, d, n))
+    ffs = np.empty((steps, d))
     fbar = np.empty(n)
     fwork = f_work(n, m)  # noqa: F821 (bound per model)
     hbar = np.empty(p)
     hpts = np.empty((2 * n + 1, n))
     hzs = np.empty((2 * n + 1, p))
-    one = np.empty((1, n))
-    img = np.empty((1, n))
-    hz = np.empty((1, p))
+    rwork = r_work(n, m)  # noqa: F821 (bound per model)
+    hx = np.empty((steps + 1, p))
     vv = np.zeros((n, n))
     vn = np.zeros(n)
     va = np.zeros((n, n))
     vnew = np.zeros((n, n))
+    yty = np.zeros((n, n))
     qzz = np.zeros((d, d))
     low = np.zeros((d, d))
     qzx = np.zeros((d, n))
+    gk = np.zeros((d, n))
     qz = np.zeros((d, 1))
     tmpf = np.zeros((d, 1))
     dxv = np.zeros(n)
@@ -981,23 +1021,15 @@ def gauss_newton_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_
     for i in range(n):
         ml[0, i] = x0[i]
         trial[0, i] = x0[i]
-    for k in range(steps):
-        for i in range(n):
-            one[0, i] = ml[k, i]
-        propagate(one, img, m, delta, params)  # noqa: F821
-        for i in range(n):
-            ml[k + 1, i] = img[0, i]
-    j_old = _merit(ml, eps_old, qk, rk, mu, m, one, hz, obstacles, margin)  # noqa: F821
+    rollout(ml, eps_old, m, delta, params, rwork)  # noqa: F821 (bound per model)
+    j_old = _merit(ml, eps_old, qk, rk, mu, m, hx, obstacles, margin)  # noqa: F821
     started = 0
     if eps0.shape[0] == steps:
         for k in range(steps):
             for i in range(n):
                 eps_t[k, i] = eps0[k, i] if qk[k, i] > 0.0 else 0.0
-                one[0, i] = trial[k, i]
-            propagate(one, img, m, delta, params)  # noqa: F821
-            for i in range(n):
-                trial[k + 1, i] = img[0, i] + eps_t[k, i]
-        j_w = _merit(trial, eps_t, qk, rk, mu, m, one, hz, obstacles, margin)  # noqa: F821
+        rollout(trial, eps_t, m, delta, params, rwork)  # noqa: F821
+        j_w = _merit(trial, eps_t, qk, rk, mu, m, hx, obstacles, margin)  # noqa: F821
         if j_w < j_old:
             started = 1
             j_old = j_w
@@ -1070,9 +1102,12 @@ def gauss_newton_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_
             _forward_solve(low, qz)
             for a in range(d):
                 for j in range(n):
-                    gains[k, a, j] = -qzx[a, j]
+                    gk[a, j] = -qzx[a, j]
                 ffs[k, a] = -qz[a, 0]
-            _backward_solve(low, gains[k])
+            _backward_solve(low, gk)
+            for a in range(d):
+                for j in range(n):
+                    gains[k, a, j] = gk[a, j]
             for a in range(d):
                 tmpf[a, 0] = ffs[k, a]
             _backward_solve(low, tmpf)
@@ -1101,12 +1136,18 @@ def gauss_newton_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_
                 val = amats[k, a_r, a_c]
                 for j in range(n):
                     vnew[a_c, j] += val * va[a_r, j]
+            # Yᵀ Y accumulated over a in order (the same sums as a dot product per entry), rows contiguous.
+            for i in range(n):
+                for j in range(n):
+                    yty[i, j] = 0.0
+            for a in range(d):
+                for i in range(n):
+                    yai = qzx[a, i]
+                    for j in range(i, n):
+                        yty[i, j] += yai * qzx[a, j]
             for i in range(n):
                 for j in range(i, n):
-                    acc = 0.0
-                    for a in range(d):
-                        acc += qzx[a, i] * qzx[a, j]
-                    s_ij = 0.5 * (vnew[i, j] + vnew[j, i]) - acc
+                    s_ij = 0.5 * (vnew[i, j] + vnew[j, i]) - yty[i, j]
                     vv[i, j] = s_ij
                     vv[j, i] = s_ij
             for r in range(p):
@@ -1159,13 +1200,8 @@ def gauss_newton_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_
             for k in range(steps):
                 for i in range(n):
                     eps_t[k, i] = eps_old[k, i] + step * (eps_new[k, i] - eps_old[k, i])
-            for k in range(steps):
-                for i in range(n):
-                    one[0, i] = trial[k, i]
-                propagate(one, img, m, delta, params)  # noqa: F821
-                for i in range(n):
-                    trial[k + 1, i] = img[0, i] + eps_t[k, i]
-            j_t = _merit(trial, eps_t, qk, rk, mu, m, one, hz, obstacles, margin)  # noqa: F821
+            rollout(trial, eps_t, m, delta, params, rwork)  # noqa: F821
+            j_t = _merit(trial, eps_t, qk, rk, mu, m, hx, obstacles, margin)  # noqa: F821
             if j_t < j_old:
                 accepted = True
                 break
@@ -1246,7 +1282,7 @@ class WarmStart:
 def law_kernel(spec: str):
     """``ipls_template`` compiled with the reference law ``spec`` (memoised compiled code)."""
     _, drift_cs, suffix = law_drift(spec)
-    prop = specialise(propagate_template, suffix, drift_cs=drift_cs)
+    prop = specialise(propagate_template, suffix, row=specialise(row_template, suffix, inline=True, drift_cs=drift_cs))
     merit = specialise(merit_template, suffix, measure_points=measure_points)
     return specialise(ipls_template, suffix, propagate=prop, measure_points=measure_points, _merit=merit)
 
@@ -1257,13 +1293,14 @@ def law_gauss_newton(spec: str):
 
     Call it with ``model.NO_OBSTACLES, 0.0`` as the obstacle arguments (unused by this model)."""
     _, drift_cs, drift_rows, suffix = law_parts(spec)
-    prop = specialise(propagate_template, suffix, drift_cs=drift_cs)
+    row = specialise(row_template, suffix, inline=True, drift_cs=drift_cs)
+    roll = specialise(rollout_template, suffix, options=NO_RC_HELPER, row=row)
+    h_lin = specialise(h_linear_template, suffix, measure_points=measure_points)
     plain = specialise(measure_plain_template, suffix, measure_points=measure_points)
     merit = specialise(merit_rows_template, suffix, measure_rows=plain)
-    f_lin = specialise(f_linear_template, suffix, drift_cs=drift_cs, drift_rows=drift_rows)
-    h_lin = specialise(h_linear_template, suffix, measure_points=measure_points)
-    return specialise(gauss_newton_template, suffix, propagate=prop, _merit=merit, f_linear=f_lin, f_work=f_linear_work,
-                      h_linear=h_lin)
+    f_lin = specialise(f_linear_template, suffix, options=NO_RC_HELPER, drift_cs=drift_cs, drift_rows=drift_rows)
+    return specialise(gauss_newton_template, suffix, rollout=roll, r_work=propagate_work, _merit=merit,
+                      f_linear=f_lin, f_work=f_linear_work, h_linear=h_lin)
 
 
 @functools.lru_cache(maxsize=None)
@@ -1274,12 +1311,13 @@ def law_gauss_newton_obstacle(spec: str):
     Call it with the augmented x0 (``model.augmented``), the per-pair rows' schedules
     (``controller.iterated_horizons`` with k = K), the obstacles (K, 3) and the margin m_o."""
     _, drift_cs, drift_rows, suffix = law_parts(spec)
-    prop = specialise(propagate_obstacle_template, suffix, drift_cs=drift_cs)
+    row = specialise(row_obstacle_template, suffix, inline=True, drift_cs=drift_cs)
+    roll = specialise(rollout_template, suffix, name="obstacle", options=NO_RC_HELPER, row=row)
     merit = specialise(merit_rows_template, suffix, name="obstacle", measure_rows=measure_obstacle_points)
-    f_paper = specialise(f_linear_template, suffix, drift_cs=drift_cs, drift_rows=drift_rows)
-    f_lin = specialise(f_linear_obstacle_template, suffix, f_linear_paper=f_paper)
-    return specialise(gauss_newton_template, suffix, name="obstacle", propagate=prop, _merit=merit,
-                      f_linear=f_lin, f_work=f_linear_obstacle_work, h_linear=h_linear_obstacle)
+    f_paper = specialise(f_linear_template, suffix, inline=True, drift_cs=drift_cs, drift_rows=drift_rows)
+    f_lin = specialise(f_linear_obstacle_template, suffix, options=NO_RC_HELPER, f_linear_paper=f_paper)
+    return specialise(gauss_newton_template, suffix, name="obstacle", rollout=roll, r_work=propagate_work,
+                      _merit=merit, f_linear=f_lin, f_work=f_linear_obstacle_work, h_linear=h_linear_obstacle)
 
 
 def model_kernel(propagate, measure_points, suffix: str):
@@ -1297,7 +1335,8 @@ def model_gauss_newton(propagate, measure_points, suffix: str):
     merit = specialise(merit_rows_template, suffix, measure_rows=plain)
     f_lin = specialise(f_linear_points_template, suffix, propagate=propagate)
     h_lin = specialise(h_linear_template, suffix, measure_points=measure_points)
-    return specialise(gauss_newton_template, suffix, propagate=propagate, _merit=merit, f_linear=f_lin,
+    roll = specialise(rollout_points_template, suffix, propagate=propagate)
+    return specialise(gauss_newton_template, suffix, rollout=roll, r_work=points_work, _merit=merit, f_linear=f_lin,
                       f_work=f_linear_points_work, h_linear=h_lin)
 
 
