@@ -89,7 +89,7 @@ import numpy as np
 
 from . import reference
 from .jitcache import INLINE, JIT_OPTIONS, specialise
-from .model import NO_RC, drift_scratch, law_drift, law_parts, obstacle_pair_rows, obstacle_pair_rows_jacobian
+from .model import NO_OBSTACLES, NO_RC, drift_scratch, law_drift, law_parts, obstacle_pair_rows, obstacle_pair_rows_jacobian
 from .smoother import (measure_points, plus_minus, sigma_points, weighted_cov, weighted_mean,
                        psd_cholesky, psd_solve, psd_whiten, ut_weights)
 
@@ -233,21 +233,9 @@ def _path_cost(path, eps, qk, rk, mu, hx):
     return acc
 
 
-def merit_template(path, eps, qk, rk, mu, m, one, hz):
-    """The negative log path density (53) of a roll-out (``_path_cost``), h by ``measure_points``."""
-    hx = np.zeros((path.shape[0], mu.shape[0]))
-    for k in range(1, path.shape[0]):
-        for i in range(path.shape[1]):
-            one[0, i] = path[k, i]
-        measure_points(one, m, hz)  # noqa: F821 (bound per model)
-        for j in range(mu.shape[0]):
-            hx[k, j] = hz[0, j]
-    return _path_cost(path, eps, qk, rk, mu, hx)
-
-
 def merit_rows_template(path, eps, qk, rk, mu, m, hx, obstacles, margin):
-    """The path cost (53) of a roll-out (``_path_cost``) for the Gauss–Newton kernel: h of every row of
-    the path in one call of ``measure_rows`` (bound per model: ``measure_plain_template``, or
+    """The path cost (53) of a roll-out (``_path_cost``), the merit of both kernels' line searches: h of
+    every row of the path in one call of ``measure_rows`` (bound per model: ``measure_plain_template``, or
     ``measure_obstacle_points`` with the obstacles) into the scratch hx (N + 1, p)."""
     measure_rows(path, m, hx, obstacles, margin)  # noqa: F821 (bound per model)
     return _path_cost(path, eps, qk, rk, mu, hx)
@@ -290,8 +278,8 @@ def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, to
     first linearisation point when its path cost (A) is lower than the prior
     path's (z = 0), else the prior path is. eps0 of another length (e.g.
     (0, n)): start from the prior path. Ignored by IPLS.
-    ``propagate`` (F at sigma points) and ``measure_points`` (h) are globals
-    bound per model (``law_kernel``).
+    ``propagate`` (F at sigma points), ``measure_points`` (h), ``rollout`` (a path from its noises,
+    with its scratch ``r_work``) and ``_merit`` (53) are globals bound per model (``law_kernel``).
 
     Returns (path (N+1, n) smoothed means x̂_0..x̂_N of the returned pass,
     passes run, status code (index into ``STATUS``), residuals (max_iter,)
@@ -331,9 +319,8 @@ def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, to
     eps_new = np.zeros((steps, n))
     eps_t = np.zeros((steps, n))
     trial = np.zeros((steps + 1, n))
-    one = np.empty((1, n))
-    img = np.empty((1, n))
-    hz = np.empty((1, p))
+    rwork = r_work(n, m)  # noqa: F821 (bound per model)
+    hx = np.empty((steps + 1, p))
     pj = np.empty((n, n))
     pl = np.zeros((steps + 1, n, n))
     best = np.zeros((steps + 1, n))
@@ -394,17 +381,12 @@ def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, to
         # converge to a worse local mode (path cost 3518 against 3386 at λ = 1).
         for i in range(n):
             ml[0, i] = x0[i]
-        for k in range(steps):
-            for i in range(n):
-                one[0, i] = ml[k, i]
-            propagate(one, img, m, delta, params)  # noqa: F821
-            for i in range(n):
-                ml[k + 1, i] = img[0, i]
+        rollout(ml, eps_old, m, delta, params, rwork)  # noqa: F821 (bound per model)
     first = 1 if linearise == 1 else 0
     j_old = 0.0
     started = 0
     if linearise == 1:
-        j_old = _merit(ml, eps_old, qk, rk, mu, m, one, hz)
+        j_old = _merit(ml, eps_old, qk, rk, mu, m, hx, NO_OBSTACLES, 0.0)
         if eps0.shape[0] == steps:
             # Warm start: the previous step's path, shifted, unless the prior path is more
             # likely (the guard against starting in a worse local mode of (53)).
@@ -413,11 +395,8 @@ def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, to
             for k in range(steps):
                 for i in range(n):
                     eps_t[k, i] = eps0[k, i] if qk[k, i] > 0.0 else 0.0
-                    one[0, i] = trial[k, i]
-                propagate(one, img, m, delta, params)  # noqa: F821
-                for i in range(n):
-                    trial[k + 1, i] = img[0, i] + eps_t[k, i]
-            j_w = _merit(trial, eps_t, qk, rk, mu, m, one, hz)
+            rollout(trial, eps_t, m, delta, params, rwork)  # noqa: F821
+            j_w = _merit(trial, eps_t, qk, rk, mu, m, hx, NO_OBSTACLES, 0.0)
             if j_w < j_old:
                 started = 1
                 j_old = j_w
@@ -599,13 +578,8 @@ def ipls_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, to
                         eps_t[k, i] = eps_old[k, i] + step * (eps_new[k, i] - eps_old[k, i])
                 for i in range(n):
                     trial[0, i] = x0[i]
-                for k in range(steps):
-                    for i in range(n):
-                        one[0, i] = trial[k, i]
-                    propagate(one, img, m, delta, params)  # noqa: F821
-                    for i in range(n):
-                        trial[k + 1, i] = img[0, i] + eps_t[k, i]
-                j_t = _merit(trial, eps_t, qk, rk, mu, m, one, hz)
+                rollout(trial, eps_t, m, delta, params, rwork)  # noqa: F821
+                j_t = _merit(trial, eps_t, qk, rk, mu, m, hx, NO_OBSTACLES, 0.0)
                 if j_t < j_old:
                     accepted = True
                     break
@@ -1282,9 +1256,13 @@ class WarmStart:
 def law_kernel(spec: str):
     """``ipls_template`` compiled with the reference law ``spec`` (memoised compiled code)."""
     _, drift_cs, suffix = law_drift(spec)
-    prop = specialise(propagate_template, suffix, row=specialise(row_template, suffix, inline=True, drift_cs=drift_cs))
-    merit = specialise(merit_template, suffix, measure_points=measure_points)
-    return specialise(ipls_template, suffix, propagate=prop, measure_points=measure_points, _merit=merit)
+    row = specialise(row_template, suffix, inline=True, drift_cs=drift_cs)
+    prop = specialise(propagate_template, suffix, row=row)
+    roll = specialise(rollout_template, suffix, options=NO_RC_HELPER, row=row)
+    plain = specialise(measure_plain_template, suffix, measure_points=measure_points)
+    merit = specialise(merit_rows_template, suffix, measure_rows=plain)
+    return specialise(ipls_template, suffix, propagate=prop, measure_points=measure_points, _merit=merit,
+                      rollout=roll, r_work=propagate_work)
 
 
 @functools.lru_cache(maxsize=None)
@@ -1324,8 +1302,11 @@ def model_kernel(propagate, measure_points, suffix: str):
     """``ipls_template`` with any model's F and h at sigma points (numba functions with the
     signatures of ``propagate_template`` and ``smoother.measure_points``): for tests on
     models other than (12)/(15), e.g. a linear-Gaussian one where one pass is exact."""
-    merit = specialise(merit_template, suffix, measure_points=measure_points)
-    return specialise(ipls_template, suffix, propagate=propagate, measure_points=measure_points, _merit=merit)
+    plain = specialise(measure_plain_template, suffix, measure_points=measure_points)
+    merit = specialise(merit_rows_template, suffix, measure_rows=plain)
+    roll = specialise(rollout_points_template, suffix, propagate=propagate)
+    return specialise(ipls_template, suffix, propagate=propagate, measure_points=measure_points, _merit=merit,
+                      rollout=roll, r_work=points_work)
 
 
 def model_gauss_newton(propagate, measure_points, suffix: str):
