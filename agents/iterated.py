@@ -125,25 +125,8 @@ def propagate_work(n, m):
 
 
 def row_template(src, q, dst, r, m, delta, params, work):
-    """dst[r] = F(src[q]) = x + Δt f(x) (54), f the model (12); work: ``propagate_work``.
-    ``drift_cs`` is bound per reference law."""
-    dt = params[5]
-    n = src.shape[1]
-    xq, fx, cq, sq, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd = work
-    for i in range(n):
-        xq[i] = src[q, i]
-    for a in range(m):
-        cq[a] = np.cos(xq[2 * m + 2 + a])
-        sq[a] = np.sin(xq[2 * m + 2 + a])
-    drift_cs(xq, m, delta, params, np.cos(xq[2 * m]), np.sin(xq[2 * m]), cq, sq, fx,  # noqa: F821
-             dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
-    for i in range(n):
-        dst[r, i] = xq[i] + dt * fx[i]
-
-
-def row_obstacle_template(src, q, dst, r, m, delta, params, work):
-    """``row_template`` for the augmented state (4M + 4) of docs/controller.md §11: F of (54) on the
-    paper's components and p + Δt v e(θ) (O3, Euler, no noise)."""
+    """dst[r] = F(src[q]) = x + Δt f(x) (54) on the paper's 4M + 2 components, f the model (12);
+    work: ``propagate_work``. ``drift_cs`` is bound per reference law."""
     dt = params[5]
     n0 = 4 * m + 2
     xq, fx, cq, sq, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd = work
@@ -152,15 +135,21 @@ def row_obstacle_template(src, q, dst, r, m, delta, params, work):
     for a in range(m):
         cq[a] = np.cos(xq[2 * m + 2 + a])
         sq[a] = np.sin(xq[2 * m + 2 + a])
-    c0 = np.cos(xq[2 * m])
-    s0 = np.sin(xq[2 * m])
-    drift_cs(xq, m, delta, params, c0, s0, cq, sq, fx,  # noqa: F821
+    drift_cs(xq, m, delta, params, np.cos(xq[2 * m]), np.sin(xq[2 * m]), cq, sq, fx,  # noqa: F821
              dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
     for i in range(n0):
         dst[r, i] = xq[i] + dt * fx[i]
-    v = xq[2 * m + 1]
-    dst[r, n0] = src[q, n0] + dt * v * c0
-    dst[r, n0 + 1] = src[q, n0 + 1] + dt * v * s0
+
+
+def row_obstacle_template(src, q, dst, r, m, delta, params, work):
+    """``row_template`` for the augmented state (4M + 4) of docs/controller.md §11: F of (54) on the
+    paper's components (``row_paper``, bound per law) and p + Δt v e(θ) (O3, Euler, no noise)."""
+    row_paper(src, q, dst, r, m, delta, params, work)  # noqa: F821
+    n0 = 4 * m + 2
+    dt = params[5]
+    v = src[q, 2 * m + 1]
+    dst[r, n0] = src[q, n0] + dt * v * np.cos(src[q, 2 * m])
+    dst[r, n0 + 1] = src[q, n0 + 1] + dt * v * np.sin(src[q, 2 * m])
 
 
 def propagate_template(points, out, m, delta, params):
@@ -1289,7 +1278,8 @@ def law_gauss_newton_obstacle(spec: str):
     Call it with the augmented x0 (``model.augmented``), the per-pair rows' schedules
     (``controller.iterated_horizons`` with k = K), the obstacles (K, 3) and the margin m_o."""
     _, drift_cs, drift_rows, suffix = law_parts(spec)
-    row = specialise(row_obstacle_template, suffix, inline=True, drift_cs=drift_cs)
+    paper = specialise(row_template, suffix, inline=True, drift_cs=drift_cs)
+    row = specialise(row_obstacle_template, suffix, inline=True, row_paper=paper)
     roll = specialise(rollout_template, suffix, name="obstacle", options=NO_RC_HELPER, row=row)
     merit = specialise(merit_rows_template, suffix, name="obstacle", measure_rows=measure_obstacle_points)
     f_paper = specialise(f_linear_template, suffix, inline=True, drift_cs=drift_cs, drift_rows=drift_rows)
