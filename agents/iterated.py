@@ -765,6 +765,41 @@ def h_linear_template(x, m, hstep, pts, zs, hbar, hmat, obstacles, margin):
             hmat[r, j] = (zs[1 + j, r] - zs[1 + n + j, r]) / (2.0 * hstep)
 
 
+@numba.njit(**NO_RC_HELPER)
+def h_linear_paper(x, m, hstep, pts, zs, hbar, hmat, obstacles, margin):
+    """``h_linear_template`` for the paper's h (15), with the same bits at a fraction of the cost: the
+    central differences of only the 6M entries that h's structure makes non-zero (ρ_j in Δx_j, Δy_j;
+    θ − θ_j in θ, θ_j; v − v_j in v, v_j), each computed as ``measure_points`` computes it at the
+    shifted points; every other entry is the exact zero those differences give. Columns past the
+    paper's 4M + 2 (the obstacle model's displacement) are zero too. pts, zs, obstacles, margin
+    unused (the signature of ``h_linear_template``)."""
+    n = hmat.shape[1]
+    for r in range(3 * m):
+        for j in range(n):
+            hmat[r, j] = 0.0
+    th = x[2 * m]
+    v = x[2 * m + 1]
+    two_h = 2.0 * hstep
+    for j in range(m):
+        ex = x[j]
+        ey = x[m + j]
+        tj = x[2 * m + 2 + j]
+        vj = x[3 * m + 2 + j]
+        hbar[j] = np.sqrt(ex * ex + ey * ey)
+        hbar[m + j] = th - tj
+        hbar[2 * m + j] = v - vj
+        ep = ex + hstep
+        em = ex - hstep
+        hmat[j, j] = (np.sqrt(ep * ep + ey * ey) - np.sqrt(em * em + ey * ey)) / two_h
+        ep = ey + hstep
+        em = ey - hstep
+        hmat[j, m + j] = (np.sqrt(ex * ex + ep * ep) - np.sqrt(ex * ex + em * em)) / two_h
+        hmat[m + j, 2 * m] = (((th + hstep) - tj) - ((th - hstep) - tj)) / two_h
+        hmat[m + j, 2 * m + 2 + j] = ((th - (tj + hstep)) - (th - (tj - hstep))) / two_h
+        hmat[2 * m + j, 2 * m + 1] = (((v + hstep) - vj) - ((v - hstep) - vj)) / two_h
+        hmat[2 * m + j, 3 * m + 2 + j] = ((v - (vj + hstep)) - (v - (vj - hstep))) / two_h
+
+
 @numba.njit(**JIT_OPTIONS)
 def f_linear_obstacle_work(n, m):
     """The scratch of ``f_linear_obstacle_template``: the paper block's state, image, Jacobian and work."""
@@ -807,21 +842,11 @@ def f_linear_obstacle_template(x, m, delta, params, hstep, fbar, amat, work):
 @numba.njit(**JIT_OPTIONS)
 def h_linear_obstacle(x, m, hstep, pts, zs, hbar, hmat, obstacles, margin):
     """h of the obstacle model at x (4M + 4,) into hbar (3M + K(M + 1),) and its Jacobian into hmat:
-    the formation rows (15) by central differences (as ``h_linear_template``), the per-pair
+    the formation rows (15) by central differences (``h_linear_paper``), the per-pair
     obstacle rows and their derivative exactly (``model.obstacle_pair_rows``, ``_jacobian``)."""
     n = x.shape[0]
     p0 = 3 * m
-    for q in range(2 * n + 1):
-        for i in range(n):
-            pts[q, i] = x[i]
-    for j in range(n):
-        pts[1 + j, j] += hstep
-        pts[1 + n + j, j] -= hstep
-    measure_points(pts, m, zs)
-    for r in range(p0):
-        hbar[r] = zs[0, r]
-        for j in range(n):
-            hmat[r, j] = (zs[1 + j, r] - zs[1 + n + j, r]) / (2.0 * hstep)
+    h_linear_paper(x, m, hstep, pts, zs, hbar, hmat, obstacles, margin)
     rows = np.empty(hbar.shape[0] - p0)
     jac = np.empty((rows.shape[0], n))
     obstacle_pair_rows(x, m, obstacles, margin, rows)
@@ -1262,12 +1287,11 @@ def law_gauss_newton(spec: str):
     _, drift_cs, drift_rows, suffix = law_parts(spec)
     row = specialise(row_template, suffix, inline=True, drift_cs=drift_cs)
     roll = specialise(rollout_template, suffix, options=NO_RC_HELPER, row=row)
-    h_lin = specialise(h_linear_template, suffix, measure_points=measure_points)
     plain = specialise(measure_plain_template, suffix, measure_points=measure_points)
     merit = specialise(merit_rows_template, suffix, measure_rows=plain)
     f_lin = specialise(f_linear_template, suffix, options=NO_RC_HELPER, drift_cs=drift_cs, drift_rows=drift_rows)
     return specialise(gauss_newton_template, suffix, rollout=roll, r_work=propagate_work, _merit=merit,
-                      f_linear=f_lin, f_work=f_linear_work, h_linear=h_lin)
+                      f_linear=f_lin, f_work=f_linear_work, h_linear=h_linear_paper)
 
 
 @functools.lru_cache(maxsize=None)
