@@ -1128,10 +1128,10 @@ def gauss_newton_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_
             for i in range(n):
                 for j in range(n):
                     yty[i, j] = 0.0
-            for a in range(d):
+            for a in range(d):             # whole rows (the lower half unused): they vectorise
                 for i in range(n):
                     yai = qzx[a, i]
-                    for j in range(i, n):
+                    for j in range(n):
                         yty[i, j] += yai * qzx[a, j]
             for i in range(n):
                 for j in range(i, n):
