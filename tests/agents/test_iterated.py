@@ -263,3 +263,52 @@ def test_the_warm_start_shifts_by_the_steps_elapsed_and_clears():
     assert warm.initial("k", 1.5, 0.1, (4,)) == ()         # the whole horizon has passed
     warm.clear()
     assert warm.initial("k", 1.1, 0.1, (4,)) == ()
+
+
+def test_the_passes_fast_parts_give_the_bits_of_their_generic_forms():
+    """The Gauss–Newton pass's fast parts on the paper's model give the same bits as the generic
+    forms they stand for (docs/iterated.md, "Cost"): h's Jacobian from its 6M structurally non-zero
+    differences against h at all 2n + 1 shifted points, and the no-allocation roll-out of a path
+    against F applied one point at a time; at random states, one with a neighbour at ρ = 0."""
+    from agents import reference
+    from agents.jitcache import specialise
+    from agents.model import law_parts
+
+    _, drift_cs, _, suffix = law_parts(reference.DEFAULT_LAW)
+    row = specialise(iterated.row_template, suffix, inline=True, drift_cs=drift_cs)
+    prop = specialise(iterated.propagate_template, suffix, row=row)
+    fast_roll = specialise(iterated.rollout_template, suffix, options=iterated.NO_RC_HELPER, row=row)
+    slow_roll = specialise(iterated.rollout_points_template, suffix, propagate=prop)
+    generic_h = specialise(iterated.h_linear_template, suffix, measure_points=smoother.measure_points)
+    paper_h = iterated.h_linear_paper
+    propagate_work, points_work = iterated.propagate_work, iterated.points_work
+    no_obstacles = np.zeros((0, 3))
+
+    @numba.njit
+    def both(x, eps, m, delta, params, hstep, hbar, hmat, path_out):
+        n, p = x.shape[0], 3 * m
+        pts, zs = np.empty((2 * n + 1, n)), np.empty((2 * n + 1, p))
+        paper_h(x, m, hstep, pts, zs, hbar[0], hmat[0], no_obstacles, 0.0)
+        generic_h(x, m, hstep, pts, zs, hbar[1], hmat[1], no_obstacles, 0.0)
+        for k in range(2):
+            for i in range(n):
+                path_out[k, 0, i] = x[i]
+        fast_roll(path_out[0], eps, m, delta, params, propagate_work(n, m))
+        slow_roll(path_out[1], eps, m, delta, params, points_work(n, m))
+
+    rng = np.random.default_rng(17)
+    config = ControllerConfig(lam=1.0)
+    for m in (1, 2, 4, 4, 6):
+        problem = build_problem(random_view(rng, m), config)
+        x = problem.x0.copy()
+        if m == 4:
+            x[1] = x[m + 1] = 0.0                   # a neighbour on the agent
+        n = x.shape[0]
+        eps = 0.05 * rng.normal(size=(25, n))
+        eps[:, :2 * m] = 0.0                        # no noise on Δx, Δy
+        hbar, hmat = np.zeros((2, 3 * m)), np.full((2, 3 * m, n), np.nan)
+        path_out = np.zeros((2, 26, n))
+        both(x, eps, m, problem.delta, problem.params, 7.7e-5, hbar, hmat, path_out)
+        assert np.array_equal(hbar[0], hbar[1]) and np.array_equal(hmat[0], hmat[1]), m
+        assert np.array_equal(path_out[0], path_out[1]), m
+        assert np.isfinite(path_out).all() and np.count_nonzero(hmat[0]) == 6 * m - (2 if m == 4 else 0)
