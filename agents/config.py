@@ -75,6 +75,11 @@ class ControllerConfig:
     smoother_tol    "iterated": converged when a pass moves the correction (x̂_1 − x)/Δt
                     by less than this in every component (rad/s, m/s²; default 1e-2: on the 30 far
                     states at λ = 1 it keeps the accuracy of 1e-3 against the SMC estimate, docs/iterated.md).
+    smoother_cost_tol  "iterated": also converged when an accepted pass lowers the path cost
+                    (the negative log path density (53)) by less than this, nats; 0 (default) off.
+                    0.1 takes 5.3 passes instead of 8.6 on closed-loop views far from formation at
+                    λ = 1, within the far-state accuracy targets (docs/iterated.md, "Where the
+                    infinite horizon's tail goes"); CUF does not gain.
     obstacle_weight w_o of the obstacle clearance cost k_obs = w_o Σ_j Σ_o max(0, m_o − d_jo)²
                     (docs/controller.md §11; decided there: 1e4, with the evidence).
     obstacle_margin m_o, the clearance below which the cost starts, m (decided there: 2).
@@ -116,6 +121,7 @@ class ControllerConfig:
     smoother: str = "unscented"
     smoother_iters: int = 50
     smoother_tol: float = 1e-2
+    smoother_cost_tol: float = 0.0
     obstacle_weight: float = 1e4
     obstacle_margin: float = 2.0
     robot_radius: float = 0.2
@@ -173,6 +179,10 @@ class ControllerConfig:
         if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not math.isfinite(tol) or tol <= 0:
             raise ConfigError(f"smoother_tol: expected a finite number > 0, got {tol!r}")
         object.__setattr__(self, "smoother_tol", float(tol))
+        ctol = self.smoother_cost_tol
+        if isinstance(ctol, bool) or not isinstance(ctol, (int, float)) or not math.isfinite(ctol) or ctol < 0:
+            raise ConfigError(f"smoother_cost_tol: expected a finite number >= 0, got {ctol!r}")
+        object.__setattr__(self, "smoother_cost_tol", float(ctol))
 
     def _check_taus(self) -> None:
         taus = self.taus

@@ -182,7 +182,8 @@ def iterated_paths(problem: Problem, mode: str, config: ControllerConfig, warm: 
         none = np.zeros((0, n))
         obstacles = problem.obstacles.copy()
         return [kernel(x0, problem.m, problem.delta, problem.params, q_i, r_i, alpha, ut_beta, kappa,
-                       config.smoother_iters, config.smoother_tol, _warm_width(warm[i], n) if warm else none,
+                       config.smoother_iters, config.smoother_tol, config.smoother_cost_tol,
+                       _warm_width(warm[i], n) if warm else none,
                        obstacles, config.obstacle_margin)
                 for i, (q_i, r_i) in enumerate(horizons)]
     horizons, alpha, ut_beta, kappa = iterated_horizons(problem.m, mode, config)
@@ -190,7 +191,7 @@ def iterated_paths(problem: Problem, mode: str, config: ControllerConfig, warm: 
     if config.smoother == "iterated":
         kernel = iterated.law_gauss_newton(problem.law)
         return [kernel(problem.x0, problem.m, problem.delta, problem.params, q_i, r_i, alpha, ut_beta, kappa,
-                       config.smoother_iters, config.smoother_tol,
+                       config.smoother_iters, config.smoother_tol, config.smoother_cost_tol,
                        _warm_width(warm[i], problem.n) if warm else none, np.zeros((0, 3)), 0.0)
                 for i, (q_i, r_i) in enumerate(horizons)]
     kernel = iterated.law_kernel(problem.law)

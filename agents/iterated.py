@@ -907,12 +907,14 @@ def _backward_solve(low, b):
             b[i, c] = b[i, c] / piv
 
 
-def gauss_newton_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, tol, eps0, obstacles,
-                          margin):
+def gauss_newton_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_iter, tol, cost_tol, eps0,
+                          obstacles, margin):
     """Gauss–Newton on the path cost (A) of one fixed-interval problem (``smoother = "iterated"``).
 
     Arguments and return as ``ipls_template`` with linearise = 1 (docs/iterated.md,
-    "One Gauss–Newton pass"); the same iteration, computed for its cost:
+    "One Gauss–Newton pass"), and cost_tol: also converged when an accepted pass lowers the path
+    cost (A) by less than this (nats; 0: off, the shipped default). The same iteration, computed
+    for its cost:
 
     * linearisation at the roll-out x̄: A_k = ∂F/∂x, H_k = ∂h/∂x by central differences
       (``f_linear``, ``h_linear``; spread √c · √LIN_FLOOR, the sigma points' of the regression);
@@ -1207,10 +1209,11 @@ def gauss_newton_template(x0, m, delta, params, qk, rk, alpha, beta, kappa, max_
         for k in range(steps):
             for i in range(n):
                 eps_old[k, i] = eps_t[k, i]
+        drop = j_old - j_t
         j_old = j_t
         for i in range(n):
             firsts[it, i] = ml[1, i]
-        if res < tol:
+        if res < tol or drop < cost_tol:
             status = 0
             break
     return ml, passes, status, residuals, firsts, eps_old, started

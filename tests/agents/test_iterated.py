@@ -167,7 +167,9 @@ def test_probe_accepts_the_smoother_field():
 @pytest.mark.parametrize("changes, field", [({"smoother": "ekf"}, "smoother"),
                                             ({"smoother": "iterated", "backend": "filterpy"}, "smoother"),
                                             ({"smoother_iters": 0}, "smoother_iters"),
-                                            ({"smoother_tol": -1.0}, "smoother_tol")])
+                                            ({"smoother_tol": -1.0}, "smoother_tol"),
+                                            ({"smoother_cost_tol": -0.1}, "smoother_cost_tol"),
+                                            ({"smoother_cost_tol": float("nan")}, "smoother_cost_tol")])
 def test_bad_smoother_settings_name_the_field(changes, field):
     with pytest.raises(ConfigError, match=field):
         ControllerConfig(**changes)
@@ -188,7 +190,7 @@ def test_the_riccati_gauss_newton_kernel_takes_the_sigma_point_kernels_steps(mod
     for problem in problems:
         args = (problem.x0, 4, problem.delta, problem.params, q, r, alpha, ut_beta, kappa, 8, 1e-12)
         old = iterated.law_kernel(problem.law)(*args, 1, none)
-        new = iterated.law_gauss_newton(problem.law)(*args, none, np.zeros((0, 3)), 0.0)
+        new = iterated.law_gauss_newton(problem.law)(*args, 0.0, none, np.zeros((0, 3)), 0.0)
         if mode == "cuf":
             np.testing.assert_allclose(new[3][0], old[3][0], rtol=1e-3, atol=1e-3)
             continue
@@ -209,7 +211,7 @@ def test_the_riccati_gauss_newton_kernel_is_exact_on_a_linear_gaussian_model(ter
         rk[steps] = 0.0
     params = np.zeros(7)
     params[5] = 0.1
-    path, passes, status, *_ = kernel(x0, 1, np.array([2.0]), params, qk, rk, 1.0, 0.0, 3.0 - N_X, 10, 1e-9,
+    path, passes, status, *_ = kernel(x0, 1, np.array([2.0]), params, qk, rk, 1.0, 0.0, 3.0 - N_X, 10, 1e-9, 0.0,
                                       np.zeros((0, N_X)), np.zeros((0, 3)), 0.0)
     mu = np.zeros(N_Z)
     mu[0] = 2.0
@@ -312,3 +314,22 @@ def test_the_passes_fast_parts_give_the_bits_of_their_generic_forms():
         assert np.array_equal(hbar[0], hbar[1]) and np.array_equal(hmat[0], hmat[1]), m
         assert np.array_equal(path_out[0], path_out[1]), m
         assert np.isfinite(path_out).all() and np.count_nonzero(hmat[0]) == 6 * m - (2 if m == 4 else 0)
+
+
+def test_the_cost_tolerance_stops_a_crawl_and_is_off_by_default():
+    """``smoother_cost_tol`` (nats): off by default (the shipped commands); when set, the passes an
+    accepted step lowering the path cost by less than it would have taken are not run, the
+    command is reported converged, and it stays within the far-state accuracy's reach of the
+    default's (docs/iterated.md, "Where the infinite horizon's tail goes")."""
+    assert ControllerConfig().smoother_cost_tol == 0.0
+    problems, config = _states(4, 4, 5)
+    base = config.replace(smoother="iterated", lam=1.0)
+    loose = base.replace(smoother_cost_tol=0.1)
+    fewer = 0
+    for problem in problems:
+        a = controller.correction(problem, "infinite", base)
+        b = controller.correction(problem, "infinite", loose)
+        assert b.iters <= a.iters and b.status == "converged"
+        assert np.abs(b.u - a.u).max() < 0.1
+        fewer += b.iters < a.iters
+    assert fewer >= 1
