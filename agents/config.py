@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Mapping
 
 # The one list of controller modes ("mpc": the baseline of Fig. 8, agents/mpc.py, not a smoother).

@@ -37,7 +37,6 @@ from agents.controller import horizon_spec, smoothed_first_mean, smoothing_const
 from agents.model import Problem, build_problem  # noqa: E402
 from agents.reference import DEFAULT_LAW  # noqa: E402
 from agents.smoother import PIVOT_RTOL  # noqa: E402
-from agents.view import LocalView  # noqa: E402
 
 from .kernel import scene_views  # noqa: E402  (the one draw of the kernel benchmarks)
 
