@@ -11,7 +11,7 @@ hand. At each state: the paper's unscented smoother, the iterated smoothers
 
 ``python -m analysis.far_states run --count 30 [--part I/N]`` appends to
 ``results/analysis/far_states/<tag>.jsonl`` (resumable, N workers side by
-side); ``python -m analysis.far_states_report`` writes the summary JSON, the
+side; <tag> is ``far_lam1``, or ``far_lam1_seedS`` with ``--seed S``: a fresh draw); ``python -m analysis.far_states_report`` writes the summary JSON, the
 CSV, the figure and ``results/FAR_STATES.md`` from them.
 """
 
@@ -82,10 +82,16 @@ def _files(tag: str) -> list[Path]:
     return sorted([*OUT.glob(f"{tag}.jsonl"), *OUT.glob(f"{tag}.part*.jsonl")])
 
 
+def set_tag(tier: str, lam: float, seed: int) -> str:
+    """The records' name: ``far_lam1`` for seed 0 (the shipped set), ``far_lam1_seed7`` for another
+    draw (states no earlier run has seen)."""
+    return f"{tier}_lam{lam:g}" + (f"_seed{seed}" if seed else "")
+
+
 def run(tier: str, count: int, lam: float, particles: int, moves: int, runs: int, seed: int,
         part: tuple[int, int]) -> None:
     OUT.mkdir(parents=True, exist_ok=True)
-    tag = f"{tier}_lam{lam:g}"
+    tag = set_tag(tier, lam, seed)
     log = OUT / (f"{tag}.jsonl" if part == (0, 1) else f"{tag}.part{part[0]}.jsonl")
     done = {json.loads(line)["index"] for f in _files(tag) for line in f.read_text().splitlines()
             if line.strip()}

@@ -259,6 +259,25 @@ def closed_loop_cost_text(rows: list | None) -> str:
     return "\n".join(out)
 
 
+FRESH = ("; drawn with another seed after the smoother and its defaults were fixed: states the "
+         "project had not seen")
+
+
+def fresh_tags() -> list[str]:
+    """The far λ = 1 sets drawn with a seed other than the shipped set's
+    (``python -m analysis.far_states run --seed S``: ``far_lam1_seedS``)."""
+    return sorted({f.name.split(".")[0] for f in fs.OUT.glob("far_lam1_seed*.jsonl")})
+
+
+def verdicts(summary: dict) -> str:
+    """The iterated smoother's three accuracy targets (issue 21) on one set of states."""
+    it = summary["by_smoother"]["iterated"]
+    targets = [("median abs dω ≤ 0.05 rad/s", it["median_abs_diff_omega"] <= 0.05),
+               ("median abs da ≤ 0.1 m/s²", it["median_abs_diff_accel"] <= 0.1),
+               ("correlation of ω ≥ 0.99", it["corr_omega"] >= 0.99)]
+    return "\n".join(f"- {t}: {'met' if ok else 'NOT met'}" for t, ok in targets)
+
+
 def _load_json(path: Path):
     return json.loads(path.read_text()) if path.is_file() else None
 
@@ -267,7 +286,7 @@ def write() -> None:
     far = fs.load("far_lam1")
     summary = fs.summary(far)
     extra = {}
-    for tag in ("near_lam1", "far_lam100"):
+    for tag in ("near_lam1", "far_lam100", *fresh_tags()):
         recs = fs.load(tag)
         if recs:
             extra[tag] = fs.summary(recs)
@@ -278,12 +297,9 @@ def write() -> None:
     fs.write_csv(far, fs.OUT / "far_lam1.csv")
     FIGURE.parent.mkdir(parents=True, exist_ok=True)
     fs.plot({"far_lam1": far}, FIGURE)
-    it = summary["by_smoother"]["iterated"]
     un = summary["by_smoother"]["unscented"]
-    targets = [("median abs dω ≤ 0.05 rad/s", it["median_abs_diff_omega"] <= 0.05),
-               ("median abs da ≤ 0.1 m/s²", it["median_abs_diff_accel"] <= 0.1),
-               ("correlation of ω ≥ 0.99", it["corr_omega"] >= 0.99)]
-    other = "\n\n".join(f"**{tag}** ({s['states']} states):\n\n{table(s)}" for tag, s in extra.items()) \
+    other = "\n\n".join(f"**{tag}** ({s['states']} states{FRESH if tag in fresh_tags() else ''}):\n\n{table(s)}"
+                        + (f"\n\n{verdicts(s)}" if tag in fresh_tags() else "") for tag, s in extra.items()) \
         or "(not run)"
     text = Template(TEMPLATE.read_text()).substitute(
         states=summary["states"], fe_lo=_f(summary["formation_error_range"][0], 1),
@@ -294,7 +310,7 @@ def write() -> None:
         lap_accel=_f(summary["laplace_vs_smc_median_abs_diff"][1], 4),
         temps=_f(summary["smc_median_temperatures"], 0), smc_s=_f(summary["smc_median_seconds"], 0),
         runs=len(far[0]["smc"]["runs"]), particles=far[0]["smc"]["particles"], moves=far[0]["smc"]["moves"],
-        targets="\n".join(f"- {t}: {'met' if ok else 'NOT met'}" for t, ok in targets),
+        targets=verdicts(summary),
         un_domega=_f(un["median_abs_diff_omega"]), un_daccel=_f(un["median_abs_diff_accel"]),
         cost_target=cost_target(bench),
         validation=validation_text(val), bench=bench_text(bench), closed=closed_text(closed),

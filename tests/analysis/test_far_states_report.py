@@ -29,3 +29,23 @@ def test_closed_summary_counts_successes_statuses_and_passes_per_smoother():
 def test_the_per_seed_table_marks_runs_not_reached_and_not_made():
     text = fr.closed_text([_row("unscented", 1, None), _row("iterated", 1, 20.0), _row("unscented", 2, 18.0)])
     assert "| pentagon-cuf:lam=1 | – → 20.0 | 18.0 → n/a |" in text
+
+
+def test_a_fresh_draw_has_its_own_records_and_its_own_verdicts(tmp_path, monkeypatch):
+    from analysis import far_states as fs
+    assert fs.set_tag("far", 1.0, 0) == "far_lam1"            # the shipped set keeps its name
+    assert fs.set_tag("far", 1.0, 7) == "far_lam1_seed7"
+    assert fs.set_tag("near", 100.0, 2) == "near_lam100_seed2"
+    monkeypatch.setattr(fs, "OUT", tmp_path)
+    for name in ("far_lam1.part0.jsonl", "far_lam1_seed7.part0.jsonl", "far_lam1_seed7.part1.jsonl",
+                 "far_lam1_seed12.jsonl", "far_lam100.jsonl"):
+        (tmp_path / name).write_text("")
+    assert fr.fresh_tags() == ["far_lam1_seed12", "far_lam1_seed7"]
+    good = {"by_smoother": {"iterated": {"median_abs_diff_omega": 0.03, "median_abs_diff_accel": 0.02,
+                                         "corr_omega": 0.995}}}
+    bad = {"by_smoother": {"iterated": {"median_abs_diff_omega": 0.06, "median_abs_diff_accel": 0.02,
+                                        "corr_omega": 0.98}}}
+    assert fr.verdicts(good).count(": met") == 3
+    assert fr.verdicts(bad).splitlines() == ["- median abs dω ≤ 0.05 rad/s: NOT met",
+                                             "- median abs da ≤ 0.1 m/s²: met",
+                                             "- correlation of ω ≥ 0.99: NOT met"]
