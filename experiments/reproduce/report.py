@@ -484,6 +484,17 @@ def far_states_section(summary_path: Path) -> str:
                      for name, b in far["by_smoother"].items())
     from analysis import far_states_report as fr
     base = summary_path.parent
+    all_sets = json.loads(summary_path.read_text(encoding="utf-8"))
+    fresh = [(tag, all_sets[tag]["by_smoother"], all_sets[tag]["states"]) for tag in sorted(all_sets)
+             if tag.startswith("far_lam1_seed")]
+    if fresh:
+        def figures(b: dict) -> str:
+            return (f"median |Δω| {b['median_abs_diff_omega']:.3f} rad/s, |Δa| {b['median_abs_diff_accel']:.3f} m/s², "
+                    f"corr ω {b['corr_omega']:.3f}")
+        rows += ("\n\nOn fresh draws, made after the smoother and its defaults were fixed (states the project had "
+                 "not seen): " + "; ".join(f"{tag} ({count} states), the iterated smoother {figures(by['iterated'])} "
+                                           f"(the unscented: {figures(by['unscented'])})"
+                                           for tag, by, count in fresh) + ".")
     cost = ""
     bench = [r for name in ("bench_m4.json", "bench_m16.json") if (base / name).exists()
              for r in json.loads((base / name).read_text(encoding="utf-8"))]

@@ -49,3 +49,24 @@ def test_a_fresh_draw_has_its_own_records_and_its_own_verdicts(tmp_path, monkeyp
     assert fr.verdicts(bad).splitlines() == ["- median abs dω ≤ 0.05 rad/s: NOT met",
                                              "- median abs da ≤ 0.1 m/s²: met",
                                              "- correlation of ω ≥ 0.99: NOT met"]
+
+
+def test_results_name_the_fresh_draws_beside_the_shipped_set(tmp_path):
+    import json
+    from experiments.reproduce.report import far_states_section
+    by = lambda w, a, c: {"median_abs_diff_omega": w, "median_abs_diff_accel": a, "corr_omega": c}  # noqa: E731
+    entry = lambda it, un, states: {"states": states, "formation_error_range": [6.0, 24.0],  # noqa: E731
+                                    "smc_median_se": [0.03, 0.035], "by_smoother": {"unscented": un, "iterated": it}}
+    summary = {"far_lam1": entry(by(0.029, 0.023, 0.998), by(0.308, 0.758, 0.962), 30),
+               "far_lam1_seed1": entry(by(0.043, 0.036, 0.9965), by(0.246, 0.597, 0.954), 30),
+               "near_lam1": entry(by(0.008, 0.007, 0.978), by(0.008, 0.008, 0.977), 8)}
+    path = tmp_path / "summary.json"
+    path.write_text(json.dumps(summary))
+    text = far_states_section(path)
+    assert "| 0.029 | 0.023 | 0.998 |" in text
+    assert ("far_lam1_seed1 (30 states), the iterated smoother median |Δω| 0.043 rad/s, |Δa| 0.036 m/s², "
+            "corr ω 0.997 (the unscented: median |Δω| 0.246 rad/s") in text
+    assert "near_lam1" not in text
+    del summary["far_lam1_seed1"]
+    path.write_text(json.dumps(summary))
+    assert "fresh draws" not in far_states_section(path)
