@@ -259,8 +259,7 @@ def closed_loop_cost_text(rows: list | None) -> str:
     return "\n".join(out)
 
 
-FRESH = ("; drawn with another seed after the smoother and its defaults were fixed: states the "
-         "project had not seen")
+FRESH = "; another seed's draw (`python -m analysis.far_states run --seed S`), not the states the defaults were chosen on"
 
 
 def fresh_tags() -> list[str]:
@@ -286,7 +285,8 @@ def write() -> None:
     far = fs.load("far_lam1")
     summary = fs.summary(far)
     extra = {}
-    for tag in ("near_lam1", "far_lam100", *fresh_tags()):
+    fresh = set(fresh_tags())
+    for tag in ("near_lam1", "far_lam100", *sorted(fresh)):
         recs = fs.load(tag)
         if recs:
             extra[tag] = fs.summary(recs)
@@ -298,8 +298,8 @@ def write() -> None:
     FIGURE.parent.mkdir(parents=True, exist_ok=True)
     fs.plot({"far_lam1": far}, FIGURE)
     un = summary["by_smoother"]["unscented"]
-    other = "\n\n".join(f"**{tag}** ({s['states']} states{FRESH if tag in fresh_tags() else ''}):\n\n{table(s)}"
-                        + (f"\n\n{verdicts(s)}" if tag in fresh_tags() else "") for tag, s in extra.items()) \
+    other = "\n\n".join(f"**{tag}** ({s['states']} states{FRESH if tag in fresh else ''}):\n\n{table(s)}"
+                        + (f"\n\n{verdicts(s)}" if tag in fresh else "") for tag, s in extra.items()) \
         or "(not run)"
     text = Template(TEMPLATE.read_text()).substitute(
         states=summary["states"], fe_lo=_f(summary["formation_error_range"][0], 1),

@@ -491,8 +491,8 @@ def far_states_section(summary_path: Path) -> str:
         def figures(b: dict) -> str:
             return (f"median |Δω| {b['median_abs_diff_omega']:.3f} rad/s, |Δa| {b['median_abs_diff_accel']:.3f} m/s², "
                     f"corr ω {b['corr_omega']:.3f}")
-        rows += ("\n\nOn fresh draws, made after the smoother and its defaults were fixed (states the project had "
-                 "not seen): " + "; ".join(f"{tag} ({count} states), the iterated smoother {figures(by['iterated'])} "
+        rows += ("\n\nOn draws with other seeds (`python -m analysis.far_states run --seed S`), states the defaults "
+                 "were not chosen on: " + "; ".join(f"{tag} ({count} states), the iterated smoother {figures(by['iterated'])} "
                                            f"(the unscented: {figures(by['unscented'])})"
                                            for tag, by, count in fresh) + ".")
     cost = ""

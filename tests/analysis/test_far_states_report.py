@@ -69,4 +69,4 @@ def test_results_name_the_fresh_draws_beside_the_shipped_set(tmp_path):
     assert "near_lam1" not in text
     del summary["far_lam1_seed1"]
     path.write_text(json.dumps(summary))
-    assert "fresh draws" not in far_states_section(path)
+    assert "other seeds" not in far_states_section(path)
