@@ -125,28 +125,37 @@ def resmooth(tag: str) -> None:
         f.write_text("".join(json.dumps(r) + "\n" for r in recs))
 
 
-def tradeoff(tag: str, caps=(3, 5, 10, 20, 50), tols=(1e-3, 3e-3, 1e-2, 3e-2)) -> list[dict]:
+def tradeoff(tag: str, caps=(3, 5, 10, 20, 50), tols=(1e-3, 3e-3, 1e-2, 3e-2),
+             cost_tols=(0.01, 0.1, 1.0)) -> list[dict]:
     """Accuracy against the saved SMC estimates when the iterated smoother stops after ``caps``
     passes (cost ∝ passes; tolerance the default), then at the default cap with the other
-    ``tols`` (rad/s, m/s²; the default's row is not repeated): written to ``<tag>_tradeoff.json``."""
+    ``tols`` (rad/s, m/s²; the default's row is not repeated), then with the defaults and each
+    ``smoother_cost_tol`` of ``cost_tols`` (nats): written to ``<tag>_tradeoff.json``."""
     recs = load(tag)
     states = draw_states(tag.split("_")[0], 1 + max(r["index"] for r in recs), recs[0].get("seed", 0))
     rows = []
     default = ControllerConfig()
-    runs = [(c, default.smoother_tol) for c in caps]
-    runs += [(default.smoother_iters, t) for t in tols if (default.smoother_iters, t) not in runs]
-    for cap, tol in runs:
-        us, ms = [], []
+    runs = [(c, default.smoother_tol, default.smoother_cost_tol) for c in caps]
+    runs += [(default.smoother_iters, t, default.smoother_cost_tol) for t in tols
+             if (default.smoother_iters, t, default.smoother_cost_tol) not in runs]
+    runs += [(default.smoother_iters, default.smoother_tol, c) for c in cost_tols
+             if (default.smoother_iters, default.smoother_tol, c) not in runs]
+    for cap, tol, cost_tol in runs:
+        us, ms, passes = [], [], []
         for r in recs:
             st = states[r["index"]]
-            config = ControllerConfig(lam=r["lam"], smoother="iterated", smoother_iters=cap, smoother_tol=tol)
+            config = ControllerConfig(lam=r["lam"], smoother="iterated", smoother_iters=cap, smoother_tol=tol,
+                                      smoother_cost_tol=cost_tol)
             problem = build_problem(local_view(st["states"], st["robot"], None, st["deltas"]), config)
             t0 = time.perf_counter()
-            us.append(correction(problem, "infinite", config).u[:2])
+            c = correction(problem, "infinite", config)
             ms.append((time.perf_counter() - t0) * 1e3)
+            us.append(c.u[:2])
+            passes.append(c.iters)
         d = np.abs(np.array(us) - np.array([r["smc"]["u"][:2] for r in recs]))
         um = np.array([r["smc"]["u"][0] for r in recs])
-        rows.append({"passes_cap": cap, "tol": tol, "median_abs_diff_omega": float(np.median(d[:, 0])),
+        rows.append({"passes_cap": cap, "tol": tol, "cost_tol": cost_tol, "mean_passes": float(np.mean(passes)),
+                     "median_abs_diff_omega": float(np.median(d[:, 0])),
                      "median_abs_diff_accel": float(np.median(d[:, 1])),
                      "corr_omega": float(np.corrcoef(np.array(us)[:, 0], um)[0, 1]), "median_ms": float(np.median(ms))})
     (OUT / f"{tag}_tradeoff.json").write_text(json.dumps(rows, indent=1))
@@ -249,7 +258,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--part", default="0/1", metavar="I/N")
     rs = sub.add_parser("resmooth", help="recompute the smoothers' fields of saved records with this code")
     rs.add_argument("tag", help="e.g. far_lam1")
-    tr = sub.add_parser("tradeoff", help="accuracy against the saved SMC estimates per cap on the passes")
+    tr = sub.add_parser("tradeoff", help="accuracy against the saved SMC estimates per cap on the passes, "
+                        "tolerance and cost tolerance")
     tr.add_argument("tag", help="e.g. far_lam1")
     args = p.parse_args(argv)
     if args.cmd == "run":

@@ -219,11 +219,13 @@ def sweep_text(res: dict | None) -> str:
 def tradeoff_text(rows: list | None) -> str:
     if not rows:
         return "(not run)"
-    out = ["| at most passes | tolerance | median abs dω | median abs da | corr ω | median ms |",
-           "|---|---|---|---|---|---|"]
+    out = ["| at most passes | tolerance | cost tolerance (nats) | mean passes | median abs dω | median abs da | "
+           "corr ω | median ms |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        out.append(f"| {r['passes_cap']} | {r.get('tol', 1e-3):g} | {r['median_abs_diff_omega']:.3f} | "
-                   f"{r['median_abs_diff_accel']:.3f} | {r['corr_omega']:.4f} | {r['median_ms']:.0f} |")
+        passes = f"{r['mean_passes']:.1f}" if "mean_passes" in r else "–"
+        out.append(f"| {r['passes_cap']} | {r.get('tol', 1e-3):g} | {r.get('cost_tol', 0.0):g} | {passes} | "
+                   f"{r['median_abs_diff_omega']:.3f} | {r['median_abs_diff_accel']:.3f} | {r['corr_omega']:.4f} | "
+                   f"{r['median_ms']:.0f} |")
     return "\n".join(out)
 
 
@@ -316,6 +318,9 @@ def write() -> None:
         validation=validation_text(val), bench=bench_text(bench), closed=closed_text(closed),
         other=other, states_table=state_table(far),
         tradeoff=tradeoff_text(_load_json(fs.OUT / "far_lam1_tradeoff.json")),
+        tradeoff_fresh="".join(f"\nThe same on {tag} (`python -m analysis.far_states tradeoff {tag}`):\n\n"
+                               f"{tradeoff_text(rows)}\n" for tag in sorted(fresh)
+                               if (rows := _load_json(fs.OUT / f"{tag}_tradeoff.json"))),
         closed_cost=closed_loop_cost_text(_load_json(fs.OUT / "closed_loop_cost.json")),
         mpc=mpc_text(_load_json(MPC_LAM1)), sweep=sweep_text(_load_json(SWEEP)))
     REPORT.write_text(text)

@@ -70,3 +70,15 @@ def test_results_name_the_fresh_draws_beside_the_shipped_set(tmp_path):
     del summary["far_lam1_seed1"]
     path.write_text(json.dumps(summary))
     assert "other seeds" not in far_states_section(path)
+
+
+def test_the_tradeoff_table_shows_the_cost_tolerance_and_the_passes():
+    rows = [{"passes_cap": 50, "tol": 0.01, "median_abs_diff_omega": 0.029, "median_abs_diff_accel": 0.023,
+             "corr_omega": 0.9983, "median_ms": 62.0},                       # a row written before the column
+            {"passes_cap": 50, "tol": 0.01, "cost_tol": 0.1, "mean_passes": 23.7, "median_abs_diff_omega": 0.034,
+             "median_abs_diff_accel": 0.033, "corr_omega": 0.998, "median_ms": 24.0}]
+    lines = fr.tradeoff_text(rows).splitlines()
+    assert lines[0].startswith("| at most passes | tolerance | cost tolerance (nats) | mean passes |")
+    assert lines[2] == "| 50 | 0.01 | 0 | – | 0.029 | 0.023 | 0.9983 | 62 |"
+    assert lines[3] == "| 50 | 0.01 | 0.1 | 23.7 | 0.034 | 0.033 | 0.9980 | 24 |"
+    assert fr.tradeoff_text(None) == "(not run)"
