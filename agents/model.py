@@ -268,7 +268,7 @@ def law_parts(spec: str):
     compiled kernels on disk (``jitcache.law_suffix``). Raises ``reference.LawError``
     for a bad name.
     """
-    law = reference.resolve(spec) if spec != reference.DEFAULT_LAW else reference.flocking
+    law = resolved_law(spec)
     suffix = law_suffix(spec, law)
     inlined = numba.njit(_nrt=False, error_model="numpy", no_cpython_wrapper=True)(law.py_func)
     rows = specialise(drift_rows_template, suffix, inline=True, reference_law=inlined)
@@ -276,17 +276,25 @@ def law_parts(spec: str):
     return specialise(drift_template, suffix, drift_cs=drift_cs), drift_cs, rows, suffix
 
 
+@functools.lru_cache(maxsize=None)
+def resolved_law(spec: str):
+    """The compiled law ``spec`` (``reference.resolve``, checked once per process; the default as is)."""
+    return reference.resolve(spec) if spec != reference.DEFAULT_LAW else reference.flocking
+
+
 def drift_points_template(sig, same, m, delta, params, tc, ts, oc, os_, dt, prop,
-                          xq, cq, sq, fx, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd):
-    """prop[q] = X_q + Δt f(X_q) for every sigma point X_q = sig[q] (npts, n).
+                          xq, cq, sq, fx, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd, soa):
+    """prop[q] = X_q + Δt f(X_q) for every sigma point X_q = sig[q] (npts, n), one point at a time:
+    the path of a law without a points form (``reference.points_form``).
 
     tc, ts (npts, M), oc, os_ (npts,): the points' headings' cos/sin; same[q]:
     X_q is the centre (its image is copied). One call per step, compiled
     without numba's reference-counting runtime (``_nrt=False``): the inlined
     drift and the law's calls then cost no atomic reference counts (they were
     a third of the drift's time), and it allocates nothing. xq, cq, sq, fx
-    and the nine ``drift_scratch`` arrays are scratch. ``drift_cs`` is bound
-    per law (``law_points``); also the one-point drift of ``drift_of``.
+    and the nine ``drift_scratch`` arrays are scratch (fx ends as f at the last
+    point: ``drift_of``'s one point); soa (``points_rows``, npts) is the points
+    form's scratch, unused here. ``drift_cs`` is bound per law (``law_points``).
     """
     n = sig.shape[1]
     for q in range(sig.shape[0]):
@@ -305,15 +313,95 @@ def drift_points_template(sig, same, m, delta, params, tc, ts, oc, os_, dt, prop
             prop[q, i] = xq[i] + dt * fx[i]
 
 
+@numba.njit(**INLINE)
+def points_rows(m, n):
+    """Rows of ``drift_points_soa_template``'s scratch (its columns: the points)."""
+    return 7 + 7 * m + n
+
+
+def drift_points_soa_template(sig, same, m, delta, params, tc, ts, oc, os_, dt, prop,
+                              xq, cq, sq, fx, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd, soa):
+    """``drift_points_template`` through the law's points form (``reference.points_form``):
+    structure of arrays, every row of soa (``points_rows``, npts) one quantity at all points,
+    so the loops over points carry no dependence and the compiler vectorises them.
+
+    The same arithmetic as ``drift_rows_template`` at each point, so the same bits (tested):
+    the kinematic rows (6)-(7), the agent's law (8)-(9) over its M neighbours, each
+    neighbour's law (10)-(11) with the agent as its only neighbour, Δt f added to X_q.
+    Points with same[q] are computed with whatever their trig rows hold and then replaced
+    by the centre's image, as the per-point path does. fx ends as f at point 0 (``drift_of``).
+    ``law_at_points`` is bound per law (``law_points``); the drift_scratch arrays but pd
+    are unused.
+    """
+    npts = sig.shape[0]
+    n = sig.shape[1]
+    k_v, k_p, v_min, rho_min = params[0], params[1], params[2], params[3]
+    r_dx, r_dy, r_vn, r_cn, r_sn, r_ndx, r_ndy = 7, 7 + m, 7 + 2 * m, 7 + 3 * m, 7 + 4 * m, 7 + 5 * m, 7 + 6 * m
+    r_f = 7 + 7 * m
+    for q in range(npts):          # rows 0-2: the agent's v, cos θ, sin θ
+        soa[0, q] = sig[q, 2 * m + 1]
+        soa[1, q] = oc[q]
+        soa[2, q] = os_[q]
+    for j in range(m):
+        for q in range(npts):
+            soa[r_dx + j, q] = sig[q, j]
+            soa[r_dy + j, q] = sig[q, m + j]
+            soa[r_vn + j, q] = sig[q, 3 * m + 2 + j]
+            soa[r_cn + j, q] = tc[q, j]
+            soa[r_sn + j, q] = ts[q, j]
+            soa[r_ndx + j, q] = -sig[q, j]                   # p_j − p_i
+            soa[r_ndy + j, q] = -sig[q, m + j]
+    for j in range(m):
+        for q in range(npts):
+            v = soa[0, q]
+            vj = soa[r_vn + j, q]
+            soa[r_f + j, q] = v * soa[1, q] - vj * soa[r_cn + j, q]          # (6)
+            soa[r_f + m + j, q] = v * soa[2, q] - vj * soa[r_sn + j, q]      # (7)
+    if params[4] > 0.5:             # the laws write their rows of f: (8)-(9), then (10)-(11) per neighbour
+        law_at_points(soa[1], soa[2], soa[0], soa[r_dx:r_dx + m], soa[r_dy:r_dy + m],  # noqa: F821 (bound per law)
+                      soa[r_cn:r_cn + m], soa[r_sn:r_sn + m], soa[r_vn:r_vn + m], delta,
+                      k_v, k_p, v_min, rho_min, soa[r_f + 2 * m], soa[r_f + 2 * m + 1])
+        for j in range(m):
+            pd[0] = delta[j]
+            law_at_points(soa[r_cn + j], soa[r_sn + j], soa[r_vn + j], soa[r_ndx + j:r_ndx + j + 1],  # noqa: F821
+                          soa[r_ndy + j:r_ndy + j + 1], soa[1:2], soa[2:3], soa[0:1], pd,
+                          k_v, k_p, v_min, rho_min, soa[r_f + 2 * m + 2 + j], soa[r_f + 3 * m + 2 + j])
+    else:
+        for i in range(2 * m, n):
+            for q in range(npts):
+                soa[r_f + i, q] = 0.0
+    if params[6] > 0.5:                                      # fixed speeds: dv = dv_m = 0
+        for q in range(npts):
+            soa[r_f + 2 * m + 1, q] = 0.0
+        for j in range(m):
+            for q in range(npts):
+                soa[r_f + 3 * m + 2 + j, q] = 0.0
+    for i in range(n):              # rows outside: the loop over points reads soa contiguously
+        for q in range(npts):
+            prop[q, i] = sig[q, i] + dt * soa[r_f + i, q]
+    for q in range(1, npts):
+        if same[q]:                                          # the centre's image, exactly
+            for i in range(n):
+                prop[q, i] = prop[0, i]
+    for i in range(n):
+        fx[i] = soa[r_f + i, 0]
+
+
 NO_RC = dict(JIT_OPTIONS, _nrt=False)
 """Options of the kernels that must not count references (nor allocate): ``drift_points``."""
 
 
 @functools.lru_cache(maxsize=None)
 def law_points(spec: str):
-    """``drift_points_template`` compiled with the reference law ``spec`` (memoised)."""
+    """The drift at the sigma points with the reference law ``spec`` (memoised): through the
+    law's points form where it has one (``drift_points_soa_template``), else point by point
+    (``drift_points_template``). Both take the same arguments and give the same bits."""
     _, drift_cs, suffix = law_drift(spec)
-    return specialise(drift_points_template, suffix, options=NO_RC, drift_cs=drift_cs)
+    points = reference.points_form_of(resolved_law(spec))
+    if points is None:
+        return specialise(drift_points_template, suffix, options=NO_RC, drift_cs=drift_cs)
+    at_points = numba.njit(_nrt=False, error_model="numpy", no_cpython_wrapper=True)(points.py_func)
+    return specialise(drift_points_soa_template, suffix, options=NO_RC, law_at_points=at_points)
 
 
 drift = law_drift(reference.DEFAULT_LAW)[0]
@@ -347,8 +435,9 @@ def drift_of(problem: Problem, x: np.ndarray | None = None) -> np.ndarray:
     ts = np.array([[math.sin(t) for t in heads[2:]]])
     oc, os_ = np.array([math.cos(heads[0])]), np.array([math.sin(heads[0])])
     out = np.empty(n)
+    prop, xq, cq, sq, soa = _scratch(m, n)
     law_points(problem.law)(x.reshape(1, n), _NOT_SAME, m, problem.delta.copy(), problem.params.copy(),
-                            tc, ts, oc, os_, 0.0, *_scratch(m, n), out, *_scratch_law(m))
+                            tc, ts, oc, os_, 0.0, prop, xq, cq, sq, out, *_scratch_law(m), soa)
     return out
 
 
@@ -357,8 +446,8 @@ _NOT_SAME = np.zeros(1, dtype=np.bool_)
 
 @functools.lru_cache(maxsize=64)
 def _scratch(m: int, n: int) -> tuple:
-    """drift_points' scratch prop (1, n), xq (n,), cq, sq (M,) for ``drift_of``."""
-    return np.empty((1, n)), np.empty(n), np.empty(m), np.empty(m)
+    """drift_points' scratch prop (1, n), xq (n,), cq, sq (M,), soa (``points_rows``, 1) for ``drift_of``."""
+    return np.empty((1, n)), np.empty(n), np.empty(m), np.empty(m), np.empty((points_rows(m, n), 1))
 
 
 @functools.lru_cache(maxsize=64)

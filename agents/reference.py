@@ -24,8 +24,27 @@ per step and compiles it without numba's reference-counting runtime, whose
 atomic counts on every array argument were the largest single cost) and stay finite for any state (a sigma point can fall onto a
 neighbour: floor ρ as below). Headings come as cos/sin because the smoother
 computes the trigonometry once per sigma pair. ``agents.smoother`` compiles
-the law into its kernels (inlined, with the shipped laws' speed; the on-disk
-cache is keyed by the law's source file, ``agents.jitcache.law_suffix``).
+the law into its kernels (inlined; the on-disk cache is keyed by the law's
+source file, ``agents.jitcache.law_suffix``).
+
+**A points form** (optional, the fast path): the same law at P points at once,
+registered with :func:`points_form` in the law's own module::
+
+    @points_form(law)
+    @numba.njit(cache=True, error_model="numpy")
+    def law_points(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min, omega, accel)
+
+    c, s, v                 (P,) the agent's cos θ, sin θ and speed at each point.
+    dx, dy, c_nb, s_nb, v_nb (M, P): row j is neighbour j at every point.
+    delta                   (M,); omega, accel (P,) written: point q's (ω_R, a_R).
+
+Point q's outputs must be the scalar law's at that point, bit for bit (the
+same operations in the same order: loop over the neighbours outside and over
+the points inside). :func:`resolve` checks this on trial points. The smoother
+then evaluates the drift at all 2n + 1 sigma points as structure-of-arrays
+loops the compiler vectorises across points (docs/benchmarks.md §2.10): an
+M = 4 correction ≈ 8 % faster, with the same results. A law without one takes
+the per-point path, at the speed it always had; the shipped laws have one.
 """
 
 from __future__ import annotations
@@ -44,6 +63,22 @@ LAW_PARAMETERS = ("c", "s", "v", "dx", "dy", "c_nb", "s_nb", "v_nb", "delta", "k
 
 class LawError(ValueError):
     """A reference-law name that cannot be used; the message says why."""
+
+
+_POINTS_FORMS: dict = {}   # a law's py_func -> its registered points form (a dispatcher)
+
+
+def points_form(law):
+    """Decorator registering the compiled function below as ``law``'s points form (module docstring)."""
+    def register(points):
+        _POINTS_FORMS[law.py_func] = points
+        return points
+    return register
+
+
+def points_form_of(law):
+    """The points form registered for the compiled law ``law``, or None."""
+    return _POINTS_FORMS.get(getattr(law, "py_func", None))
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -79,6 +114,30 @@ def flocking(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min)
     return omega, accel
 
 
+@points_form(flocking)
+@numba.njit(cache=True, error_model="numpy")
+def flocking_points(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min, omega, accel):
+    """:func:`flocking` at P points (its points form): the same sums in the same order, point by point."""
+    rho2_min = rho_min * rho_min
+    for q in range(c.shape[0]):
+        omega[q] = 0.0          # wx, wy accumulate here; turned into (ω, a) below
+        accel[q] = 0.0
+    for j in range(dx.shape[0]):
+        dj2 = delta[j] * delta[j]
+        for q in range(c.shape[0]):
+            rho2 = dx[j, q] * dx[j, q] + dy[j, q] * dy[j, q]
+            if rho2 < rho2_min:
+                rho2 = rho2_min
+            g = 2.0 * (rho2 - dj2) / (rho2 * rho2)
+            omega[q] -= k_v * (v[q] * c[q] - v_nb[j, q] * c_nb[j, q]) + k_p * g * dx[j, q]
+            accel[q] -= k_v * (v[q] * s[q] - v_nb[j, q] * s_nb[j, q]) + k_p * g * dy[j, q]
+    for q in range(c.shape[0]):
+        wx = omega[q]
+        wy = accel[q]
+        accel[q] = c[q] * wx + s[q] * wy
+        omega[q] = (-s[q] * wx + c[q] * wy) / max(v[q], v_min)
+
+
 @numba.njit(cache=True, error_model="numpy")
 def consensus(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min):
     """Heading-and-speed consensus with the spacing potential acting on speed.
@@ -109,6 +168,25 @@ def consensus(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min
     return omega, accel
 
 
+@points_form(consensus)
+@numba.njit(cache=True, error_model="numpy")
+def consensus_points(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min, omega, accel):
+    """:func:`consensus` at P points (its points form)."""
+    rho2_min = rho_min * rho_min
+    for q in range(c.shape[0]):
+        omega[q] = 0.0
+        accel[q] = 0.0
+    for j in range(dx.shape[0]):
+        dj2 = delta[j] * delta[j]
+        for q in range(c.shape[0]):
+            rho2 = dx[j, q] * dx[j, q] + dy[j, q] * dy[j, q]
+            if rho2 < rho2_min:
+                rho2 = rho2_min
+            g = 2.0 * (rho2 - dj2) / (rho2 * rho2)
+            omega[q] += k_v * (c[q] * s_nb[j, q] - s[q] * c_nb[j, q])
+            accel[q] += k_v * (v_nb[j, q] - v[q]) - k_p * g * (c[q] * dx[j, q] + s[q] * dy[j, q])
+
+
 CRUISE_SPEED = 1.0   # m/s, v_c of flocking_cruise
 CRUISE_GAIN = 0.5    # 1/s, k_c of flocking_cruise
 
@@ -127,6 +205,15 @@ def flocking_cruise(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, r
     """
     omega, accel = flocking(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min)
     return omega, accel + CRUISE_GAIN * (CRUISE_SPEED - v)
+
+
+@points_form(flocking_cruise)
+@numba.njit(cache=True, error_model="numpy")
+def flocking_cruise_points(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min, omega, accel):
+    """:func:`flocking_cruise` at P points (its points form)."""
+    flocking_points(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min, omega, accel)
+    for q in range(c.shape[0]):
+        accel[q] = accel[q] + CRUISE_GAIN * (CRUISE_SPEED - v[q])
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -173,6 +260,9 @@ def resolve(spec: str):
         raise LawError(f"{spec} takes ({', '.join(params)}); a reference law takes "
                        f"({', '.join(LAW_PARAMETERS)})")
     _trial(spec, law)
+    points = points_form_of(law)
+    if points is not None:
+        _trial_points(spec, law, points)
     return law
 
 
@@ -194,3 +284,37 @@ def _trial(spec: str, law) -> None:
     if (not isinstance(out, tuple) or len(out) != 2
             or not all(isinstance(x, float) and math.isfinite(x) for x in out)):
         raise LawError(f"{spec} must return (omega, accel), two finite floats; got {out!r}")
+
+
+def _trial_points(spec: str, law, points) -> None:
+    """A registered points form must sit in the law's module (the kernel cache is keyed by that file)
+    and give the scalar law's bits at every trial point (neighbours close, far, and slow ones)."""
+    import numpy as np
+
+    if getattr(points, "py_func", None) is None or points.py_func.__module__ != law.py_func.__module__:
+        raise LawError(f"{spec}: its points form must be a @numba.njit function of the law's own module "
+                       f"({law.py_func.__module__})")
+    rng = np.random.default_rng(0)
+    m, count = 3, 7
+    th, th_nb = rng.uniform(-np.pi, np.pi, count), rng.uniform(-np.pi, np.pi, (m, count))
+    c, s, v = np.cos(th), np.sin(th), rng.uniform(0.0, 2.0, count)
+    dx, dy = rng.uniform(-6.0, 6.0, (m, count)), rng.uniform(-6.0, 6.0, (m, count))
+    dx[0, 0] = dy[0, 0] = 0.0                       # a point on a neighbour: the ρ floor
+    v[1] = 0.01                                     # below v_min
+    c_nb, s_nb, v_nb = np.cos(th_nb), np.sin(th_nb), rng.uniform(0.0, 2.0, (m, count))
+    delta = np.array([5.0, 4.0, 6.5])
+    gains = (1.0, 1.0, 0.1, 1e-3)
+    omega, accel = np.empty(count), np.empty(count)
+    try:
+        numba.njit(_nrt=False, error_model="numpy")(points.py_func)(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta,
+                                                                    *gains, omega, accel)
+    except Exception as exc:  # numba's typing errors, or the form's own
+        raise LawError(f"{spec}: its points form fails on a trial call: {type(exc).__name__}: "
+                       f"{str(exc).splitlines()[0]}") from None
+    scalar = numba.njit(_nrt=False, error_model="numpy")(law.py_func)
+    for q in range(count):
+        want = scalar(c[q], s[q], v[q], dx[:, q].copy(), dy[:, q].copy(), c_nb[:, q].copy(), s_nb[:, q].copy(),
+                      v_nb[:, q].copy(), delta, *gains)
+        if (omega[q], accel[q]) != want:
+            raise LawError(f"{spec}: its points form gives ({omega[q]!r}, {accel[q]!r}) at trial point {q}, "
+                           f"the law {want!r}; it must give the law's values, bit for bit")

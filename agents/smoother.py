@@ -55,12 +55,17 @@ sampling and same-run A/B against the previous kernel):
 * Every numba array view (a slice, a row ``a[q]``, a tuple of arrays) and
   every array passed to a call is an atomic reference-count increment and
   decrement. The drift at the sigma points is one call per step to
-  ``model.drift_points`` (per law), compiled without numba's
-  reference-counting runtime: it loops over the points calling the inlined
-  drift, which calls the law, with whole scratch arrays and no temporaries.
-  A user's law takes exactly the shipped laws' path (the scalar/array
-  contract of ``agents.reference`` is unchanged). ``model.drift_of`` calls
-  the same compiled function, so the drift and the law are compiled once.
+  ``model.law_points`` (per law), compiled without numba's
+  reference-counting runtime and allocating nothing. For a law with a points
+  form (``reference.points_form``: the shipped laws) it is structure of
+  arrays (``model.drift_points_soa_template``): each row of a scratch holds one
+  quantity at all points, and the law's loops over points vectorise. That is
+  bit-identical to the per-point path and about 5-8 % faster per correction at
+  M = 4 (docs/benchmarks.md §2.10). For a law without one it loops over the
+  points calling the inlined drift, which calls the law
+  (``model.drift_points_template``: the per-point contract of
+  ``agents.reference`` is unchanged, at the speed it had). ``model.drift_of``
+  calls the same compiled function, so the drift and the law are compiled once.
 * h's heading and speed rows are linear: their unscented moments are exact
   functions of (m⁻, L) (``forward_template``), so only the M distances go
   through the 2n + 1 points and the weighted sums.
@@ -112,7 +117,7 @@ import numpy as np
 
 from . import reference
 from .jitcache import HELPER, INLINE, JIT_OPTIONS, install, specialise
-from .model import drift_scratch, law_drift, law_points, law_points_obstacle, measure, obstacle_rows
+from .model import drift_scratch, law_drift, law_points, law_points_obstacle, measure, obstacle_rows, points_rows
 
 install()
 
@@ -859,6 +864,7 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
     for q in range(npts):
         same[q] = False
     dx, dy, vnb, pdx, pdy, pc, ps, pv, pd = drift_scratch(m)
+    soa = np.empty((points_rows(m, n), npts))   # the drift's structure of arrays (a law's points form)
 
     for k in range(1, steps + 1):
         # Predict (Särkkä S(16)-(18)): sigma points of (m_{k−1}, P_{k−1}) through F(x) = x + Δt f(x).
@@ -869,7 +875,7 @@ def forward_template(x0, m, delta, params, qk, rk, is_end, alpha, beta, kappa, t
         # one sin/cos of each offset d (cos(a ± d) = cos a cos d ∓ sin a sin d, …).
         _pair_trig(mean, lower, m, n, sqrt_c, tc, ts, oc, os_, same)
         drift_points(sig, same, m, delta, params, tc, ts, oc, os_, dt, prop,  # noqa: F821 (bound per law)
-                     xq, cq, sq, fx, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd)
+                     xq, cq, sq, fx, dx, dy, vnb, pdx, pdy, pc, ps, pv, pd, soa)
         weighted_mean(prop, wm, mp)
         weighted_cov_sym(prop, mp, wc, dev, wdev, pp)
         for i in range(n):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -93,6 +94,80 @@ def test_a_user_law_matches_the_filterpy_oracle():
     fast = controller.correction(problem, "infinite", config)
     slow = controller.correction(problem, "infinite", config.replace(backend="filterpy"))
     np.testing.assert_allclose(fast.u, slow.u, rtol=1e-6, atol=1e-7)
+
+
+SHIPPED = ("agents.reference:flocking", CONSENSUS, "agents.reference:flocking_cruise")
+
+
+def _law_inputs(rng, m, count):
+    """(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta) at count points, (M, count) neighbour rows; one point
+    on a neighbour (the ρ floor), one below v_min."""
+    th, th_nb = rng.uniform(-np.pi, np.pi, count), rng.uniform(-np.pi, np.pi, (m, count))
+    dx, dy = rng.uniform(-8.0, 8.0, (m, count)), rng.uniform(-8.0, 8.0, (m, count))
+    dx[0, 0] = dy[0, 0] = 0.0
+    v = rng.uniform(0.0, 2.5, count)
+    v[1] = 0.02
+    return (np.cos(th), np.sin(th), v, dx, dy, np.cos(th_nb), np.sin(th_nb), rng.uniform(0.0, 2.5, (m, count)),
+            rng.uniform(3.0, 9.0, m))
+
+
+@pytest.mark.parametrize("spec", SHIPPED)
+def test_each_shipped_law_has_a_points_form_that_gives_its_bits_at_every_point(spec):
+    law = reference.resolve(spec)          # resolve's own trial of the points form passes too
+    points = reference.points_form_of(law)
+    assert points is not None
+    rng = np.random.default_rng(5)
+    gains = (0.7, 1.3, 0.1, 1e-3)
+    for m in (1, 2, 5, 8):
+        c, s, v, dx, dy, c_nb, s_nb, v_nb, delta = _law_inputs(rng, m, 40)
+        omega, accel = np.empty(40), np.empty(40)
+        points(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, *gains, omega, accel)
+        for q in range(40):
+            want = law(c[q], s[q], v[q], dx[:, q].copy(), dy[:, q].copy(), c_nb[:, q].copy(), s_nb[:, q].copy(),
+                       v_nb[:, q].copy(), delta, *gains)
+            assert (omega[q], accel[q]) == want, (spec, m, q)
+
+
+@pytest.mark.parametrize("use_ref, fixed", [(1.0, 0.0), (0.0, 0.0), (1.0, 1.0)])
+def test_the_drift_at_the_points_through_a_points_form_gives_the_per_point_paths_bits(use_ref, fixed):
+    # The default law (points form: structure of arrays) against the same equations as a user law
+    # without one (the per-point path), at sigma-point-like clouds with some centre copies.
+    from agents import model
+    soa, per_point = model.law_points(reference.DEFAULT_LAW), model.law_points(USER_COPY)
+    assert soa is not per_point
+    rng = np.random.default_rng(17)
+    for m in (1, 3, 4, 8):
+        n = 4 * m + 2
+        npts = 2 * n + 1
+        view = random_view(rng, m)
+        problem = build_problem(view, ControllerConfig())
+        params = problem.params.copy()
+        params[4], params[6] = use_ref, fixed
+        sig = problem.x0 + rng.normal(0.0, 0.5, (npts, n))
+        same = np.zeros(npts, dtype=np.bool_)
+        same[[3, 3 + n]] = True
+        sig[[3, 3 + n]] = sig[0]
+        tc, ts = np.cos(sig[:, 2 * m + 2:3 * m + 2]), np.sin(sig[:, 2 * m + 2:3 * m + 2])
+        oc, os_ = np.cos(sig[:, 2 * m]), np.sin(sig[:, 2 * m])
+        outs = []
+        for kernel in (soa, per_point):
+            prop, fx = np.full((npts, n), np.nan), np.empty(n)
+            scratch = (np.empty(n), np.empty(m), np.empty(m), fx) + model._scratch_law(m)
+            kernel(sig, same, m, problem.delta.copy(), params, tc.copy(), ts.copy(), oc.copy(), os_.copy(), 0.1,
+                   prop, *scratch, np.empty((model.points_rows(m, n), npts)))
+            outs.append(prop)
+        assert outs[0].tobytes() == outs[1].tobytes(), m
+        assert np.isfinite(outs[0]).all()
+    one = build_problem(random_view(rng, 4), ControllerConfig())
+    assert drift_of(one).tobytes() == drift_of(dataclasses.replace(one, law=USER_COPY)).tobytes()
+
+
+@pytest.mark.parametrize("name, says", [("off_by_rounding", "bit for bit"), ("borrowed", "law's own module")])
+def test_a_points_form_that_is_not_its_laws_is_refused(name, says):
+    with pytest.raises(ConfigError) as err:
+        run_config(None, {"reference": f"tests.agents.points_laws:{name}"})
+    assert str(err.value).startswith("reference: ") and "points form" in str(err.value)
+    assert says in str(err.value)
 
 
 @pytest.mark.parametrize("value, says", [
