@@ -43,7 +43,7 @@ same operations in the same order: loop over the neighbours outside and over
 the points inside). :func:`resolve` checks this on trial points. The smoother
 then evaluates the drift at all 2n + 1 sigma points as structure-of-arrays
 loops the compiler vectorises across points (docs/benchmarks.md §2.10): an
-M = 4 correction ≈ 8 % faster, with the same results. A law without one takes
+M = 4 correction 6-8 % faster, with the same results. A law without one takes
 the per-point path, at the speed it always had; the shipped laws have one.
 """
 
@@ -259,14 +259,15 @@ def resolve(spec: str):
     if len(params) != len(LAW_PARAMETERS):
         raise LawError(f"{spec} takes ({', '.join(params)}); a reference law takes "
                        f"({', '.join(LAW_PARAMETERS)})")
-    _trial(spec, law)
+    scalar = _trial(spec, law)
     points = points_form_of(law)
     if points is not None:
-        _trial_points(spec, law, points)
+        _trial_points(spec, law, scalar, points)
     return law
 
 
-def _trial(spec: str, law) -> None:
+def _trial(spec: str, law):
+    """The trial call; returns the law compiled as the smoother compiles it."""
     import math
 
     import numpy as np
@@ -284,9 +285,10 @@ def _trial(spec: str, law) -> None:
     if (not isinstance(out, tuple) or len(out) != 2
             or not all(isinstance(x, float) and math.isfinite(x) for x in out)):
         raise LawError(f"{spec} must return (omega, accel), two finite floats; got {out!r}")
+    return kernel_form
 
 
-def _trial_points(spec: str, law, points) -> None:
+def _trial_points(spec: str, law, scalar, points) -> None:
     """A registered points form must sit in the law's module (the kernel cache is keyed by that file)
     and give the scalar law's bits at every trial point (neighbours close, far, and slow ones)."""
     import numpy as np
@@ -311,7 +313,6 @@ def _trial_points(spec: str, law, points) -> None:
     except Exception as exc:  # numba's typing errors, or the form's own
         raise LawError(f"{spec}: its points form fails on a trial call: {type(exc).__name__}: "
                        f"{str(exc).splitlines()[0]}") from None
-    scalar = numba.njit(_nrt=False, error_model="numpy")(law.py_func)
     for q in range(count):
         want = scalar(c[q], s[q], v[q], dx[:, q].copy(), dy[:, q].copy(), c_nb[:, q].copy(), s_nb[:, q].copy(),
                       v_nb[:, q].copy(), delta, *gains)

@@ -60,8 +60,8 @@ sampling and same-run A/B against the previous kernel):
   form (``reference.points_form``: the shipped laws) it is structure of
   arrays (``model.drift_points_soa_template``): each row of a scratch holds one
   quantity at all points, and the law's loops over points vectorise. That is
-  bit-identical to the per-point path and about 5-8 % faster per correction at
-  M = 4 (docs/benchmarks.md §2.10). For a law without one it loops over the
+  bit-identical to the per-point path and 6-8 % faster per correction at
+  M = 4, about 5 % at M = 16 (docs/benchmarks.md §2.10). For a law without one it loops over the
   points calling the inlined drift, which calls the law
   (``model.drift_points_template``: the per-point contract of
   ``agents.reference`` is unchanged, at the speed it had). ``model.drift_of``
