@@ -81,6 +81,14 @@ def points_form_of(law):
     return _POINTS_FORMS.get(getattr(law, "py_func", None))
 
 
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def spacing_gain(rho2, delta2, rho2_min):
+    """g = 2 (ρ² − δ²) / ρ⁴, ∇V_ij = g (p_i − p_j), with ρ² floored at rho_min² (the shipped laws' potential)."""
+    if rho2 < rho2_min:
+        rho2 = rho2_min
+    return 2.0 * (rho2 - delta2) / (rho2 * rho2)
+
+
 @numba.njit(cache=True, error_model="numpy")
 def flocking(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min):
     """Tanner–Jadbabaie–Pappas flocking on the unicycle: the paper's law, the default.
@@ -103,10 +111,7 @@ def flocking(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min)
     wy = 0.0
     rho2_min = rho_min * rho_min
     for j in range(dx.shape[0]):
-        rho2 = dx[j] * dx[j] + dy[j] * dy[j]
-        if rho2 < rho2_min:
-            rho2 = rho2_min
-        g = 2.0 * (rho2 - delta[j] * delta[j]) / (rho2 * rho2)
+        g = spacing_gain(dx[j] * dx[j] + dy[j] * dy[j], delta[j] * delta[j], rho2_min)
         wx -= k_v * (qx - v_nb[j] * c_nb[j]) + k_p * g * dx[j]
         wy -= k_v * (qy - v_nb[j] * s_nb[j]) + k_p * g * dy[j]
     accel = c * wx + s * wy
@@ -125,10 +130,7 @@ def flocking_points(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, r
     for j in range(dx.shape[0]):
         dj2 = delta[j] * delta[j]
         for q in range(c.shape[0]):
-            rho2 = dx[j, q] * dx[j, q] + dy[j, q] * dy[j, q]
-            if rho2 < rho2_min:
-                rho2 = rho2_min
-            g = 2.0 * (rho2 - dj2) / (rho2 * rho2)
+            g = spacing_gain(dx[j, q] * dx[j, q] + dy[j, q] * dy[j, q], dj2, rho2_min)
             omega[q] -= k_v * (v[q] * c[q] - v_nb[j, q] * c_nb[j, q]) + k_p * g * dx[j, q]
             accel[q] -= k_v * (v[q] * s[q] - v_nb[j, q] * s_nb[j, q]) + k_p * g * dy[j, q]
     for q in range(c.shape[0]):
@@ -159,10 +161,7 @@ def consensus(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min
     accel = 0.0
     rho2_min = rho_min * rho_min
     for j in range(dx.shape[0]):
-        rho2 = dx[j] * dx[j] + dy[j] * dy[j]
-        if rho2 < rho2_min:
-            rho2 = rho2_min
-        g = 2.0 * (rho2 - delta[j] * delta[j]) / (rho2 * rho2)
+        g = spacing_gain(dx[j] * dx[j] + dy[j] * dy[j], delta[j] * delta[j], rho2_min)
         omega += k_v * (c * s_nb[j] - s * c_nb[j])          # sin(θ_j − θ_i)
         accel += k_v * (v_nb[j] - v) - k_p * g * (c * dx[j] + s * dy[j])
     return omega, accel
@@ -179,10 +178,7 @@ def consensus_points(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, 
     for j in range(dx.shape[0]):
         dj2 = delta[j] * delta[j]
         for q in range(c.shape[0]):
-            rho2 = dx[j, q] * dx[j, q] + dy[j, q] * dy[j, q]
-            if rho2 < rho2_min:
-                rho2 = rho2_min
-            g = 2.0 * (rho2 - dj2) / (rho2 * rho2)
+            g = spacing_gain(dx[j, q] * dx[j, q] + dy[j, q] * dy[j, q], dj2, rho2_min)
             omega[q] += k_v * (c[q] * s_nb[j, q] - s[q] * c_nb[j, q])
             accel[q] += k_v * (v_nb[j, q] - v[q]) - k_p * g * (c[q] * dx[j, q] + s[q] * dy[j, q])
 
@@ -223,11 +219,7 @@ def pair_reference_law_cs(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_
     dx, dy are p_self − p_other. The model calls the law itself with length-1
     arrays; this scalar form serves ``analysis.hjb``'s vectorised grids.
     """
-    rho2 = dx * dx + dy * dy
-    rho2_min = rho_min * rho_min
-    if rho2 < rho2_min:
-        rho2 = rho2_min
-    g = 2.0 * (rho2 - delta * delta) / (rho2 * rho2)
+    g = spacing_gain(dx * dx + dy * dy, delta * delta, rho_min * rho_min)
     wx = -(k_v * (v * c - v_nb * c_nb) + k_p * g * dx)
     wy = -(k_v * (v * s - v_nb * s_nb) + k_p * g * dy)
     accel = c * wx + s * wy

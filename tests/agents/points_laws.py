@@ -17,20 +17,8 @@ def off_by_rounding(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, r
 @numba.njit(cache=True, error_model="numpy")
 def off_by_rounding_points(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min, omega, accel):
     """``flocking_points`` with the neighbours taken last to first: other rounding, so refused."""
-    rho2_min = rho_min * rho_min
-    for q in range(c.shape[0]):
-        omega[q] = 0.0
-        accel[q] = 0.0
-    for j in range(dx.shape[0] - 1, -1, -1):
-        for q in range(c.shape[0]):
-            rho2 = max(dx[j, q] * dx[j, q] + dy[j, q] * dy[j, q], rho2_min)
-            g = 2.0 * (rho2 - delta[j] * delta[j]) / (rho2 * rho2)
-            omega[q] -= k_v * (v[q] * c[q] - v_nb[j, q] * c_nb[j, q]) + k_p * g * dx[j, q]
-            accel[q] -= k_v * (v[q] * s[q] - v_nb[j, q] * s_nb[j, q]) + k_p * g * dy[j, q]
-    for q in range(c.shape[0]):
-        wx, wy = omega[q], accel[q]
-        accel[q] = c[q] * wx + s[q] * wy
-        omega[q] = (-s[q] * wx + c[q] * wy) / max(v[q], v_min)
+    reference.flocking_points(c, s, v, dx[::-1], dy[::-1], c_nb[::-1], s_nb[::-1], v_nb[::-1], delta[::-1],
+                              k_v, k_p, v_min, rho_min, omega, accel)
 
 
 @numba.njit(cache=True, error_model="numpy")
