@@ -308,6 +308,9 @@ def _trial_points(spec: str, law, scalar, points) -> None:
     for q in range(count):
         want = scalar(c[q], s[q], v[q], dx[:, q].copy(), dy[:, q].copy(), c_nb[:, q].copy(), s_nb[:, q].copy(),
                       v_nb[:, q].copy(), delta, *gains)
+        if not np.isfinite(want).all():
+            raise LawError(f"{spec} returns {want!r} at trial point {q} of its points form's check; a law must "
+                           f"stay finite for any state (floor ρ and v as agents.reference.flocking does)")
         if (omega[q], accel[q]) != want:
             raise LawError(f"{spec}: its points form gives ({omega[q]!r}, {accel[q]!r}) at trial point {q}, "
                            f"the law {want!r}; it must give the law's values, bit for bit")

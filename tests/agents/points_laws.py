@@ -28,3 +28,16 @@ def borrowed(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min)
 
 
 reference.points_form(borrowed)(reference.flocking_points)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def unfloored(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min):
+    """The default law without its ρ floor: finite at resolve's first trial, not on a neighbour."""
+    return reference.flocking(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, 0.0)
+
+
+@reference.points_form(unfloored)
+@numba.njit(cache=True, error_model="numpy")
+def unfloored_points(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, rho_min, omega, accel):
+    """Its points form (the same unfloored law)."""
+    reference.flocking_points(c, s, v, dx, dy, c_nb, s_nb, v_nb, delta, k_v, k_p, v_min, 0.0, omega, accel)

@@ -162,7 +162,8 @@ def test_the_drift_at_the_points_through_a_points_form_gives_the_per_point_paths
     assert drift_of(one).tobytes() == drift_of(dataclasses.replace(one, law=USER_COPY)).tobytes()
 
 
-@pytest.mark.parametrize("name, says", [("off_by_rounding", "bit for bit"), ("borrowed", "law's own module")])
+@pytest.mark.parametrize("name, says", [("off_by_rounding", "bit for bit"), ("borrowed", "law's own module"),
+                                        ("unfloored", "stay finite")])
 def test_a_points_form_that_is_not_its_laws_is_refused(name, says):
     with pytest.raises(ConfigError) as err:
         run_config(None, {"reference": f"tests.agents.points_laws:{name}"})
