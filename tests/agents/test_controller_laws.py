@@ -134,7 +134,8 @@ def test_the_drift_at_the_points_through_a_points_form_gives_the_per_point_paths
     # without one (the per-point path), at sigma-point-like clouds with some centre copies.
     from agents import model
     soa, per_point = model.law_points(reference.DEFAULT_LAW), model.law_points(USER_COPY)
-    assert soa is not per_point
+    assert soa.py_func.__qualname__.startswith("drift_points_soa_template")      # the two paths really
+    assert per_point.py_func.__qualname__.startswith("drift_points_template")    # differ
     rng = np.random.default_rng(17)
     for m in (1, 3, 4, 8):
         n = 4 * m + 2
