@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import re
 import time
 from pathlib import Path
 
@@ -86,6 +87,12 @@ def set_tag(tier: str, lam: float, seed: int) -> str:
     """The records' name: ``far_lam1`` for seed 0 (the shipped set), ``far_lam1_seed7`` for another
     draw (states no earlier run has seen)."""
     return f"{tier}_lam{lam:g}" + (f"_seed{seed}" if seed else "")
+
+
+def fresh_draw(tag: str) -> bool:
+    """Whether ``tag`` names a far λ = 1 set drawn with another seed than the shipped set's
+    (``set_tag("far", 1, S)``, S > 0)."""
+    return re.fullmatch(r"far_lam1_seed[1-9][0-9]*", tag) is not None
 
 
 def run(tier: str, count: int, lam: float, particles: int, moves: int, runs: int, seed: int,

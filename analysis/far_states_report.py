@@ -267,7 +267,7 @@ FRESH = "; another seed's draw (`python -m analysis.far_states run --seed S`), n
 def fresh_tags() -> list[str]:
     """The far λ = 1 sets drawn with a seed other than the shipped set's
     (``python -m analysis.far_states run --seed S``: ``far_lam1_seedS``)."""
-    return sorted({f.name.split(".")[0] for f in fs.OUT.glob("far_lam1_seed*.jsonl")})
+    return sorted({tag for f in fs.OUT.glob("*.jsonl") if fs.fresh_draw(tag := f.name.split(".")[0])})
 
 
 def verdicts(summary: dict) -> str:

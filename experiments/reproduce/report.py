@@ -482,11 +482,12 @@ def far_states_section(summary_path: Path) -> str:
     rows = "\n".join(f"| {FAR_STATES_NAMES.get(name, name)} | {b['median_abs_diff_omega']:.3f} | "
                      f"{b['median_abs_diff_accel']:.3f} | {b['corr_omega']:.3f} |"
                      for name, b in far["by_smoother"].items())
+    from analysis import far_states as fs
     from analysis import far_states_report as fr
     base = summary_path.parent
     all_sets = json.loads(summary_path.read_text(encoding="utf-8"))
     fresh = [(tag, all_sets[tag]["by_smoother"], all_sets[tag]["states"]) for tag in sorted(all_sets)
-             if tag.startswith("far_lam1_seed")]
+             if fs.fresh_draw(tag)]
     if fresh:
         def figures(b: dict) -> str:
             return (f"median |Δω| {b['median_abs_diff_omega']:.3f} rad/s, |Δa| {b['median_abs_diff_accel']:.3f} m/s², "
