@@ -4,6 +4,8 @@ Files (a crash loses at most the line in flight; the reader skips a torn last li
 
     scenario.toml     the scenario as run (seed, duration, mode overrides included)
     meta.json         versions (python, numpy, zenoh, this package), start time, command line,
+                      machine (CPU, vector ISA, CPUs, the math libraries' environment variables:
+                      what the rounding of a lockstep run depends on besides the code; ``machine_facts``),
                       log_time_origin_ns (ns since the epoch: t = 0 of run.mcap's log times),
                       obstacles [[x, y, radius], ...] (the stepper's; [] without; ``Record.obstacles``
                       reads them from scenario.toml)
@@ -47,6 +49,7 @@ from __future__ import annotations
 import functools
 import json
 import math
+import os
 import platform
 import sys
 import time
@@ -93,6 +96,38 @@ def software_versions() -> dict[str, str]:
     return out
 
 
+# Environment variables that choose the math libraries' kernels and threads: a run's rounding
+# (and speed) depends on them besides the code, so the record keeps them.
+MATH_ENV = ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS",
+            "MKL_NUM_THREADS", "MKL_CBWR", "NUMBA_CPU_NAME", "NUMBA_CPU_FEATURES", "NUMBA_OPT")
+
+
+def machine_facts() -> dict[str, Any]:
+    """The machine a run or a benchmark ran on: CPU model (and x86 family), its widest vector
+    instruction set, the CPUs online and usable here, and the ``MATH_ENV`` variables set.
+
+    A lockstep run repeats bit for bit on the same machine; on another CPU, or with another BLAS
+    kernel set, its rounding may differ (docs/benchmarks.md §2.11), so the record says which."""
+    cpu, family, flags = platform.processor() or platform.machine(), None, set()
+    try:
+        block = Path("/proc/cpuinfo").read_text(errors="replace").split("\n\n", 1)[0]
+    except OSError:
+        block = ""
+    fields = dict((k.strip(), v.strip()) for k, _, v in (line.partition(":") for line in block.splitlines()))
+    cpu = fields.get("model name", cpu)
+    if fields.get("cpu family", "").isdigit():
+        family = int(fields["cpu family"])
+    flags = set(fields.get("flags", "").split())
+    isa = next((name for name, need in (("avx512", "avx512f"), ("avx2", "avx2"), ("avx", "avx"), ("sse2", "sse2"))
+                if need in flags), None)
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:
+        usable = os.cpu_count()
+    return {"cpu": cpu, "cpu_family": family, "vector_isa": isa, "cpus": os.cpu_count(), "usable_cpus": usable,
+            "math_env": {k: os.environ[k] for k in MATH_ENV if k in os.environ}}
+
+
 class RunWriter:
     """Writes one run directory incrementally (see the module docstring)."""
 
@@ -104,7 +139,7 @@ class RunWriter:
         origin = time.time_ns()
         info = {"versions": software_versions(), "start_time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                 "start_unix": origin / 1e9, "log_time_origin_ns": origin,
-                "command_line": list(sys.argv), "platform": platform.platform()}
+                "command_line": list(sys.argv), "platform": platform.platform(), "machine": machine_facts()}
         info.update(meta or {})
         self.meta = _clean(info)
         self._write_meta()

@@ -13,6 +13,8 @@ baseline measured in the same run.
                ``stop`` event) to the launcher's exit
     compile    a cold first run: the controller kernels of each mode compiled into an empty
                numba cache (``NUMBA_CACHE_DIR``) in a fresh process: CPU seconds
+    machine    what it ran on: CPU, vector ISA, CPUs, the BLAS libraries and the kernel set
+               each chose, numba's CPU target, the math libraries' environment variables
 
 Both runs of a pair use the same scenario and seed, so their steps are the same work.
 The machine's speed drifts (1.5x within minutes on a shared 2-core machine): only ratios
@@ -120,6 +122,32 @@ def compile_section(modes=("cuf", "infinite")) -> dict:
     return out
 
 
+def machine_section() -> dict:
+    """What the figures ran on (``world.record.machine_facts``), with each BLAS library loaded in
+    this process and the kernel set it chose (``threadpoolctl``), and numba's CPU target: called
+    after the kernel section, when numpy's and scipy's BLAS are loaded."""
+    import threadpoolctl
+    from numba.core import config as numba_config
+
+    from world.record import machine_facts
+
+    out = machine_facts()
+    out["blas"] = [{"library": Path(lib["filepath"]).name.split("-")[0], "version": lib.get("version"),
+                    "kernels": lib.get("architecture"), "threads": lib.get("num_threads")}
+                   for lib in threadpoolctl.threadpool_info() if lib.get("user_api") == "blas"]
+    out["numba_cpu"] = numba_config.CPU_NAME or "host"
+    return out
+
+
+def machine_line(m: dict) -> str:
+    """One line of ``machine_section``."""
+    family = f", x86 family {m['cpu_family']}" if m.get("cpu_family") is not None else ""
+    blas = ", ".join(f"{b['library']} {b['version']} ({b['kernels']} kernels)" for b in m["blas"]) or "none loaded"
+    env = " ".join(f"{k}={v}" for k, v in m["math_env"].items()) or "none"
+    return (f"machine: {m['cpu']}{family}, {m['vector_isa']}, {m['usable_cpus']} of {m['cpus']} CPUs; BLAS: {blas}; "
+            f"numba CPU target {m['numba_cpu']}; math environment: {env}")
+
+
 def kernel_section() -> dict | None:
     """The kernel against its numpy baseline (``experiments.bench.kernel_baseline``), if present."""
     try:
@@ -163,6 +191,8 @@ def main(args) -> int:
     r = runtime_section(args.seed, duration, args.reps)
     print("cold compile ...", file=sys.stderr, flush=True)
     c = compile_section()
+    m = machine_section()
+    print("\n" + machine_line(m))
     print(f"\n{'target':44s} {'measured':>10s}  {'target':>7s}  met")
     for what, value, target, met in verdicts(k, r, c):
         if args.quick and what.startswith("whole launch"):
@@ -183,5 +213,5 @@ def main(args) -> int:
         if phases:
             print(f"  the world's step, {kind:9s}: " + ", ".join(f"{n} {v:.2f}" for n, v in phases.items()) + " ms")
     if args.json:
-        print(json.dumps({"kernel": k, "runtime": r, "compile": c}))
+        print(json.dumps({"machine": m, "kernel": k, "runtime": r, "compile": c}))
     return 0

@@ -45,3 +45,19 @@ def test_the_inbox_measure_runs_both_deliveries_and_counts_their_wakeups():
         assert r["work_per_s"] > 0 and r["cpu_per_s"] > 0
     # 3 pumps x 10 wake-ups/s each, against threads that sleep until an item comes
     assert pump["switches_per_s"] >= 20 > callback["switches_per_s"]
+
+
+def test_the_headline_names_the_machine_and_the_blas_kernels_it_ran_on():
+    """The headline's machine line: the BLAS libraries loaded (numpy's and scipy's), each with the
+    kernel set it chose (threadpoolctl), the numba CPU target, and the math environment."""
+    import numpy  # noqa: F401
+    import scipy.linalg  # noqa: F401
+
+    import agents.smoother  # noqa: F401  (fixes numba's CPU target)
+    from experiments.bench.headline import machine_line, machine_section
+
+    m = machine_section()
+    assert m["blas"] and all(b["kernels"] and b["version"] for b in m["blas"])
+    assert m["numba_cpu"] in ("generic", "host") or "NUMBA_CPU_NAME" in m["math_env"]
+    line = machine_line(m)
+    assert line.startswith("machine: ") and m["blas"][0]["kernels"] in line and m["cpu"] in line

@@ -1,6 +1,7 @@
 """World physics, sensing, slots, metrics and records, without any network."""
 
 import math
+import platform
 import signal
 import subprocess
 import sys
@@ -183,6 +184,22 @@ def test_record_round_trips_bit_exactly(tmp_path):
     assert rec.deltas.shape == (2, 2, 2) and rec.deltas[1, 0, 1] == 5.0
     assert rec.has_final and rec.completed_steps == 1 and rec.metrics == {"completed": True}
     assert rec.meta["seed"] == 1 and "numpy" in rec.meta["versions"]
+
+
+def test_the_record_says_which_machine_and_math_environment_it_ran_on(tmp_path, monkeypatch):
+    """meta.json's machine: what a run's rounding depends on besides the code (CPU, vector ISA,
+    the BLAS/numba kernel variables as set), so runs from two machines can be told apart."""
+    monkeypatch.setenv("OPENBLAS_CORETYPE", "Haswell")
+    monkeypatch.delenv("NUMBA_CPU_NAME", raising=False)
+    w = RunWriter(tmp_path, "name = 'x'\n")
+    w.close()
+    machine = read_record(tmp_path).meta["machine"]
+    assert machine["math_env"]["OPENBLAS_CORETYPE"] == "Haswell" and "NUMBA_CPU_NAME" not in machine["math_env"]
+    assert isinstance(machine["cpus"], int) and 1 <= machine["usable_cpus"] <= machine["cpus"]
+    assert machine["cpu"]
+    if platform.machine() in ("x86_64", "AMD64"):
+        assert machine["vector_isa"] in ("avx512", "avx2", "avx", "sse2")
+        assert isinstance(machine["cpu_family"], int)
 
 
 def test_record_is_readable_after_sigkill_of_the_writer(tmp_path):
