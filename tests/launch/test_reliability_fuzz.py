@@ -15,21 +15,32 @@ import sys
 
 import pytest
 
+from protocol.scenario import WorldSpec
 from tests.support import REPO as ROOT, agent, free_port, procs, world, write_scenario  # noqa: F401
 from world.record import read_record
 
 ROBOTS = 3
 EVENTS_FIRST = 200  # world.stepping.EVENTS_FIRST
+FUZZ_RATE = 1500.0  # payloads per second at most (the fuzzer's --rate)
+DT = WorldSpec().dt  # write_scenario sets no [world] dt
 
 
-def _run(procs, tmp, name: str, steps: int, fuzz: int | None = None):
-    """One lockstep run; returns (record, agent stats by id, fuzz report or None)."""
+def pace_for(steps: int, count: int) -> float:
+    """The world's --pace that makes a run of ``steps`` last at least twice the fuzzer's
+    ``count / FUZZ_RATE`` seconds, plus 2 s, on any machine. The fuzzer must finish while the
+    run goes on; on a fast machine 4,000 reference steps took less than 10,000 payloads do."""
+    return steps * DT / (2 * count / FUZZ_RATE + 2.0)
+
+
+def _run(procs, tmp, name: str, steps: int, pace: float, fuzz: int | None = None):
+    """One lockstep run at ``pace`` (the world's --pace); returns (record, agent stats by id,
+    fuzz report or None)."""
     port = free_port()
     sc = write_scenario(tmp, port, "[world]\ncommand_timeout = 20.0\n", count=ROBOTS,
                         duration=steps / 10, name=name)
     agent_eps = [f"tcp/127.0.0.1:{free_port()}" for _ in range(ROBOTS)]
     run_dir = tmp / name
-    w = world(procs, sc, run_dir, "--wait-agents", "60", name=f"{name}-world")
+    w = world(procs, sc, run_dir, "--wait-agents", "60", "--pace", str(pace), name=f"{name}-world")
     agents = []
 
     def start_agent(i):
@@ -41,7 +52,7 @@ def _run(procs, tmp, name: str, steps: int, fuzz: int | None = None):
     fuzzer = None
     if fuzz is not None:
         fuzzer = procs.start(f"{name}-fuzz", "-m", "tests.peers.fuzz_peer", "--namespace", f"t{port}",
-                             "--robots", str(ROBOTS), "--count", str(fuzz),
+                             "--robots", str(ROBOTS), "--count", str(fuzz), "--rate", str(FUZZ_RATE),
                              "--report", str(tmp / f"{name}-fuzz.json"),
                              "--connect", f"tcp/127.0.0.1:{port}",
                              *[a for ep in agent_eps for a in ("--connect", ep)])
@@ -70,8 +81,9 @@ def _rows(run_dir):
 
 
 def check_fuzzed_run(procs, tmp, steps: int, count: int) -> dict:
-    clean, clean_stats, _ = _run(procs, tmp, "clean", steps)
-    fuzzed, stats, report = _run(procs, tmp, "fuzzed", steps, fuzz=count)
+    pace = pace_for(steps, count)     # both runs: pacing only sleeps, so the trajectories compare
+    clean, clean_stats, _ = _run(procs, tmp, "clean", steps, pace)
+    fuzzed, stats, report = _run(procs, tmp, "fuzzed", steps, pace, fuzz=count)
     assert report["total"] >= count
     assert report["last_step"] is not None and report["last_step"] < steps - 1, \
         f"the fuzzer must finish while the run goes on: {report}"
