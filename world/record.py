@@ -108,13 +108,15 @@ def machine_facts() -> dict[str, Any]:
 
     A lockstep run repeats bit for bit on the same machine; on another CPU, or with another BLAS
     kernel set, its rounding may differ (docs/benchmarks.md §2.11), so the record says which."""
-    cpu, family, flags = platform.processor() or platform.machine(), None, set()
+    # /proc/cpuinfo, not platform.processor(): on Linux that runs `uname -p` in a child process
+    # and gives only "x86_64".
+    family = None
     try:
         block = Path("/proc/cpuinfo").read_text(errors="replace").split("\n\n", 1)[0]
     except OSError:
         block = ""
     fields = dict((k.strip(), v.strip()) for k, _, v in (line.partition(":") for line in block.splitlines()))
-    cpu = fields.get("model name", cpu)
+    cpu = fields.get("model name") or platform.machine()
     if fields.get("cpu family", "").isdigit():
         family = int(fields["cpu family"])
     flags = set(fields.get("flags", "").split())
